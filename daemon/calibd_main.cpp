@@ -20,6 +20,11 @@ const std::map<std::string, Subcommand>& Subcommands() {
        {calibd::RunCalibrateCommand, "calibrate a camera offline from a folder of images"}},
       {"probe", {calibd::RunProbeCommand, "show a GigE Vision camera's identity and settings"}},
       {"record", {calibd::RunRecordCommand, "record frames from a camera as PNGs + manifest"}},
+      {"run", {calibd::RunRunCommand, "run the daemon for one camera (--config FILE)"}},
+      {"verify",
+       {calibd::RunVerifyCommand, "check a calibration against fresh views of the board"}},
+      {"report", {calibd::RunReportCommand, "draw a calibration's pictures and an HTML page"}},
+      {"export", {calibd::RunExportCommand, "write a calibration as OpenCV, ROS or mrcal"}},
   };
   return commands;
 }

@@ -10,5 +10,9 @@ namespace calibd {
 int RunCalibrateCommand(const std::vector<std::string>& args);
 int RunProbeCommand(const std::vector<std::string>& args);
 int RunRecordCommand(const std::vector<std::string>& args);
+int RunRunCommand(const std::vector<std::string>& args);
+int RunVerifyCommand(const std::vector<std::string>& args);
+int RunReportCommand(const std::vector<std::string>& args);
+int RunExportCommand(const std::vector<std::string>& args);
 
 }  // namespace calibd

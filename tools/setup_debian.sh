@@ -8,6 +8,8 @@ packages=(
   libsystemd-dev systemd            # sd_notify; systemd-analyze checks the units in tests
   libgtest-dev libgmock-dev libbenchmark-dev
   opencv-doc                        # OpenCV's sample views left01..14.jpg, real-photo tests
+  python3-yaml python3-mrcal        # tests parse the exported ROS YAML and load the mrcal model
+  chromium                          # tests open the HTML report headless
   python3
 )
 if [ "$(id -u)" -eq 0 ]; then sudo=(); else sudo=(sudo); fi
