@@ -5,6 +5,7 @@ list(FILTER CALIBD_DAEMON_SOURCES EXCLUDE REGEX ".*_main\\.cpp$")
 add_library(calibd_daemon STATIC ${CALIBD_DAEMON_SOURCES})
 target_link_libraries(calibd_daemon PUBLIC calibd_core calibd_drivers spdlog::spdlog
                       PkgConfig::SYSTEMD Threads::Threads)
+target_compile_definitions(calibd_daemon PUBLIC CALIBD_VERSION="${PROJECT_VERSION}")
 
 add_executable(calibd calibd_main.cpp)
 target_link_libraries(calibd PRIVATE calibd_daemon)

@@ -63,8 +63,8 @@ TEST(ConfigTest, ShippedReplayPointsAtTheBundledData) {
   EXPECT_EQ(c.camera.source, CameraConfig::Source::kReplay);
   // Resolved against config/, so it names the bundled recording wherever the daemon runs.
   EXPECT_EQ(fs::path(c.camera.replay.path),
-            fs::path(CALIBD_SOURCE_DIR "/replay_data/manta_seed15").lexically_normal());
-  EXPECT_TRUE(fs::is_directory(c.camera.replay.path));
+            fs::path(CALIBD_SOURCE_DIR "/replay_data/manta_seed15/stream.json").lexically_normal());
+  EXPECT_TRUE(fs::is_regular_file(c.camera.replay.path));
   EXPECT_EQ(c.camera.replay.fps, 30.0);
   EXPECT_TRUE(c.camera.replay.loop);
   EXPECT_EQ(c.camera.replay.pacing, ReplaySourceOptions::Pacing::kFixedRate);
@@ -77,7 +77,8 @@ TEST(ConfigTest, ShippedReplayOpensAndDeliversTheBundledFrames) {
   ReplaySource source(r.config.camera.replay);
   const Status opened = source.Open();
   ASSERT_TRUE(opened.ok()) << opened.error;
-  EXPECT_EQ(source.Files().size(), 15u);  // replay_data/manta_seed15: 15 views
+  // replay_data/manta_seed15/stream.json: the 15 views, each held for 8 frames.
+  EXPECT_EQ(source.Files().size(), 15u * 8u);
   ASSERT_TRUE(source.Start().ok());
   Frame frame;
   ASSERT_EQ(source.WaitForFrame(std::chrono::milliseconds(2000), &frame), WaitStatus::kFrame);
