@@ -1,0 +1,146 @@
+// calibctl: the operators' command-line client for calibd's control socket.
+//
+//   calibctl [--socket PATH | --camera NAME] [--json] [--timeout S] COMMAND
+//
+// Parsing and every word printed live in daemon/calibctl_format.* (unit-tested); this file
+// connects (daemon/control_client.h), sends the request, prints, and maps the outcome to the
+// exit status: 0 ok, 1 the daemon replied an error, 2 usage, 3 connection (see --help).
+#include <signal.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <string>
+#include <vector>
+
+#include "daemon/calibctl_format.h"
+#include "daemon/control_client.h"
+
+namespace {
+
+using calibd::ControlClient;
+using nlohmann::json;
+namespace ctl = calibd::ctl;
+
+volatile sig_atomic_t g_interrupted = 0;
+
+void OnSignal(int) { g_interrupted = 1; }
+
+void Write(FILE* stream, const std::string& text) {
+  std::fwrite(text.data(), 1, text.size(), stream);
+  std::fflush(stream);
+}
+
+std::string Dump(const json& value) {
+  return value.dump(-1, ' ', false, json::error_handler_t::replace) + "\n";
+}
+
+bool IsOk(const json& reply) {
+  const auto ok = reply.find("ok");
+  return ok != reply.end() && ok->is_boolean() && ok->get<bool>();
+}
+
+// Sends one request; prints the error and returns the exit status when it did not succeed,
+// or kExitOk with the reply in *reply.
+int CallOrReport(ControlClient* client, const json& request, std::chrono::milliseconds timeout,
+                 bool print_json, json* reply) {
+  std::string error;
+  auto answer = client->Call(request, timeout, &error);
+  if (!answer) {
+    Write(stderr, "calibctl: " + error + "\n");
+    return ctl::kExitConnection;
+  }
+  *reply = std::move(*answer);
+  if (print_json) Write(stdout, Dump(*reply));
+  if (!IsOk(*reply)) {
+    Write(stderr, ctl::FormatErrorReply(*reply) + "\n");
+    return ctl::kExitDaemonError;
+  }
+  return ctl::kExitOk;
+}
+
+bool Finished(const std::string& state) { return state == "done" || state == "failed"; }
+
+int Watch(ControlClient* client, const ctl::CtlOptions& options,
+          std::chrono::milliseconds timeout) {
+  // No SA_RESTART: Ctrl-C should end the wait, and the event loop below polls the flag.
+  struct sigaction action {};
+  action.sa_handler = OnSignal;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGINT, &action, nullptr);
+  sigaction(SIGTERM, &action, nullptr);
+
+  json reply;
+  // Subscribe first, then ask the status: a change between the two arrives as an event.
+  int status = CallOrReport(client, options.request, timeout, false, &reply);
+  if (status != ctl::kExitOk) return status;
+  status = CallOrReport(client, {{"cmd", "status"}}, timeout, false, &reply);
+  if (status != ctl::kExitOk) return status;
+
+  ctl::WatchRenderer renderer(!options.json && ::isatty(STDOUT_FILENO) == 1);
+  const std::string begin = renderer.Begin(ctl::StatusOf(reply));
+  if (!options.json) Write(stdout, begin);
+
+  while (!g_interrupted && !(options.until_done && Finished(renderer.state()))) {
+    json event;
+    std::string error;
+    // Short waits, so an interrupt is seen within a fifth of a second.
+    if (!client->NextEvent(&event, std::chrono::milliseconds(200), &error)) {
+      if (error.empty()) continue;
+      if (!options.json) Write(stdout, renderer.Finish());
+      Write(stderr, "calibctl: " + error + "\n");
+      return ctl::kExitConnection;
+    }
+    const std::string text = renderer.OnEvent(event);
+    Write(stdout, options.json ? Dump(event) : text);
+  }
+  if (!options.json) Write(stdout, renderer.Finish());
+  if (g_interrupted) return options.until_done ? ctl::kExitInterrupted : ctl::kExitOk;
+  if (renderer.state() == "failed") {
+    Write(stderr, "calibctl: calibration failed" +
+                      (renderer.error().empty() ? std::string() : ": " + renderer.error()) + "\n");
+    return ctl::kExitDaemonError;
+  }
+  return ctl::kExitOk;
+}
+
+int Run(int argc, char** argv) {
+  std::vector<std::string> args(argv + 1, argv + argc);
+  ctl::CtlOptions options;
+  std::string error;
+  switch (ctl::ParseArgs(args, std::getenv("CALIBD_SOCKET"), &options, &error)) {
+    case ctl::ParseOutcome::kHelp:
+      Write(stdout, ctl::UsageText());
+      return ctl::kExitOk;
+    case ctl::ParseOutcome::kUsageError:
+      Write(stderr, "calibctl: " + error + "\nrun 'calibctl --help' for usage\n");
+      return ctl::kExitUsage;
+    case ctl::ParseOutcome::kRun:
+      break;
+  }
+  const auto timeout =
+      std::chrono::milliseconds(static_cast<int64_t>(options.timeout_s * 1000.0 + 0.5));
+  auto client = ControlClient::Connect(options.socket_path, timeout, &error);
+  if (!client) {
+    Write(stderr, "calibctl: " + error + "\n");
+    return ctl::kExitConnection;
+  }
+  if (options.command == "watch") return Watch(client.get(), options, timeout);
+
+  json reply;
+  const int status = CallOrReport(client.get(), options.request, timeout, options.json, &reply);
+  if (status != ctl::kExitOk || options.json) return status;
+  if (options.command == "status") {
+    Write(stdout, ctl::FormatStatus(ctl::StatusOf(reply)));
+  } else if (options.command == "result") {
+    Write(stdout, ctl::FormatResult(ctl::ResultOf(reply)));
+  } else {
+    Write(stdout, ctl::FormatOkReply(options.command, reply) + "\n");
+  }
+  return ctl::kExitOk;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) { return Run(argc, argv); }
