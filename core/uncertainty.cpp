@@ -39,6 +39,18 @@ void to_json(nlohmann::json& j, const CalibrationUncertainty& u) {
                        {"grid_rows", u.grid_rows},
                        {"grid_std_px", u.projection_std_px}}}};
   if (!u.error.empty()) j["error"] = u.error;
+  // The full covariance (rows and columns in `estimated` order, units of the parameters
+  // squared), so a reader can test a parameter difference against it (core/verification.h);
+  // the std above are the square roots of its diagonal.
+  if (u.covariance.size() > 0) {
+    nlohmann::json rows = nlohmann::json::array();
+    for (int r = 0; r < u.covariance.rows(); ++r) {
+      nlohmann::json row = nlohmann::json::array();
+      for (int c = 0; c < u.covariance.cols(); ++c) row.push_back(u.covariance(r, c));
+      rows.push_back(std::move(row));
+    }
+    j["covariance"] = std::move(rows);
+  }
 }
 
 CalibrationUncertainty EstimateUncertainty(const CalibrationData& data, const IntrinsicsMask& mask,

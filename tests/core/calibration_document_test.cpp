@@ -1,0 +1,234 @@
+// Reading a calibration result back: a round trip through to_json(CalibrationResult) keeps
+// every field the readers need, and every malformed document is refused with the field named.
+#include "core/calibration_document.h"
+
+#include <gtest/gtest.h>
+
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/calibration.h"
+#include "tests/core/synthetic_views.h"
+
+namespace calibd {
+namespace {
+
+using nlohmann::json;
+
+// One small LM calibration on projected corners, shared by the tests.
+const CalibrationResult& Result() {
+  static const CalibrationResult result = [] {
+    const BoardSpec board;
+    const auto poses = testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, 8, 3);
+    const CalibrationData data =
+        testing::SyntheticData(testing::SeedCamera(), testing::MantaSize(), board, poses, 0.05, 4);
+    CalibrationOptions options;
+    options.method = CalibrationMethod::kLm;
+    options.validate = false;
+    return Calibrate(data, options);
+  }();
+  return result;
+}
+
+json Document() { return json(Result()); }
+
+std::string ErrorOf(const json& j) {
+  CalibrationDocument doc;
+  std::string error;
+  EXPECT_FALSE(CalibrationDocumentFromJson(j, &doc, &error));
+  return error;
+}
+
+TEST(CalibrationDocumentTest, RoundTripKeepsEveryField) {
+  const CalibrationResult& r = Result();
+  ASSERT_TRUE(r.usable) << r.error;
+  ASSERT_TRUE(r.uncertainty.ok) << r.uncertainty.error;
+  json j = Document();
+  j["id"] = "cal-0007";
+  CalibrationDocument doc;
+  std::string error;
+  // Through text, as from a file.
+  ASSERT_TRUE(ParseCalibrationDocument(j.dump(2), &doc, &error)) << error;
+  EXPECT_EQ(doc.id, "cal-0007");
+  EXPECT_EQ(doc.verdict, "");
+  EXPECT_EQ(doc.method, "lm");
+  EXPECT_EQ(doc.image_size, r.image_size);
+  EXPECT_EQ(doc.board.cols, r.board.cols);
+  EXPECT_EQ(doc.board.rows, r.board.rows);
+  EXPECT_EQ(doc.board.square_mm, r.board.square_mm);
+  EXPECT_EQ(doc.intrinsics.ToArray(), r.intrinsics.ToArray());
+  EXPECT_EQ(doc.free_parameters, r.free_parameters);
+  EXPECT_EQ(doc.FreeMask().free, IntrinsicsMask::Standard8().free);
+  EXPECT_EQ(doc.rms_px, r.rms_px);
+  EXPECT_EQ(doc.num_corners, r.num_points);
+  EXPECT_EQ(doc.sse_px2, r.sse_px2);
+  ASSERT_EQ(doc.views.size(), r.views.size());
+  for (size_t i = 0; i < r.views.size(); ++i) {
+    EXPECT_EQ(doc.views[i].image, r.views[i].name);
+    EXPECT_TRUE(doc.views[i].used);
+    EXPECT_EQ(doc.views[i].num_corners, r.views[i].num_points);
+    EXPECT_EQ(doc.views[i].rms_px, r.views[i].rms_px);
+    EXPECT_EQ(doc.views[i].pose.rvec, r.views[i].pose.rvec);
+    EXPECT_EQ(doc.views[i].pose.tvec_mm, r.views[i].pose.tvec_mm);
+  }
+  const auto& u = doc.uncertainty;
+  ASSERT_TRUE(u.present);
+  EXPECT_EQ(u.names, r.uncertainty.names);
+  EXPECT_EQ(u.std, r.uncertainty.std);
+  ASSERT_TRUE(u.has_covariance);
+  EXPECT_EQ(u.covariance, r.uncertainty.covariance);
+  EXPECT_EQ(u.CovarianceOrDiagonal(), r.uncertainty.covariance);
+  EXPECT_EQ(u.residual_sigma_px, r.uncertainty.residual_sigma_px);
+  EXPECT_EQ(u.degrees_of_freedom, r.uncertainty.degrees_of_freedom);
+  EXPECT_EQ(u.grid_cols, r.uncertainty.grid_cols);
+  EXPECT_EQ(u.grid_rows, r.uncertainty.grid_rows);
+  EXPECT_EQ(u.grid_std_px, r.uncertainty.projection_std_px);
+  EXPECT_EQ(u.projection_std_max_px, r.uncertainty.projection_std_max_px);
+  EXPECT_EQ(doc.raw, j);
+}
+
+TEST(CalibrationDocumentTest, UnusedViewsAndOptionalFields) {
+  json j = Document();
+  j["views"].push_back({{"image", "bad.png"}, {"used", false}, {"reason", "unreadable image"}});
+  j["verdict"] = "ok";
+  j["image_size"] = {{"width", 1624}, {"height", 1234}};  // the object form is read too
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_EQ(doc.verdict, "ok");
+  EXPECT_EQ(doc.image_size, (ImageSize{1624, 1234}));
+  EXPECT_FALSE(doc.views.back().used);
+  EXPECT_EQ(doc.views.back().reason, "unreadable image");
+
+  // Optional parts absent: still a calibration, without uncertainty.
+  for (const char* key : {"views", "uncertainty", "method", "num_corners", "sse_px2", "usable"}) {
+    j.erase(key);
+  }
+  j["intrinsics"].erase("k3");
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_FALSE(doc.uncertainty.present);
+  EXPECT_EQ(doc.uncertainty.CovarianceOrDiagonal().size(), 0);
+  EXPECT_EQ(doc.intrinsics.k3, 0.0);
+  EXPECT_TRUE(doc.views.empty());
+}
+
+TEST(CalibrationDocumentTest, WithoutCovarianceFallsBackToTheDiagonal) {
+  json j = Document();
+  j["uncertainty"].erase("covariance");
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  ASSERT_TRUE(doc.uncertainty.present);
+  EXPECT_FALSE(doc.uncertainty.has_covariance);
+  const Eigen::MatrixXd c = doc.uncertainty.CovarianceOrDiagonal();
+  ASSERT_EQ(c.rows(), 8);
+  for (int i = 0; i < 8; ++i) {
+    EXPECT_DOUBLE_EQ(c(i, i), Result().uncertainty.std[i] * Result().uncertainty.std[i]);
+    for (int k = 0; k < 8; ++k) {
+      if (k != i) {
+        EXPECT_EQ(c(i, k), 0.0);
+      }
+    }
+  }
+}
+
+TEST(CalibrationDocumentTest, UncertaintyNotOkIsAbsentNotAnError) {
+  json j = Document();
+  j["uncertainty"] = {{"ok", false}, {"error", "no degrees of freedom left"}};
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_FALSE(doc.uncertainty.present);
+}
+
+TEST(CalibrationDocumentTest, EveryMalformedFieldIsNamed) {
+  const json good = Document();
+  auto with = [&](const std::function<void(json&)>& edit) {
+    json j = good;
+    edit(j);
+    return ErrorOf(j);
+  };
+  EXPECT_EQ(ErrorOf(json::array()), "document: expected a JSON object");
+  EXPECT_EQ(with([](json& j) { j.erase("schema"); }), "schema: missing");
+  EXPECT_EQ(with([](json& j) { j["schema"] = "calibd.ground_truth/1"; }),
+            "schema: must be \"calibd.calibration/1\", got \"calibd.ground_truth/1\" (not a "
+            "calibd calibration result)");
+  EXPECT_EQ(with([](json& j) { j["usable"] = false; j["error"] = "zhang failed"; }),
+            "usable: false: the calibration failed (zhang failed)");
+  EXPECT_EQ(with([](json& j) { j["intrinsics"].erase("fx"); }), "intrinsics.fx: missing");
+  EXPECT_EQ(with([](json& j) { j["intrinsics"]["cy"] = "638"; }),
+            "intrinsics.cy: expected a number, got \"638\"");
+  EXPECT_EQ(with([](json& j) { j["intrinsics"]["fy"] = -3.0; }),
+            "intrinsics.fy: -3.000000: must be > 0");
+  EXPECT_EQ(with([](json& j) { j["intrinsics"] = 5; }), "intrinsics: expected an object, got 5");
+  EXPECT_EQ(with([](json& j) { j.erase("image_size"); }), "image_size: missing");
+  EXPECT_EQ(with([](json& j) { j["image_size"] = "1624x1234"; }),
+            "image_size: expected [width, height] or {\"width\", \"height\"}, got \"1624x1234\"");
+  EXPECT_EQ(with([](json& j) { j["image_size"] = {1624, 0}; }),
+            "image_size: 1624x0: must be positive");
+  EXPECT_EQ(with([](json& j) { j["image_size"] = {1624, 1.5}; }),
+            "image_size[1]: expected an integer, got 1.5");
+  EXPECT_EQ(with([](json& j) { j["image_size"] = {{"width", 1624}}; }),
+            "image_size.height: missing");
+  EXPECT_EQ(with([](json& j) { j["image_size"] = {1624, 12345678901234LL}; }),
+            "image_size[1]: 12345678901234: out of range");
+  EXPECT_EQ(with([](json& j) { j["board"].erase("rows"); }), "board.rows: missing");
+  EXPECT_EQ(with([](json& j) { j["board"]["cols"] = 2; }), "board: board.cols = 2: must be >= 3");
+  EXPECT_EQ(with([](json& j) { j["free_parameters"] = {"fx", "f"}; }),
+            "free_parameters[1]: 'f' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3)");
+  EXPECT_EQ(with([](json& j) { j["free_parameters"] = {"fy", "fx"}; }),
+            "free_parameters[1]: 'fx' out of packed order or repeated");
+  EXPECT_EQ(with([](json& j) { j["free_parameters"] = json::array(); }),
+            "free_parameters: empty: nothing was estimated");
+  EXPECT_EQ(with([](json& j) { j.erase("rms_px"); }), "rms_px: missing");
+  EXPECT_EQ(with([](json& j) { j["views"][2].erase("tvec_mm"); }), "views[2].tvec_mm: missing");
+  EXPECT_EQ(with([](json& j) { j["views"][0]["rvec"] = {1, 2}; }),
+            "views[0].rvec: expected an array of 3 numbers");
+  EXPECT_EQ(with([](json& j) { j["views"][1]["used"] = "yes"; }),
+            "views[1].used: expected true or false");
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["std"].erase("k2"); }),
+            "uncertainty.std.k2: missing");
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["estimated"] = {"fx", "fy"}; }),
+            "uncertainty.estimated: does not match free_parameters");
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"].erase(7); }),
+            "uncertainty.covariance: expected 8 rows (one per estimated parameter)");
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"][3] = {1, 2}; }),
+            "uncertainty.covariance[3]: expected 8 numbers");
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"][0][1] = 1.0; }),
+            "uncertainty.covariance: not symmetric");
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["projection"]["grid_std_px"].erase(0); }),
+            "uncertainty.projection.grid_std_px: expected grid_rows x grid_cols = 7 x 9 numbers");
+}
+
+TEST(CalibrationDocumentTest, TextAndFileErrors) {
+  CalibrationDocument doc;
+  std::string error;
+  EXPECT_FALSE(ParseCalibrationDocument("{\"schema\": ", &doc, &error));
+  EXPECT_EQ(error.rfind("not JSON: ", 0), 0u) << error;
+
+  const auto dir = std::filesystem::temp_directory_path() /
+                   ("calibd_document_test_" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  const std::string missing = (dir / "missing.json").string();
+  EXPECT_FALSE(ReadCalibrationDocumentFile(missing, &doc, &error));
+  EXPECT_EQ(error, "'" + missing + "': no such file");
+  EXPECT_FALSE(ReadCalibrationDocumentFile(dir.string(), &doc, &error));
+  EXPECT_EQ(error, "'" + dir.string() + "': not a regular file");
+
+  const std::string file = (dir / "result.json").string();
+  json j = Document();
+  j["intrinsics"].erase("cx");
+  std::ofstream(file) << j.dump();
+  EXPECT_FALSE(ReadCalibrationDocumentFile(file, &doc, &error));
+  EXPECT_EQ(error, "'" + file + "': intrinsics.cx: missing");
+
+  std::ofstream(file, std::ios::trunc) << Document().dump();
+  ASSERT_TRUE(ReadCalibrationDocumentFile(file, &doc, &error)) << error;
+  EXPECT_EQ(doc.intrinsics.ToArray(), Result().intrinsics.ToArray());
+  std::filesystem::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace calibd
