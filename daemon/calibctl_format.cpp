@@ -543,12 +543,13 @@ std::string FormatResult(const json& result) {
     const char* format = pixels ? "%.3f" : "%.6f";
     std::string text = Number(params, name, format);
     if (text.size() < 12) text.insert(0, 12 - text.size(), ' ');
+    const bool known = text.back() != '-';
     const std::string unit = pixels ? " px" : "   ";
     if (Get(stds, name) != nullptr && is_estimated(name)) {
       text += " +- " + Number(stds, name, format) + unit;
     } else if (uncertainty.is_object() && !is_estimated(name)) {
       text += " (fixed)";
-    } else if (pixels) {
+    } else if (pixels && known) {
       text += unit;
     }
     out += Line(std::string("  ") + name, text);
@@ -652,7 +653,8 @@ std::string WatchRenderer::Begin(const json& status) {
   std::string text = "state " + state_;
   if (Get(status, "state_since") != nullptr) text += " since " + Text(status, "state_since");
   if (!error_.empty()) text += ": " + error_;
-  return Message(text) + Redraw();
+  std::string out = Message(text);  // before Redraw(): it changes what Message() wipes
+  return out + Redraw();
 }
 
 std::string WatchRenderer::OnEvent(const json& event) {

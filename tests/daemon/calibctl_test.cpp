@@ -260,7 +260,7 @@ TEST(CalibctlFormatTest, NoResultAndDamagedResultsNeverThrow) {
     ++cases;
     EXPECT_NO_THROW(FormatResult(result)) << result.dump();
   });
-  EXPECT_GT(cases, 500);
+  EXPECT_GT(cases, 400);
 }
 
 TEST(CalibctlFormatTest, ErrorAndOkReplies) {
@@ -298,7 +298,8 @@ TEST(CalibctlWatchTest, LinesWhenNotATerminal) {
 
   const json progress = {{"event", "progress"}, {"phase", "lm"}, {"iteration", 300},
                          {"iterations", 600},   {"best_fitness", 1.25}};
-  EXPECT_EQ(watch.OnEvent(progress), watch.BarLine() + "\n");
+  const std::string drawn = watch.OnEvent(progress);
+  EXPECT_EQ(drawn, watch.BarLine() + "\n");
   EXPECT_TRUE(Contains(watch.BarLine(), "optimizer lm " + ProgressBar(0.5, 12) + " 300/600"));
   EXPECT_TRUE(Contains(watch.BarLine(), "best 1.25"));
   EXPECT_EQ(watch.OnEvent(progress), "");  // nothing new

@@ -4,11 +4,13 @@
 // a server that goes away.
 #include "daemon/control_client.h"
 
+#include <grp.h>
 #include <poll.h>
 #include <stdlib.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -225,14 +227,47 @@ TEST(ControlClientTest, SocketNobodyListensOnIsConnectionRefused) {
   ::close(fd);
 }
 
+// Connect()'s error, as an unprivileged user: as root, from a child that drops to "nobody"
+// (root bypasses file permissions).
+std::string ConnectErrorAsUnprivileged(const std::string& path) {
+  std::string error;
+  if (::geteuid() != 0) {
+    EXPECT_EQ(ControlClient::Connect(path, 1s, &error), nullptr);
+    return error;
+  }
+  int fds[2];
+  if (::pipe(fds) != 0) return "pipe failed";
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    ::close(fds[0]);
+    if (::setgroups(0, nullptr) != 0 || ::setresgid(65534, 65534, 65534) != 0 ||
+        ::setresuid(65534, 65534, 65534) != 0) {
+      _exit(2);
+    }
+    auto client = ControlClient::Connect(path, 1s, &error);
+    if (client) error = "connected";
+    const ssize_t ignored = ::write(fds[1], error.data(), error.size());
+    (void)ignored;
+    _exit(0);
+  }
+  ::close(fds[1]);
+  char buffer[1024];
+  ssize_t n;
+  while ((n = ::read(fds[0], buffer, sizeof(buffer))) > 0) error.append(buffer, n);
+  ::close(fds[0]);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "could not drop privileges";
+  return error;
+}
+
 TEST(ControlClientTest, PermissionDeniedNamesThePathAndTheGroup) {
-  if (::geteuid() == 0) GTEST_SKIP() << "running as root: file permissions do not apply";
   TempDir dir;
   FakeServer server(dir.path(), Echo);
-  ASSERT_EQ(::chmod(server.path().c_str(), 0), 0);
-  std::string error;
-  EXPECT_EQ(ControlClient::Connect(server.path(), 1s, &error), nullptr);
-  EXPECT_EQ(error, "permission denied on " + server.path() + " (are you in the calibd group?)");
+  ASSERT_EQ(::chmod(dir.path().c_str(), 0755), 0);
+  ASSERT_EQ(::chmod(server.path().c_str(), 0600), 0);  // the daemon's socket, not our group
+  EXPECT_EQ(ConnectErrorAsUnprivileged(server.path()),
+            "permission denied on " + server.path() + " (are you in the calibd group?)");
 }
 
 TEST(ControlClientTest, OverlongSocketPathIsAnError) {
