@@ -1,0 +1,127 @@
+// The control server: calibd's Unix stream socket, speaking the line protocol of
+// daemon/control_protocol.h to many clients at once from ONE thread (an epoll loop over
+// non-blocking sockets, woken by an eventfd).
+//
+// Per connection: SO_PEERCRED is read on accept and the greeting line is sent. Each request
+// line is parsed (ParseControlRequest); a bad line, a too-long line (LineTooLongError) or a
+// mutating command from a peer without permission (CheckPermission) is answered with an error
+// reply by the server itself and the connection goes on. `subscribe` is handled by the server
+// too (it records the event kinds). Every other request goes to the Handler, whose reply is
+// sent as is. Replies come in request order.
+//
+// Output is buffered per client and written as the socket accepts it, so nothing a client
+// does (or fails to do) ever blocks the loop, the handler's caller or Publish():
+//   - a subscriber whose unsent bytes would exceed max_queued_bytes_per_client when an event
+//     is published is disconnected and counted (Stats::subscribers_dropped_slow);
+//   - a client that pipelines requests without reading the replies is throttled instead: the
+//     server stops reading its requests while its unsent replies exceed that bound.
+//
+// Threads: Start() spawns the server thread; Publish(), stats(), num_subscribers() and
+// Stop() may be called from any thread (Stop() not from the handler). The handler runs on
+// the server thread, so while it runs no other client is served: it must be quick (the
+// daemon's handler only copies state under a short lock) and must not call Stop().
+#pragma once
+
+#include <sys/types.h>
+
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "daemon/control_protocol.h"
+
+namespace calibd {
+
+struct ControlServerOptions {
+  // Path of the socket to create (ControlConfig::socket); shorter than sizeof(sun_path) (108
+  // bytes). An existing socket file there is replaced only if nothing answers on it (a stale
+  // file left by a crash); anything else at the path makes Start() fail and is left alone.
+  // With listen_fd >= 0 it is only used in messages (and filled in from the socket when
+  // empty).
+  std::string socket_path;
+  // A listening Unix stream socket inherited from systemd socket activation (sd_listen_fds),
+  // or -1. When given, it is used as is: not bound, not chmod'ed, never unlinked. Once Start()
+  // succeeds the server owns the descriptor (sets it non-blocking, closes it in Stop()); when
+  // Start() fails it is left open for the caller.
+  int listen_fd = -1;
+  // Permission bits of the socket file created. Read-only commands are open to anyone who can
+  // connect, so this (with the directory's permissions) is what keeps strangers out.
+  mode_t socket_mode = 0660;
+  // Who may run mutating commands (CheckPermission).
+  AccessPolicy policy;
+  // Sent in the greeting (GreetingMessage).
+  std::string daemon_version;
+  // Clients served at once; one more is sent an error line and closed. >= 1.
+  size_t max_clients = 128;
+  // Bound on a client's unsent output, bytes (see above). >= 1; 1 MiB holds about a thousand
+  // status events.
+  size_t max_queued_bytes_per_client = size_t{1} << 20;
+};
+
+class ControlServer {
+ public:
+  // Answers one request that is neither invalid, nor refused, nor `subscribe`: returns the
+  // complete reply object (OkReply / ErrorReply with the request's id). Called on the server
+  // thread; must be quick. An exception thrown, or a reply that is not a JSON object, is
+  // answered as an `internal` error naming the command.
+  using Handler =
+      std::function<nlohmann::json(const ControlRequest& request, const PeerCredentials& peer)>;
+
+  struct Stats {
+    size_t clients_connected = 0;          // now
+    size_t subscribers = 0;                // now: connected clients that sent `subscribe`
+    uint64_t clients_accepted = 0;         // total, served connections since Start()
+    uint64_t clients_refused = 0;          // total, connections closed because of max_clients
+    uint64_t requests_handled = 0;         // request lines answered, errors included
+    uint64_t handler_calls = 0;            // of those, answered by the handler
+    uint64_t request_errors = 0;           // lines refused as invalid (parse errors)
+    uint64_t lines_too_long = 0;           // lines longer than kMaxControlLineBytes
+    uint64_t permission_denied = 0;        // mutating commands refused
+    uint64_t events_published = 0;         // Publish() calls
+    uint64_t events_queued = 0;            // event lines queued, summed over subscribers
+    uint64_t subscribers_dropped_slow = 0; // disconnected for exceeding the output bound
+  };
+
+  // Creates (or adopts, with options.listen_fd) the listening socket and starts the server
+  // thread. nullptr with *error naming the path and the system error when the options are
+  // invalid, the path is too long, another daemon answers on it, something that is not a
+  // socket is in the way, or a system call fails.
+  //
+  // The socket file is bound under a umask that allows no more than socket_mode, then chmod'ed
+  // to exactly socket_mode, so it is never wider even for an instant. The umask is process
+  // wide: call Start() before other threads create files (the daemon does, at startup).
+  static std::unique_ptr<ControlServer> Start(const ControlServerOptions& options,
+                                              Handler handler, std::string* error);
+
+  ~ControlServer();  // Stop()
+  ControlServer(const ControlServer&) = delete;
+  ControlServer& operator=(const ControlServer&) = delete;
+
+  // Stops the server thread, tries once (without waiting) to write each client's unsent
+  // output, closes every client and the listening socket, and unlinks the socket file if
+  // this server created it (and it is still the same file). Idempotent. Not from the handler.
+  void Stop();
+
+  // Sends the event {"event": kind, ...data} to every subscriber that asked for `kind` (or
+  // for all kinds). `data` must be an object without an "event" key (EventMessage). Any
+  // thread; never waits for a client: the line is formatted once, appended to each
+  // subscriber's buffer and the server thread is woken to write it. A subscriber whose buffer
+  // would exceed max_queued_bytes_per_client is disconnected instead.
+  void Publish(const std::string& kind, const nlohmann::json& data = nlohmann::json::object());
+
+  Stats stats() const;
+  size_t num_subscribers() const;
+  // The socket's path (as given, or as read from an inherited socket).
+  const std::string& socket_path() const;
+
+ private:
+  class Impl;
+  explicit ControlServer(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace calibd
