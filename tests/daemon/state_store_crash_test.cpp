@@ -1,0 +1,312 @@
+// kill -9 at random instants while a child process saves: after every kill the state
+// directory must hold either the old or the new state, never a partial one. Each round forks a
+// child that opens the store and loops SaveSession() + Activate() with content of realistic
+// size (a calibration JSON of 50-200 KB), the parent SIGKILLs it after a random 0-30 ms,
+// then opens the store itself and checks: the active calibration loads, its JSON is exactly
+// one the child wrote completely (the last finished one, or the one in flight), its YAML
+// is complete and carries the same id, the session likewise, history grew by the finished
+// activations, and nothing is left over. The child reports each write's begin and end on a
+// pipe, so the test counts how many kills landed inside a write and asserts some did.
+#include "daemon/state_store.h"
+
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <chrono>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <sstream>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+namespace calibd {
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+constexpr int kRounds = 40;
+constexpr uint32_t kSeed = 20261213;
+constexpr int kMaxKillDelayUs = 30000;
+
+// Deterministic content for a sequence number, so the parent can tell a complete write from
+// anything else by regenerating it.
+json CalibrationFor(uint32_t seq) {
+  std::mt19937 rng(seq);
+  std::uniform_real_distribution<double> residual(-0.5, 0.5);
+  const int num_views = 25 + static_cast<int>(seq % 90);  // ~50-200 KB as written
+  json views = json::array();
+  for (int v = 0; v < num_views; ++v) {
+    json residuals = json::array();
+    for (int i = 0; i < 44; ++i) residuals.push_back(residual(rng));
+    views.push_back({{"image", "frame_" + std::to_string(v) + ".png"},
+                     {"rms_px", 0.1 + residual(rng) * 0.1},
+                     {"rvec", {residual(rng), residual(rng), residual(rng)}},
+                     {"tvec_mm", {residual(rng) * 100, residual(rng) * 100, 600 + residual(rng)}},
+                     {"residuals_px", residuals}});
+  }
+  return {{"schema", "calibd.calibration/1"},
+          {"seq", seq},
+          {"rms_px", 0.2 + residual(rng) * 0.1},
+          {"verdict", seq % 3 == 0 ? "fail" : "pass"},
+          {"camera_matrix", {{1200 + residual(rng), 0, 812}, {0, 1200, 617}, {0, 0, 1}}},
+          {"views", views}};
+}
+
+std::string YamlFor(uint32_t seq) {
+  std::mt19937 rng(seq ^ 0x9e3779b9u);
+  std::string yaml = "%YAML:1.0\n---\nseq: " + std::to_string(seq) +
+                     "\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+                     "   data: [ 1200., 0., 812., 0., 1200., 617., 0., 0., 1. ]\n"
+                     "per_view_rms_px: [";
+  for (int i = 0; i < 25 + static_cast<int>(seq % 90); ++i) {
+    yaml += (i ? ", " : " ") + std::to_string(rng() % 100000) + "e-6";
+  }
+  return yaml + " ]\n";
+}
+
+json SessionFor(uint32_t seq) {
+  std::mt19937 rng(seq + 7);
+  json views = json::array();
+  for (uint32_t v = 0; v < 5 + seq % 40; ++v) {
+    json corners = json::array();
+    for (int i = 0; i < 88; ++i) corners.push_back({rng() % 1624, rng() % 1234});
+    views.push_back({{"image", "frame_" + std::to_string(v) + ".png"}, {"corners", corners}});
+  }
+  return {{"seq", seq}, {"views", views}};
+}
+
+// One progress record from the child, written atomically to a pipe (8 bytes < PIPE_BUF).
+enum Kind : uint32_t { kReady = 1, kSessionBegin, kSessionEnd, kActivateBegin, kActivateEnd };
+struct Record {
+  uint32_t kind;
+  uint32_t seq;
+};
+
+void Report(int fd, Kind kind, uint32_t seq) {
+  const Record r{kind, seq};
+  while (::write(fd, &r, sizeof r) < 0 && errno == EINTR) {
+  }
+}
+
+// The child: store calls and _exit only.
+[[noreturn]] void Child(const std::string& dir, uint32_t first_seq, int fd) {
+  std::string error;
+  std::optional<StateStore> store = StateStore::Open(dir, &error);
+  if (!store) {
+    std::fprintf(stderr, "child: %s\n", error.c_str());
+    ::_exit(2);
+  }
+  Report(fd, kReady, 0);
+  for (uint32_t seq = first_seq;; ++seq) {
+    const json session = SessionFor(seq);
+    const json calibration = CalibrationFor(seq);
+    const std::string yaml = YamlFor(seq);
+    Report(fd, kSessionBegin, seq);
+    if (!store->SaveSession(session, &error)) ::_exit(3);
+    Report(fd, kSessionEnd, seq);
+    Report(fd, kActivateBegin, seq);
+    if (!store->Activate(calibration, yaml, &error)) ::_exit(4);
+    Report(fd, kActivateEnd, seq);
+  }
+}
+
+std::string ReadAll(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+// Activation order of two ids: stamp, then numeric suffix ("-10" after "-9").
+std::pair<std::string, long> IdKey(const std::string& id) {
+  const size_t dash = id.find('-');
+  if (dash == std::string::npos) return {id, 0};
+  return {id.substr(0, dash), std::stol(id.substr(dash + 1))};
+}
+
+// What a kill left on disk before Open cleans it: temporaries, unfinished folders, or a
+// complete folder that `active` does not name yet.
+int CountLeftovers(const std::string& dir) {
+  int n = 0;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    if (e.path().filename().string().find(".tmp-") != std::string::npos) ++n;
+  }
+  std::error_code ec;
+  const fs::path link = fs::read_symlink(dir + "/active", ec);
+  const std::optional<std::pair<std::string, long>> active =
+      ec ? std::nullopt : std::optional(IdKey(link.filename().string()));
+  for (const auto& e : fs::directory_iterator(dir + "/history")) {
+    const std::string id = e.path().filename().string();
+    if (!fs::exists(e.path() / "complete") || !active || *active < IdKey(id)) ++n;
+  }
+  return n;
+}
+
+// The state a writer is at when killed: the last write of this kind that finished, and the
+// one in flight (if the kill landed between its begin and end).
+struct Progress {
+  std::optional<uint32_t> done;
+  std::optional<uint32_t> in_flight;
+};
+
+class StateStoreCrashTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    char tmpl[] = "/tmp/calibd_state_store_crash_XXXXXX";
+    ASSERT_NE(::mkdtemp(tmpl), nullptr) << std::strerror(errno);
+    root_ = tmpl;
+  }
+  void TearDown() override {
+    std::error_code ec;
+    fs::remove_all(root_, ec);
+  }
+  std::string root_;
+};
+
+TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
+  const std::string dir = root_ + "/state";
+  std::mt19937 rng(kSeed);
+  std::uniform_int_distribution<int> delay_us(0, kMaxKillDelayUs);
+
+  Progress session;
+  Progress activation;
+  size_t history_size = 0;
+  int interrupted = 0, interrupted_session = 0, interrupted_activation = 0;
+  int rounds_with_leftovers = 0, rolled_forward = 0;
+  uint64_t completed_writes = 0;
+  const auto start = std::chrono::steady_clock::now();
+
+  for (int round = 0; round < kRounds; ++round) {
+    SCOPED_TRACE("round " + std::to_string(round));
+    int fds[2];
+    ASSERT_EQ(::pipe2(fds, O_CLOEXEC), 0) << std::strerror(errno);
+    const uint32_t first_seq = static_cast<uint32_t>(round) * 100000;
+    // The gtest process has no threads, so fork() is safe; the child only calls the store.
+    const pid_t pid = ::fork();
+    ASSERT_GE(pid, 0) << std::strerror(errno);
+    if (pid == 0) {
+      ::close(fds[0]);
+      Child(dir, first_seq, fds[1]);
+    }
+    ::close(fds[1]);
+    Record ready{};
+    ASSERT_EQ(::read(fds[0], &ready, sizeof ready), static_cast<ssize_t>(sizeof ready))
+        << "the child died before opening the store";
+    ASSERT_EQ(ready.kind, kReady);
+    std::this_thread::sleep_for(std::chrono::microseconds(delay_us(rng)));
+    ASSERT_EQ(::kill(pid, SIGKILL), 0) << std::strerror(errno);
+    int status = 0;
+    ASSERT_EQ(::waitpid(pid, &status, 0), pid);
+    ASSERT_TRUE(WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL)
+        << "the child exited by itself, status " << status << " (a store call failed)";
+
+    // Replay the child's progress.
+    session.in_flight.reset();
+    activation.in_flight.reset();
+    std::optional<uint32_t> session_begin, activation_begin;
+    Record r{};
+    ssize_t n;
+    while ((n = ::read(fds[0], &r, sizeof r)) == static_cast<ssize_t>(sizeof r)) {
+      switch (r.kind) {
+        case kSessionBegin: session_begin = r.seq; break;
+        case kSessionEnd: session.done = r.seq; session_begin.reset(); ++completed_writes; break;
+        case kActivateBegin: activation_begin = r.seq; break;
+        case kActivateEnd:
+          activation.done = r.seq;
+          activation_begin.reset();
+          ++history_size;
+          ++completed_writes;
+          break;
+        default: FAIL() << "unknown record " << r.kind;
+      }
+    }
+    ::close(fds[0]);
+    session.in_flight = session_begin;
+    activation.in_flight = activation_begin;
+    if (session_begin || activation_begin) ++interrupted;
+    if (session_begin) ++interrupted_session;
+    if (activation_begin) ++interrupted_activation;
+    if (CountLeftovers(dir) > 0) ++rounds_with_leftovers;
+
+    std::string error;
+    std::optional<StateStore> store = StateStore::Open(dir, &error);
+    ASSERT_TRUE(store) << error;
+    if (!store->recovery().rolled_forward.empty()) ++rolled_forward;
+
+    // The active calibration: the last finished activation or the one in flight.
+    std::optional<json> active = store->LoadActive(&error);
+    if (!active) {
+      ASSERT_EQ(error, "");
+      ASSERT_FALSE(activation.done) << "no active calibration after a finished activation";
+    } else {
+      const uint32_t seq = (*active)["seq"].get<uint32_t>();
+      ASSERT_TRUE(seq == activation.done || seq == activation.in_flight)
+          << "active seq " << seq << " is neither the last finished activation nor the one "
+          << "in flight";
+      if (seq == activation.in_flight) {
+        ++history_size;  // the kill came after its switch (or its marker: rolled forward)
+        activation.done = seq;
+      }
+      const std::string id = (*active)["id"].get<std::string>();
+      json content = *active;
+      content.erase("id");
+      content.erase("activated_at");
+      ASSERT_EQ(content, CalibrationFor(seq)) << "active JSON is not what the child wrote";
+      const std::string yaml = ReadAll(store->ActiveYamlPath());
+      ASSERT_EQ(yaml, YamlFor(seq) + "# calibd calibration id: " + id + "\n");
+      std::optional<std::string> yaml_loaded = store->LoadActiveYaml(&error);
+      ASSERT_TRUE(yaml_loaded) << error;
+      ASSERT_EQ(*yaml_loaded, yaml);
+    }
+
+    // The session: likewise.
+    std::optional<json> loaded = store->LoadSession(&error);
+    ASSERT_EQ(error, "");
+    if (!loaded) {
+      ASSERT_FALSE(session.done);
+    } else {
+      const uint32_t seq = (*loaded)["seq"].get<uint32_t>();
+      ASSERT_TRUE(seq == session.done || seq == session.in_flight) << "session seq " << seq;
+      ASSERT_EQ(*loaded, SessionFor(seq));
+      session.done = seq;
+    }
+
+    const std::vector<HistoryEntry> history = store->History(&error);
+    ASSERT_EQ(error, "");
+    ASSERT_EQ(history.size(), history_size);
+    if (!history.empty()) {
+      ASSERT_TRUE(history[0].active);
+    }
+    ASSERT_EQ(CountLeftovers(dir), 0) << "Open left something behind";
+  }
+  const double elapsed_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+
+  std::printf(
+      "state_store crash test: %d rounds in %.2f s, %llu writes completed, %d kills landed "
+      "inside a write (%d session, %d activation), %d rounds left temporaries/unfinished "
+      "folders on disk, %d activations rolled forward at Open, history %zu\n",
+      kRounds, elapsed_s, static_cast<unsigned long long>(completed_writes), interrupted,
+      interrupted_session, interrupted_activation, rounds_with_leftovers, rolled_forward,
+      history_size);
+  ::testing::Test::RecordProperty("rounds", kRounds);
+  ::testing::Test::RecordProperty("kills_inside_a_write", interrupted);
+  ::testing::Test::RecordProperty("rounds_with_leftovers", rounds_with_leftovers);
+  // The test only means something if kills really hit the write window.
+  EXPECT_GE(interrupted, kRounds / 10);
+  EXPECT_GE(rounds_with_leftovers, 1);
+  EXPECT_GE(history_size, 1u);  // some activations finished
+}
+
+}  // namespace
+}  // namespace calibd
