@@ -1,0 +1,748 @@
+#include "daemon/calibration_service.h"
+
+#include <cmath>
+#include <ctime>
+#include <set>
+
+#include <opencv2/core/persistence.hpp>
+#include <spdlog/spdlog.h>
+
+#include "core/board_detector.h"
+#include "core/calibration.h"
+#include "daemon/state_store.h"
+#include "daemon/thread_pool.h"
+#include "drivers/pixel_conversion.h"
+#include "drivers/replay_source.h"
+
+namespace calibd {
+
+using nlohmann::json;
+
+namespace {
+
+std::string UtcNow() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t t = std::chrono::system_clock::to_time_t(now);
+  const int ms = static_cast<int>(
+      std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() %
+      1000);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[40];
+  std::snprintf(buf, sizeof(buf), "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", tm.tm_year + 1900,
+                tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec, ms);
+  return buf;
+}
+
+json Error(const ControlRequest& request, ControlErrorCode code, std::string message) {
+  return ErrorReply(request.id, ControlError{code, std::move(message)});
+}
+
+const char* const kParamNames[CameraIntrinsics::kNumParams] = {"fx", "fy", "skew", "cx", "cy",
+                                                                "k1", "k2", "p1",   "p2", "k3"};
+
+// OpenCV FileStorage YAML of a result document: what `calibd calibrate` writes next to its
+// JSON, so both are read the same way.
+std::optional<std::string> OpenCvYaml(const json& doc, std::string* error) {
+  try {
+    const CameraIntrinsics k = doc.at("intrinsics").get<CameraIntrinsics>();
+    cv::FileStorage fs(".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY |
+                                    cv::FileStorage::FORMAT_YAML);
+    const auto d = k.Distortion();
+    // "image_size": [width, height]
+    fs << "image_width" << doc.at("image_size").at(0).get<int>();
+    fs << "image_height" << doc.at("image_size").at(1).get<int>();
+    fs << "camera_matrix" << cv::Mat(k.CameraMatrix());
+    fs << "distortion_coefficients"
+       << cv::Mat(std::vector<double>(d.begin(), d.end())).reshape(1, 1);
+    fs << "avg_reprojection_error" << doc.at("rms_px").get<double>();
+    fs << "method" << doc.at("method").get<std::string>();
+    return fs.releaseAndGetString();
+  } catch (const std::exception& e) {
+    *error = std::string("cannot write the OpenCV YAML of the candidate: ") + e.what();
+    return std::nullopt;
+  }
+}
+
+}  // namespace
+
+const char* ServiceStateName(ServiceState state) {
+  switch (state) {
+    case ServiceState::kIdle:
+      return "idle";
+    case ServiceState::kCapturing:
+      return "capturing";
+    case ServiceState::kCalibrating:
+      return "calibrating";
+    case ServiceState::kDone:
+      return "done";
+    case ServiceState::kFailed:
+      return "failed";
+  }
+  return "unknown";
+}
+
+std::vector<std::string> ParseCaptureOptions(const json& capture,
+                                             CaptureSchedulerOptions* options) {
+  std::vector<std::string> errors;
+  if (!capture.is_object()) {
+    errors.push_back("capture: expected an object, got " + std::string(capture.type_name()));
+    return errors;
+  }
+  // Every known key with its default, from the options' own serialisation.
+  const json defaults = CaptureSchedulerOptions();
+  json merged = defaults;
+  for (const auto& [key, value] : capture.items()) {
+    if (!defaults.contains(key)) {
+      errors.push_back("capture." + key + ": unknown key (known: " + [&] {
+        std::string names;
+        for (const auto& [k, v] : defaults.items()) names += (names.empty() ? "" : ", ") + k;
+        return names;
+      }() + ")");
+      continue;
+    }
+    const json& d = defaults[key];
+    const bool type_ok = d.is_boolean()  ? value.is_boolean()
+                         : d.is_number_integer() ? value.is_number_integer()
+                         : d.is_number()         ? value.is_number()
+                                                 : value.type() == d.type();
+    if (!type_ok) {
+      errors.push_back("capture." + key + ": expected " +
+                       (d.is_number_integer() ? std::string("an integer")
+                        : d.is_number()       ? std::string("a number")
+                                              : std::string("a ") + d.type_name()) +
+                       ", got " + value.dump());
+      continue;
+    }
+    merged[key] = value;
+  }
+  if (!errors.empty()) return errors;
+  try {
+    *options = merged.get<CaptureSchedulerOptions>();
+  } catch (const json::exception& e) {
+    errors.push_back(std::string("capture: ") + e.what());
+    return errors;
+  }
+  for (std::string e : options->Validate()) {
+    // Validate() already names its fields "capture.<key>".
+    errors.push_back(std::move(e));
+  }
+  return errors;
+}
+
+std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& config,
+                                                               std::unique_ptr<FrameSource> source,
+                                                               EventSink sink,
+                                                               std::string* error) {
+  std::unique_ptr<CalibrationService> s(new CalibrationService());
+  s->config_ = config;
+  if (auto errors = ParseCaptureOptions(config.capture, &s->capture_options_); !errors.empty()) {
+    std::string joined;
+    for (const auto& e : errors) joined += (joined.empty() ? "" : "; ") + e;
+    *error = joined;
+    return nullptr;
+  }
+  s->source_ = std::move(source);
+  s->sink_ = std::move(sink);
+  std::string err;
+  auto store = StateStore::Open(config.state_dir, &err);
+  if (!store) {
+    *error = err;
+    return nullptr;
+  }
+  s->store_ = std::make_unique<StateStore>(std::move(*store));
+  s->pool_ = std::make_unique<ThreadPool>(0);
+  s->state_since_ = UtcNow();
+
+  // Restore what a previous run left. A damaged file was moved aside by the store (nothing
+  // is deleted); the daemon starts without it and says so.
+  err.clear();
+  if (auto session = s->store_->LoadSession(&err)) {
+    std::string why;
+    if (auto restored = CaptureScheduler::FromSessionJson(*session, &why)) {
+      s->scheduler_.emplace(std::move(*restored));
+      s->session_size_ = s->scheduler_->ToCalibrationData().image_size;
+      spdlog::info("resumed the capture session: {} kept views from {}",
+                   s->scheduler_->kept().size(), config.state_dir);
+    } else {
+      spdlog::error("the saved capture session in {} cannot be resumed ({}); starting empty",
+                    config.state_dir, why);
+    }
+  } else if (!err.empty()) {
+    spdlog::error("{}", err);
+  }
+  err.clear();
+  if (auto candidate = s->store_->LoadCandidate(&err)) {
+    s->candidate_ = std::move(*candidate);
+  } else if (!err.empty()) {
+    spdlog::error("{}", err);
+  }
+  err.clear();
+  if (auto active = s->store_->LoadActive(&err)) {
+    s->active_ = std::move(*active);
+    spdlog::info("active calibration {} (RMS {} px)", s->active_.value("id", "?"),
+                 s->active_.value("rms_px", 0.0));
+  } else if (!err.empty()) {
+    spdlog::error("{}", err);
+  }
+  err.clear();
+  s->history_size_ = static_cast<int>(s->store_->History(&err).size());
+  return s;
+}
+
+CalibrationService::~CalibrationService() { Shutdown(); }
+
+void CalibrationService::Start() {
+  acquisition_ = std::jthread([this](std::stop_token stop) { AcquisitionLoop(stop); });
+}
+
+void CalibrationService::Shutdown() {
+  if (shut_down_.exchange(true)) return;
+  worker_.request_stop();
+  acquisition_.request_stop();
+  if (worker_.joinable()) worker_.join();
+  if (acquisition_.joinable()) acquisition_.join();
+  {
+    std::lock_guard lock(mu_);
+    SaveSessionLocked();
+  }
+  FlushEvents();
+  pool_.reset();
+}
+
+ServiceState CalibrationService::state() const {
+  std::lock_guard lock(mu_);
+  return state_;
+}
+
+ServiceState CalibrationService::WaitForState(std::initializer_list<ServiceState> states,
+                                              std::chrono::milliseconds timeout) const {
+  std::unique_lock lock(mu_);
+  changed_.wait_for(lock, timeout, [&] {
+    for (ServiceState s : states) {
+      if (state_ == s) return true;
+    }
+    return false;
+  });
+  return state_;
+}
+
+bool CalibrationService::CaptureComplete() const {
+  std::lock_guard lock(mu_);
+  if (!scheduler_) return false;
+  const int kept = static_cast<int>(scheduler_->kept().size());
+  if (scheduler_->IsReady()) return true;
+  if (kept < kMinViewsToCalibrate) return false;
+  // A recording cannot show more than it holds: once it ended, or once a whole pass through
+  // it kept nothing new, capture is as complete as it will get.
+  return source_ended_ ||
+         (recording_frames_ > 0 && frames_since_kept_ > recording_frames_);
+}
+
+bool CalibrationService::WaitForCaptureComplete(std::chrono::milliseconds timeout) const {
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  while (!CaptureComplete()) {
+    std::unique_lock lock(mu_);
+    if (changed_.wait_until(lock, deadline) == std::cv_status::timeout) break;
+  }
+  return CaptureComplete();
+}
+
+json CalibrationService::Candidate() const {
+  std::lock_guard lock(mu_);
+  return candidate_;
+}
+
+json CalibrationService::Active() const {
+  std::lock_guard lock(mu_);
+  return active_;
+}
+
+void CalibrationService::SetStateLocked(ServiceState next, const std::string& why) {
+  if (next == state_) return;
+  const ServiceState previous = state_;
+  state_ = next;
+  state_since_ = UtcNow();
+  spdlog::info("state {} -> {}: {}", ServiceStateName(previous), ServiceStateName(next), why);
+  QueueEventLocked("state", {{"state", ServiceStateName(next)},
+                             {"previous", ServiceStateName(previous)},
+                             {"reason", why},
+                             {"status", StatusLocked()}});
+  changed_.notify_all();
+}
+
+void CalibrationService::QueueEventLocked(const std::string& kind, json data) {
+  events_.emplace_back(kind, std::move(data));
+}
+
+void CalibrationService::FlushEvents() {
+  std::lock_guard sink_lock(sink_mu_);
+  std::vector<std::pair<std::string, json>> events;
+  {
+    std::lock_guard lock(mu_);
+    events.swap(events_);
+  }
+  if (!sink_) return;
+  for (const auto& [kind, data] : events) sink_(kind, data);
+}
+
+void CalibrationService::SaveSessionLocked() {
+  if (!scheduler_) return;
+  std::string error;
+  if (!store_->SaveSession(scheduler_->SessionToJson(), &error)) {
+    spdlog::error("cannot save the capture session: {}", error);
+  }
+}
+
+// ---------------------------------------------------------------------------------------
+// Status.
+
+json CalibrationService::ResultSummaryLocked() const {
+  if (candidate_.is_null()) return nullptr;
+  json s = {{"rms_px", candidate_.value("rms_px", 0.0)},
+            {"method", candidate_.value("method", "")},
+            {"termination", candidate_.value("termination", "")},
+            {"finished_at", candidate_.value("finished_at", "")},
+            {"views", candidate_.contains("views") ? candidate_["views"].size() : 0}};
+  if (candidate_.contains("verdict")) s["verdict"] = candidate_["verdict"];
+  if (candidate_.contains("verdict_reasons")) s["verdict_reasons"] = candidate_["verdict_reasons"];
+  if (candidate_.contains("validation") && candidate_["validation"].is_object()) {
+    const json& v = candidate_["validation"];
+    if (v.contains("leave_one_out_rms_px")) s["held_out_rms_px"] = v["leave_one_out_rms_px"];
+  }
+  if (candidate_.contains("intrinsics")) s["intrinsics"] = candidate_["intrinsics"];
+  return s;
+}
+
+json CalibrationService::StatusLocked() const {
+  json camera = {{"source", CameraSourceName(config_.camera.source)},
+                 {"connected", camera_connected_},
+                 {"state", SourceStateName(camera_state_)},
+                 {"frames", frames_},
+                 {"incomplete", camera_stats_.num_incomplete},
+                 {"skipped", camera_stats_.num_skipped},
+                 {"underruns", camera_stats_.num_underruns},
+                 {"fps", std::round(fps_ * 100.0) / 100.0}};
+  if (!camera_error_.empty()) camera["error"] = camera_error_;
+
+  json capture = {{"kept", 0},
+                  {"target", capture_options_.min_views},
+                  {"coverage", 0.0},
+                  {"border_coverage", 0.0},
+                  {"ready", false},
+                  {"missing", json::array()},
+                  {"rejected", json::object()},
+                  {"frames_seen", 0}};
+  if (scheduler_) {
+    const CaptureGuidance g = scheduler_->Guidance();
+    capture["kept"] = g.num_kept;
+    capture["coverage"] = g.coverage;
+    capture["border_coverage"] = g.border_coverage;
+    capture["ready"] = g.ready;
+    capture["missing"] = g.missing;
+    capture["rejected"] = g.rejected;
+    capture["frames_seen"] = g.frames_seen;
+    if (g.next_pose.valid) capture["next_pose"] = g.next_pose.text;
+  } else {
+    capture["missing"] = json::array({"no frame seen yet"});
+  }
+  if (!capture_error_.empty()) capture["error"] = capture_error_;
+
+  json optimizer = {{"method", CalibrationMethodName(config_.calibration.method)},
+                    {"running", optimizer_running_},
+                    {"phase", progress_.phase},
+                    {"iteration", progress_.iteration},
+                    {"iterations", progress_.iterations},
+                    {"best_fitness", progress_.best_sse_px2},
+                    {"evaluations", progress_.num_evaluations}};
+
+  json active = nullptr;
+  if (!active_.is_null()) {
+    active = {{"id", active_.value("id", "")},
+              {"activated_at", active_.value("activated_at", "")},
+              {"rms_px", active_.value("rms_px", 0.0)}};
+    if (active_.contains("verdict")) active["verdict"] = active_["verdict"];
+  }
+  json status = {{"state", ServiceStateName(state_)},
+                 {"state_since", state_since_},
+                 {"camera", camera},
+                 {"capture", capture},
+                 {"optimizer", optimizer},
+                 {"result", ResultSummaryLocked()},
+                 {"active", active},
+                 {"history", history_size_}};
+  if (state_ == ServiceState::kFailed && !error_.empty()) status["error"] = error_;
+  return status;
+}
+
+json CalibrationService::Status() const {
+  std::lock_guard lock(mu_);
+  return StatusLocked();
+}
+
+// ---------------------------------------------------------------------------------------
+// Acquisition.
+
+void CalibrationService::AcquisitionLoop(std::stop_token stop) {
+  bool opened = false;
+  bool started = false;
+  while (!stop.stop_requested()) {
+    if (!opened) {
+      const calibd::Status s = source_->Open();
+      if (!s.ok()) {
+        {
+          std::lock_guard lock(mu_);
+          if (camera_error_ != s.error) spdlog::warn("camera: {}", s.error);
+          camera_error_ = s.error;
+          camera_connected_ = false;
+          camera_state_ = source_->State();
+          changed_.notify_all();
+        }
+        // A missing camera is a state, not a failure: try again in a second.
+        for (int i = 0; i < 10 && !stop.stop_requested(); ++i) {
+          std::this_thread::sleep_for(std::chrono::milliseconds(100));
+        }
+        continue;
+      }
+      opened = true;
+      if (auto* replay = dynamic_cast<ReplaySource*>(source_.get())) {
+        std::lock_guard lock(mu_);
+        recording_frames_ = static_cast<int64_t>(replay->Files().size());
+      }
+    }
+    if (!started) {
+      const calibd::Status s = source_->Start();
+      if (!s.ok()) {
+        std::lock_guard lock(mu_);
+        if (camera_error_ != s.error) spdlog::warn("camera: {}", s.error);
+        camera_error_ = s.error;
+        camera_connected_ = false;
+        std::this_thread::sleep_for(std::chrono::milliseconds(500));
+        continue;
+      }
+      started = true;
+      std::lock_guard lock(mu_);
+      camera_error_.clear();
+      spdlog::info("camera streaming ({})", CameraSourceName(config_.camera.source));
+    }
+    Frame frame;
+    const WaitStatus w = source_->WaitForFrame(std::chrono::milliseconds(100), &frame);
+    {
+      std::lock_guard lock(mu_);
+      camera_stats_ = source_->Statistics();
+      camera_state_ = source_->State();
+      camera_connected_ = camera_state_ == SourceState::kStreaming;
+      if (w == WaitStatus::kEnded && !source_ended_) {
+        source_ended_ = true;
+        spdlog::info("the recording has ended after {} frames", frames_);
+        if (scheduler_ && state_ == ServiceState::kCapturing) {
+          const FrameDecision d = scheduler_->Flush();
+          if (d.kept) SaveSessionLocked();
+        }
+        changed_.notify_all();
+      }
+    }
+    if (w == WaitStatus::kEnded) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      continue;
+    }
+    if (w != WaitStatus::kFrame) continue;
+    ProcessFrame(frame);
+    FlushEvents();
+  }
+  if (started) source_->Stop();
+}
+
+void CalibrationService::ProcessFrame(const Frame& frame) {
+  bool capturing;
+  {
+    std::lock_guard lock(mu_);
+    ++frames_;
+    if (last_frame_ns_ > 0 && frame.host_timestamp_ns > last_frame_ns_) {
+      const double instant = 1e9 / static_cast<double>(frame.host_timestamp_ns - last_frame_ns_);
+      fps_ = fps_ == 0.0 ? instant : 0.9 * fps_ + 0.1 * instant;
+    }
+    last_frame_ns_ = frame.host_timestamp_ns;
+    capturing = state_ == ServiceState::kCapturing;
+  }
+  if (!capturing) {
+    prefilter_.Reset();
+    return;
+  }
+  const cv::Mat gray = (IsBayer(frame.pixel_format) || frame.pixel_format == PixelFormat::kBgr8)
+                           ? ToGray8(frame.image, frame.pixel_format)
+                           : frame.image;
+  const ImageSize size{gray.cols, gray.rows};
+  const CaptureFrame cf{frame.frame_id, static_cast<double>(frame.host_timestamp_ns) * 1e-9,
+                        "frame" + std::to_string(frame.frame_id)};
+  // Detection runs without the lock: status requests are answered meanwhile.
+  const bool moving = prefilter_.Changed(gray);
+  BoardDetection detection;
+  if (!moving) detection = DetectBoard(gray, config_.board, DetectorOptions{});
+
+  std::lock_guard lock(mu_);
+  if (state_ != ServiceState::kCapturing) return;  // stopped while detecting
+  if (!scheduler_) {
+    scheduler_.emplace(config_.board, size, capture_options_);
+    session_size_ = size;
+  }
+  if (!(session_size_ == size)) {
+    const ImageSize& expected = session_size_;
+    const std::string e = "frames are " + std::to_string(size.width) + "x" +
+                          std::to_string(size.height) + " but the session was captured at " +
+                          std::to_string(expected.width) + "x" + std::to_string(expected.height) +
+                          ": `reset` starts a new session";
+    if (capture_error_ != e) spdlog::error("{}", e);
+    capture_error_ = e;
+    return;
+  }
+  const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
+  ++frames_since_kept_;
+  const CaptureGuidance g = scheduler_->Guidance();
+  std::set<uint64_t> reported;
+  for (const auto& [id, reason] : d.settled) {
+    QueueEventLocked("view", {{"frame", id},
+                              {"kept", false},
+                              {"reason", RejectReasonName(reason)},
+                              {"kept_count", g.num_kept},
+                              {"coverage", g.coverage}});
+    reported.insert(id);
+  }
+  if (d.rejected != RejectReason::kNone && !reported.count(cf.frame_id)) {
+    QueueEventLocked("view", {{"frame", cf.frame_id},
+                              {"kept", false},
+                              {"reason", RejectReasonName(d.rejected)},
+                              {"kept_count", g.num_kept},
+                              {"coverage", g.coverage}});
+  }
+  if (d.kept) {
+    frames_since_kept_ = 0;
+    spdlog::info("kept view {} of {} (frame {}): {}", g.num_kept, capture_options_.min_views,
+                 d.kept->frame_id, d.kept->reason);
+    QueueEventLocked("view", {{"frame", d.kept->frame_id},
+                              {"kept", true},
+                              {"reason", d.kept->reason},
+                              {"kept_count", g.num_kept},
+                              {"coverage", g.coverage},
+                              {"ready", g.ready},
+                              {"missing", g.missing}});
+    SaveSessionLocked();
+  }
+  changed_.notify_all();
+}
+
+// ---------------------------------------------------------------------------------------
+// Calibration worker.
+
+void CalibrationService::CalibrationWorker(std::stop_token stop, CalibrationData data) {
+  spdlog::info("calibrating: {} views, method {}", data.views.size(),
+               CalibrationMethodName(config_.calibration.method));
+  auto callback = [&](const CalibrationProgress& p) {
+    const auto now = std::chrono::steady_clock::now();
+    bool publish = false;
+    {
+      std::lock_guard lock(mu_);
+      progress_ = p;
+      if (now - last_progress_event_ >= std::chrono::milliseconds(100)) {
+        last_progress_event_ = now;
+        json params = json::object();
+        for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) params[kParamNames[i]] = p.params[i];
+        QueueEventLocked("progress", {{"phase", p.phase},
+                                      {"iteration", p.iteration},
+                                      {"iterations", p.iterations},
+                                      {"best_fitness", p.best_sse_px2},
+                                      {"evaluations", p.num_evaluations},
+                                      {"parameters", params}});
+        publish = true;
+      }
+    }
+    if (publish) FlushEvents();
+  };
+  CalibrationResult result = Calibrate(data, config_.calibration, pool_.get(), callback, stop);
+  json doc = result;
+  doc["finished_at"] = UtcNow();
+  {
+    std::lock_guard lock(mu_);
+    optimizer_running_ = false;
+    if (stop.stop_requested() || result.termination == CalibrationTermination::kCancelled) {
+      SetStateLocked(ServiceState::kIdle, "calibration cancelled");
+    } else if (!result.usable) {
+      error_ = result.error.empty() ? "the calibration produced no usable result" : result.error;
+      SetStateLocked(ServiceState::kFailed, error_);
+    } else {
+      candidate_ = doc;
+      std::string error;
+      if (!store_->SaveCandidate(candidate_, &error)) {
+        spdlog::error("cannot save the candidate calibration: {}", error);
+      }
+      spdlog::info("calibration finished: {}", result.BriefReport());
+      QueueEventLocked("result", {{"result", ResultSummaryLocked()}});
+      SetStateLocked(ServiceState::kDone, result.BriefReport());
+    }
+  }
+  FlushEvents();
+}
+
+// ---------------------------------------------------------------------------------------
+// Requests.
+
+json CalibrationService::HandleRequest(const ControlRequest& request) {
+  std::lock_guard request_lock(request_mu_);
+  json reply = Reply(request);
+  FlushEvents();
+  return reply;
+}
+
+json CalibrationService::Reply(const ControlRequest& request) {
+  switch (request.command) {
+    case ControlCommand::kStatus:
+      return OkReply(request.id, Status());
+
+    case ControlCommand::kSubscribe:
+      // The control server answers subscriptions itself; reaching here means a caller
+      // without a connection (a test, --once), where there is nothing to subscribe.
+      return Error(request, ControlErrorCode::kInvalidState,
+                   "subscribe needs a connection to the control socket");
+
+    case ControlCommand::kGetResult: {
+      std::lock_guard lock(mu_);
+      if (!candidate_.is_null()) return OkReply(request.id, {{"source", "candidate"}, {"result", candidate_}});
+      if (!active_.is_null()) return OkReply(request.id, {{"source", "active"}, {"result", active_}});
+      return Error(request, ControlErrorCode::kInvalidState,
+                   "no calibration yet: capture views (start_capture), then calibrate");
+    }
+
+    case ControlCommand::kStartCapture: {
+      std::lock_guard lock(mu_);
+      if (state_ == ServiceState::kCapturing) {
+        return Error(request, ControlErrorCode::kInvalidState, "already capturing");
+      }
+      if (state_ == ServiceState::kCalibrating) {
+        return Error(request, ControlErrorCode::kInvalidState,
+                     "calibrating: cancel first, or wait for the result");
+      }
+      frames_since_kept_ = 0;
+      capture_error_.clear();
+      SetStateLocked(ServiceState::kCapturing, "start_capture");
+      return OkReply(request.id, {{"state", ServiceStateName(state_)}});
+    }
+
+    case ControlCommand::kStopCapture: {
+      std::lock_guard lock(mu_);
+      if (state_ != ServiceState::kCapturing) {
+        return Error(request, ControlErrorCode::kInvalidState,
+                     std::string("not capturing (state ") + ServiceStateName(state_) + ")");
+      }
+      if (scheduler_ && scheduler_->Flush().kept) SaveSessionLocked();
+      SetStateLocked(ServiceState::kIdle, "stop_capture");
+      return OkReply(request.id, {{"state", ServiceStateName(state_)}});
+    }
+
+    case ControlCommand::kCalibrate: {
+      CalibrationData data;
+      {
+        std::lock_guard lock(mu_);
+        if (state_ == ServiceState::kCalibrating) {
+          return Error(request, ControlErrorCode::kInvalidState, "already calibrating");
+        }
+        const int kept = scheduler_ ? static_cast<int>(scheduler_->kept().size()) : 0;
+        if (kept < kMinViewsToCalibrate) {
+          return Error(request, ControlErrorCode::kInvalidState,
+                       "only " + std::to_string(kept) + " views kept; calibrating needs at least " +
+                           std::to_string(kMinViewsToCalibrate) + " (start_capture and show the board)");
+        }
+        if (state_ == ServiceState::kCapturing && scheduler_->Flush().kept) SaveSessionLocked();
+        data = scheduler_->ToCalibrationData();
+        progress_ = CalibrationProgress{};
+        optimizer_running_ = true;
+        error_.clear();
+        SetStateLocked(ServiceState::kCalibrating,
+                       "calibrate: " + std::to_string(data.views.size()) + " views");
+      }
+      // The previous worker (if any) has finished: its state is no longer calibrating.
+      if (worker_.joinable()) worker_.join();
+      worker_ = std::jthread(
+          [this, data = std::move(data)](std::stop_token stop) { CalibrationWorker(stop, data); });
+      return OkReply(request.id, {{"state", "calibrating"}});
+    }
+
+    case ControlCommand::kCancel: {
+      {
+        std::lock_guard lock(mu_);
+        if (state_ == ServiceState::kCapturing) {
+          SetStateLocked(ServiceState::kIdle, "cancel");
+          return OkReply(request.id, {{"state", ServiceStateName(state_)}});
+        }
+        if (state_ != ServiceState::kCalibrating) {
+          return Error(request, ControlErrorCode::kInvalidState,
+                       std::string("nothing to cancel (state ") + ServiceStateName(state_) + ")");
+        }
+      }
+      worker_.request_stop();
+      // The worker honours the stop within one optimizer iteration; reply once it has.
+      WaitForState({ServiceState::kIdle, ServiceState::kDone, ServiceState::kFailed},
+                   std::chrono::seconds(5));
+      return OkReply(request.id, {{"state", ServiceStateName(state())}});
+    }
+
+    case ControlCommand::kSave: {
+      std::lock_guard lock(mu_);
+      if (state_ == ServiceState::kCalibrating) {
+        return Error(request, ControlErrorCode::kInvalidState, "calibrating: wait for the result");
+      }
+      if (candidate_.is_null()) {
+        return Error(request, ControlErrorCode::kInvalidState,
+                     "no candidate calibration to save: calibrate first");
+      }
+      if (candidate_.value("verdict", "pass") != "pass" && !request.force) {
+        std::string reasons;
+        if (candidate_.contains("verdict_reasons")) {
+          for (const auto& r : candidate_["verdict_reasons"]) {
+            reasons += (reasons.empty() ? "" : "; ") +
+                       (r.is_string() ? r.get<std::string>() : r.dump());
+          }
+        }
+        return Error(request, ControlErrorCode::kInvalidState,
+                     "the candidate failed the quality gate (" + reasons +
+                         "); the active calibration is unchanged. save with force to use it anyway");
+      }
+      std::string error;
+      const auto yaml = OpenCvYaml(candidate_, &error);
+      if (!yaml) return Error(request, ControlErrorCode::kInternal, error);
+      json doc = candidate_;
+      if (request.force && candidate_.value("verdict", "pass") != "pass") doc["forced"] = true;
+      const auto id = store_->Activate(doc, *yaml, &error);
+      if (!id) return Error(request, ControlErrorCode::kInternal, error);
+      std::string load_error;
+      if (auto active = store_->LoadActive(&load_error)) active_ = std::move(*active);
+      history_size_ = static_cast<int>(store_->History(&load_error).size());
+      spdlog::info("activated calibration {} (RMS {} px)", *id, candidate_.value("rms_px", 0.0));
+      QueueEventLocked("result", {{"activated", *id}, {"result", ResultSummaryLocked()}});
+      return OkReply(request.id, {{"active", {{"id", *id},
+                                              {"activated_at", active_.value("activated_at", "")},
+                                              {"rms_px", active_.value("rms_px", 0.0)}}},
+                                  {"history", history_size_}});
+    }
+
+    case ControlCommand::kReset: {
+      std::lock_guard lock(mu_);
+      if (state_ == ServiceState::kCalibrating) {
+        return Error(request, ControlErrorCode::kInvalidState, "calibrating: cancel first");
+      }
+      std::string error;
+      if (!store_->ClearSession(&error) || !store_->ClearCandidate(&error)) {
+        return Error(request, ControlErrorCode::kInternal, error);
+      }
+      scheduler_.reset();
+      candidate_ = nullptr;
+      capture_error_.clear();
+      error_.clear();
+      progress_ = CalibrationProgress{};
+      SetStateLocked(ServiceState::kIdle, "reset");
+      return OkReply(request.id, {{"state", "idle"}});
+    }
+  }
+  return Error(request, ControlErrorCode::kInternal, "unhandled command");
+}
+
+}  // namespace calibd
