@@ -501,7 +501,11 @@ std::string FormatResult(const json& result) {
     const std::string held_out = RmsText(Member(result, "validation"), "held_out_rms_px");
     if (held_out != "-") out += Line("held-out", held_out + " (leave one view out)");
   }
-  if (Get(result, "termination") != nullptr) out += Line("end", Text(result, "termination"));
+  const json* usable = Get(result, "usable");
+  const bool unusable = usable != nullptr && usable->is_boolean() && !usable->get<bool>();
+  if (Get(result, "termination") != nullptr || unusable) {
+    out += Line("end", Text(result, "termination") + (unusable ? ", NOT usable" : ""));
+  }
   std::string verdict = Text(result, "verdict");
   const auto reasons = Strings(Member(result, "verdict_reasons"));
   if (!reasons.empty()) verdict += ": " + Join(reasons, "; ");
@@ -544,7 +548,7 @@ std::string FormatResult(const json& result) {
     std::string text = Number(params, name, format);
     if (text.size() < 12) text.insert(0, 12 - text.size(), ' ');
     const bool known = text.back() != '-';
-    const std::string unit = pixels ? " px" : "   ";
+    const std::string unit = pixels ? " px" : "";
     if (Get(stds, name) != nullptr && is_estimated(name)) {
       text += " +- " + Number(stds, name, format) + unit;
     } else if (uncertainty.is_object() && !is_estimated(name)) {

@@ -51,6 +51,15 @@ std::string ConnectError(const std::string& path, int err) {
 
 // Checks the greeting; empty when it is calibd's current protocol.
 std::string CheckGreeting(const std::string& path, const json& greeting) {
+  // A daemon serving too many clients answers an error reply instead of greeting.
+  const auto ok = greeting.find("ok");
+  const auto refusal = greeting.find("error");
+  if (ok != greeting.end() && *ok == false && refusal != greeting.end() &&
+      refusal->is_object()) {
+    return "the daemon at " + path + " refused the connection: " +
+           refusal->value("code", std::string("?")) + ": " +
+           refusal->value("message", std::string("?"));
+  }
   const auto event = greeting.find("event");
   const auto protocol = greeting.find("protocol");
   if (event == greeting.end() || *event != "hello" || protocol == greeting.end() ||

@@ -43,7 +43,8 @@ class ControlClient {
   // the socket path and the reason: "no daemon socket at PATH (is calibd running?)" (ENOENT),
   // "permission denied on PATH (are you in the calibd group?)" (EACCES), "nobody listening on
   // PATH (connection refused; is calibd running?)", a protocol version mismatch naming both
-  // versions, a timeout, ...
+  // versions, the daemon's refusal (an error reply instead of a greeting, e.g. too many
+  // clients), a timeout, ...
   static std::unique_ptr<ControlClient> Connect(const std::string& socket_path,
                                                 std::chrono::milliseconds timeout,
                                                 std::string* error);

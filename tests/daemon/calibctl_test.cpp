@@ -227,7 +227,8 @@ TEST(CalibctlFormatTest, ResultShowsParametersWithTheirStd) {
   EXPECT_EQ(LineOf(text, "verdict"), "verdict    pass");
   EXPECT_EQ(LineOf(text, "  fx"), "  fx           1891.587 +- 0.054 px");
   EXPECT_EQ(LineOf(text, "  cy"), "  cy            638.509 +- 0.058 px");
-  EXPECT_EQ(LineOf(text, "  k1"), "  k1          -0.112233 +- 0.000123   ");
+  EXPECT_EQ(LineOf(text, "  k1"), "  k1          -0.112233 +- 0.000123");
+  EXPECT_EQ(LineOf(text, "end"), "end        converged");
   EXPECT_EQ(LineOf(text, "  k3"), "  k3           0.000000 (fixed)");
   for (const char* name : {"fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"}) {
     EXPECT_NE(LineOf(text, std::string("  ") + name + " "), "") << name << "\n" << text;
@@ -239,11 +240,14 @@ TEST(CalibctlFormatTest, ResultWithoutIntrinsicsUsesTheCameraMatrix) {
   result.erase("intrinsics");
   result.erase("uncertainty");
   result["verdict"] = "fail";
+  result["usable"] = false;
+  result["termination"] = "diverged";
   result["verdict_reasons"] = {"RMS 0.9 px > 0.5 px", "too few views"};
   const std::string text = FormatResult(result);
   EXPECT_EQ(LineOf(text, "  fx"), "  fx           1891.587 px");
   EXPECT_EQ(LineOf(text, "  k2"), "  k2           0.054321");
   EXPECT_EQ(LineOf(text, "verdict"), "verdict    fail: RMS 0.9 px > 0.5 px; too few views");
+  EXPECT_EQ(LineOf(text, "end"), "end        diverged, NOT usable");
 }
 
 TEST(CalibctlFormatTest, NoResultAndDamagedResultsNeverThrow) {

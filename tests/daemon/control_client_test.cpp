@@ -24,6 +24,7 @@
 #include <gtest/gtest.h>
 
 #include "daemon/control_protocol.h"
+#include "daemon/control_server.h"
 
 namespace calibd {
 namespace {
@@ -194,6 +195,17 @@ TEST(ControlClientTest, ServerThatIsNotCalibdIsRefused) {
   FakeServer versionless(dir3.path(), Echo, ToControlLine(no_version));
   EXPECT_EQ(ControlClient::Connect(versionless.path(), 2s, &error), nullptr);
   EXPECT_NE(error.find("no integer protocol_version"), std::string::npos) << error;
+}
+
+TEST(ControlClientTest, RefusalInsteadOfAGreetingIsReported) {
+  TempDir dir;
+  FakeServer server(
+      dir.path(), Echo,
+      ToControlLine(ErrorReply(nullptr, {ControlErrorCode::kInternal, "too many control clients"})));
+  std::string error;
+  EXPECT_EQ(ControlClient::Connect(server.path(), 2s, &error), nullptr);
+  EXPECT_EQ(error, "the daemon at " + server.path() +
+                       " refused the connection: internal: too many control clients");
 }
 
 TEST(ControlClientTest, SilentServerTimesOutWaitingForTheGreeting) {
@@ -501,6 +513,50 @@ TEST(ControlClientTest, BadRequestsAreRefusedWithoutSending) {
   // Still usable, and the server saw neither.
   ASSERT_TRUE(client->Call({{"cmd", "status"}}, 2s, &error)) << error;
   EXPECT_EQ(server.requests().size(), 1u);
+}
+
+// The client against the daemon's real server (daemon/control_server.h): the greeting,
+// a reply through its handler, a refusal by the server itself, and published events.
+TEST(ControlClientTest, WorksWithTheRealControlServer) {
+  TempDir dir;
+  ControlServerOptions options;
+  options.socket_path = dir.path() + "/calibd.sock";
+  options.daemon_version = "real";
+  options.policy.daemon_uid = ::getuid();
+  std::string error;
+  auto server = ControlServer::Start(
+      options,
+      [](const ControlRequest& request, const PeerCredentials&) {
+        return OkReply(request.id, {{"state", "idle"}});
+      },
+      &error);
+  ASSERT_NE(server, nullptr) << error;
+  auto client = ControlClient::Connect(options.socket_path, 2s, &error);
+  ASSERT_NE(client, nullptr) << error;
+  EXPECT_EQ(client->greeting()["daemon_version"], "real");
+
+  auto status = client->Call({{"cmd", "status"}}, 2s, &error);
+  ASSERT_TRUE(status) << error;
+  EXPECT_EQ((*status)["ok"], true);
+  EXPECT_EQ((*status)["state"], "idle");
+  auto unknown = client->Call({{"cmd", "frobnicate"}}, 2s, &error);
+  ASSERT_TRUE(unknown) << error;
+  EXPECT_EQ((*unknown)["error"]["code"], "unknown_cmd");
+
+  auto subscribed = client->Call({{"cmd", "subscribe"}, {"events", {"view"}}}, 2s, &error);
+  ASSERT_TRUE(subscribed) << error;
+  EXPECT_EQ((*subscribed)["ok"], true) << subscribed->dump();
+  server->Publish("progress", {{"iteration", 1}});  // not asked for
+  server->Publish("view", {{"frame", 7}});
+  json event;
+  ASSERT_TRUE(client->NextEvent(&event, 2s, &error)) << error;
+  EXPECT_EQ(event["event"], "view");
+  EXPECT_EQ(event["frame"], 7);
+
+  server->Stop();
+  EXPECT_FALSE(client->NextEvent(&event, 2s, &error));
+  EXPECT_NE(error.find(options.socket_path), std::string::npos) << error;
+  EXPECT_FALSE(client->connected());
 }
 
 }  // namespace
