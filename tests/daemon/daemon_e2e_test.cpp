@@ -1,0 +1,297 @@
+// End to end: the real `calibd run` on the bundled replay stream, driven only through its
+// control socket: capture, calibrate with progress events, save, restart, and the active
+// calibration, its history and the session are still there. Plus SIGTERM during a
+// calibration, bad requests on a live daemon, and a configuration it refuses.
+#include <sys/stat.h>
+
+#include <chrono>
+#include <filesystem>
+#include <set>
+#include <string>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "tests/daemon/daemon_harness.h"
+
+namespace calibd {
+namespace {
+
+using nlohmann::json;
+using testing::Call;
+using testing::DaemonProcess;
+using testing::TempDir;
+using testing::WaitForStatus;
+using namespace std::chrono_literals;
+namespace fs = std::filesystem;
+
+int ExitCode(std::optional<int> status) {
+  return status && WIFEXITED(*status) ? WEXITSTATUS(*status) : -1;
+}
+
+// Reads events until one satisfies pred (returned) or the timeout passes (null). Every event
+// read is appended to *seen.
+template <typename Pred>
+json WaitForEvent(ControlClient& client, Pred pred, std::chrono::milliseconds timeout,
+                  std::vector<json>* seen) {
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < deadline) {
+    json event;
+    std::string error;
+    if (client.NextEvent(&event, 200ms, &error)) {
+      seen->push_back(event);
+      if (pred(event)) return event;
+    } else if (!error.empty()) {
+      ADD_FAILURE() << "event stream: " << error;
+      return nullptr;
+    }
+  }
+  return nullptr;
+}
+
+TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
+  TempDir dir("e2e");
+  const json config = testing::ReplayConfig(dir.path());
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  const std::string socket = config["control"]["socket"];
+  std::string error;
+  std::string first_id;
+  size_t kept_before_restart = 0;
+  {
+    DaemonProcess daemon(config_path, dir / "daemon1.log");
+    auto client = daemon.Connect(socket, 10s, &error);
+    ASSERT_TRUE(client) << error << "\n" << daemon.Log();
+    EXPECT_EQ(client->greeting()["protocol"], "calibd.control");
+    struct stat st {};
+    ASSERT_EQ(::stat(socket.c_str(), &st), 0);
+    EXPECT_EQ(st.st_mode & 0777, 0660u);
+
+    auto events = daemon.Connect(socket, 5s, &error);
+    ASSERT_TRUE(events) << error;
+    ASSERT_TRUE(Call(*events, "subscribe")["ok"]) << daemon.Log();
+
+    json status = Call(*client, "status");
+    ASSERT_TRUE(status["ok"]) << status.dump();
+    EXPECT_EQ(status["state"], "idle");
+    EXPECT_EQ(status["active"], nullptr);
+    // Nothing to calibrate or save yet: refused, and the daemon goes on.
+    EXPECT_EQ(Call(*client, "calibrate")["error"]["code"], "invalid_state");
+    EXPECT_EQ(Call(*client, "save")["error"]["code"], "invalid_state");
+    EXPECT_EQ(Call(*client, "stop_capture")["error"]["code"], "invalid_state");
+
+    ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+    // One pass through the stream is 120 frames (4 s at 30 fps); the scheduler keeps one view
+    // per held pose, so after a pass every distinct pose has been kept.
+    status = WaitForStatus(
+        *client, [](const json& s) { return s["capture"]["frames_seen"].get<int>() >= 130; }, 60s);
+    const int kept = status["capture"]["kept"];
+    EXPECT_GE(kept, 10) << status.dump(2);
+    EXPECT_LE(kept, 15) << "at most one view per held pose";
+    EXPECT_TRUE(status["camera"]["connected"]);
+    EXPECT_GT(status["camera"]["fps"].get<double>(), 0.0);
+
+    std::vector<json> seen;
+    ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
+    const json done = WaitForEvent(
+        *events,
+        [](const json& e) {
+          return e["event"] == "state" && (e["state"] == "done" || e["state"] == "failed");
+        },
+        120s, &seen);
+    ASSERT_FALSE(done.is_null()) << daemon.Log();
+    EXPECT_EQ(done["state"], "done") << done.dump(2);
+    int progress_events = 0, view_events = 0;
+    std::set<std::string> states;
+    for (const json& e : seen) {
+      EXPECT_FALSE(e.contains("ok")) << "events never carry ok: " << e.dump();
+      if (e["event"] == "progress") {
+        ++progress_events;
+        EXPECT_TRUE(e.contains("iteration"));
+        EXPECT_TRUE(e.contains("best_fitness"));
+        EXPECT_TRUE(e["parameters"].contains("fx"));
+      }
+      if (e["event"] == "view") ++view_events;
+      if (e["event"] == "state") states.insert(e["state"].get<std::string>());
+    }
+    EXPECT_GT(progress_events, 0);
+    EXPECT_GT(view_events, 0);
+    EXPECT_TRUE(states.count("capturing") || states.count("calibrating"));
+
+    const json result = Call(*client, "get_result");
+    ASSERT_TRUE(result["ok"]) << result.dump();
+    EXPECT_EQ(result["source"], "candidate");
+    EXPECT_LT(result["result"]["rms_px"].get<double>(), 0.05);
+
+    const json saved = Call(*client, "save");
+    ASSERT_TRUE(saved["ok"]) << saved.dump();
+    first_id = saved["active"]["id"];
+    EXPECT_FALSE(first_id.empty());
+    EXPECT_TRUE(fs::exists(dir / "state/active/calibration.json"));
+    EXPECT_TRUE(fs::exists(dir / "state/active/calibration.yaml"));
+
+    status = Call(*client, "status");
+    kept_before_restart = status["capture"]["kept"].get<size_t>();
+    EXPECT_EQ(status["active"]["id"], first_id);
+
+    const auto t0 = std::chrono::steady_clock::now();
+    daemon.Signal(SIGTERM);
+    const auto exit_status = daemon.Wait(5s);
+    const double stop_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    EXPECT_EQ(ExitCode(exit_status), 0) << daemon.Log();
+    EXPECT_LT(stop_s, 2.0) << "SIGTERM must stop the daemon within 2 s";
+  }
+
+  // Restart: the active calibration, its history and the capture session are still there.
+  DaemonProcess daemon(config_path, dir / "daemon2.log");
+  auto client = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client) << error << "\n" << daemon.Log();
+  json status = Call(*client, "status");
+  ASSERT_TRUE(status["ok"]) << status.dump();
+  EXPECT_EQ(status["active"]["id"], first_id);
+  EXPECT_EQ(status["history"], 1);
+  EXPECT_EQ(status["capture"]["kept"].get<size_t>(), kept_before_restart);
+  EXPECT_FALSE(status["result"].is_null()) << "the candidate survives a restart";
+
+  // A second calibration of the resumed session, saved: history grows, the old one is kept.
+  ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
+  status = WaitForStatus(
+      *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; },
+      120s);
+  ASSERT_EQ(status["state"], "done") << daemon.Log();
+  const json saved = Call(*client, "save");
+  ASSERT_TRUE(saved["ok"]) << saved.dump();
+  EXPECT_NE(saved["active"]["id"], first_id);
+  EXPECT_EQ(saved["history"], 2);
+  EXPECT_TRUE(fs::exists(dir / ("state/history/" + first_id + "/calibration.json")));
+
+  // reset drops the session and the candidate, never the active calibration.
+  ASSERT_TRUE(Call(*client, "reset")["ok"]);
+  status = Call(*client, "status");
+  EXPECT_EQ(status["capture"]["kept"], 0);
+  EXPECT_EQ(status["result"], nullptr);
+  EXPECT_EQ(status["active"]["id"], saved["active"]["id"]);
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
+}
+
+TEST(DaemonE2E, SigtermDuringCalibrationStopsWithinTwoSecondsAndKeepsTheSession) {
+  TempDir dir("e2e-term");
+  json config = testing::ReplayConfig(dir.path());
+  // A long optimisation, so SIGTERM surely lands while it runs.
+  config["calibration"] = {{"method", "qpso"}, {"particles", 200}, {"iterations", 100000},
+                           {"seed", 1}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  const std::string socket = config["control"]["socket"];
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client) << error << "\n" << daemon.Log();
+  ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+  json status = WaitForStatus(
+      *client, [](const json& s) { return s["capture"]["kept"].get<int>() >= 4; }, 30s);
+  ASSERT_GE(status["capture"]["kept"].get<int>(), 4) << daemon.Log();
+  ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
+  status = WaitForStatus(
+      *client, [](const json& s) { return s["optimizer"]["iteration"].get<int>() > 0 &&
+                                          s["optimizer"]["phase"] == "qpso"; },
+      30s);
+  ASSERT_EQ(status["state"], "calibrating") << status.dump(2);
+  const int kept = status["capture"]["kept"];
+
+  const auto t0 = std::chrono::steady_clock::now();
+  daemon.Signal(SIGTERM);
+  const auto exit_status = daemon.Wait(5s);
+  const double stop_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  ASSERT_TRUE(exit_status.has_value()) << "calibd did not stop within 5 s\n" << daemon.Log();
+  EXPECT_EQ(ExitCode(exit_status), 0) << daemon.Log();
+  EXPECT_LT(stop_s, 2.0) << daemon.Log();
+
+  // The session was saved: a new daemon resumes it.
+  DaemonProcess again(config_path, dir / "daemon2.log");
+  auto client2 = again.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client2) << error << "\n" << again.Log();
+  EXPECT_GE(Call(*client2, "status")["capture"]["kept"].get<int>(), kept);
+}
+
+TEST(DaemonE2E, CancelStopsACalibrationQuickly) {
+  TempDir dir("e2e-cancel");
+  json config = testing::ReplayConfig(dir.path());
+  config["calibration"] = {{"method", "qpso"}, {"particles", 200}, {"iterations", 100000},
+                           {"seed", 1}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error;
+  ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+  WaitForStatus(*client, [](const json& s) { return s["capture"]["kept"].get<int>() >= 4; }, 30s);
+  ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
+  WaitForStatus(*client, [](const json& s) { return s["optimizer"]["iteration"].get<int>() > 5; },
+                30s);
+  // While the optimizer runs, status stays answerable.
+  for (int i = 0; i < 20; ++i) ASSERT_TRUE(Call(*client, "status", {}, 1s)["ok"]);
+  const auto t0 = std::chrono::steady_clock::now();
+  const json reply = Call(*client, "cancel");
+  const double cancel_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  ASSERT_TRUE(reply["ok"]) << reply.dump();
+  EXPECT_EQ(reply["state"], "idle");
+  // The bound is 100 ms; measured figures are in the README. Generous here: a loaded
+  // CI machine must not make this flaky, and the bound is checked by the benchmark.
+  EXPECT_LT(cancel_s, 1.0);
+  EXPECT_EQ(Call(*client, "status")["result"], nullptr);
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
+}
+
+TEST(DaemonE2E, BadRequestsGetErrorsAndTheDaemonGoesOn) {
+  TempDir dir("e2e-bad");
+  const json config = testing::ReplayConfig(dir.path());
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error;
+  EXPECT_EQ(Call(*client, "no_such_command")["error"]["code"], "unknown_cmd");
+  EXPECT_EQ(Call(*client, "save", {{"force", "yes"}})["error"]["code"], "bad_argument");
+  EXPECT_EQ(Call(*client, "cancel")["error"]["code"], "invalid_state");
+  EXPECT_EQ(Call(*client, "get_result")["error"]["code"], "invalid_state");
+  ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+  EXPECT_EQ(Call(*client, "start_capture")["error"]["code"], "invalid_state");
+  ASSERT_TRUE(Call(*client, "stop_capture")["ok"]);
+  EXPECT_TRUE(Call(*client, "status")["ok"]);
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
+}
+
+TEST(DaemonE2E, RefusesABadConfigurationWithExit78NamingTheKey) {
+  TempDir dir("e2e-config");
+  json config = testing::ReplayConfig(dir.path());
+  config["capture"] = {{"min_views", 0}, {"no_such_option", 1}};
+  config["board"]["cols"] = "eleven";
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  EXPECT_EQ(ExitCode(daemon.Wait(10s)), 78);
+  const std::string log = daemon.Log();
+  EXPECT_THAT(log, ::testing::HasSubstr("board.cols"));
+  EXPECT_THAT(log, ::testing::HasSubstr("capture.no_such_option"));
+  EXPECT_FALSE(fs::exists(config["control"]["socket"].get<std::string>()));
+}
+
+TEST(DaemonE2E, OnceRunsAWholeCycleAndExitsZero) {
+  TempDir dir("e2e-once");
+  const json config = testing::ReplayConfig(dir.path());
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  DaemonProcess daemon(config_path, dir / "daemon.log", {"--once", "--timeout", "120"});
+  const auto status = daemon.Wait(150s);
+  ASSERT_TRUE(status.has_value()) << daemon.Log();
+  EXPECT_EQ(ExitCode(status), 0) << daemon.Log();
+  EXPECT_THAT(daemon.Log(), ::testing::HasSubstr("activated"));
+  EXPECT_TRUE(fs::exists(dir / "state/active/calibration.json"));
+}
+
+}  // namespace
+}  // namespace calibd
