@@ -10,5 +10,6 @@ foreach(src ${sources})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE ${libs} benchmark::benchmark)
-  target_compile_definitions(${name} PRIVATE CALIBD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  target_compile_definitions(${name} PRIVATE CALIBD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                             CALIBD_BINARY_DIR="${PROJECT_BINARY_DIR}")
 endforeach()
