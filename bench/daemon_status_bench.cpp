@@ -115,7 +115,13 @@ int main(int argc, char** argv) {
   Print("calibrating", calibrating, last);
   std::printf("optimizer iteration %d during the phase; %d events read by the subscriber\n",
               last["optimizer"].value("iteration", 0), events.load());
-  Call(*client, "cancel");
+  // Cancellation: the reply comes once the worker has stopped (state idle).
+  const auto t0 = std::chrono::steady_clock::now();
+  const json cancelled = Call(*client, "cancel");
+  std::printf("cancel during QPSO: %.1f ms until the worker had stopped (reply %s)\n",
+              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                  .count(),
+              cancelled.value("state", "?").c_str());
   done = true;
   reader.join();
   daemon.Signal(SIGTERM);
