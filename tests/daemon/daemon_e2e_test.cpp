@@ -6,7 +6,10 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
+#include <random>
 #include <set>
+#include <sstream>
 #include <string>
 
 #include <gmock/gmock.h>
@@ -174,6 +177,75 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
   EXPECT_EQ(status["active"]["id"], saved["active"]["id"]);
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
+}
+
+// kill -9 of the daemon while `save` writes, at random instants: after every kill the active
+// calibration is either absent (before the first save ever completed) or complete: its JSON
+// parses and names the YAML's calibration, and the candidate is intact.
+TEST(DaemonE2E, KillNineDuringSaveNeverLeavesABrokenActiveCalibration) {
+  TempDir dir("e2e-kill");
+  const json config = testing::ReplayConfig(dir.path());
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  const std::string socket = config["control"]["socket"];
+  std::string error;
+  {
+    DaemonProcess daemon(config_path, dir / "prepare.log");
+    auto client = daemon.Connect(socket, 10s, &error);
+    ASSERT_TRUE(client) << error;
+    ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+    WaitForStatus(*client, [](const json& s) { return s["capture"]["kept"].get<int>() >= 6; },
+                  60s);
+    ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
+    const json status = WaitForStatus(
+        *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; },
+        120s);
+    ASSERT_EQ(status["state"], "done") << daemon.Log();
+    daemon.Signal(SIGTERM);
+    ASSERT_EQ(ExitCode(daemon.Wait(5s)), 0);
+  }
+  std::mt19937 rng(5);
+  int killed_before_reply = 0;
+  std::set<std::string> ids;
+  for (int round = 0; round < 12; ++round) {
+    DaemonProcess daemon(config_path, dir / "round.log");
+    auto client = daemon.Connect(socket, 10s, &error);
+    ASSERT_TRUE(client) << error << daemon.Log();
+    // Send save and kill at a random instant around its writes (a save takes a few ms).
+    // (Call with a 1 ms timeout only sends: the reply is not awaited.)
+    client->Call({{"cmd", "save"}, {"id", round}}, 1ms, &error);
+    std::this_thread::sleep_for(std::chrono::microseconds(rng() % 15000));
+    daemon.Signal(SIGKILL);
+    daemon.Wait(5s);
+    const fs::path active = dir / "state/active/calibration.json";
+    if (!fs::exists(dir / "state/active")) {
+      ++killed_before_reply;
+      continue;
+    }
+    std::ifstream in(active);
+    json doc;
+    ASSERT_NO_THROW(in >> doc) << "round " << round << ": active/calibration.json is broken";
+    ASSERT_TRUE(doc.contains("id")) << "round " << round;
+    ids.insert(doc["id"].get<std::string>());
+    std::ifstream yaml(dir / "state/active/calibration.yaml");
+    std::stringstream ss;
+    ss << yaml.rdbuf();
+    EXPECT_NE(ss.str().find(doc["id"].get<std::string>()), std::string::npos)
+        << "round " << round << ": the YAML is not the JSON's calibration";
+    EXPECT_NE(ss.str().find("camera_matrix"), std::string::npos) << "round " << round;
+  }
+  std::printf("kill -9 rounds: 12, active absent after %d, distinct active ids seen %zu\n",
+              killed_before_reply, ids.size());
+  // At least some kills landed after a completed save, or the test proves nothing.
+  EXPECT_FALSE(ids.empty());
+  // And the daemon starts cleanly on what the kills left.
+  DaemonProcess daemon(config_path, dir / "final.log");
+  auto client = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client) << error << daemon.Log();
+  const json status = Call(*client, "status");
+  EXPECT_TRUE(status["ok"]);
+  EXPECT_FALSE(status["result"].is_null()) << "the candidate survived every kill";
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0);
 }
 
 TEST(DaemonE2E, SigtermDuringCalibrationStopsWithinTwoSecondsAndKeepsTheSession) {
