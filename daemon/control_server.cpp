@@ -667,6 +667,7 @@ void ControlServer::Impl::ProcessDirty() {
 }
 
 void ControlServer::Impl::Close(Client* c, const char* why) {
+  bool dropped;
   {
     std::lock_guard lock(mu_);
     if (c->subscribed) {
@@ -674,15 +675,17 @@ void ControlServer::Impl::Close(Client* c, const char* why) {
                          subscribers_.end());
       stats_.subscribers = subscribers_.size();
     }
-    if (c->dropped) {
-      spdlog::warn(
-          "control server: dropped subscriber {} (pid {}, uid {}): it read too slowly and more "
-          "than {} bytes waited for it",
-          c->id, c->peer.pid, c->peer.uid, options_.max_queued_bytes_per_client);
-    }
+    dropped = c->dropped;
     stats_.clients_connected = clients_.size() - 1;
   }
-  spdlog::debug("control server: client {} closed ({})", c->id, why);
+  if (dropped) {
+    spdlog::warn(
+        "control server: dropped subscriber {} (pid {}, uid {}): it read too slowly and more "
+        "than {} bytes waited for it",
+        c->id, c->peer.pid, c->peer.uid, options_.max_queued_bytes_per_client);
+  } else {
+    spdlog::debug("control server: client {} closed ({})", c->id, why);
+  }
   ::epoll_ctl(epoll_fd_, EPOLL_CTL_DEL, c->fd, nullptr);
   ::close(c->fd);
   clients_.erase(c->id);
@@ -750,6 +753,13 @@ void ControlServer::Impl::Stop() {
     thread_.join();
   }
   stopped_ = true;
+  {
+    // Unlisted first: a Publish() racing with Stop() must not reach a client being freed
+    // (and with no subscriber it never touches the eventfd closed below).
+    std::lock_guard lock(mu_);
+    subscribers_.clear();
+    dirty_.clear();
+  }
   for (auto& [id, c] : clients_) {
     // One attempt, without waiting: a reply or event already queued may still reach a client
     // that reads, but a stuck one cannot hold up the daemon's exit.
@@ -764,8 +774,6 @@ void ControlServer::Impl::Stop() {
   clients_.clear();
   {
     std::lock_guard lock(mu_);
-    subscribers_.clear();
-    dirty_.clear();
     stats_.clients_connected = 0;
     stats_.subscribers = 0;
   }

@@ -285,7 +285,7 @@ TEST_F(ControlServerTest, BadInputsGetTheirErrorAndTheConnectionGoesOn) {
       {R"({"id":6,"cmd":"save","force":"yes"})", "bad_argument", 6},
       {R"({"id":7,"cmd":"subscribe","events":["weather"]})", "bad_argument", 7},
       {R"({"id":8,"cmd":"status","verbose":true})", "bad_argument", 8},
-      {std::string("{\"id\":9,\"cmd\":\"st\xff\"}"), "unknown_cmd", 9},
+      {std::string("{\"id\":9,\"cmd\":\"st\xff\"}"), "invalid_json", nullptr},  // not UTF-8
   };
   for (const Case& c : cases) {
     std::optional<json> reply = client.Ask(c.line);
@@ -623,6 +623,7 @@ TEST_F(ControlServerTest, AClientThatPipelinesWithoutReadingIsThrottledNotDroppe
     }
     ++next;
   }
+  ::shutdown(client.fd(), SHUT_RDWR);  // unblocks the writer if the loop ended early
   writer.join();
   EXPECT_EQ(next, kRequests);
   const ControlServer::Stats stats = server_->stats();
@@ -779,12 +780,18 @@ TEST_F(ControlServerTest, ASubscriberThatNeverReadsIsDroppedWithoutSlowingAnyone
 }
 
 TEST_F(ControlServerTest, PublishFromManyThreadsWhileClientsComeAndGo) {
-  StartServer();
+  ControlServerOptions options = Options();
+  // Paced publishers and a large bound: this is about races, not about dropping readers.
+  options.max_queued_bytes_per_client = 16 << 20;
+  StartServer(options);
   std::atomic<bool> stop{false};
   std::vector<std::thread> publishers;
   for (int t = 0; t < 3; ++t) {
     publishers.emplace_back([&] {
-      while (!stop.load()) server_->Publish("state", {{"state", "idle"}});
+      while (!stop.load()) {
+        server_->Publish("state", {{"state", "idle"}});
+        std::this_thread::sleep_for(std::chrono::microseconds(100));
+      }
     });
   }
   for (int round = 0; round < 30; ++round) {
@@ -808,6 +815,8 @@ TEST_F(ControlServerTest, PublishFromManyThreadsWhileClientsComeAndGo) {
   }
   stop = true;
   for (auto& t : publishers) t.join();
+  EXPECT_EQ(server_->stats().subscribers_dropped_slow, 0u);
+  EXPECT_TRUE(WaitFor([&] { return server_->num_subscribers() == 0; }));
 }
 
 // --- the socket file ----------------------------------------------------------------------
