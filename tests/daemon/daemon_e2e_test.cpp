@@ -335,6 +335,16 @@ TEST(DaemonE2E, BadRequestsGetErrorsAndTheDaemonGoesOn) {
   EXPECT_EQ(Call(*client, "start_capture")["error"]["code"], "invalid_state");
   ASSERT_TRUE(Call(*client, "stop_capture")["ok"]);
   EXPECT_TRUE(Call(*client, "status")["ok"]);
+
+  // calibctl against the live daemon: --json prints the reply, an error reply exits 1.
+  const std::string calibctl = std::string(CALIBD_BINARY_DIR) + "/daemon/calibctl --socket " +
+                               config["control"]["socket"].get<std::string>();
+  const testing::CommandOutput status = testing::RunShell(calibctl + " --json status");
+  EXPECT_EQ(status.exit_code, 0) << status.output;
+  EXPECT_EQ(json::parse(status.output)["state"], "idle") << status.output;
+  const testing::CommandOutput save = testing::RunShell(calibctl + " save");
+  EXPECT_EQ(save.exit_code, 1) << save.output;
+  EXPECT_THAT(save.output, ::testing::HasSubstr("invalid_state"));
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
 }

@@ -9,6 +9,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <memory>
@@ -147,6 +148,24 @@ class DaemonProcess {
   bool exited_ = false;
   int status_ = 0;
 };
+
+struct CommandOutput {
+  int exit_code = -1;  // -1 when it did not exit normally
+  std::string output;  // stdout (stderr appended when redirected by the command)
+};
+
+// Runs a shell command line, capturing stdout and stderr.
+inline CommandOutput RunShell(const std::string& command) {
+  CommandOutput r;
+  FILE* p = ::popen((command + " 2>&1").c_str(), "r");
+  if (p == nullptr) return r;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof(buf), p)) > 0) r.output.append(buf, n);
+  const int status = ::pclose(p);
+  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
 
 // Sends {"cmd": cmd, ...args}; the reply, or a JSON {"ok": false, "error": {...}} naming a
 // transport failure.
