@@ -1,12 +1,16 @@
 // kill -9 at random instants while a child process saves: after every kill the state
 // directory must hold either the old or the new state, never a partial one. Each round forks a
 // child that opens the store and loops SaveSession() + Activate() with content of realistic
-// size (a calibration JSON of 50-200 KB), the parent SIGKILLs it after a random 0-30 ms,
-// then opens the store itself and checks: the active calibration loads, its JSON is exactly
+// size (a calibration JSON of 50-200 KB); the parent lets it finish a random number (0-5) of
+// steps, SIGKILLs it after a further random delay, then opens the store itself and checks: the active calibration loads, its JSON is exactly
 // one the child wrote completely (the last finished one, or the one in flight), its YAML
 // is complete and carries the same id, the session likewise, history grew by the finished
 // activations, and nothing is left over. The child reports each write's begin and end on a
 // pipe, so the test counts how many kills landed inside a write and asserts some did.
+//
+// The delay is uniform in [0, window): window is 30 ms, or 1.25 x the longest write the child
+// has reported so far if that is longer. An Activate() is 7 fsyncs; on a loaded machine it
+// takes 50-100 ms, and a fixed 0-30 ms would never reach its last steps (marker, switch).
 #include "daemon/state_store.h"
 
 #include <fcntl.h>
@@ -15,16 +19,20 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
+#include <climits>
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <random>
 #include <sstream>
 #include <thread>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -36,7 +44,8 @@ using json = nlohmann::json;
 
 constexpr int kRounds = 40;
 constexpr uint32_t kSeed = 20261213;
-constexpr int kMaxKillDelayUs = 30000;
+constexpr int64_t kMinKillWindowUs = 30000;
+constexpr int kMaxStepsBeforeDelay = 5;
 
 // Deterministic content for a sequence number, so the parent can tell a complete write from
 // anything else by regenerating it.
@@ -90,10 +99,18 @@ enum Kind : uint32_t { kReady = 1, kSessionBegin, kSessionEnd, kActivateBegin, k
 struct Record {
   uint32_t kind;
   uint32_t seq;
+  int64_t t_us;  // CLOCK_MONOTONIC in the child
 };
+static_assert(sizeof(Record) <= PIPE_BUF);
+
+int64_t MonotonicUs() {
+  timespec ts;
+  ::clock_gettime(CLOCK_MONOTONIC, &ts);
+  return int64_t{ts.tv_sec} * 1000000 + ts.tv_nsec / 1000;
+}
 
 void Report(int fd, Kind kind, uint32_t seq) {
-  const Record r{kind, seq};
+  const Record r{kind, seq, MonotonicUs()};
   while (::write(fd, &r, sizeof r) < 0 && errno == EINTR) {
   }
 }
@@ -136,10 +153,17 @@ std::pair<std::string, long> IdKey(const std::string& id) {
 
 // What a kill left on disk before Open cleans it: temporaries, unfinished folders, or a
 // complete folder that `active` does not name yet.
-int CountLeftovers(const std::string& dir) {
-  int n = 0;
+struct Leftovers {
+  int temporaries = 0;         // ".*.tmp-*" or "active.tmp-*" in DIR
+  int unfinished_folders = 0;  // history/<id> without its marker
+  int unswitched_folders = 0;  // complete, newer than the active one
+  int total() const { return temporaries + unfinished_folders + unswitched_folders; }
+};
+
+Leftovers FindLeftovers(const std::string& dir) {
+  Leftovers n;
   for (const auto& e : fs::directory_iterator(dir)) {
-    if (e.path().filename().string().find(".tmp-") != std::string::npos) ++n;
+    if (e.path().filename().string().find(".tmp-") != std::string::npos) ++n.temporaries;
   }
   std::error_code ec;
   const fs::path link = fs::read_symlink(dir + "/active", ec);
@@ -147,7 +171,11 @@ int CountLeftovers(const std::string& dir) {
       ec ? std::nullopt : std::optional(IdKey(link.filename().string()));
   for (const auto& e : fs::directory_iterator(dir + "/history")) {
     const std::string id = e.path().filename().string();
-    if (!fs::exists(e.path() / "complete") || !active || *active < IdKey(id)) ++n;
+    if (!fs::exists(e.path() / "complete")) {
+      ++n.unfinished_folders;
+    } else if (!active || *active < IdKey(id)) {
+      ++n.unswitched_folders;
+    }
   }
   return n;
 }
@@ -176,13 +204,17 @@ class StateStoreCrashTest : public ::testing::Test {
 TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
   const std::string dir = root_ + "/state";
   std::mt19937 rng(kSeed);
-  std::uniform_int_distribution<int> delay_us(0, kMaxKillDelayUs);
+  std::uniform_int_distribution<int> steps(0, kMaxStepsBeforeDelay);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  int64_t window_us = kMinKillWindowUs;
+  int64_t longest_write_us = 0;
 
   Progress session;
   Progress activation;
   size_t history_size = 0;
   int interrupted = 0, interrupted_session = 0, interrupted_activation = 0;
-  int rounds_with_leftovers = 0, rolled_forward = 0;
+  int rounds_with_leftovers = 0, rolled_forward = 0, switched_before_kill = 0;
+  Leftovers seen;
   uint64_t completed_writes = 0;
   const auto start = std::chrono::steady_clock::now();
 
@@ -203,7 +235,15 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
     ASSERT_EQ(::read(fds[0], &ready, sizeof ready), static_cast<ssize_t>(sizeof ready))
         << "the child died before opening the store";
     ASSERT_EQ(ready.kind, kReady);
-    std::this_thread::sleep_for(std::chrono::microseconds(delay_us(rng)));
+    // Records read before the kill are replayed below with the rest.
+    std::vector<Record> records;
+    for (int k = steps(rng); k > 0; --k) {
+      Record r{};
+      if (::read(fds[0], &r, sizeof r) != static_cast<ssize_t>(sizeof r)) break;
+      records.push_back(r);
+    }
+    std::this_thread::sleep_for(
+        std::chrono::microseconds(static_cast<int64_t>(unit(rng) * window_us)));
     ASSERT_EQ(::kill(pid, SIGKILL), 0) << std::strerror(errno);
     int status = 0;
     ASSERT_EQ(::waitpid(pid, &status, 0), pid);
@@ -214,13 +254,15 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
     session.in_flight.reset();
     activation.in_flight.reset();
     std::optional<uint32_t> session_begin, activation_begin;
-    Record r{};
-    ssize_t n;
-    while ((n = ::read(fds[0], &r, sizeof r)) == static_cast<ssize_t>(sizeof r)) {
+    for (Record r{}; ::read(fds[0], &r, sizeof r) == static_cast<ssize_t>(sizeof r);) {
+      records.push_back(r);
+    }
+    int64_t begin_us = 0;
+    for (const Record& r : records) {
       switch (r.kind) {
-        case kSessionBegin: session_begin = r.seq; break;
+        case kSessionBegin: session_begin = r.seq; begin_us = r.t_us; break;
         case kSessionEnd: session.done = r.seq; session_begin.reset(); ++completed_writes; break;
-        case kActivateBegin: activation_begin = r.seq; break;
+        case kActivateBegin: activation_begin = r.seq; begin_us = r.t_us; break;
         case kActivateEnd:
           activation.done = r.seq;
           activation_begin.reset();
@@ -229,14 +271,22 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
           break;
         default: FAIL() << "unknown record " << r.kind;
       }
+      if (r.kind == kSessionEnd || r.kind == kActivateEnd) {
+        longest_write_us = std::max(longest_write_us, r.t_us - begin_us);
+      }
     }
+    window_us = std::max(kMinKillWindowUs, longest_write_us * 5 / 4);
     ::close(fds[0]);
     session.in_flight = session_begin;
     activation.in_flight = activation_begin;
     if (session_begin || activation_begin) ++interrupted;
     if (session_begin) ++interrupted_session;
     if (activation_begin) ++interrupted_activation;
-    if (CountLeftovers(dir) > 0) ++rounds_with_leftovers;
+    const Leftovers leftovers = FindLeftovers(dir);
+    if (leftovers.total() > 0) ++rounds_with_leftovers;
+    seen.temporaries += leftovers.temporaries;
+    seen.unfinished_folders += leftovers.unfinished_folders;
+    seen.unswitched_folders += leftovers.unswitched_folders;
 
     std::string error;
     std::optional<StateStore> store = StateStore::Open(dir, &error);
@@ -254,6 +304,7 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
           << "active seq " << seq << " is neither the last finished activation nor the one "
           << "in flight";
       if (seq == activation.in_flight) {
+        if (store->recovery().rolled_forward.empty()) ++switched_before_kill;
         ++history_size;  // the kill came after its switch (or its marker: rolled forward)
         activation.done = seq;
       }
@@ -281,24 +332,27 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
       session.done = seq;
     }
 
-    const std::vector<HistoryEntry> history = store->History(&error);
+    const std::vector<ActivationRecord> history = store->History(&error);
     ASSERT_EQ(error, "");
     ASSERT_EQ(history.size(), history_size);
     if (!history.empty()) {
       ASSERT_TRUE(history[0].active);
     }
-    ASSERT_EQ(CountLeftovers(dir), 0) << "Open left something behind";
+    ASSERT_EQ(FindLeftovers(dir).total(), 0) << "Open left something behind";
   }
   const double elapsed_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 
   std::printf(
-      "state_store crash test: %d rounds in %.2f s, %llu writes completed, %d kills landed "
-      "inside a write (%d session, %d activation), %d rounds left temporaries/unfinished "
-      "folders on disk, %d activations rolled forward at Open, history %zu\n",
+      "state_store crash test: %d rounds in %.2f s; %llu writes completed; %d kills landed "
+      "inside a write (%d in SaveSession, %d in Activate); %d rounds left something for Open "
+      "to clean (%d temporaries, %d unfinished folders, %d complete but unswitched = rolled "
+      "forward %d); %d kills came after the switch but before Activate returned; longest "
+      "write %.1f ms, final kill window %.1f ms; history %zu\n",
       kRounds, elapsed_s, static_cast<unsigned long long>(completed_writes), interrupted,
-      interrupted_session, interrupted_activation, rounds_with_leftovers, rolled_forward,
-      history_size);
+      interrupted_session, interrupted_activation, rounds_with_leftovers, seen.temporaries,
+      seen.unfinished_folders, seen.unswitched_folders, rolled_forward, switched_before_kill,
+      longest_write_us / 1000.0, window_us / 1000.0, history_size);
   ::testing::Test::RecordProperty("rounds", kRounds);
   ::testing::Test::RecordProperty("kills_inside_a_write", interrupted);
   ::testing::Test::RecordProperty("rounds_with_leftovers", rounds_with_leftovers);

@@ -286,11 +286,11 @@ TEST_F(StateStoreTest, ActivationKeepsHistoryNewestFirst) {
   EXPECT_EQ(ids[1], "20261213T181601.123Z");
   EXPECT_EQ(ids[2], "20261213T181702.123Z");
 
-  const std::vector<HistoryEntry> history = store.History(&error);
+  const std::vector<ActivationRecord> history = store.History(&error);
   EXPECT_EQ(error, "");
   ASSERT_EQ(history.size(), 3u);
   for (int i = 0; i < 3; ++i) {
-    const HistoryEntry& e = history[i];
+    const ActivationRecord& e = history[i];
     const int k = 2 - i;  // newest first
     EXPECT_EQ(e.id, ids[k]);
     ASSERT_TRUE(e.rms_px);
@@ -358,7 +358,7 @@ TEST_F(StateStoreTest, IdsStayUniqueAndOrderedWhenTheClockStallsOrStepsBack) {
   ASSERT_TRUE(active) << error;
   EXPECT_EQ((*active)["activated_at"], "2026-12-13T17:15:00.123Z");  // the real clock
 
-  const std::vector<HistoryEntry> history = store.History(&error);
+  const std::vector<ActivationRecord> history = store.History(&error);
   ASSERT_EQ(history.size(), 13u);
   EXPECT_EQ(history[0].id, *after_step);
   EXPECT_TRUE(history[0].active);
@@ -432,7 +432,7 @@ TEST_F(StateStoreTest, HistoryNamesAnUnreadableEntryAndKeepsTheOthers) {
   }
   const std::string broken = store.CalibrationJsonPath(ids[1]);  // a disk fault, say
   WriteRaw(broken, "{\"id\": ");
-  const std::vector<HistoryEntry> history = store.History(&error);
+  const std::vector<ActivationRecord> history = store.History(&error);
   EXPECT_THAT(error, HasSubstr("'" + broken + "' is not valid JSON"));
   ASSERT_EQ(history.size(), 2u);
   EXPECT_EQ(history[0].id, ids[2]);
@@ -635,7 +635,7 @@ TEST_F(StateStoreTest, CrashLeftoversAreCleanedAtOpenAndTheActiveStays) {
   ASSERT_TRUE(active) << error;
   EXPECT_EQ(*active, active_json);
   EXPECT_EQ(*store.LoadSession(&error), (json{{"views", 3}}));
-  const std::vector<HistoryEntry> history = store.History(&error);
+  const std::vector<ActivationRecord> history = store.History(&error);
   EXPECT_EQ(error, "");
   ASSERT_EQ(history.size(), 1u);
   EXPECT_TRUE(history[0].active);
@@ -665,7 +665,7 @@ TEST_F(StateStoreTest, ActivationKilledAfterItsMarkerIsFinishedAtOpen) {
   std::string error;
   EXPECT_EQ(*store->ActiveId(&error), id);
   EXPECT_EQ(*store->LoadActive(&error), j);
-  const std::vector<HistoryEntry> history = store->History(&error);
+  const std::vector<ActivationRecord> history = store->History(&error);
   ASSERT_EQ(history.size(), 2u);
   EXPECT_EQ(history[0].id, id);
   EXPECT_TRUE(history[0].active);
