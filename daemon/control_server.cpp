@@ -419,8 +419,18 @@ void ControlServer::Impl::Accept() {
                                     " at once; try again later"}));
       (void)!::send(fd, line.data(), line.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
       ::close(fd);
-      std::lock_guard lock(mu_);
-      ++stats_.clients_refused;
+      uint64_t refused;
+      {
+        std::lock_guard lock(mu_);
+        refused = ++stats_.clients_refused;
+      }
+      // Logged at the 1st, 10th, 100th... refusal: a connect loop must not flood the journal.
+      uint64_t power = 1;
+      while (power * 10 <= refused) power *= 10;
+      if (refused == power) {
+        spdlog::warn("control server: {} already has {} clients; refused a connection ({} so far)",
+                     socket_path_, options_.max_clients, refused);
+      }
       continue;
     }
     ucred cred{};

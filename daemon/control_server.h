@@ -110,7 +110,9 @@ class ControlServer {
   // for all kinds). `data` must be an object without an "event" key (EventMessage). Any
   // thread; never waits for a client: the line is formatted once, appended to each
   // subscriber's buffer and the server thread is woken to write it. A subscriber whose buffer
-  // would exceed max_queued_bytes_per_client is disconnected instead.
+  // would exceed max_queued_bytes_per_client is disconnected instead. The handler may publish
+  // too: an event it publishes reaches the requesting subscriber before the reply. Costs
+  // about one formatting of `data` (nlohmann dump) plus a lock and an append per subscriber.
   void Publish(const std::string& kind, const nlohmann::json& data = nlohmann::json::object());
 
   Stats stats() const;
@@ -123,5 +125,12 @@ class ControlServer {
   explicit ControlServer(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
+
+// For the daemon's status JSON (e.g. under "control").
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ControlServer::Stats, clients_connected, subscribers,
+                                   clients_accepted, clients_refused, requests_handled,
+                                   handler_calls, request_errors, lines_too_long,
+                                   permission_denied, events_published, events_queued,
+                                   subscribers_dropped_slow)
 
 }  // namespace calibd

@@ -716,6 +716,44 @@ TEST_F(ControlServerTest, EventsGoOnlyToSubscribersOfTheirKind) {
   EXPECT_TRUE(WaitFor([&] { return server_->num_subscribers() == 1; }));
 }
 
+TEST_F(ControlServerTest, TheHandlerMayPublish) {
+  // What the daemon does: a command changes the state, and the change is published.
+  std::atomic<ControlServer*> server{nullptr};
+  std::string error;
+  server_ = ControlServer::Start(
+      Options(),
+      [&](const ControlRequest& request, const PeerCredentials&) {
+        if (request.command == ControlCommand::kStartCapture) {
+          server.load()->Publish("state", {{"state", "capturing"}});
+        }
+        return OkReply(request.id, {{"state", "capturing"}});
+      },
+      &error);
+  ASSERT_NE(server_, nullptr) << error;
+  server = server_.get();
+  RawClient watcher, actor;
+  ASSERT_TRUE(watcher.ConnectGreeted(path_));
+  ASSERT_TRUE(actor.ConnectGreeted(path_));
+  ASSERT_TRUE(watcher.Ask(R"({"id":1,"cmd":"subscribe","events":["state"]})"));
+  ASSERT_TRUE(actor.Ask(R"({"id":1,"cmd":"subscribe"})"));
+  ASSERT_TRUE(actor.Send(std::string(R"({"id":2,"cmd":"start_capture"})") + "\n"));
+  std::optional<json> event = actor.ReadJson();
+  ASSERT_TRUE(event);
+  EXPECT_EQ(*event, EventMessage("state", {{"state", "capturing"}}));
+  std::optional<json> reply = actor.ReadJson();
+  ASSERT_TRUE(reply);
+  EXPECT_EQ(*reply, OkReply(2, {{"state", "capturing"}}));
+  event = watcher.ReadJson();
+  ASSERT_TRUE(event);
+  EXPECT_EQ((*event)["state"], "capturing");
+
+  const json stats = server_->stats();
+  EXPECT_EQ(stats["events_published"], 1);
+  EXPECT_EQ(stats["events_queued"], 2);
+  EXPECT_EQ(stats["subscribers"], 2);
+  EXPECT_EQ(stats["handler_calls"], 1);
+}
+
 TEST_F(ControlServerTest, ASubscriberThatNeverReadsIsDroppedWithoutSlowingAnyone) {
   StartServer();  // default bound: 1 MiB per client
   RawClient dead, reader;
