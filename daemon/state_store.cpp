@@ -291,7 +291,10 @@ std::optional<StateStore> StateStore::Open(const std::string& dir_in,
 
   StateStore store(dir, options, fd);  // owns fd from here on
   const std::string history = store.HistoryPath();
-  if (::mkdir(history.c_str(), kDirMode) != 0 && errno != EEXIST) {
+  if (::mkdir(history.c_str(), kDirMode) == 0) {
+    // First run: make the new folder's entry durable before anything is written into it.
+    if (!FsyncDir(dir, error)) return std::nullopt;
+  } else if (errno != EEXIST) {
     *error = SysError("cannot create", history);
     return std::nullopt;
   }

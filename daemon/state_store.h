@@ -75,7 +75,8 @@ struct StateStoreOptions {
   std::function<std::chrono::system_clock::time_point()> now;
 };
 
-// One activated calibration, as History() lists it.
+// One activated calibration, as History() lists it. (Not "HistoryEntry": core/calibration.h
+// has that name for the optimizer's per-iteration history.)
 struct ActivationRecord {
   std::string id;                // folder name under history/, e.g. "20261213T181500.123Z"
   std::string activated_at;      // ISO 8601 UTC, e.g. "2026-12-13T18:15:00.123Z"
