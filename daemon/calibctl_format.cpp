@@ -85,11 +85,19 @@ double Fraction(const json& numerator, const json& denominator) {
   return numerator.get<double>() / d;
 }
 
-// The strings of an array ("-" for elements that are not scalars).
+// The strings of an array. An object element is a check (core/quality_gate.h GateCheck:
+// verdict_reasons in a result document) and shows as its "message", else its "figure";
+// anything else that is not a scalar shows as "-".
 std::vector<std::string> Strings(const json& value) {
   std::vector<std::string> out;
   if (!value.is_array()) return out;
-  for (const auto& item : value) out.push_back(Text(&item));
+  for (const auto& item : value) {
+    if (item.is_object()) {
+      out.push_back(Get(item, "message") != nullptr ? Text(item, "message") : Text(item, "figure"));
+    } else {
+      out.push_back(Text(&item));
+    }
+  }
   return out;
 }
 

@@ -242,7 +242,14 @@ TEST(CalibctlFormatTest, ResultWithoutIntrinsicsUsesTheCameraMatrix) {
   result["verdict"] = "fail";
   result["usable"] = false;
   result["termination"] = "diverged";
-  result["verdict_reasons"] = {"RMS 0.9 px > 0.5 px", "too few views"};
+  // Reasons as text, or as the quality gate's checks (core/quality_gate.h GateCheck).
+  result["verdict_reasons"] = {"RMS 0.9 px > 0.5 px",
+                               {{"figure", "num_views"},
+                                {"value", 3},
+                                {"limit", 10},
+                                {"rule", ">="},
+                                {"passed", false},
+                                {"message", "too few views"}}};
   const std::string text = FormatResult(result);
   EXPECT_EQ(LineOf(text, "  fx"), "  fx           1891.587 px");
   EXPECT_EQ(LineOf(text, "  k2"), "  k2           0.054321");
