@@ -7,7 +7,11 @@
 //   - the lines the daemon depends on are present (Type=notify, the watchdog, exit status 78,
 //     the address families Aravis needs, no PrivateUsers=yes, the user, the socket path) and
 //     agree with the daemon's own constants and the shipped example config;
-//   - `systemd-sysusers` creates the user and group the units name, in a scratch root.
+//   - `systemd-sysusers` creates the user and group the units name, in a scratch root;
+//   - the built `calibd run`, started the way the socket unit starts it (by
+//     systemd-socket-activate), takes the passed socket, sends READY, serves, sends STOPPING
+//     on SIGTERM and leaves the socket file alone; with a mismatched control.socket it
+//     refuses to start, naming both paths.
 //
 // The units are copied into a scratch folder first, with ExecStart's /usr/bin/calibd replaced
 // by the binary just built: verify refuses a unit whose command is not executable. verify and
@@ -17,6 +21,10 @@
 //
 // A missing systemd-analyze (or one older than --offline, systemd 250) skips with a message.
 #include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/socket.h>
+#include <sys/un.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -33,10 +41,12 @@
 #include <regex>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 
 #include "daemon/config.h"
 
@@ -100,17 +110,14 @@ std::optional<std::string> FindProgram(const std::string& name) {
   return std::nullopt;
 }
 
-// Runs argv[0] with stdout and stderr captured in files (no pipe that could fill up), stdin
-// from `input_path` (or /dev/null).
-ProgramResult RunProgram(const std::vector<std::string>& argv, const std::string& scratch_dir,
-                  const std::string& input_path = "/dev/null") {
-  ProgramResult result;
-  const std::string out_path = scratch_dir + "/program.out";
-  const std::string err_path = scratch_dir + "/program.err";
+// Starts argv[0] with stdout and stderr going to files (no pipe that could fill up) and stdin
+// from `input_path`; returns its pid, or -1.
+pid_t Spawn(const std::vector<std::string>& argv, const std::string& out_path,
+            const std::string& err_path, const std::string& input_path = "/dev/null") {
   const pid_t pid = ::fork();
   if (pid < 0) {
     ADD_FAILURE() << "fork: " << std::strerror(errno);
-    return result;
+    return -1;
   }
   if (pid == 0) {
     const int in = ::open(input_path.c_str(), O_RDONLY);
@@ -129,10 +136,27 @@ ProgramResult RunProgram(const std::vector<std::string>& argv, const std::string
     ::execv(args[0], args.data());
     ::_exit(127);
   }
+  return pid;
+}
+
+// The exit status of `pid`, -1 if it did not exit normally.
+int Wait(pid_t pid) {
   int status = 0;
-  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  while (::waitpid(pid, &status, 0) < 0) {
+    if (errno != EINTR) return -1;
   }
-  result.exit_status = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+// Runs argv[0] to its end; output captured.
+ProgramResult RunProgram(const std::vector<std::string>& argv, const std::string& scratch_dir,
+                         const std::string& input_path = "/dev/null") {
+  ProgramResult result;
+  const std::string out_path = scratch_dir + "/program.out";
+  const std::string err_path = scratch_dir + "/program.err";
+  const pid_t pid = Spawn(argv, out_path, err_path, input_path);
+  if (pid < 0) return result;
+  result.exit_status = Wait(pid);
   result.out = ReadFile(out_path);
   result.err = ReadFile(err_path);
   return result;
@@ -490,6 +514,172 @@ TEST_F(UnitsTest, SocketPathAndStateDirMatchTheExampleConfig) {
   EXPECT_EQ(manta.config.control.socket, ReplaceAll(*listen, "%i", "cam0"));
   EXPECT_EQ(manta.config.state_dir,
             "/var/lib/" + ReplaceAll(*Value(service_, "Service", "StateDirectory"), "%i", "cam0"));
+}
+
+
+// ---------------------------------------------------------------------------------------------
+// The built daemon, socket-activated
+
+// systemd-socket-activate (shipped with systemd) does what calibd@.socket does: it binds and
+// listens on the path, and at the first connection execs the command with the listening
+// socket as descriptor 3 and $LISTEN_FDS/$LISTEN_PID set. The test also plays the service
+// manager's notification socket. So this is `calibd run` as calibd@.service runs it, minus
+// the sandbox. (Waits below are bounded only to turn a hang into a failure; nothing is timed.)
+class ActivationTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    launcher_ = FindProgram("systemd-socket-activate").value_or("");
+    if (launcher_.empty()) GTEST_SKIP() << "systemd-socket-activate not found in PATH";
+    ASSERT_EQ(::access(kCalibdBinary.c_str(), X_OK), 0) << kCalibdBinary << " is not built";
+    char pattern[] = "/tmp/calibd-act-XXXXXX";
+    const char* dir = ::mkdtemp(pattern);
+    ASSERT_NE(dir, nullptr) << std::strerror(errno);
+    dir_ = dir;
+    notify_path_ = dir_ + "/notify";
+    notify_fd_ = ::socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+    const sockaddr_un address = Address(notify_path_);
+    ASSERT_EQ(::bind(notify_fd_, reinterpret_cast<const sockaddr*>(&address), sizeof(address)), 0)
+        << std::strerror(errno);
+  }
+  void TearDown() override {
+    if (pid_ > 0) {
+      ::kill(pid_, SIGKILL);
+      Wait(pid_);
+    }
+    if (client_fd_ >= 0) ::close(client_fd_);
+    if (notify_fd_ >= 0) ::close(notify_fd_);
+    std::error_code ec;
+    if (!dir_.empty()) fs::remove_all(dir_, ec);
+  }
+
+  static sockaddr_un Address(const std::string& path) {
+    sockaddr_un address{};
+    address.sun_family = AF_UNIX;
+    EXPECT_LT(path.size(), sizeof(address.sun_path)) << path;
+    std::strncpy(address.sun_path, path.c_str(), sizeof(address.sun_path) - 1);
+    return address;
+  }
+
+  // config/replay.json with its socket and state folder moved into the scratch folder.
+  std::string WriteConfig(const std::string& control_socket) {
+    nlohmann::json config = nlohmann::json::parse(ReadFile(kSourceDir + "/config/replay.json"));
+    const fs::path recording = config["camera"]["path"].get<std::string>();
+    config["camera"]["path"] = (fs::path(kSourceDir) / "config" / recording).lexically_normal();
+    config["control"]["socket"] = control_socket;
+    config["state_dir"] = dir_ + "/state";
+    const std::string path = dir_ + "/cam0.json";
+    WriteFile(path, config.dump(2));
+    return path;
+  }
+
+  // systemd-socket-activate -l SOCKET calibd run --config CONFIG, with $NOTIFY_SOCKET and a
+  // 30 s watchdog as calibd@.service gives them; then the first connection, which makes the
+  // launcher exec calibd.
+  void Launch(const std::string& listen_path, const std::string& config) {
+    pid_ = Spawn({launcher_, "-l", listen_path, "-E", "NOTIFY_SOCKET=" + notify_path_, "-E",
+                  "WATCHDOG_USEC=30000000", kCalibdBinary, "run", "--config", config},
+                 dir_ + "/daemon.out", dir_ + "/daemon.err");
+    ASSERT_GT(pid_, 0);
+    client_fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    const sockaddr_un address = Address(listen_path);
+    const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+    while (::connect(client_fd_, reinterpret_cast<const sockaddr*>(&address), sizeof(address)) !=
+           0) {
+      // The launcher may not be listening yet.
+      ASSERT_LT(std::chrono::steady_clock::now(), give_up)
+          << "cannot connect to " << listen_path << ": " << std::strerror(errno) << "\n"
+          << ReadFile(dir_ + "/daemon.err");
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+  }
+
+  // One line from the daemon (without the newline); nullopt at EOF, error or after 20 s.
+  std::optional<std::string> ReadLine() {
+    std::string line;
+    while (true) {
+      pollfd p{client_fd_, POLLIN, 0};
+      if (::poll(&p, 1, 20000) != 1) return std::nullopt;
+      char c;
+      if (::recv(client_fd_, &c, 1, 0) != 1) return std::nullopt;
+      if (c == '\n') return line;
+      line += c;
+    }
+  }
+
+  // The next notification; waits up to `timeout_ms` (0: only what is already queued).
+  std::optional<std::string> NextNotification(int timeout_ms) {
+    pollfd p{notify_fd_, POLLIN, 0};
+    if (::poll(&p, 1, timeout_ms) != 1) return std::nullopt;
+    char buffer[4096];
+    const ssize_t n = ::recv(notify_fd_, buffer, sizeof(buffer), MSG_DONTWAIT);
+    if (n < 0) return std::nullopt;
+    return std::string(buffer, static_cast<size_t>(n));
+  }
+
+  // Waits for the daemon to exit; its exit status.
+  int Reap() {
+    const int status = Wait(pid_);
+    pid_ = -1;
+    return status;
+  }
+
+  std::string launcher_, dir_, notify_path_;
+  int notify_fd_ = -1;
+  int client_fd_ = -1;
+  pid_t pid_ = -1;
+};
+
+TEST_F(ActivationTest, DaemonTakesThePassedSocketNotifiesAndLeavesTheSocket) {
+  const std::string socket_path = dir_ + "/cam0.sock";
+  Launch(socket_path, WriteConfig(socket_path));
+  if (HasFatalFailure()) return;
+
+  // The greeting proves the daemon accepts on the inherited socket: had it bound a socket of
+  // its own at the path, this already-queued connection would never be accepted.
+  const auto greeting = ReadLine();
+  ASSERT_TRUE(greeting) << ReadFile(dir_ + "/daemon.err");
+  EXPECT_THAT(*greeting, HasSubstr("\"event\":\"hello\""));
+  // READY=1 comes first; only STATUS= texts may precede it (no WATCHDOG before READY).
+  while (true) {
+    const auto n = NextNotification(20000);
+    ASSERT_TRUE(n) << "no READY=1\n" << ReadFile(dir_ + "/daemon.err");
+    if (n->rfind("READY=1", 0) == 0) break;
+    ASSERT_EQ(n->rfind("STATUS=", 0), 0u) << "before READY=1: " << *n;
+  }
+
+  const std::string request = "{\"id\": 7, \"cmd\": \"status\"}\n";
+  ASSERT_EQ(::send(client_fd_, request.data(), request.size(), MSG_NOSIGNAL),
+            static_cast<ssize_t>(request.size()));
+  const auto reply = ReadLine();
+  ASSERT_TRUE(reply);
+  EXPECT_THAT(*reply, HasSubstr("\"ok\":true"));
+
+  ASSERT_EQ(::kill(pid_, SIGTERM), 0);  // the launcher exec'ed calibd: same process
+  EXPECT_EQ(Reap(), 0) << ReadFile(dir_ + "/daemon.err");
+  std::vector<std::string> after_ready;
+  while (const auto n = NextNotification(0)) after_ready.push_back(*n);
+  ASSERT_FALSE(after_ready.empty());
+  EXPECT_EQ(after_ready.back(), "STOPPING=1") << ::testing::PrintToString(after_ready);
+  for (const std::string& n : after_ready) {
+    EXPECT_TRUE(n == "WATCHDOG=1" || n == "STOPPING=1" || n.rfind("STATUS=", 0) == 0) << n;
+  }
+  // systemd keeps the socket across restarts: the daemon must not have unlinked it.
+  EXPECT_TRUE(fs::is_socket(socket_path)) << socket_path << " was removed by the daemon";
+}
+
+TEST_F(ActivationTest, MismatchedControlSocketRefusesToStartNamingBothPaths) {
+  const std::string unit_path = dir_ + "/cam0.sock";     // the socket unit's ListenStream=
+  const std::string config_path = dir_ + "/other.sock";  // the config's control.socket
+  Launch(unit_path, WriteConfig(config_path));
+  if (HasFatalFailure()) return;
+  const int status = Reap();
+  const std::string err = ReadFile(dir_ + "/daemon.err");
+  EXPECT_NE(status, 0) << err;
+  EXPECT_THAT(err, HasSubstr(unit_path));
+  EXPECT_THAT(err, HasSubstr(config_path));
+  while (const auto n = NextNotification(0)) {
+    EXPECT_NE(n->rfind("READY=1", 0), 0u) << "READY sent by a daemon that refused to start";
+  }
 }
 
 }  // namespace
