@@ -632,6 +632,15 @@ std::optional<std::string> StateStore::LoadActiveYaml(std::string* error) const 
   return text;
 }
 
+size_t StateStore::HistorySize(std::string* error) const {
+  error->clear();
+  std::vector<std::string> names;
+  if (!ListDir(HistoryPath(), &names, error)) return 0;
+  return static_cast<size_t>(std::count_if(names.begin(), names.end(), [&](const std::string& n) {
+    return ParseId(n) && Exists(Join(Join(HistoryPath(), n), kMarkerName));
+  }));
+}
+
 std::vector<ActivationRecord> StateStore::History(std::string* error) const {
   std::vector<ActivationRecord> entries;
   std::string active_error;

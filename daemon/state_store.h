@@ -158,7 +158,12 @@ class StateStore {
   // Every complete history folder, newest first. A folder whose JSON cannot be read is left
   // out and named in *error; the readable entries are still returned, so *error must be
   // checked even when the vector is not empty. *error is cleared when all were read.
+  // Parses every calibration.json (about 1 ms per 100 KB): for a count use HistorySize().
+  // Nothing is ever pruned; an operator may delete folders that `active` does not name.
   std::vector<ActivationRecord> History(std::string* error) const;
+  // The number of complete history folders, without reading them; 0 with *error if
+  // history/ cannot be listed.
+  size_t HistorySize(std::string* error) const;
 
  private:
   StateStore(std::string dir, StateStoreOptions options, int lock_fd);

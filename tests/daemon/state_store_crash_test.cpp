@@ -335,6 +335,7 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
     const std::vector<ActivationRecord> history = store->History(&error);
     ASSERT_EQ(error, "");
     ASSERT_EQ(history.size(), history_size);
+    ASSERT_EQ(store->HistorySize(&error), history_size);
     if (!history.empty()) {
       ASSERT_TRUE(history[0].active);
     }

@@ -289,6 +289,7 @@ TEST_F(StateStoreTest, ActivationKeepsHistoryNewestFirst) {
   const std::vector<ActivationRecord> history = store.History(&error);
   EXPECT_EQ(error, "");
   ASSERT_EQ(history.size(), 3u);
+  EXPECT_EQ(store.HistorySize(&error), 3u);
   for (int i = 0; i < 3; ++i) {
     const ActivationRecord& e = history[i];
     const int k = 2 - i;  // newest first
@@ -623,6 +624,8 @@ TEST_F(StateStoreTest, CrashLeftoversAreCleanedAtOpenAndTheActiveStays) {
   WriteRaw(h + "notes/readme.txt", "keep me");
 
   StateStore store = OpenOrDie();
+  std::string count_error;
+  EXPECT_EQ(store.HistorySize(&count_error), 1u);  // neither unfinished folder, nor "notes"
   EXPECT_THAT(store.recovery().removed,
               UnorderedElementsAre(dir_ + "/.session.json.tmp-4242.json", dir_ + "/active.tmp-4243",
                                    h + "29991213T181500.123Z", h + "20001213T181500.123Z"));
