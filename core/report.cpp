@@ -130,8 +130,9 @@ std::vector<std::string> ReportOptions::Validate() const {
     }
   };
   range("max_width_px", max_width_px, 200, 8000);
-  if (!(residual_scale > 0) || !std::isfinite(residual_scale)) {
-    e.push_back("report.residual_scale = " + Format("%g", residual_scale) + ": must be > 0");
+  if (!(residual_scale >= 0) || !std::isfinite(residual_scale)) {
+    e.push_back("report.residual_scale = " + Format("%g", residual_scale) +
+                ": must be >= 0 (0: automatic)");
   }
   range("coverage_cols", coverage_cols, 1, 100);
   range("coverage_rows", coverage_rows, 1, 100);
@@ -422,10 +423,15 @@ cv::Mat DrawResiduals(const ReportInput& input, const ReportOptions& options) {
       ++n;
     }
   }
+  const double rms = n > 0 ? std::sqrt(sse / n) : 0.0;
+  // Automatic: the round factor that draws the RMS residual about 20 canvas px long.
+  const double factor = options.residual_scale > 0 ? options.residual_scale
+                        : rms > 0                  ? std::max(1.0, NiceBelow(20.0 / (rms * layout.scale)))
+                                                   : 200.0;
   char title[256];
   if (n > 0) {
     std::snprintf(title, sizeof(title), "Residuals x%g: RMS %.4f px over %d observed corners",
-                  options.residual_scale, std::sqrt(sse / n), n);
+                  factor, rms, n);
   } else {
     std::snprintf(title, sizeof(title), "Residuals: no per-corner observations");
   }
@@ -437,7 +443,7 @@ cv::Mat DrawResiduals(const ReportInput& input, const ReportOptions& options) {
                  kCornerDot, cv::FILLED, cv::LINE_AA, kShift);
     }
   }
-  const double k = layout.scale * options.residual_scale;  // canvas px per residual px
+  const double k = layout.scale * factor;  // canvas px per residual px
   for (const auto& v : input.views) {
     for (size_t i = 0; i < v.residuals_px.size() && i < v.corners_px.size(); ++i) {
       const cv::Point2d from = layout.ToCanvas(v.corners_px[i]);
@@ -458,7 +464,7 @@ cv::Mat DrawResiduals(const ReportInput& input, const ReportOptions& options) {
     cv::line(canvas, a, b, kReportResidualColor, 2);
     cv::line(canvas, a + cv::Point(0, -5), a + cv::Point(0, 5), kReportResidualColor, 2);
     cv::line(canvas, b + cv::Point(0, -5), b + cv::Point(0, 5), kReportResidualColor, 2);
-    Text(canvas, Format("%g px residual", value) + Format(" (lines are x%g)", options.residual_scale),
+    Text(canvas, Format("%g px residual", value) + Format(" (lines are x%g)", factor),
          {kSideMarginPx + length + 12, legend_y + 5}, 0.45, kDimText);
   }
   Text(canvas, "line: from where the calibration projects a corner towards where it was seen",

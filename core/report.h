@@ -7,7 +7,7 @@
 //    view, on a coverage grid whose cells are shaded (grey) by how many corners fell in them
 //    and labelled with that count. Only the dots are coloured: frame, grid and text are grey.
 //  - residuals: each corner's residual (observed - projected, px) drawn as a line from the
-//    corner, scaled up by ReportOptions::residual_scale, with a scale bar below the frame.
+//    corner, scaled up by ReportOptions::residual_scale (automatic by default), with a scale bar below the frame.
 //    Needs per-corner observations (ReportView::residuals_px); without them the frame says
 //    so. Only the residual lines and the scale bar are coloured.
 //  - error bars: one horizontal bar per view, length = its RMS (px); a thinner bar under it
@@ -116,8 +116,10 @@ bool SetObservedCorners(const BoardSpec& board, const CameraIntrinsics& intrinsi
 struct ReportOptions {
   // Image overlays are scaled so their canvas is at most this wide, px, in [200, 8000].
   int max_width_px = 1200;
-  // Residual lines are this many times the residual, > 0.
-  double residual_scale = 200.0;
+  // Residual lines are this many times the residual, >= 0; 0 (default): automatic, the round
+  // factor (1, 2 or 5 x 10^k) that draws the RMS residual about 20 canvas px long (x2000 for
+  // the rendered Manta set's 0.01 px, x200 for 0.1 px).
+  double residual_scale = 0.0;
   // Coverage grid cells across and down the image, each in [1, 100].
   int coverage_cols = 8;
   int coverage_rows = 6;

@@ -76,13 +76,13 @@ TEST(ReportLayoutTest, ScaleAndFrame) {
 
 TEST(ReportOptionsTest, ValidateNamesEveryViolation) {
   ReportOptions o;
-  o.residual_scale = 0;
+  o.residual_scale = -1;
   o.coverage_cols = 0;
   o.max_width_px = 10;
   const auto e = o.Validate();
   ASSERT_EQ(e.size(), 3u);
   EXPECT_EQ(e[0], "report.max_width_px = 10: must be in [200, 8000]");
-  EXPECT_EQ(e[1], "report.residual_scale = 0: must be > 0");
+  EXPECT_EQ(e[1], "report.residual_scale = -1: must be >= 0 (0: automatic)");
   EXPECT_EQ(e[2], "report.coverage_cols = 0: must be in [1, 100]");
   EXPECT_TRUE(ReportOptions{}.Validate().empty());
 }
@@ -140,7 +140,7 @@ TEST(ReportResidualsTest, OneResidualDrawsOneLineOfTheScaledLength) {
   const Eigen::Vector2d residual(0.12, -0.05);  // x200: (24, -10) px, length 26
   in.views[0].residuals_px[4] = residual;
   ReportOptions o = ScaleOne();
-  ASSERT_EQ(o.residual_scale, 200.0);
+  o.residual_scale = 200;
   const PlotLayout l = ImagePlotLayout(in.image_size, o);
   const cv::Mat img = DrawResiduals(in, o);
   ASSERT_EQ(img.size(), l.canvas);
@@ -163,6 +163,23 @@ TEST(ReportResidualsTest, OneResidualDrawsOneLineOfTheScaledLength) {
   // The line reaches the scaled end, in the residual's direction.
   EXPECT_NEAR(cv::norm(farthest - from), cv::norm(to - from), 1.5);
   EXPECT_LT(cv::norm(farthest - to), 1.5);
+}
+
+TEST(ReportResidualsTest, AutomaticScaleDrawsTheRmsResidualAbout20PxLong) {
+  ReportInput in = OneView({{300, 300}});
+  in.views[0].corners_observed = true;
+  in.views[0].residuals_px = {{0.0, 0.01}};  // RMS 0.01 px: x2000, 20 px straight down
+  const ReportOptions o = ScaleOne();
+  ASSERT_EQ(o.residual_scale, 0.0);
+  const PlotLayout l = ImagePlotLayout(in.image_size, o);
+  const cv::Mat img = DrawResiduals(in, o);
+  const cv::Point2d from = l.ToCanvas({300, 300});
+  int lowest = -1;
+  for (int y = l.frame.y; y < l.frame.y + l.frame.height; ++y) {
+    const cv::Vec3b p = img.at<cv::Vec3b>(y, static_cast<int>(from.x));
+    if (p[2] > 120 && p[2] > p[1] + 60) lowest = y;
+  }
+  EXPECT_NEAR(lowest, from.y + 20, 1.0);
 }
 
 TEST(ReportResidualsTest, WithoutObservationsNoLinesAndSaysSo) {
