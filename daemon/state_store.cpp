@@ -125,8 +125,10 @@ std::optional<ParsedId> ParseId(const std::string& id) {
   if (id.size() < kStampSize) return std::nullopt;
   for (size_t i = 0; i < kStampSize; ++i) {
     const char c = id[i];
-    const bool ok = i == 8 ? c == 'T' : i == 15 ? c == '.' : i == 19 ? c == 'Z'
-                                                                      : (c >= '0' && c <= '9');
+    const bool ok = i == 8    ? c == 'T'
+                    : i == 15 ? c == '.'
+                    : i == 19 ? c == 'Z'
+                              : (c >= '0' && c <= '9');
     if (!ok) return std::nullopt;
   }
   ParsedId parsed{id.substr(0, kStampSize), 0};

@@ -111,12 +111,12 @@ class StateStore {
   const std::string& dir() const { return dir_; }
   const Recovery& recovery() const { return recovery_; }
 
-  std::string SessionPath() const;                            // DIR/session.json
-  std::string CandidatePath() const;                          // DIR/candidate.json
-  std::string HistoryPath() const;                            // DIR/history
-  std::string ActiveLinkPath() const;                         // DIR/active
-  std::string ActiveJsonPath() const;                         // DIR/active/calibration.json
-  std::string ActiveYamlPath() const;                         // DIR/active/calibration.yaml
+  std::string SessionPath() const;                               // DIR/session.json
+  std::string CandidatePath() const;                             // DIR/candidate.json
+  std::string HistoryPath() const;                               // DIR/history
+  std::string ActiveLinkPath() const;                            // DIR/active
+  std::string ActiveJsonPath() const;                            // DIR/active/calibration.json
+  std::string ActiveYamlPath() const;                            // DIR/active/calibration.yaml
   std::string CalibrationJsonPath(const std::string& id) const;  // DIR/history/<id>/...json
   std::string CalibrationYamlPath(const std::string& id) const;  // DIR/history/<id>/...yaml
 

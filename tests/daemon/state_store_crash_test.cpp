@@ -2,11 +2,12 @@
 // directory must hold either the old or the new state, never a partial one. Each round forks a
 // child that opens the store and loops SaveSession() + Activate() with content of realistic
 // size (a calibration JSON of 50-200 KB); the parent lets it finish a random number (0-5) of
-// steps, SIGKILLs it after a further random delay, then opens the store itself and checks: the active calibration loads, its JSON is exactly
-// one the child wrote completely (the last finished one, or the one in flight), its YAML
-// is complete and carries the same id, the session likewise, history grew by the finished
-// activations, and nothing is left over. The child reports each write's begin and end on a
-// pipe, so the test counts how many kills landed inside a write and asserts some did.
+// steps, SIGKILLs it after a further random delay, then opens the store itself and checks: the
+// active calibration loads, its JSON is exactly one the child wrote completely (the last finished
+// one, or the one in flight), its YAML is complete and carries the same id, the session likewise,
+// history grew by the finished activations, and nothing is left over. The child reports each
+// write's begin and end on a pipe, so the test counts how many kills landed inside a write and
+// asserts some did.
 //
 // The delay is uniform in [0, window): window is 30 ms, or 1.25 x the longest write the child
 // has reported so far if that is longer. An Activate() is 7 fsyncs; on a loaded machine it
@@ -52,7 +53,7 @@ constexpr int kMaxStepsBeforeDelay = 5;
 json CalibrationFor(uint32_t seq) {
   std::mt19937 rng(seq);
   std::uniform_real_distribution<double> residual(-0.5, 0.5);
-  const int num_views = 25 + static_cast<int>(seq % 90);  // ~50-200 KB as written
+  const int num_views = 32 + static_cast<int>(seq % 90);  // 50-190 KB as written
   json views = json::array();
   for (int v = 0; v < num_views; ++v) {
     json residuals = json::array();
@@ -260,16 +261,27 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
     int64_t begin_us = 0;
     for (const Record& r : records) {
       switch (r.kind) {
-        case kSessionBegin: session_begin = r.seq; begin_us = r.t_us; break;
-        case kSessionEnd: session.done = r.seq; session_begin.reset(); ++completed_writes; break;
-        case kActivateBegin: activation_begin = r.seq; begin_us = r.t_us; break;
+        case kSessionBegin:
+          session_begin = r.seq;
+          begin_us = r.t_us;
+          break;
+        case kSessionEnd:
+          session.done = r.seq;
+          session_begin.reset();
+          ++completed_writes;
+          break;
+        case kActivateBegin:
+          activation_begin = r.seq;
+          begin_us = r.t_us;
+          break;
         case kActivateEnd:
           activation.done = r.seq;
           activation_begin.reset();
           ++history_size;
           ++completed_writes;
           break;
-        default: FAIL() << "unknown record " << r.kind;
+        default:
+          FAIL() << "unknown record " << r.kind;
       }
       if (r.kind == kSessionEnd || r.kind == kActivateEnd) {
         longest_write_us = std::max(longest_write_us, r.t_us - begin_us);

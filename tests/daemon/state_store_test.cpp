@@ -458,7 +458,8 @@ TEST_F(StateStoreTest, OpenWhereNothingCanBeCreatedNamesThePath) {
   // /proc refuses new entries even to root.
   std::string error;
   EXPECT_EQ(StateStore::Open("/proc/calibd_state_store_test/state", &error), std::nullopt);
-  EXPECT_THAT(error, HasSubstr("cannot create the state directory '/proc/calibd_state_store_test'"));
+  EXPECT_THAT(error,
+              HasSubstr("cannot create the state directory '/proc/calibd_state_store_test'"));
   EXPECT_THAT(error, HasSubstr(": "));
   EXPECT_EQ(StateStore::Open("", &error), std::nullopt);
   EXPECT_THAT(error, HasSubstr("empty path"));
@@ -566,7 +567,8 @@ TEST_F(StateStoreTest, DiskFullDuringActivateKeepsTheOldStateAndNoPartialFiles) 
 
   json big = Calibration(0.2, "pass");
   big["views"] = json::array();
-  for (int i = 0; i < 2000; ++i) big["views"].push_back({{"image", "f.png"}, {"rms_px", i * 0.001}});
+  for (int i = 0; i < 2000; ++i)
+    big["views"].push_back({{"image", "f.png"}, {"rms_px", i * 0.001}});
   {
     FileSizeLimit limit(16 * 1024);
     ASSERT_TRUE(limit.ok()) << std::strerror(errno);
@@ -611,7 +613,7 @@ TEST_F(StateStoreTest, CrashLeftoversAreCleanedAtOpenAndTheActiveStays) {
   }
   // What a kill -9 at various instants leaves behind:
   const std::string h = dir_ + "/history/";
-  WriteRaw(dir_ + "/.session.json.tmp-4242.json", R"({"views": [1, 2)");  // mid-write
+  WriteRaw(dir_ + "/.session.json.tmp-4242.json", R"({"views": [1, 2)");          // mid-write
   fs::create_symlink("history/29991213T181500.123Z", dir_ + "/active.tmp-4243");  // pre-rename
   // A newer activation killed before its marker, with a temporary inside.
   fs::create_directory(h + "29991213T181500.123Z");
