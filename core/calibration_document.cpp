@@ -167,7 +167,8 @@ std::vector<CalibrationDocumentView> ReadViews(const json& v) {
   return views;
 }
 
-CalibrationDocumentUncertainty ReadUncertainty(const json& v) {
+CalibrationDocumentUncertainty ReadUncertainty(const json& v,
+                                               const std::vector<std::string>& free_parameters) {
   const std::string path = "uncertainty";
   RequireObject(v, path);
   CalibrationDocumentUncertainty u;
@@ -176,6 +177,7 @@ CalibrationDocumentUncertainty ReadUncertainty(const json& v) {
   if (!ok.get<bool>()) return u;  // not estimated (the file says why in "error")
   u.present = true;
   u.names = ParamNames(Require(v, path, "estimated"), "uncertainty.estimated");
+  if (u.names != free_parameters) Fail("uncertainty.estimated", "does not match free_parameters");
   const json& std_by_name = Require(v, path, "std");
   RequireObject(std_by_name, "uncertainty.std");
   for (const auto& name : u.names) {
@@ -290,10 +292,7 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
     d.sse_px2 = OptionalNumber(j, "", "sse_px2", 0.0);
     if (j.contains("views")) d.views = ReadViews(j["views"]);
     if (j.contains("uncertainty")) {
-      d.uncertainty = ReadUncertainty(j["uncertainty"]);
-      if (d.uncertainty.present && d.uncertainty.names != d.free_parameters) {
-        Fail("uncertainty.estimated", "does not match free_parameters");
-      }
+      d.uncertainty = ReadUncertainty(j["uncertainty"], d.free_parameters);
     }
     d.raw = j;
     *doc = std::move(d);

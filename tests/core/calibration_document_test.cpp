@@ -52,7 +52,7 @@ TEST(CalibrationDocumentTest, RoundTripKeepsEveryField) {
   // Through text, as from a file.
   ASSERT_TRUE(ParseCalibrationDocument(j.dump(2), &doc, &error)) << error;
   EXPECT_EQ(doc.id, "cal-0007");
-  EXPECT_EQ(doc.verdict, "");
+  EXPECT_EQ(doc.verdict, j.value("verdict", ""));
   EXPECT_EQ(doc.method, "lm");
   EXPECT_EQ(doc.image_size, r.image_size);
   EXPECT_EQ(doc.board.cols, r.board.cols);
@@ -60,7 +60,7 @@ TEST(CalibrationDocumentTest, RoundTripKeepsEveryField) {
   EXPECT_EQ(doc.board.square_mm, r.board.square_mm);
   EXPECT_EQ(doc.intrinsics.ToArray(), r.intrinsics.ToArray());
   EXPECT_EQ(doc.free_parameters, r.free_parameters);
-  EXPECT_EQ(doc.FreeMask().free, IntrinsicsMask::Standard8().free);
+  EXPECT_EQ(doc.FreeMask().FreeNames(), r.free_parameters);
   EXPECT_EQ(doc.rms_px, r.rms_px);
   EXPECT_EQ(doc.num_corners, r.num_points);
   EXPECT_EQ(doc.sse_px2, r.sse_px2);
@@ -123,10 +123,11 @@ TEST(CalibrationDocumentTest, WithoutCovarianceFallsBackToTheDiagonal) {
   ASSERT_TRUE(doc.uncertainty.present);
   EXPECT_FALSE(doc.uncertainty.has_covariance);
   const Eigen::MatrixXd c = doc.uncertainty.CovarianceOrDiagonal();
-  ASSERT_EQ(c.rows(), 8);
-  for (int i = 0; i < 8; ++i) {
+  const int n = static_cast<int>(Result().uncertainty.std.size());
+  ASSERT_EQ(c.rows(), n);
+  for (int i = 0; i < n; ++i) {
     EXPECT_DOUBLE_EQ(c(i, i), Result().uncertainty.std[i] * Result().uncertainty.std[i]);
-    for (int k = 0; k < 8; ++k) {
+    for (int k = 0; k < n; ++k) {
       if (k != i) {
         EXPECT_EQ(c(i, k), 0.0);
       }
@@ -188,14 +189,15 @@ TEST(CalibrationDocumentTest, EveryMalformedFieldIsNamed) {
             "views[0].rvec: expected an array of 3 numbers");
   EXPECT_EQ(with([](json& j) { j["views"][1]["used"] = "yes"; }),
             "views[1].used: expected true or false");
-  EXPECT_EQ(with([](json& j) { j["uncertainty"]["std"].erase("k2"); }),
-            "uncertainty.std.k2: missing");
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["std"].erase("k1"); }),
+            "uncertainty.std.k1: missing");
   EXPECT_EQ(with([](json& j) { j["uncertainty"]["estimated"] = {"fx", "fy"}; }),
             "uncertainty.estimated: does not match free_parameters");
-  EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"].erase(7); }),
-            "uncertainty.covariance: expected 8 rows (one per estimated parameter)");
+  const std::string n = std::to_string(Result().uncertainty.names.size());
+  EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"].erase(0); }),
+            "uncertainty.covariance: expected " + n + " rows (one per estimated parameter)");
   EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"][3] = {1, 2}; }),
-            "uncertainty.covariance[3]: expected 8 numbers");
+            "uncertainty.covariance[3]: expected " + n + " numbers");
   EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"][0][1] = 1.0; }),
             "uncertainty.covariance: not symmetric");
   EXPECT_EQ(with([](json& j) { j["uncertainty"]["projection"]["grid_std_px"].erase(0); }),

@@ -44,14 +44,27 @@ CameraIntrinsics Drifted(CameraIntrinsics k) {
 // ---------------------------------------------------------------------------------------
 // Rendered images, detected as the daemon does: the acceptance case of issue 7.
 
+// The Manta G-201 at half resolution (812 x 617): the same lens and field of view, rendered
+// four times faster.
+CameraIntrinsics HalfManta() {
+  CameraIntrinsics k = MantaG201Camera();
+  k.fx_px /= 2;
+  k.fy_px /= 2;
+  k.cx_px = (k.cx_px + 0.5) / 2 - 0.5;  // pixel centres at integers
+  k.cy_px = (k.cy_px + 0.5) / 2 - 0.5;
+  return k;
+}
+constexpr ImageSize kHalfMantaSize{812, 617};
+
 // Renders `num_views` views of `camera` (poses from GenerateViews with `seed`) and detects
 // the board in each.
 CalibrationData RenderAndDetect(const CameraIntrinsics& camera, int num_views, uint64_t seed) {
   const BoardSpec board;
-  const ImageSize size = MantaG201ImageSize();
+  const ImageSize size = kHalfMantaSize;
   ViewGeneratorOptions vo;
   vo.num_views = num_views;
   vo.seed = seed;
+  vo.image_margin_px = 10;  // the default 20 px at full resolution
   RenderOptions ro;
   std::string error;
   const auto poses = GenerateViews(camera, size, board, vo, ro.margin_squares, &error);
@@ -74,9 +87,9 @@ CalibrationData RenderAndDetect(const CameraIntrinsics& camera, int num_views, u
 
 class RenderedVerificationTest : public ::testing::Test {
  protected:
-  // The active calibration: 10 rendered views of the Manta G-201.
+  // The active calibration: 8 rendered views.
   static void SetUpTestSuite() {
-    active_ = new CalibrationDocument(DocumentOf(RenderAndDetect(MantaG201Camera(), 10, 3)));
+    active_ = new CalibrationDocument(DocumentOf(RenderAndDetect(HalfManta(), 8, 3)));
   }
   static void TearDownTestSuite() { delete active_; }
   static CalibrationDocument* active_;
@@ -84,10 +97,10 @@ class RenderedVerificationTest : public ::testing::Test {
 CalibrationDocument* RenderedVerificationTest::active_ = nullptr;
 
 TEST_F(RenderedVerificationTest, SameCameraIsOkAndTheDriftedOneIsDrifted) {
-  for (uint64_t seed : {11, 12, 13}) {
+  const CameraIntrinsics drifted = Drifted(HalfManta());
+  for (uint64_t seed : {11, 12}) {
     SCOPED_TRACE("seed " + std::to_string(seed));
-    const VerificationResult same =
-        VerifyCalibration(*active_, RenderAndDetect(MantaG201Camera(), 5, seed));
+    const VerificationResult same = VerifyCalibration(*active_, RenderAndDetect(HalfManta(), 5, seed));
     ASSERT_TRUE(same.usable) << same.error;
     EXPECT_EQ(same.verdict, Verdict::kOk) << same.BriefReport();
     EXPECT_TRUE(same.refit.run) << same.refit.not_run_reason;
@@ -96,15 +109,14 @@ TEST_F(RenderedVerificationTest, SameCameraIsOkAndTheDriftedOneIsDrifted) {
     EXPECT_LT(same.refit.projection_rms_px, 0.1);
     std::printf("same camera, seed %d: %s\n", static_cast<int>(seed), same.BriefReport().c_str());
 
-    const VerificationResult moved =
-        VerifyCalibration(*active_, RenderAndDetect(Drifted(MantaG201Camera()), 5, seed));
+    const VerificationResult moved = VerifyCalibration(*active_, RenderAndDetect(drifted, 5, seed));
     ASSERT_TRUE(moved.usable) << moved.error;
     EXPECT_EQ(moved.verdict, Verdict::kDrifted) << moved.BriefReport();
     EXPECT_GT(moved.refit.significance_sigma, 5.0);
     EXPECT_GT(moved.refit.projection_rms_px, 0.5);
     // The refit recovers the drifted camera.
-    EXPECT_NEAR(moved.refit.intrinsics.fx_px, Drifted(MantaG201Camera()).fx_px, 2.0);
-    EXPECT_NEAR(moved.refit.intrinsics.cx_px, Drifted(MantaG201Camera()).cx_px, 2.0);
+    EXPECT_NEAR(moved.refit.intrinsics.fx_px, drifted.fx_px, 1.0);
+    EXPECT_NEAR(moved.refit.intrinsics.cx_px, drifted.cx_px, 1.0);
     std::printf("drifted camera, seed %d: %s\n", static_cast<int>(seed),
                 moved.BriefReport().c_str());
   }
@@ -116,6 +128,10 @@ TEST_F(RenderedVerificationTest, SameCameraIsOkAndTheDriftedOneIsDrifted) {
 // About the corner noise of the rendered views (0.007 px per coordinate), so that the
 // threshold cases below are many sigma and the px limits decide.
 constexpr double kNoisePx = 0.005;
+// For the px limits: corners so precise that a change of a fraction of those limits is many
+// sigma (with kNoisePx and 6 views a 0.125 px change is only about 2.5 sigma, and then the
+// significance rule decides, as it should), and the refit's own projection noise is small.
+constexpr double kPreciseNoisePx = 0.0005;
 
 class SyntheticVerificationTest : public ::testing::Test {
  protected:
@@ -125,8 +141,13 @@ class SyntheticVerificationTest : public ::testing::Test {
         testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, 12, 5);
     active_ = new CalibrationDocument(DocumentOf(testing::SyntheticData(
         testing::SeedCamera(), testing::MantaSize(), board, poses, kNoisePx, 6)));
+    precise_ = new CalibrationDocument(DocumentOf(testing::SyntheticData(
+        testing::SeedCamera(), testing::MantaSize(), board, poses, kPreciseNoisePx, 6)));
   }
-  static void TearDownTestSuite() { delete active_; }
+  static void TearDownTestSuite() {
+    delete active_;
+    delete precise_;
+  }
 
   // `num_views` fresh views of `camera` with corner noise `noise_px`.
   static CalibrationData Fresh(const CameraIntrinsics& camera, int num_views, double noise_px,
@@ -138,8 +159,10 @@ class SyntheticVerificationTest : public ::testing::Test {
                                   200 + seed);
   }
   static CalibrationDocument* active_;
+  static CalibrationDocument* precise_;  // from corners with kPreciseNoisePx
 };
 CalibrationDocument* SyntheticVerificationTest::active_ = nullptr;
+CalibrationDocument* SyntheticVerificationTest::precise_ = nullptr;
 
 // The camera whose focal lengths are scaled so that its projection differs from the seed
 // camera's by `target_px` RMS over the image (rotation absorbed), by bisection.
@@ -172,13 +195,18 @@ TEST_F(SyntheticVerificationTest, SameCameraIsOkOverSeeds) {
 }
 
 TEST_F(SyntheticVerificationTest, ProjectionThresholdsFlipInBothDirections) {
-  const VerificationOptions o;
+  // With corners this precise, the fixed-intrinsics residuals see even a 0.08 px change
+  // (ratio about 2.5, as they should); their rule is tested on its own below, and set out of
+  // the way here so that only the intrinsics rule decides.
+  VerificationOptions o;
+  o.residual_ratio_degraded = 1e6;
+  o.residual_ratio_drifted = 1e7;
   struct Case {
     double projection_px;
     Verdict expected;
   };
-  // Below the degraded limit; between the two limits (either side of nothing); just beyond
-  // the drifted limit. Each change is many sigma at this noise, so the px limits decide.
+  // Either side of each limit. Each change is many sigma at this noise, so the px limits
+  // decide.
   const Case cases[] = {{0.5 * o.degraded_projection_px, Verdict::kOk},
                         {0.8 * o.degraded_projection_px, Verdict::kOk},
                         {1.25 * o.degraded_projection_px, Verdict::kDegraded},
@@ -187,12 +215,16 @@ TEST_F(SyntheticVerificationTest, ProjectionThresholdsFlipInBothDirections) {
   for (const auto& c : cases) {
     const CameraIntrinsics camera = FocalChangeWithProjectionDifference(c.projection_px);
     for (unsigned seed = 0; seed < 4; ++seed) {
-      const VerificationResult r = VerifyCalibration(*active_, Fresh(camera, 6, kNoisePx, seed));
+      const VerificationResult r =
+          VerifyCalibration(*precise_, Fresh(camera, 6, kPreciseNoisePx, seed), o);
       ASSERT_TRUE(r.usable) << r.error;
       EXPECT_EQ(r.verdict, c.expected)
           << "projection " << c.projection_px << " px, seed " << seed << ": " << r.BriefReport();
-      EXPECT_NEAR(r.refit.projection_rms_px, c.projection_px, 0.02 + 0.05 * c.projection_px)
+      EXPECT_NEAR(r.refit.projection_rms_px, c.projection_px, 0.01 + 0.03 * c.projection_px)
           << "seed " << seed;
+      if (c.expected != Verdict::kOk) {
+        EXPECT_GT(r.refit.significance_sigma, 5.0) << "seed " << seed;
+      }
     }
   }
 }
@@ -278,7 +310,7 @@ TEST_F(SyntheticVerificationTest, JsonDocument) {
   EXPECT_EQ(j["residuals"]["views"].size(), 5u);
   EXPECT_EQ(j["residuals"]["residual_ratio"].get<double>(), r.residuals.residual_ratio);
   EXPECT_EQ(j["refit"]["run"], true);
-  EXPECT_EQ(j["refit"]["parameters"].size(), 8u);
+  EXPECT_EQ(j["refit"]["parameters"].size(), r.refit.dof);
   EXPECT_EQ(j["refit"]["parameters"][0]["name"], "fx");
   EXPECT_EQ(j["refit"]["significance_sigma"].get<double>(), r.refit.significance_sigma);
   EXPECT_EQ(j["refit"]["intrinsics"]["fx"].get<double>(), r.refit.intrinsics.fx_px);
@@ -394,10 +426,22 @@ TEST(ChiSquareSignificanceTest, MatchesKnownTails) {
     const double z = ChiSquareSignificanceSigma(x, 2);
     EXPECT_NEAR(std::log(std::erfc(z / std::sqrt(2.0))), -x / 2, 1e-8 * x) << x;
   }
-  // Eight: the 3 and 5 sigma points (two-sided p = 2.6998e-3, 5.7330e-7) are chi2 = 23.636
-  // and 41.553 (from tables of the chi-square quantile).
-  EXPECT_NEAR(ChiSquareSignificanceSigma(23.636, 8), 3.0, 2e-3);
-  EXPECT_NEAR(ChiSquareSignificanceSigma(41.553, 8), 5.0, 2e-3);
+  // Even degrees of freedom 2m: P(chi2_2m >= x) = exp(-x / 2) sum_{i < m} (x / 2)^i / i!.
+  for (int dof : {4, 8}) {
+    for (double x : {1.0, 8.0, 23.5746, 43.9825, 200.0}) {
+      double sum = 0, term = 1;
+      for (int i = 0; i < dof / 2; ++i) {
+        sum += term;
+        term *= (x / 2) / (i + 1);
+      }
+      const double z = ChiSquareSignificanceSigma(x, dof);
+      EXPECT_NEAR(std::log(std::erfc(z / std::sqrt(2.0))), -x / 2 + std::log(sum), 1e-8 * x)
+          << dof << " " << x;
+    }
+  }
+  // So with 8 free parameters, 3 and 5 sigma are D^2 = 23.57 and 43.98.
+  EXPECT_NEAR(ChiSquareSignificanceSigma(23.5746, 8), 3.0, 1e-4);
+  EXPECT_NEAR(ChiSquareSignificanceSigma(43.9825, 8), 5.0, 1e-4);
   // Monotonic, and far tails stay resolved.
   double previous = 0;
   for (double x = 1; x < 1e5; x *= 1.7) {

@@ -23,8 +23,20 @@ namespace fs = std::filesystem;
 using testing::CommandRun;
 using testing::RunCalibd;
 
-CameraIntrinsics Drifted() {
+// The Manta G-201 at half resolution (812 x 617): the same lens and field of view, rendered
+// four times faster.
+CameraIntrinsics HalfManta() {
   CameraIntrinsics k = MantaG201Camera();
+  k.fx_px /= 2;
+  k.fy_px /= 2;
+  k.cx_px = (k.cx_px + 0.5) / 2 - 0.5;  // pixel centres at integers
+  k.cy_px = (k.cy_px + 0.5) / 2 - 0.5;
+  return k;
+}
+constexpr ImageSize kSize{812, 617};
+
+CameraIntrinsics Drifted() {
+  CameraIntrinsics k = HalfManta();
   k.fx_px *= 1.015;
   k.fy_px *= 1.015;
   k.cx_px += 10.0;
@@ -38,15 +50,16 @@ void RenderViews(const CameraIntrinsics& camera, int num_views, uint64_t seed, c
   ViewGeneratorOptions vo;
   vo.num_views = num_views;
   vo.seed = seed;
+  vo.image_margin_px = 10;  // the default 20 px at full resolution
   RenderOptions ro;
   std::string error;
   const auto poses =
-      GenerateViews(camera, MantaG201ImageSize(), board, vo, ro.margin_squares, &error);
+      GenerateViews(camera, kSize, board, vo, ro.margin_squares, &error);
   ASSERT_EQ(static_cast<int>(poses.size()), num_views) << error;
   for (size_t i = 0; i < poses.size(); ++i) {
     ro.seed = ViewRenderSeed(seed, static_cast<int>(i));
     cv::imwrite((dir / ("view0" + std::to_string(i) + ".png")).string(),
-                RenderBoardView(camera, MantaG201ImageSize(), board, poses[i], ro));
+                RenderBoardView(camera, kSize, board, poses[i], ro));
   }
 }
 
@@ -58,8 +71,8 @@ class VerifyCommandTest : public ::testing::Test {
     root_ = new fs::path(fs::temp_directory_path() /
                          ("calibd_verify_cli_" + std::to_string(::getpid())));
     fs::remove_all(*root_);
-    RenderViews(MantaG201Camera(), 6, 7, *root_ / "calibration_images");
-    RenderViews(MantaG201Camera(), 5, 21, *root_ / "same");
+    RenderViews(HalfManta(), 6, 7, *root_ / "calibration_images");
+    RenderViews(HalfManta(), 5, 21, *root_ / "same");
     RenderViews(Drifted(), 5, 21, *root_ / "drifted");
     const CommandRun r =
         RunCalibd("calibrate --images " + (*root_ / "calibration_images").string() +
@@ -155,7 +168,7 @@ TEST_F(VerifyCommandTest, BadInputGetsOneLineAndNoFile) {
   j["image_size"] = {800, 600};
   std::ofstream(dir_ / "small.json") << j.dump();
   fs::create_directories(dir_ / "blank");
-  cv::imwrite((dir_ / "blank" / "a.png").string(), cv::Mat(1234, 1624, CV_8UC1, cv::Scalar(128)));
+  cv::imwrite((dir_ / "blank" / "a.png").string(), cv::Mat(617, 812, CV_8UC1, cv::Scalar(128)));
   fs::create_directories(dir_ / "empty");
   const std::string missing = (dir_ / "missing.json").string();
   const Case cases[] = {
@@ -179,7 +192,7 @@ TEST_F(VerifyCommandTest, BadInputGetsOneLineAndNoFile) {
        "calibd verify: --calibration '" + (dir_ / "no_fx.json").string() +
            "': intrinsics.fx: missing"},
       {same + " --calibration " + (dir_ / "small.json").string(), 1,
-       "calibd verify: 'view00.png' is 1624x1234, the calibration '" +
+       "calibd verify: 'view00.png' is 812x617, the calibration '" +
            (dir_ / "small.json").string() + "' is for 800x600 images"},
       {"--images " + (dir_ / "nowhere").string() + " --calibration " + Calibration(), 1,
        "calibd verify: --images '" + (dir_ / "nowhere").string() + "': no such directory"},
