@@ -50,6 +50,25 @@ void FillViews(const CalibrationData& data, const CameraIntrinsics& intrinsics,
   }
 }
 
+// The same after outlier rejection: a used view's figures are over its used corners.
+void FillViews(const CalibrationData& data, const OutlierResult& outliers,
+               const CameraIntrinsics& intrinsics, const std::vector<Pose>& poses,
+               CalibrationResult* result) {
+  FillViews(data, intrinsics, poses, result);
+  std::vector<int> used;
+  const CalibrationData clean = outliers.Apply(data, &used);
+  for (size_t i = 0; i < used.size(); ++i) {
+    ViewResult& v = result->views[used[i]];
+    v.num_corners_rejected = v.num_points - clean.views[i].NumPoints();
+    v.num_points = clean.views[i].NumPoints();
+    v.rms_px = std::sqrt(ViewSse(clean.views[i], intrinsics, v.pose) / std::max(1, v.num_points));
+  }
+  for (const auto& r : outliers.views) {
+    result->views[r.view].used = false;
+    result->views[r.view].reason = "rejected as an outlier view: " + r.reason;
+  }
+}
+
 // The QPSO phase's bookkeeping: history snapshots and progress reports.
 class QpsoReporter {
  public:
@@ -350,6 +369,14 @@ std::vector<std::string> CalibrationOptions::Validate() const {
   CheckRange(&e, "paper_box.principal_px", paper_box.principal_px, 0, 1e9, "must be >= 0");
   CheckRange(&e, "paper_box.radial", paper_box.radial, 0, 1e9, "must be >= 0");
   CheckRange(&e, "paper_box.tangential", paper_box.tangential, 0, 1e9, "must be >= 0");
+  CheckRange(&e, "fixing.max_relative_std", fixing.max_relative_std, 1e-300, 1e300, "must be > 0");
+  for (const auto& name : fixing.candidates) {
+    if (name != "skew" && name != "k3" && name != "p1" && name != "p2") {
+      e.push_back("calibration.fixing.candidates: '" + name + "' is not one of skew, k3, p1, p2");
+    }
+  }
+  for (auto& s : outliers.Validate()) e.push_back("calibration." + s);
+  for (auto& s : gate.Validate()) e.push_back("calibration." + s);
   if (!paper_views.empty() && method != CalibrationMethod::kPaper) {
     e.push_back("calibration.paper_views: only the paper method takes training views");
   }
@@ -368,10 +395,24 @@ std::string CalibrationResult::BriefReport() const {
                 nlohmann::json(termination).get<std::string>().c_str(), rms_px, num_points,
                 initial_rms_px, total_wall_s);
   std::string out = buf;
-  if (training_views.size() != views.size()) {
+  if (method == CalibrationMethod::kPaper && training_views.size() != views.size()) {
     std::snprintf(buf, sizeof(buf), "; on its %zu training view(s) only: RMS %.4f px",
                   training_views.size(), training_rms_px);
     out += buf;
+  }
+  if (outliers.run && (!outliers.corners.empty() || !outliers.views.empty())) {
+    std::snprintf(buf, sizeof(buf), "; %zu outlier corner(s) and %zu view(s) rejected (RMS %.4f px before)",
+                  outliers.corners.size(), outliers.views.size(), outliers.rms_before_px);
+    out += buf;
+  }
+  if (!fixed_parameters.empty()) {
+    out += "; fixed";
+    for (const auto& f : fixed_parameters) out += " " + f.name;
+  }
+  if (verdict.evaluated) {
+    out += std::string("; verdict ") + verdict.Name();
+    const size_t n = verdict.Reasons().size();
+    if (n > 0) out += " (" + std::to_string(n) + " reason" + (n > 1 ? "s" : "") + ")";
   }
   return out;
 }
@@ -386,11 +427,13 @@ void to_json(nlohmann::json& j, const CalibrationResult& r) {
   nlohmann::json views = nlohmann::json::array();
   for (const auto& v : r.views) {
     views.push_back({{"image", v.name},
-                     {"used", true},
+                     {"used", v.used},
                      {"num_corners", v.num_points},
+                     {"num_corners_rejected", v.num_corners_rejected},
                      {"rms_px", v.rms_px},
                      {"rvec", {v.pose.rvec.x(), v.pose.rvec.y(), v.pose.rvec.z()}},
                      {"tvec_mm", {v.pose.tvec_mm.x(), v.pose.tvec_mm.y(), v.pose.tvec_mm.z()}}});
+    if (!v.used) views.back()["reason"] = v.reason;
   }
   nlohmann::json history = nlohmann::json::array();
   for (const auto& h : r.history) {
@@ -410,6 +453,8 @@ void to_json(nlohmann::json& j, const CalibrationResult& r) {
       {"distortion", k.Distortion()},
       {"intrinsics", k},
       {"free_parameters", r.free_parameters},
+      {"requested_parameters", r.requested_parameters},
+      {"fixed_parameters", r.fixed_parameters},
       {"rms_px", r.rms_px},
       {"training_rms_px", r.training_rms_px},
       {"training_views", r.training_views},
@@ -442,6 +487,14 @@ void to_json(nlohmann::json& j, const CalibrationResult& r) {
     j["validation"] = r.validation;
     j["validation"]["wall_s"] = r.validation_wall_s;
   }
+  if (r.outliers.run || !r.outliers.error.empty()) {
+    j["outliers"] = r.outliers;
+    j["outliers"]["wall_s"] = r.outliers_wall_s;
+  }
+  j["coverage"] = r.coverage;
+  j["verdict"] = r.verdict.Name();
+  j["verdict_reasons"] = r.verdict.Reasons();
+  j["quality_gate"] = {{"evaluated", r.verdict.evaluated}, {"checks", r.verdict.checks}};
   if (!r.error.empty()) j["error"] = r.error;
 }
 
@@ -460,6 +513,7 @@ CalibrationResult CalibrateImpl(const CalibrationData& data, const CalibrationOp
   result.seed = options.seed;
   result.num_threads = executor != nullptr ? executor->NumThreads() : 1;
   result.free_parameters = options.FreeParameters().FreeNames();
+  result.requested_parameters = result.free_parameters;
   auto finish = [&]() {
     if (result.usable) {
       result.rms_px = std::sqrt(result.sse_px2 / std::max(1, result.num_points));
@@ -574,28 +628,180 @@ CalibrationResult CalibrateImpl(const CalibrationData& data, const CalibrationOp
   return finish();
 }
 
+// What the steps after the fit work on: the data without outliers and the fit to them.
+struct Refined {
+  CalibrationData clean;           // used views and corners
+  std::vector<int> used_views;     // their indices into the data
+  IntrinsicsMask mask;             // estimated parameters (after fixing)
+  std::vector<Pose> poses;         // per used view
+};
+
+int ParamIndex(const std::string& name) {
+  for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
+    if (name == CameraIntrinsics::kParamNames[i]) return i;
+  }
+  return -1;
+}
+
+// Fixes the candidates the data cannot determine, one at a time, refitting after each.
+void FixUndetermined(const CalibrationOptions& options, std::stop_token stop, Refined* w,
+                     CameraIntrinsics* intrinsics, CalibrationResult* result) {
+  while (!stop.stop_requested()) {
+    const CalibrationUncertainty u = EstimateUncertainty(w->clean, w->mask, *intrinsics, w->poses);
+    FixedParameter fix;
+    int index = -1;
+    if (!u.ok && u.degrees_of_freedom > 0) {
+      // Singular: the first free candidate goes.
+      for (const auto& name : options.fixing.candidates) {
+        const int i = ParamIndex(name);
+        if (i >= 0 && w->mask.free[i]) {
+          index = i;
+          fix.name = name;
+          fix.reason = "the normal equations are singular with it (" + u.error + ")";
+          break;
+        }
+      }
+    } else if (u.ok) {
+      double worst = options.fixing.max_relative_std;
+      const auto params = intrinsics->ToArray();
+      for (const auto& name : options.fixing.candidates) {
+        const int i = ParamIndex(name);
+        if (i < 0 || !w->mask.free[i]) continue;
+        const double sd = u.StdOf(name), est = params[i];
+        const double relative = std::abs(est) > 0 ? sd / std::abs(est) : 1e300;
+        if (relative > worst) {
+          worst = relative;
+          index = i;
+          char buf[240];
+          std::snprintf(buf, sizeof(buf),
+                        "std %.3g > %g x |estimate %.3g|: the data cannot tell it from 0",
+                        sd, options.fixing.max_relative_std, est);
+          fix = {name, 0.0, est, sd, buf};
+        }
+      }
+    }
+    if (index < 0) return;
+    IntrinsicsMask mask = w->mask;
+    mask.free[index] = false;
+    auto params = intrinsics->ToArray();
+    params[index] = 0.0;
+    CameraIntrinsics trial = CameraIntrinsics::FromArray(params.data());
+    std::vector<Pose> poses = w->poses;
+    const LmSummary s = RefineLm(w->clean, mask, options.lm, &trial, &poses, stop);
+    if (!s.usable) {
+      result->error = "refit with " + fix.name + " fixed failed (kept it estimated): " + s.BriefReport();
+      return;
+    }
+    result->fixed_parameters.push_back(fix);
+    w->mask = mask;
+    w->poses = poses;
+    *intrinsics = trial;
+  }
+}
+
+// Outlier rejection and fixing of undetermined parameters on a usable least-squares result.
+// Leaves the result untouched (bit for bit) when neither changes anything.
+void Refine(const CalibrationData& data, const CalibrationOptions& options, std::stop_token stop,
+            CalibrationResult* result, Refined* w) {
+  std::vector<Pose> poses;
+  for (const auto& v : result->views) poses.push_back(v.pose);
+  CameraIntrinsics k = result->intrinsics;
+  if (options.outliers.enabled) {
+    const auto t0 = Clock::now();
+    result->outliers = RejectOutliers(data, w->mask, options.outliers, options.lm, &k, &poses, stop);
+    result->outliers_wall_s = SecondsSince(t0);
+    if (!result->outliers.ok) {
+      // Keep the fit to everything; the gate sees no rejection, the report says why.
+      k = result->intrinsics;
+      poses.clear();
+      for (const auto& v : result->views) poses.push_back(v.pose);
+      result->outliers.view_used.assign(data.views.size(), true);
+      result->outliers.corner_used.clear();
+      result->outliers.corners.clear();
+      result->outliers.views.clear();
+    }
+  } else {
+    result->outliers.error = "not requested (outliers.enabled = false)";
+  }
+  const OutlierResult& o = result->outliers;
+  w->clean = o.view_used.empty() ? data : o.Apply(data, &w->used_views);
+  if (o.view_used.empty()) {
+    w->used_views.clear();
+    for (int i = 0; i < static_cast<int>(data.views.size()); ++i) w->used_views.push_back(i);
+  }
+  w->poses = CalibrationData::SelectViews(poses, w->used_views);
+  if (options.fixing.enabled) FixUndetermined(options, stop, w, &k, result);
+  for (size_t i = 0; i < w->used_views.size(); ++i) poses[w->used_views[i]] = w->poses[i];
+
+  const bool changed = !o.corners.empty() || !o.views.empty() || !result->fixed_parameters.empty();
+  if (!changed) return;
+  // Rejected views' poses under the final intrinsics (RejectOutliers solved them under its own).
+  for (const auto& r : o.views) {
+    std::vector<Pose> one = {poses[r.view]};
+    RefinePoses(data.Subset({r.view}), k, options.lm, &one);
+    poses[r.view] = one[0];
+  }
+  result->intrinsics = k;
+  result->num_points = w->clean.NumPoints();
+  result->sse_px2 = TotalSse(w->clean, k, w->poses);
+  result->free_parameters = w->mask.FreeNames();
+  if (o.view_used.empty()) {
+    FillViews(data, k, poses, result);
+  } else {
+    FillViews(data, o, k, poses, result);
+  }
+  result->rms_px = std::sqrt(result->sse_px2 / std::max(1, result->num_points));
+  result->training_views = w->used_views;
+  result->training_rms_px = std::sqrt(result->sse_px2 / std::max(1, result->num_points));
+}
+
 // Uncertainty and held-out validation of a usable least-squares result.
-void Assess(const CalibrationData& data, const CalibrationOptions& options,
-            CalibrationResult* result) {
+void Assess(const CalibrationOptions& options, const Refined& w, CalibrationResult* result) {
   if (!result->usable || result->termination == CalibrationTermination::kCancelled) return;
   if (options.method == CalibrationMethod::kPaper) {
     result->uncertainty.error = result->validation.error =
         "not computed for the paper method: its extrinsics are held fixed, not estimated";
     return;
   }
-  std::vector<Pose> poses;
-  for (const auto& v : result->views) poses.push_back(v.pose);
-  const IntrinsicsMask mask = options.FreeParameters();
   if (options.estimate_uncertainty) {
-    result->uncertainty = EstimateUncertainty(data, mask, result->intrinsics, poses);
+    result->uncertainty = EstimateUncertainty(w.clean, w.mask, result->intrinsics, w.poses);
+  } else {
+    result->uncertainty.error = "not requested (estimate_uncertainty = false)";
   }
   if (options.validate) {
     const auto t0 = Clock::now();
     ValidationOptions vo;
     vo.lm = options.lm;
-    result->validation = ValidateCalibration(data, mask, result->intrinsics, poses, vo);
+    result->validation = ValidateCalibration(w.clean, w.mask, result->intrinsics, w.poses, vo);
     result->validation_wall_s = SecondsSince(t0);
+  } else {
+    result->validation.error = "not requested (validate = false)";
   }
+}
+
+void Judge(const CalibrationData& data, const CalibrationOptions& options, const Refined& w,
+           CalibrationResult* result) {
+  const QualityGateOptions& g = options.gate;
+  QualityFigures f;
+  f.usable = result->usable;
+  f.num_views_total = static_cast<int>(data.views.size());
+  f.num_views = static_cast<int>(w.used_views.size());
+  result->coverage = ImageCoverage(w.clean, g.coverage_cols, g.coverage_rows);
+  f.coverage = result->coverage;
+  const OutlierResult& o = result->outliers;
+  f.num_views_rejected = static_cast<int>(o.views.size());
+  f.num_corners_rejected = static_cast<int>(o.corners.size());
+  f.num_corners_considered = o.run && o.ok ? o.num_corners_considered : w.clean.NumPoints();
+  const ValidationResult& v = result->validation;
+  f.held_out_ok = v.ok;
+  f.held_out_error = v.ok ? "" : (v.error.empty() ? "not run" : v.error);
+  f.held_out_rms_px = v.held_out_rms_px;
+  f.training_rms_px = v.training_rms_px;
+  const CalibrationUncertainty& u = result->uncertainty;
+  f.uncertainty_ok = u.ok;
+  f.uncertainty_error = u.ok ? "" : (u.error.empty() ? "not run" : u.error);
+  f.corner_projection_std_px = u.projection_std_aligned_corner_px;
+  result->verdict = EvaluateQualityGate(f, g);
 }
 
 }  // namespace
@@ -604,7 +810,21 @@ CalibrationResult Calibrate(const CalibrationData& data, const CalibrationOption
                             Executor* executor, const CalibrationCallback& callback,
                             std::stop_token stop) {
   CalibrationResult result = CalibrateImpl(data, options, executor, callback, stop);
-  Assess(data, options, &result);
+  if (result.termination == CalibrationTermination::kInvalidInput) return result;
+  Refined w;
+  w.clean = data;
+  for (int i = 0; i < static_cast<int>(data.views.size()); ++i) w.used_views.push_back(i);
+  w.mask = options.FreeParameters();
+  for (const auto& v : result.views) w.poses.push_back(v.pose);
+  const bool least_squares = result.usable && options.method != CalibrationMethod::kPaper &&
+                             result.termination != CalibrationTermination::kCancelled;
+  if (least_squares) {
+    Refine(data, options, stop, &result, &w);
+  } else if (options.method == CalibrationMethod::kPaper) {
+    result.outliers.error = "not run for the paper method (it stays the seed's procedure)";
+  }
+  Assess(options, w, &result);
+  Judge(data, options, w, &result);
   return result;
 }
 

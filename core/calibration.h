@@ -21,6 +21,16 @@
 //    OpenCV's calibrateCamera does).
 //  - kHybrid (default): the kQpso global search, then the joint LM polish. Equals the LM
 //    optimum where LM converges; reaches it from starts where LM alone does not.
+//
+// After kLm, kQpso and kHybrid, in this order (none for kPaper, which stays the seed's):
+//  1. outlier rejection (core/outlier_rejection.h): corners and whole views that do not fit are
+//     rejected and everything refitted with joint LM; the result is the fit without them;
+//  2. parameters the data cannot determine (FixingOptions: skew, k3, p1, p2 whose standard
+//     deviation is large against their estimate, or that make the normal equations singular)
+//     are fixed at 0 one at a time, refitting after each, and recorded in `fixed_parameters`;
+//  3. uncertainty and held-out validation of the final fit;
+//  4. the quality gate (core/quality_gate.h): "verdict" pass or fail, with the reasons. Every
+//     method gets a verdict; kPaper's fails for want of held-out error and uncertainty.
 #pragma once
 
 #include <array>
@@ -37,6 +47,8 @@
 #include "core/camera_model.h"
 #include "core/executor.h"
 #include "core/levenberg_marquardt.h"
+#include "core/outlier_rejection.h"
+#include "core/quality_gate.h"
 #include "core/uncertainty.h"
 #include "core/validation.h"
 
@@ -61,6 +73,20 @@ struct PaperBox {
 };
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(PaperBox, focal_fraction, skew_px, principal_px, radial,
                                    tangential)
+
+// Parameters the data cannot determine, fixed at 0 instead of estimated (after outlier
+// rejection, on kLm, kQpso, kHybrid). A candidate is fixed when the normal equations are
+// singular with it (first free candidate in list order), or when its standard deviation
+// exceeds max_relative_std times the magnitude of its estimate, i.e. the data cannot tell it
+// from 0 at 1 / max_relative_std sigma (the default 0.5: 2 sigma). One at a time, the worst
+// (largest std / |estimate|) first, since fixing one changes the others' uncertainty.
+struct FixingOptions {
+  bool enabled = true;
+  // Names among "skew", "k3", "p1", "p2"; only those being estimated are considered.
+  std::vector<std::string> candidates = {"k3", "skew", "p1", "p2"};
+  double max_relative_std = 0.5;  // > 0
+};
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(FixingOptions, enabled, candidates, max_relative_std)
 
 struct CalibrationOptions {
   CalibrationMethod method = CalibrationMethod::kHybrid;
@@ -99,6 +125,12 @@ struct CalibrationOptions {
   // whose fixed extrinsics are not a least-squares optimum those assume.
   bool estimate_uncertainty = true;
   bool validate = true;
+  // After kLm, kQpso, kHybrid: outlier rejection (`outliers.enabled`) and fixing of
+  // undetermined parameters; see the file comment.
+  OutlierOptions outliers;
+  FixingOptions fixing;
+  // The quality gate every result is judged by.
+  QualityGateOptions gate;
 
   IntrinsicsMask FreeParameters() const;
   // Every violated rule, one line each ("calibration.particles = 0: must be in [1, 100000]").
@@ -131,10 +163,25 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(HistoryEntry, phase, iteration, fitness_px2, 
 
 struct ViewResult {
   std::string name;
-  int num_points = 0;
+  // false: rejected as an outlier view (`reason` says why); its pose is then re-solved under
+  // the final intrinsics and rms_px is over all its corners.
+  bool used = true;
+  std::string reason;
+  int num_points = 0;             // corners used (all of a rejected view's)
+  int num_corners_rejected = 0;   // rejected as outlier corners
   double rms_px = 0.0;
   Pose pose;  // cam_from_board
 };
+
+// A parameter the data could not determine, fixed instead of estimated.
+struct FixedParameter {
+  std::string name;       // "k3", "skew", "p1", "p2"
+  double value = 0.0;     // it was fixed at
+  double estimate = 0.0;  // before fixing (0 when the normal equations were singular)
+  double std = 0.0;       // its standard deviation before fixing (0 when singular)
+  std::string reason;
+};
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(FixedParameter, name, value, estimate, std, reason)
 
 enum class CalibrationTermination {
   kNotRun,
@@ -160,13 +207,16 @@ struct CalibrationResult {
   CalibrationMethod method = CalibrationMethod::kHybrid;
   ImageSize image_size;
   BoardSpec board;
-  std::vector<std::string> free_parameters;  // names, packed order
+  // Estimated parameters, names in packed order: the requested ones minus fixed_parameters.
+  std::vector<std::string> free_parameters;
+  std::vector<std::string> requested_parameters;
+  std::vector<FixedParameter> fixed_parameters;
   CameraIntrinsics intrinsics;
   double sse_px2 = 0.0;  // objective at the result (kPaper: with its fixed extrinsics)
-  int num_points = 0;
-  double rms_px = 0.0;   // sqrt(sse_px2 / num_points), over every view
+  int num_points = 0;    // corners used: every corner of the views used, minus outlier corners
+  double rms_px = 0.0;   // sqrt(sse_px2 / num_points)
   // RMS over the views the optimizer was fitted to (kPaper with paper_views: those; otherwise
-  // the same as rms_px) and their indices.
+  // the used views, rms_px) and their indices.
   double training_rms_px = 0.0;
   std::vector<int> training_views;
   std::vector<ViewResult> views;
@@ -193,14 +243,22 @@ struct CalibrationResult {
   ValidationResult validation;
   double validation_wall_s = 0.0;
 
-  // e.g. "hybrid: converged, RMS 0.0512 px over 1320 corners (start 1.43 px), 0.61 s".
+  // Outlier rejection (`run` false for kPaper or when disabled), the image coverage of the
+  // used corners (QualityGateOptions' grid) and the quality gate's verdict.
+  OutlierResult outliers;
+  double outliers_wall_s = 0.0;
+  double coverage = 0.0;
+  QualityVerdict verdict;
+
+  // e.g. "hybrid: converged, RMS 0.0512 px over 1320 corners (start 1.43 px), 0.61 s;
+  // verdict pass".
   std::string BriefReport() const;
 };
 
 // Full document in the "calibd.calibration/1" schema (see README).
 void to_json(nlohmann::json& j, const CalibrationResult& result);
 
-// Calibrates from `data`. Never throws or aborts on bad input: invalid options or data give
+// Calibrates from `data` (see the file comment for the steps). Never throws or aborts on bad input: invalid options or data give
 // kInvalidInput with every reason in `error`. QPSO evaluations run on `executor` (nullptr:
 // inline); the result is bit-identical for any executor.
 CalibrationResult Calibrate(const CalibrationData& data, const CalibrationOptions& options,

@@ -1,5 +1,6 @@
 #include "core/uncertainty.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include <Eigen/Cholesky>
@@ -35,6 +36,11 @@ void to_json(nlohmann::json& j, const CalibrationUncertainty& u) {
                       {{"std_mean_px", u.projection_std_mean_px},
                        {"std_max_px", u.projection_std_max_px},
                        {"std_center_px", u.projection_std_center_px},
+                       {"std_corner_px", u.projection_std_corner_px},
+                       {"aligned_std_mean_px", u.projection_std_aligned_mean_px},
+                       {"aligned_std_max_px", u.projection_std_aligned_max_px},
+                       {"aligned_std_corner_px", u.projection_std_aligned_corner_px},
+                       {"aligned_grid_std_px", u.projection_std_aligned_px},
                        {"grid_cols", u.grid_cols},
                        {"grid_rows", u.grid_rows},
                        {"grid_std_px", u.projection_std_px}}}};
@@ -97,6 +103,10 @@ CalibrationUncertainty EstimateUncertainty(const CalibrationData& data, const In
   Eigen::MatrixXd j_free(2, free.size());
   double best_center = 1e300;
   double sum = 0.0;
+  // Stacked over the grid: d uv / d free intrinsics, and d uv / d camera rotation.
+  const int num_grid = options.grid_rows * options.grid_cols;
+  Eigen::MatrixXd a = Eigen::MatrixXd::Zero(2 * num_grid, free.size());
+  Eigen::MatrixXd b = Eigen::MatrixXd::Zero(2 * num_grid, 3);
   for (int r = 0; r < options.grid_rows; ++r) {
     for (int c = 0; c < options.grid_cols; ++c) {
       const Eigen::Vector2d q(c * (data.image_size.width - 1.0) / (options.grid_cols - 1),
@@ -109,6 +119,10 @@ CalibrationUncertainty EstimateUncertainty(const CalibrationData& data, const In
         internal::ProjectWithJacobian(params.data(), zero, zero, point, uv, &jac);
         for (size_t f = 0; f < free.size(); ++f) j_free.col(f) = jac.col(free[f]);
         s = std::sqrt((j_free * u.covariance * j_free.transpose()).trace());
+        const int g = r * options.grid_cols + c;
+        a.middleRows(2 * g, 2) = j_free;
+        // With the camera at the origin, d uv / d rvec at rvec = 0 is the rotation's effect.
+        b.middleRows(2 * g, 2) = jac.middleCols(CameraIntrinsics::kNumParams, 3);
       }
       u.projection_std_px.push_back(s);
       sum += s;
@@ -121,6 +135,26 @@ CalibrationUncertainty EstimateUncertainty(const CalibrationData& data, const In
     }
   }
   u.projection_std_mean_px = sum / u.projection_std_px.size();
+  const int gc = options.grid_cols, gr = options.grid_rows;
+  const int corners[4] = {0, gc - 1, (gr - 1) * gc, gr * gc - 1};
+  for (int i : corners) u.projection_std_corner_px = std::max(u.projection_std_corner_px, u.projection_std_px[i]);
+  // Rotation absorbed: M = (I - B (B^T B)^-1 B^T) A maps a parameter error to what is left of
+  // the grid's projection change once the best-fitting rotation is taken out.
+  const Eigen::MatrixXd btb = b.transpose() * b;
+  const Eigen::LDLT<Eigen::MatrixXd> rot(btb);
+  const Eigen::MatrixXd m = a - b * rot.solve(b.transpose() * a);
+  const Eigen::MatrixXd cov = m * u.covariance * m.transpose();
+  double aligned_sum = 0.0;
+  for (int g = 0; g < num_grid; ++g) {
+    const double s = std::sqrt(std::max(0.0, cov(2 * g, 2 * g) + cov(2 * g + 1, 2 * g + 1)));
+    u.projection_std_aligned_px.push_back(s);
+    aligned_sum += s;
+    u.projection_std_aligned_max_px = std::max(u.projection_std_aligned_max_px, s);
+  }
+  u.projection_std_aligned_mean_px = aligned_sum / num_grid;
+  for (int i : corners) {
+    u.projection_std_aligned_corner_px = std::max(u.projection_std_aligned_corner_px, u.projection_std_aligned_px[i]);
+  }
   u.ok = true;
   return u;
 }

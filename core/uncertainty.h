@@ -46,6 +46,16 @@ struct CalibrationUncertainty {
   double projection_std_mean_px = 0.0;
   double projection_std_max_px = 0.0;     // usually at an image corner
   double projection_std_center_px = 0.0;  // the grid point nearest the principal point
+  double projection_std_corner_px = 0.0;  // the worst of the four image corners
+  // The same with the part a small rotation of the whole camera explains removed (fitted by
+  // least squares over the grid), as the split-half test and CompareProjections measure
+  // differences: a principal-point error that a rotation undoes moves every far point alike
+  // and does not bend a ray relative to the others. This is the figure the quality gate
+  // judges at the image corners.
+  std::vector<double> projection_std_aligned_px;
+  double projection_std_aligned_mean_px = 0.0;
+  double projection_std_aligned_max_px = 0.0;
+  double projection_std_aligned_corner_px = 0.0;  // the worst of the four image corners
 
   // The std of `name` ("fx", "k1", ...), or 0 when that parameter was not estimated.
   double StdOf(const std::string& name) const;
