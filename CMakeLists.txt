@@ -30,6 +30,7 @@ add_subdirectory(core)
 add_subdirectory(drivers)
 add_subdirectory(tools)
 add_subdirectory(daemon)
+add_subdirectory(systemd)
 
 if(CALIBD_BUILD_TESTS)
   enable_testing()

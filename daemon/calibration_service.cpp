@@ -151,6 +151,14 @@ std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& con
     return nullptr;
   }
   s->store_ = std::make_unique<StateStore>(std::move(*store));
+  // What a crash left behind and Open() cleaned up or finished.
+  for (const auto& removed : s->store_->recovery().removed) {
+    spdlog::warn("state: removed the leftover {} of an interrupted write", removed);
+  }
+  if (!s->store_->recovery().rolled_forward.empty()) {
+    spdlog::warn("state: finished the interrupted activation of {}",
+                 s->store_->recovery().rolled_forward);
+  }
   s->pool_ = std::make_unique<ThreadPool>(0);
   s->state_since_ = UtcNow();
 
@@ -186,7 +194,7 @@ std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& con
     spdlog::error("{}", err);
   }
   err.clear();
-  s->history_size_ = static_cast<int>(s->store_->History(&err).size());
+  s->history_size_ = static_cast<int>(s->store_->HistorySize(&err));
   return s;
 }
 
@@ -446,8 +454,16 @@ void CalibrationService::AcquisitionLoop(std::stop_token stop) {
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
       continue;
     }
-    if (w != WaitStatus::kFrame) continue;
-    ProcessFrame(frame);
+    {
+      // The status once a second, for dashboards that subscribe instead of polling.
+      const auto now = std::chrono::steady_clock::now();
+      std::lock_guard lock(mu_);
+      if (now - last_status_event_ >= std::chrono::seconds(1)) {
+        last_status_event_ = now;
+        QueueEventLocked("status", StatusLocked());
+      }
+    }
+    if (w == WaitStatus::kFrame) ProcessFrame(frame);
     FlushEvents();
   }
   if (started) source_->Stop();
@@ -612,6 +628,27 @@ json CalibrationService::Reply(const ControlRequest& request) {
                    "no calibration yet: capture views (start_capture), then calibrate");
     }
 
+    case ControlCommand::kGetActive: {
+      std::lock_guard lock(mu_);
+      if (active_.is_null()) {
+        return Error(request, ControlErrorCode::kInvalidState,
+                     "no active calibration: calibrate, then save");
+      }
+      std::string error;
+      json history = json::array();
+      for (const auto& h : store_->History(&error)) {
+        history.push_back({{"id", h.id},
+                           {"activated_at", h.activated_at},
+                           {"rms_px", h.rms_px ? json(*h.rms_px) : json(nullptr)},
+                           {"verdict", h.verdict},
+                           {"active", h.active}});
+      }
+      return OkReply(request.id, {{"result", active_}, {"history", history}});
+    }
+
+    case ControlCommand::kVerify:
+      return Error(request, ControlErrorCode::kInvalidState, "verify: not available yet");
+
     case ControlCommand::kStartCapture: {
       std::lock_guard lock(mu_);
       if (state_ == ServiceState::kCapturing) {
@@ -715,7 +752,7 @@ json CalibrationService::Reply(const ControlRequest& request) {
       if (!id) return Error(request, ControlErrorCode::kInternal, error);
       std::string load_error;
       if (auto active = store_->LoadActive(&load_error)) active_ = std::move(*active);
-      history_size_ = static_cast<int>(store_->History(&load_error).size());
+      history_size_ = static_cast<int>(store_->HistorySize(&load_error));
       spdlog::info("activated calibration {} (RMS {} px)", *id, candidate_.value("rms_px", 0.0));
       QueueEventLocked("result", {{"activated", *id}, {"result", ResultSummaryLocked()}});
       return OkReply(request.id, {{"active", {{"id", *id},

@@ -163,6 +163,7 @@ class CalibrationService {
   CalibrationProgress progress_;
   bool optimizer_running_ = false;
   std::chrono::steady_clock::time_point last_progress_event_{};
+  std::chrono::steady_clock::time_point last_status_event_{};
   // Results.
   nlohmann::json candidate_;  // full result document, null when none
   nlohmann::json active_;     // the active calibration document, null when none

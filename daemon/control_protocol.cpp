@@ -27,6 +27,8 @@ const std::vector<CommandSpec>& Specs() {
       {ControlCommand::kSave, "save", true, {"force"}},
       {ControlCommand::kReset, "reset", true, {}},
       {ControlCommand::kSubscribe, "subscribe", false, {"events"}},
+      {ControlCommand::kGetActive, "get_active", false, {}},
+      {ControlCommand::kVerify, "verify", true, {}},
   };
   return specs;
 }

@@ -1,7 +1,7 @@
 // The control protocol spoken on calibd's Unix stream socket: pure functions and a line
 // reader, no sockets, so every rule here is unit-tested and fuzzed
 // (tools/fuzz/control_protocol_fuzz.cpp). The socket server (later) feeds bytes into a
-// LineReader, parses each line with ParseRequest(), checks CheckPermission() for mutating
+// LineReader, parses each line with ParseControlRequest(), checks CheckPermission() for mutating
 // commands, and writes the JSON built by the reply functions below, one object per line.
 //
 // Wire format, UTF-8 JSON, one object per line ('\n'; a '\r' before it is ignored), each way:
@@ -17,8 +17,12 @@
 // Commands (arguments other than "id" and "cmd"; any other key is a bad_argument):
 //   status         read-only  none                       the status JSON
 //   get_result     read-only  none                       the latest calibration result
+//                             ({"source": "candidate"|"active", "result": document})
+//   get_active     read-only  none                       the active calibration document
+//                             ({"result": document, "history": [...]})
 //   subscribe      read-only  "events": array of event kinds (state, view, progress, result,
-//                             drift); absent or empty = all. The connection then also receives
+//                             drift, status: the status JSON once a second); absent or
+//                             empty = all. The connection then also receives
 //                             events.
 //   start_capture  mutating   none                       idle -> capturing
 //   stop_capture   mutating   none                       capturing -> idle (keeps the views)
@@ -27,6 +31,9 @@
 //   save           mutating   "force": boolean, default false: make the candidate the active
 //                             calibration even when it is worse than the active one
 //   reset          mutating   none                       drops the session's views and result
+//   verify         mutating   none                       captures fresh views and checks the
+//                             active calibration against them (a `drift` event and the
+//                             status's `verification` carry the verdict)
 // Mutating commands need permission (CheckPermission); read-only ones are open to anyone
 // who can connect (the socket is mode 0660).
 #pragma once
@@ -88,6 +95,8 @@ enum class ControlCommand {
   kSave,
   kReset,
   kSubscribe,
+  kGetActive,
+  kVerify,
 };
 // The wire name ("start_capture"); ParseControlCommand is its inverse (false if unknown).
 const char* ControlCommandName(ControlCommand command);
@@ -99,7 +108,8 @@ bool IsMutating(ControlCommand command);
 
 // Event kinds a subscriber can ask for.
 inline const std::vector<std::string>& ControlEventKinds() {
-  static const std::vector<std::string> kinds = {"state", "view", "progress", "result", "drift"};
+  static const std::vector<std::string> kinds = {"state",  "view",  "progress",
+                                                 "result", "drift", "status"};
   return kinds;
 }
 

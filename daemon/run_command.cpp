@@ -199,8 +199,10 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server_options.socket_path = config.control.socket;
   server_options.listen_fd = TakeListenSocket(config.control.socket, &error);
   if (server_options.listen_fd < 0 && !error.empty()) {
+    // systemd handed over a socket for another path: only an edit of the configuration (or
+    // of the socket unit) fixes that, so do not let the unit restart in a loop.
     spdlog::critical("{}", error);
-    return 1;
+    return kExitConfigError;
   }
   server_options.policy.allow_uids = config.control.allow_uids;
   server_options.policy.allow_gids = config.control.allow_gids;
@@ -284,7 +286,15 @@ int RunRunCommand(const std::vector<std::string>& args) {
       }
     }
   } else {
-    while (!WaitForSignal(signals, std::chrono::hours(24))) {
+    // `systemctl status` shows the state line, updated when it changes.
+    std::string shown;
+    while (!WaitForSignal(signals, std::chrono::seconds(1))) {
+      const json st = service->Status();
+      std::string line = st.value("state", "?") + ", " +
+                         std::to_string(st["capture"].value("kept", 0)) + " views kept, camera " +
+                         (st["camera"].value("connected", false) ? "connected" : "not connected");
+      if (st["active"].is_object()) line += ", active " + st["active"].value("id", "?");
+      if (line != shown) NotifyStatus(shown = line);
     }
   }
 

@@ -46,7 +46,7 @@ TEST(ControlProtocolTest, EveryCommandParsesAndEchoesAnyId) {
       EXPECT_EQ(RequestToJson(p.request), request);
     }
   }
-  EXPECT_EQ(AllControlCommands().size(), 9u);
+  EXPECT_EQ(AllControlCommands().size(), 11u);
 }
 
 TEST(ControlProtocolTest, CommandNamesRoundTrip) {
@@ -66,8 +66,9 @@ TEST(ControlProtocolTest, MutatingCommands) {
     (IsMutating(c) ? mutating : read_only).push_back(ControlCommandName(c));
   }
   EXPECT_THAT(mutating,
-              ElementsAre("start_capture", "stop_capture", "calibrate", "cancel", "save", "reset"));
-  EXPECT_THAT(read_only, ElementsAre("status", "get_result", "subscribe"));
+              ElementsAre("start_capture", "stop_capture", "calibrate", "cancel", "save", "reset",
+                          "verify"));
+  EXPECT_THAT(read_only, ElementsAre("status", "get_result", "subscribe", "get_active"));
 }
 
 TEST(ControlProtocolTest, Arguments) {
@@ -105,14 +106,14 @@ TEST(ControlProtocolTest, ErrorsHaveStableCodesAndNameWhatWasWrong) {
   EXPECT_EQ(p.error.code, ControlErrorCode::kMissingCmd);
   EXPECT_EQ(p.error.message,
             "missing \"cmd\": a request names its command (status, start_capture, stop_capture, "
-            "calibrate, cancel, get_result, save, reset, subscribe)");
+            "calibrate, cancel, get_result, save, reset, subscribe, get_active, verify)");
   EXPECT_EQ(p.id, "a1");  // the id is echoed even in an error
 
   e = ParseError(R"({"cmd":"launch"})");
   EXPECT_EQ(e.code, ControlErrorCode::kUnknownCmd);
   EXPECT_EQ(e.message,
             "unknown command \"launch\" (commands: status, start_capture, stop_capture, "
-            "calibrate, cancel, get_result, save, reset, subscribe)");
+            "calibrate, cancel, get_result, save, reset, subscribe, get_active, verify)");
 
   e = ParseError(R"({"cmd":3})");
   EXPECT_EQ(e.code, ControlErrorCode::kBadArgument);
@@ -132,13 +133,13 @@ TEST(ControlProtocolTest, ErrorsHaveStableCodesAndNameWhatWasWrong) {
   e = ParseError(R"({"cmd":"subscribe","events":"progress"})");
   EXPECT_EQ(e.message,
             "subscribe: \"events\" must be an array of event kinds (state, view, "
-            "progress, result, drift), got string");
+            "progress, result, drift, status), got string");
   e = ParseError(R"({"cmd":"subscribe","events":["state",1]})");
   EXPECT_EQ(e.message, "subscribe: \"events\"[1] must be a string, got integer");
   e = ParseError(R"({"cmd":"subscribe","events":["colour"]})");
   EXPECT_EQ(e.message,
             "subscribe: \"events\"[0] = \"colour\": unknown event kind (kinds: state, "
-            "view, progress, result, drift)");
+            "view, progress, result, drift, status)");
 }
 
 // Found by the fuzzer: nlohmann throws out_of_range (not parse_error) for a number beyond a

@@ -168,6 +168,13 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
   EXPECT_NE(saved["active"]["id"], first_id);
   EXPECT_EQ(saved["history"], 2);
   EXPECT_TRUE(fs::exists(dir / ("state/history/" + first_id + "/calibration.json")));
+  const json active = Call(*client, "get_active");
+  ASSERT_TRUE(active["ok"]) << active.dump();
+  EXPECT_EQ(active["result"]["id"], saved["active"]["id"]);
+  ASSERT_EQ(active["history"].size(), 2u);
+  EXPECT_EQ(active["history"][0]["id"], saved["active"]["id"]) << "newest first";
+  EXPECT_TRUE(active["history"][0]["active"]);
+  EXPECT_EQ(active["history"][1]["id"], first_id);
 
   // reset drops the session and the candidate, never the active calibration.
   ASSERT_TRUE(Call(*client, "reset")["ok"]);
