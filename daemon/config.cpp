@@ -353,7 +353,8 @@ void ReadReplay(const Section& s, ReplaySourceOptions* o) {
 void ReadCalibration(const Section& s, CalibrationOptions* o, Errors* errors) {
   s.CheckKeys({"method", "particles", "iterations", "seed", "alpha_start", "alpha_end",
                "estimate_skew", "estimate_k3", "history_every", "relinearize_every",
-               "box_gn_multiple", "box_floor_sigma", "paper_box", "paper_views", "lm"});
+               "box_gn_multiple", "box_floor_sigma", "paper_box", "paper_views", "lm",
+               "outliers", "gate"});
   s.Enum("method", {"paper", "qpso", "lm", "hybrid"}, ParseCalibrationMethod, &o->method);
   s.Int("particles", &o->particles);
   s.Int("iterations", &o->iterations);
@@ -386,6 +387,42 @@ void ReadCalibration(const Section& s, CalibrationOptions* o, Errors* errors) {
     l.Double("function_tolerance", &o->lm.function_tolerance);
     l.Double("parameter_tolerance", &o->lm.parameter_tolerance);
     l.Double("initial_lambda", &o->lm.initial_lambda);
+  }
+  if (const json* outliers = s.Object("outliers")) {
+    Section r(*outliers, s.KeyPath("outliers"), errors);
+    OutlierOptions& x = o->outliers;
+    r.CheckKeys({"enabled", "reject_corners", "corner_k_sigma", "corner_min_threshold_px",
+                 "reject_views", "view_k_mad", "view_min_excess_px", "view_min_ratio",
+                 "view_max_rejected_corner_fraction", "max_rejected_view_fraction",
+                 "max_rounds"});
+    r.Bool("enabled", &x.enabled);
+    r.Bool("reject_corners", &x.reject_corners);
+    r.Double("corner_k_sigma", &x.corner_k_sigma);
+    r.Double("corner_min_threshold_px", &x.corner_min_threshold_px);
+    r.Bool("reject_views", &x.reject_views);
+    r.Double("view_k_mad", &x.view_k_mad);
+    r.Double("view_min_excess_px", &x.view_min_excess_px);
+    r.Double("view_min_ratio", &x.view_min_ratio);
+    r.Double("view_max_rejected_corner_fraction", &x.view_max_rejected_corner_fraction);
+    r.Double("max_rejected_view_fraction", &x.max_rejected_view_fraction);
+    r.Int("max_rounds", &x.max_rounds);
+  }
+  if (const json* gate = s.Object("gate")) {
+    Section g(*gate, s.KeyPath("gate"), errors);
+    QualityGateOptions& x = o->gate;
+    g.CheckKeys({"min_views", "min_coverage", "coverage_cols", "coverage_rows",
+                 "max_held_out_rms_px", "max_held_out_over_training",
+                 "max_corner_projection_std_px", "max_outlier_corner_fraction",
+                 "max_rejected_view_fraction"});
+    g.Int("min_views", &x.min_views);
+    g.Double("min_coverage", &x.min_coverage);
+    g.Int("coverage_cols", &x.coverage_cols);
+    g.Int("coverage_rows", &x.coverage_rows);
+    g.Double("max_held_out_rms_px", &x.max_held_out_rms_px);
+    g.Double("max_held_out_over_training", &x.max_held_out_over_training);
+    g.Double("max_corner_projection_std_px", &x.max_corner_projection_std_px);
+    g.Double("max_outlier_corner_fraction", &x.max_outlier_corner_fraction);
+    g.Double("max_rejected_view_fraction", &x.max_rejected_view_fraction);
   }
 }
 
@@ -653,7 +690,9 @@ json ConfigToJson(const Config& c) {
                        {{"max_iterations", o.lm.max_iterations},
                         {"function_tolerance", o.lm.function_tolerance},
                         {"parameter_tolerance", o.lm.parameter_tolerance},
-                        {"initial_lambda", o.lm.initial_lambda}}}};
+                        {"initial_lambda", o.lm.initial_lambda}}},
+                      {"outliers", o.outliers},
+                      {"gate", o.gate}};
   return {{"camera", camera},
           {"board", c.board},
           {"capture", c.capture},

@@ -278,5 +278,66 @@ TEST(ConfigTest, ToJsonParsesBackToTheSameConfig) {
   }
 }
 
+TEST(ConfigTest, CalibrationOutliersAndGate) {
+  const std::string camera = R"({"source": "replay", "path": "p"})";
+  const ConfigLoadResult r = ParseConfig(
+      ReplayConfig(camera, R"(, "calibration": {"outliers": {"enabled": false,
+          "corner_k_sigma": 4, "max_rounds": 5, "reject_views": false},
+          "gate": {"min_views": 12, "min_coverage": 0.7, "max_held_out_rms_px": 0.5,
+                   "max_outlier_corner_fraction": 0.05}})"),
+      "test.json", "");
+  ASSERT_THAT(r.errors, IsEmpty());
+  const CalibrationOptions& c = r.config.calibration;
+  EXPECT_FALSE(c.outliers.enabled);
+  EXPECT_EQ(c.outliers.corner_k_sigma, 4.0);
+  EXPECT_EQ(c.outliers.max_rounds, 5);
+  EXPECT_FALSE(c.outliers.reject_views);
+  EXPECT_TRUE(c.outliers.reject_corners);  // default kept
+  EXPECT_EQ(c.gate.min_views, 12);
+  EXPECT_EQ(c.gate.min_coverage, 0.7);
+  EXPECT_EQ(c.gate.max_held_out_rms_px, 0.5);
+  EXPECT_EQ(c.gate.max_outlier_corner_fraction, 0.05);
+  EXPECT_EQ(c.gate.max_held_out_over_training, QualityGateOptions{}.max_held_out_over_training);
+  // Written back and read again.
+  const nlohmann::json j = ConfigToJson(r.config);
+  EXPECT_EQ(j["calibration"]["outliers"]["corner_k_sigma"], 4.0);
+  EXPECT_EQ(j["calibration"]["gate"]["min_views"], 12);
+  const ConfigLoadResult b = ParseConfig(j.dump(), "round-trip", "");
+  ASSERT_THAT(b.errors, IsEmpty());
+  EXPECT_EQ(ConfigToJson(b.config), j);
+  // Defaults when absent.
+  const ConfigLoadResult d = ParseConfig(ReplayConfig(camera), "test.json", "");
+  EXPECT_TRUE(d.config.calibration.outliers.enabled);
+  EXPECT_EQ(d.config.calibration.gate.min_views, QualityGateOptions{}.min_views);
+}
+
+TEST(ConfigTest, CalibrationOutliersAndGateAreStrict) {
+  const std::string camera = R"({"source": "replay", "path": "p"})";
+  EXPECT_THAT(Errors(ReplayConfig(camera, R"(, "calibration": {"outliers": {"k": 4}})")),
+              ElementsAre("calibration.outliers.k: unknown key (allowed: enabled, reject_corners, "
+                          "corner_k_sigma, corner_min_threshold_px, reject_views, view_k_mad, "
+                          "view_min_excess_px, view_min_ratio, "
+                          "view_max_rejected_corner_fraction, max_rejected_view_fraction, "
+                          "max_rounds)"));
+  EXPECT_THAT(Errors(ReplayConfig(camera, R"(, "calibration": {"gate": {"min_view": 4}})")),
+              ElementsAre("calibration.gate.min_view: unknown key (allowed: min_views, "
+                          "min_coverage, coverage_cols, coverage_rows, max_held_out_rms_px, "
+                          "max_held_out_over_training, max_corner_projection_std_px, "
+                          "max_outlier_corner_fraction, max_rejected_view_fraction)"));
+  EXPECT_THAT(Errors(ReplayConfig(camera, R"(, "calibration": {"gate": {"min_views": "ten"},
+                                                               "outliers": {"enabled": 1}})")),
+              ElementsAre("calibration.outliers.enabled: expected a boolean, got number",
+                          "calibration.gate.min_views: expected an integer, got string"));
+  EXPECT_THAT(Errors(ReplayConfig(camera, R"(, "calibration": {"gate": []})")),
+              ElementsAre("calibration.gate: expected an object, got array"));
+  // Range rules, through the options' Validate(), with the value as written.
+  EXPECT_THAT(Errors(ReplayConfig(camera, R"(, "calibration": {"outliers": {"corner_k_sigma": 1.5},
+                                                               "gate": {"min_coverage": 2,
+                                                                        "coverage_rows": 0}})")),
+              ElementsAre("calibration.outliers.corner_k_sigma = 1.5: must be in [2, 100]",
+                          "calibration.gate.min_coverage = 2: must be in [0, 1]",
+                          "calibration.gate.coverage_rows = 0: must be in [1, 64]"));
+}
+
 }  // namespace
 }  // namespace calibd
