@@ -8,7 +8,10 @@
 //
 // Reads every PNG/JPEG/PGM/TIFF in DIR in name order, detects the board, calibrates, prints a
 // Table-1-style progress table, and writes result.json and result.yaml (OpenCV FileStorage)
-// atomically. Exit status: 0 done, 1 runtime failure (nothing written), 2 usage error.
+// atomically, then the held-out error, the outliers rejected, the parameters fixed and the
+// quality gate's verdict with its reasons. Exit status: 0 done (whatever the verdict: a
+// failing calibration is still written, as a candidate, with "verdict": "fail"), 1 runtime
+// failure (nothing written), 2 usage error.
 //
 // --replay treats DIR as a recorded stream (frame i at i / fps seconds) and runs the capture
 // scheduler over it the way the daemon does live (core/capture_scheduler.h: motion prefilter,
@@ -219,6 +222,47 @@ void PrintTable1(const CalibrationResult& r) {
   std::printf(
       "\n(f: sum of squared reprojection errors over the %zu training view(s), %d corners)\n",
       r.training_views.size(), training_points);
+}
+
+// What a line needs to act on: held-out error, outliers, fixed parameters, the verdict.
+void PrintAssessment(const CalibrationResult& r) {
+  if (r.validation.ok) {
+    std::printf("held-out RMS %.4f px (leave-one-view-out) vs training %.4f px (x%.3f)\n",
+                r.validation.held_out_rms_px, r.validation.training_rms_px,
+                r.validation.training_rms_px > 0
+                    ? r.validation.held_out_rms_px / r.validation.training_rms_px
+                    : 0.0);
+  }
+  const OutlierResult& o = r.outliers;
+  if (o.run && o.ok) {
+    std::printf("outliers: %zu of %d corners (%.2f%%) and %zu of %zu views rejected; noise sigma "
+                "%.4f px, corner threshold %.4f px; RMS %.4f px before, %.4f px after\n",
+                o.corners.size(), o.num_corners_considered, 100.0 * o.CornerFraction(),
+                o.views.size(), o.view_used.size(), o.sigma_px, o.threshold_px, o.rms_before_px,
+                o.rms_after_px);
+    for (const auto& v : o.views) {
+      std::printf("  view %s rejected: %s\n", v.image.c_str(), v.reason.c_str());
+    }
+    constexpr size_t kListed = 10;
+    for (size_t i = 0; i < o.corners.size() && i < kListed; ++i) {
+      const auto& c = o.corners[i];
+      std::printf("  corner %d of %s rejected: residual %.3f px\n", c.corner, c.image.c_str(),
+                  c.residual_px);
+    }
+    if (o.corners.size() > kListed) {
+      std::printf("  ... and %zu more (all listed in the JSON's \"outliers\")\n",
+                  o.corners.size() - kListed);
+    }
+    for (const auto& w : o.warnings) std::printf("  warning: %s\n", w.c_str());
+  } else if (!o.error.empty()) {
+    std::printf("outliers: %s\n", o.error.c_str());
+  }
+  for (const auto& f : r.fixed_parameters) {
+    std::printf("fixed %s = %g: %s\n", f.name.c_str(), f.value, f.reason.c_str());
+  }
+  const auto reasons = r.verdict.Reasons();
+  std::printf("verdict: %s\n", r.verdict.Name());
+  for (const auto& c : reasons) std::printf("  %s\n", c.message.c_str());
 }
 
 }  // namespace
@@ -436,6 +480,7 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
   std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.fx_px, k.fy_px, k.skew_px,
               k.cx_px, k.cy_px);
   std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
+  PrintAssessment(result);
   std::printf("wrote %s and %s\n", out_json.string().c_str(), out_yaml.string().c_str());
   return 0;
 }
