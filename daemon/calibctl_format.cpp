@@ -181,6 +181,15 @@ const std::vector<CommandWord>& CommandWords() {
       {"reset", ControlCommand::kReset, "drop the session's views and result"},
       {"watch", ControlCommand::kSubscribe,
        "show live progress until interrupted (--until-done: until done or failed)"},
+      {"verify", ControlCommand::kVerify,
+       "check the active calibration on fresh views; waits for the verdict (exit 0 ok, 10\n"
+       "                        degraded, 11 drifted)"},
+      {"active", ControlCommand::kGetActive, "show the active calibration and its history"},
+      {"export", ControlCommand::kGetActive,
+       "write the active calibration: --format opencv|ros|mrcal --out FILE\n"
+       "                        [--camera-name NAME]"},
+      {"report", ControlCommand::kGetActive,
+       "draw the active calibration's pictures and HTML page: --out DIR"},
   };
   return words;
 }
@@ -293,6 +302,11 @@ ParseOutcome ParseArgs(const std::vector<std::string>& args, const char* env_soc
     } else if (arg == "--until-done") {
       if (!no_value()) return ParseOutcome::kUsageError;
       options->until_done = true;
+    } else if (arg == "--format" || arg == "--out" || arg == "--camera-name") {
+      std::string v;
+      if (!take_value(&v)) return ParseOutcome::kUsageError;
+      (arg == "--format" ? options->format : arg == "--out" ? options->out : options->camera_name) =
+          v;
     } else if (arg.size() > 1 && arg[0] == '-') {
       *error = "unknown option " + arg;
       return ParseOutcome::kUsageError;
@@ -327,6 +341,24 @@ ParseOutcome ParseArgs(const std::vector<std::string>& args, const char* env_soc
   }
   if (force && word->command != ControlCommand::kSave) {
     *error = "--force only applies to save, not to " + options->command;
+    return ParseOutcome::kUsageError;
+  }
+  const bool writes = options->command == "export" || options->command == "report";
+  if (!writes && (!options->format.empty() || !options->out.empty() ||
+                  !options->camera_name.empty())) {
+    *error = "--format, --out and --camera-name only apply to export and report";
+    return ParseOutcome::kUsageError;
+  }
+  if (writes && options->out.empty()) {
+    *error = options->command + " needs --out " + (options->command == "export" ? "FILE" : "DIR");
+    return ParseOutcome::kUsageError;
+  }
+  if (options->command == "export" && options->format.empty()) {
+    *error = "export needs --format opencv|ros|mrcal";
+    return ParseOutcome::kUsageError;
+  }
+  if (options->command == "report" && (!options->format.empty() || !options->camera_name.empty())) {
+    *error = "report takes --out DIR only";
     return ParseOutcome::kUsageError;
   }
   if (options->until_done && options->command != "watch") {

@@ -35,6 +35,8 @@ struct CtlOptions {
   std::string command;      // the operator's word: status, start, ..., watch
   bool until_done = false;  // watch --until-done
   nlohmann::json request;   // what is sent (for watch: the subscribe request)
+  // export / report: written on the client's side from the active calibration.
+  std::string format, out, camera_name;
 };
 
 enum class ParseOutcome {

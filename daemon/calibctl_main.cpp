@@ -14,12 +14,21 @@
 #include <string>
 #include <vector>
 
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
+
+#include "daemon/atomic_file.h"
 #include "daemon/calibctl_format.h"
+#include "daemon/commands.h"
 #include "daemon/control_client.h"
 
 namespace {
 
 using calibd::ControlClient;
+using calibd::RunExportCommand;
+using calibd::RunReportCommand;
+using calibd::WriteFileAtomically;
 using nlohmann::json;
 namespace ctl = calibd::ctl;
 
@@ -105,6 +114,108 @@ int Watch(ControlClient* client, const ctl::CtlOptions& options,
   return ctl::kExitOk;
 }
 
+// verify: subscribes to `drift`, starts the verification and waits for its verdict (the
+// operator shows the board meanwhile). Exit status as `calibd verify`: 0 ok, 10 degraded,
+// 11 drifted, 1 the verification could not decide.
+int Verify(ControlClient* client, const ctl::CtlOptions& options,
+           std::chrono::milliseconds timeout) {
+  json reply;
+  int status = CallOrReport(client, {{"cmd", "subscribe"}, {"events", {"drift"}}}, timeout,
+                            false, &reply);
+  if (status != ctl::kExitOk) return status;
+  status = CallOrReport(client, options.request, timeout, options.json, &reply);
+  if (status != ctl::kExitOk) return status;
+  if (!options.json) {
+    Write(stdout, "verifying: show the board in " + std::to_string(reply.value("views", 0)) +
+                      " still poses...\n");
+  }
+  struct sigaction action {};
+  action.sa_handler = OnSignal;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGINT, &action, nullptr);
+  while (!g_interrupted) {
+    json event;
+    std::string error;
+    if (!client->NextEvent(&event, std::chrono::milliseconds(200), &error)) {
+      if (error.empty()) continue;
+      Write(stderr, "calibctl: " + error + "\n");
+      return ctl::kExitConnection;
+    }
+    if (event.value("event", "") != "drift") continue;
+    if (options.json) {
+      Write(stdout, Dump(event));
+    } else {
+      std::string text = "verdict    " + (event["verdict"].is_string()
+                                             ? event["verdict"].get<std::string>()
+                                             : std::string("none"));
+      if (event.contains("residual_ratio")) {
+        char buf[160];
+        std::snprintf(buf, sizeof(buf),
+                      "\nresiduals  %.4f px RMS, %.2f x what the calibration predicts",
+                      event.value("residual_rms_px", 0.0), event.value("residual_ratio", 0.0));
+        text += buf;
+      }
+      if (event.contains("significance_sigma")) {
+        char buf[160];
+        std::snprintf(buf, sizeof(buf), "\nrefit      %.1f sigma, projection %.3f px RMS",
+                      event.value("significance_sigma", 0.0),
+                      event.value("projection_rms_px", 0.0));
+        text += buf;
+      }
+      if (event.contains("reasons")) {
+        for (const auto& r : event["reasons"]) {
+          if (r.is_string()) text += "\n  - " + r.get<std::string>();
+        }
+      }
+      if (event.contains("error")) text += "\nerror      " + event["error"].dump();
+      Write(stdout, text + "\n");
+    }
+    const std::string verdict = event["verdict"].is_string() ? event["verdict"].get<std::string>() : "";
+    if (verdict == "ok") return ctl::kExitOk;
+    if (verdict == "degraded") return 10;
+    if (verdict == "drifted") return 11;
+    return ctl::kExitDaemonError;
+  }
+  std::string ignored;
+  client->Call({{"cmd", "cancel"}}, timeout, &ignored);
+  return ctl::kExitInterrupted;
+}
+
+// export / report: fetches the active calibration and runs calibd's own `export` / `report`
+// on it here, so the files are written with the operator's permissions where they asked.
+int WriteActive(ControlClient* client, const ctl::CtlOptions& options,
+                std::chrono::milliseconds timeout) {
+  json reply;
+  const int status = CallOrReport(client, options.request, timeout, false, &reply);
+  if (status != ctl::kExitOk) return status;
+  char dir_template[] = "/tmp/calibctl-XXXXXX";
+  const char* dir = ::mkdtemp(dir_template);
+  if (dir == nullptr) {
+    Write(stderr, std::string("calibctl: cannot create a temporary folder: ") +
+                      std::strerror(errno) + "\n");
+    return ctl::kExitDaemonError;
+  }
+  const std::string path = std::string(dir) + "/active.json";
+  std::string error;
+  int result = ctl::kExitDaemonError;
+  if (!WriteFileAtomically(path, reply["result"].dump(1) + "\n", &error)) {
+    Write(stderr, "calibctl: " + error + "\n");
+  } else if (options.command == "export") {
+    std::vector<std::string> args = {"--calibration", path, "--format", options.format, "--out",
+                                     options.out};
+    if (!options.camera_name.empty()) {
+      args.push_back("--camera-name");
+      args.push_back(options.camera_name);
+    }
+    result = RunExportCommand(args);
+  } else {
+    result = RunReportCommand({"--calibration", path, "--out", options.out});
+  }
+  std::error_code ec;
+  std::filesystem::remove_all(dir, ec);
+  return result == 0 ? ctl::kExitOk : result == 2 ? ctl::kExitUsage : ctl::kExitDaemonError;
+}
+
 int Run(int argc, char** argv) {
   std::vector<std::string> args(argv + 1, argv + argc);
   ctl::CtlOptions options;
@@ -127,6 +238,10 @@ int Run(int argc, char** argv) {
     return ctl::kExitConnection;
   }
   if (options.command == "watch") return Watch(client.get(), options, timeout);
+  if (options.command == "verify") return Verify(client.get(), options, timeout);
+  if (options.command == "export" || options.command == "report") {
+    return WriteActive(client.get(), options, timeout);
+  }
 
   json reply;
   const int status = CallOrReport(client.get(), options.request, timeout, options.json, &reply);
@@ -135,6 +250,25 @@ int Run(int argc, char** argv) {
     Write(stdout, ctl::FormatStatus(ctl::StatusOf(reply)));
   } else if (options.command == "result") {
     Write(stdout, ctl::FormatResult(ctl::ResultOf(reply)));
+  } else if (options.command == "active") {
+    const json& doc = reply["result"];
+    Write(stdout, "active     " + (doc.is_object() ? doc.value("id", std::string("?")) : "?") +
+                      ", activated " +
+                      (doc.is_object() ? doc.value("activated_at", std::string("?")) : "?") + "\n");
+    Write(stdout, ctl::FormatResult(ctl::ResultOf(reply)));
+    if (reply.contains("history") && reply["history"].is_array()) {
+      Write(stdout, "history\n");
+      for (const auto& h : reply["history"]) {
+        if (!h.is_object()) continue;
+        char line[200];
+        std::snprintf(line, sizeof(line), "  %s %-26s %s  RMS %s px\n",
+                      h.value("active", false) ? "*" : " ", h.value("id", std::string("?")).c_str(),
+                      h.value("activated_at", std::string("?")).c_str(),
+                      h["rms_px"].is_number() ? std::to_string(h["rms_px"].get<double>()).c_str()
+                                              : "-");
+        Write(stdout, line);
+      }
+    }
   } else {
     Write(stdout, ctl::FormatOkReply(options.command, reply) + "\n");
   }

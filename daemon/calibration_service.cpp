@@ -1,6 +1,7 @@
 #include "daemon/calibration_service.h"
 
 #include <cmath>
+#include <fstream>
 #include <ctime>
 #include <set>
 
@@ -9,6 +10,9 @@
 
 #include "core/board_detector.h"
 #include "core/calibration.h"
+#include "core/calibration_document.h"
+#include "core/verification.h"
+#include "daemon/atomic_file.h"
 #include "daemon/state_store.h"
 #include "daemon/thread_pool.h"
 #include "drivers/pixel_conversion.h"
@@ -78,6 +82,8 @@ const char* ServiceStateName(ServiceState state) {
       return "done";
     case ServiceState::kFailed:
       return "failed";
+    case ServiceState::kVerifying:
+      return "verifying";
   }
   return "unknown";
 }
@@ -192,6 +198,21 @@ std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& con
                  s->active_.value("rms_px", 0.0));
   } else if (!err.empty()) {
     spdlog::error("{}", err);
+  }
+  {
+    // The verification trend of earlier runs (a damaged file is left in place and restarted).
+    std::ifstream in(config.state_dir + "/verification_trend.json");
+    if (in) {
+      try {
+        json trend;
+        in >> trend;
+        for (const auto& v : trend.at("verifications")) s->verification_trend_.push_back(v);
+        if (!s->verification_trend_.empty()) s->verification_ = s->verification_trend_.back();
+      } catch (const std::exception& e) {
+        spdlog::error("{}/verification_trend.json is damaged ({}); a new trend starts",
+                      config.state_dir, e.what());
+      }
+    }
   }
   err.clear();
   s->history_size_ = static_cast<int>(s->store_->HistorySize(&err));
@@ -378,7 +399,12 @@ json CalibrationService::StatusLocked() const {
                  {"optimizer", optimizer},
                  {"result", ResultSummaryLocked()},
                  {"active", active},
-                 {"history", history_size_}};
+                 {"history", history_size_},
+                 {"verification", VerificationSummary(verification_)}};
+  if (state_ == ServiceState::kVerifying && verify_scheduler_) {
+    status["verification_progress"] = {{"kept", verify_scheduler_->kept().size()},
+                                       {"target", kVerificationViews}};
+  }
   if (state_ == ServiceState::kFailed && !error_.empty()) status["error"] = error_;
   return status;
 }
@@ -479,7 +505,7 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
       fps_ = fps_ == 0.0 ? instant : 0.9 * fps_ + 0.1 * instant;
     }
     last_frame_ns_ = frame.host_timestamp_ns;
-    capturing = state_ == ServiceState::kCapturing;
+    capturing = state_ == ServiceState::kCapturing || state_ == ServiceState::kVerifying;
   }
   if (!capturing) {
     prefilter_.Reset();
@@ -497,6 +523,10 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
   if (!moving) detection = DetectBoard(gray, config_.board, DetectorOptions{});
 
   std::lock_guard lock(mu_);
+  if (state_ == ServiceState::kVerifying) {
+    FeedVerificationLocked(cf, size, moving, detection);
+    return;
+  }
   if (state_ != ServiceState::kCapturing) return;  // stopped while detecting
   if (!scheduler_) {
     scheduler_.emplace(config_.board, size, capture_options_);
@@ -545,6 +575,86 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
     SaveSessionLocked();
   }
   changed_.notify_all();
+}
+
+// ---------------------------------------------------------------------------------------
+// Verification: fresh views of the board, in a scheduler of their own, checked against the
+// active calibration (core/verification.h) once enough are kept.
+
+void CalibrationService::FeedVerificationLocked(const CaptureFrame& frame, const ImageSize& size,
+                                                bool moving, const BoardDetection& detection) {
+  if (!verify_scheduler_) {
+    if (!(size == active_size_)) {
+      FinishVerificationLocked(nullptr, "frames are " + std::to_string(size.width) + "x" +
+                                            std::to_string(size.height) +
+                                            " but the active calibration is for " +
+                                            std::to_string(active_size_.width) + "x" +
+                                            std::to_string(active_size_.height));
+      return;
+    }
+    verify_scheduler_.emplace(config_.board, size, capture_options_);
+  }
+  const FrameDecision d =
+      moving ? verify_scheduler_->FeedMoving(frame) : verify_scheduler_->Feed(frame, detection);
+  if (!d.kept) return;
+  const int kept = static_cast<int>(verify_scheduler_->kept().size());
+  spdlog::info("verification: kept fresh view {} of {}", kept, kVerificationViews);
+  QueueEventLocked("view", {{"frame", d.kept->frame_id},
+                            {"kept", true},
+                            {"verification", true},
+                            {"reason", d.kept->reason},
+                            {"kept_count", kept}});
+  if (kept < kVerificationViews) return;
+  const CalibrationData fresh = verify_scheduler_->ToCalibrationData();
+  const VerificationResult r = VerifyCalibration(active_document_, fresh, VerificationOptions{});
+  json doc = r;
+  doc["verified_at"] = UtcNow();
+  doc["views"] = kept;
+  FinishVerificationLocked(doc, r.usable ? "" : r.error);
+}
+
+void CalibrationService::FinishVerificationLocked(const json& result, const std::string& error) {
+  verify_scheduler_.reset();
+  if (!error.empty() || result.is_null()) {
+    verification_ = {{"verdict", nullptr}, {"error", error}, {"verified_at", UtcNow()}};
+    spdlog::error("verification failed: {}", error);
+  } else {
+    verification_ = result;
+    spdlog::info("verification: {} ({} fresh views)", result.value("verdict", "?"),
+                 result.value("views", 0));
+    // The trend: every verification's summary, newest last, kept in the state directory.
+    verification_trend_.push_back(VerificationSummary(result));
+    while (verification_trend_.size() > 500) verification_trend_.erase(verification_trend_.begin());
+    std::string write_error;
+    if (!WriteFileAtomically(config_.state_dir + "/verification_trend.json",
+                             json({{"schema", "calibd.verification_trend/1"},
+                                   {"verifications", verification_trend_}})
+                                     .dump(1) + "\n",
+                             &write_error)) {
+      spdlog::error("cannot save the verification trend: {}", write_error);
+    }
+  }
+  QueueEventLocked("drift", VerificationSummary(verification_));
+  SetStateLocked(state_before_verify_, "verification finished");
+}
+
+json CalibrationService::VerificationSummary(const json& v) {
+  if (v.is_null()) return nullptr;
+  json s = {{"verdict", v.value("verdict", json(nullptr))},
+            {"verified_at", v.value("verified_at", "")},
+            {"calibration_id", v.value("calibration_id", "")}};
+  if (v.contains("error") && !v["error"].is_null() && v["error"] != "") s["error"] = v["error"];
+  if (v.contains("reasons")) s["reasons"] = v["reasons"];
+  if (v.contains("views")) s["views"] = v["views"];
+  if (v.contains("residuals") && v["residuals"].is_object()) {
+    s["residual_rms_px"] = v["residuals"].value("rms_px", 0.0);
+    s["residual_ratio"] = v["residuals"].value("residual_ratio", 0.0);
+  }
+  if (v.contains("refit") && v["refit"].is_object() && v["refit"].value("run", false)) {
+    s["significance_sigma"] = v["refit"].value("significance_sigma", 0.0);
+    s["projection_rms_px"] = v["refit"].value("projection_rms_px", 0.0);
+  }
+  return s;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -646,8 +756,30 @@ json CalibrationService::Reply(const ControlRequest& request) {
       return OkReply(request.id, {{"result", active_}, {"history", history}});
     }
 
-    case ControlCommand::kVerify:
-      return Error(request, ControlErrorCode::kInvalidState, "verify: not available yet");
+    case ControlCommand::kVerify: {
+      std::lock_guard lock(mu_);
+      if (state_ == ServiceState::kCapturing || state_ == ServiceState::kCalibrating ||
+          state_ == ServiceState::kVerifying) {
+        return Error(request, ControlErrorCode::kInvalidState,
+                     std::string("cannot verify while ") + ServiceStateName(state_));
+      }
+      if (active_.is_null()) {
+        return Error(request, ControlErrorCode::kInvalidState,
+                     "no active calibration to verify: calibrate, then save");
+      }
+      std::string error;
+      if (!CalibrationDocumentFromJson(active_, &active_document_, &error)) {
+        return Error(request, ControlErrorCode::kInternal,
+                     "the active calibration cannot be read: " + error);
+      }
+      active_size_ = active_document_.image_size;
+      verify_scheduler_.reset();
+      state_before_verify_ = state_;
+      SetStateLocked(ServiceState::kVerifying,
+                     "verify: show the board in " + std::to_string(kVerificationViews) +
+                         " still poses");
+      return OkReply(request.id, {{"state", "verifying"}, {"views", kVerificationViews}});
+    }
 
     case ControlCommand::kStartCapture: {
       std::lock_guard lock(mu_);
@@ -708,6 +840,11 @@ json CalibrationService::Reply(const ControlRequest& request) {
         std::lock_guard lock(mu_);
         if (state_ == ServiceState::kCapturing) {
           SetStateLocked(ServiceState::kIdle, "cancel");
+          return OkReply(request.id, {{"state", ServiceStateName(state_)}});
+        }
+        if (state_ == ServiceState::kVerifying) {
+          verify_scheduler_.reset();
+          SetStateLocked(state_before_verify_, "verification cancelled");
           return OkReply(request.id, {{"state", ServiceStateName(state_)}});
         }
         if (state_ != ServiceState::kCalibrating) {

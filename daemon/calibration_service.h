@@ -11,6 +11,7 @@
 //   calibrating --cancel--> idle                                  (views kept, no result)
 //   done, failed --start_capture--> capturing                     (adds views to the session)
 //   any but calibrating --reset--> idle                           (drops views and candidate)
+//   idle, done, failed --verify--> verifying --enough fresh views / cancel--> back
 //   `save` (not while calibrating) makes the candidate the active calibration, only when it
 //   passed the quality gate or `force` is given; a failing candidate never replaces the active
 //   one by itself.
@@ -46,6 +47,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
 #include "daemon/config.h"
 #include "daemon/control_protocol.h"
@@ -56,12 +58,15 @@ namespace calibd {
 class StateStore;
 class ThreadPool;
 
-enum class ServiceState { kIdle, kCapturing, kCalibrating, kDone, kFailed };
+enum class ServiceState { kIdle, kCapturing, kCalibrating, kDone, kFailed, kVerifying };
 const char* ServiceStateName(ServiceState state);  // "idle", "capturing", ...
 
 // Fewest kept views `calibrate` accepts (Zhang's closed form needs three; the quality gate
 // judges whether the views are enough for a result that is used).
 inline constexpr int kMinViewsToCalibrate = 3;
+// Fresh views a `verify` collects before it decides (core/verification.h refits the
+// intrinsics from 4 views on).
+inline constexpr int kVerificationViews = 5;
 
 // The scheduler's options from the config's free-form `capture` object, strictly: every
 // unknown key, wrong type and out-of-range value is one error naming "capture.<key>".
@@ -127,6 +132,10 @@ class CalibrationService {
   void SaveSessionLocked();
 
   nlohmann::json Reply(const ControlRequest& request);
+  void FeedVerificationLocked(const CaptureFrame& frame, const ImageSize& size, bool moving,
+                              const BoardDetection& detection);
+  void FinishVerificationLocked(const nlohmann::json& result, const std::string& error);
+  static nlohmann::json VerificationSummary(const nlohmann::json& verification);
 
   Config config_;
   CaptureSchedulerOptions capture_options_;
@@ -169,6 +178,13 @@ class CalibrationService {
   nlohmann::json active_;     // the active calibration document, null when none
   int history_size_ = 0;
   std::vector<std::pair<std::string, nlohmann::json>> events_;  // queued under mu_
+  // Verification of the active calibration.
+  std::optional<CaptureScheduler> verify_scheduler_;
+  ServiceState state_before_verify_ = ServiceState::kIdle;
+  CalibrationDocument active_document_;
+  ImageSize active_size_;
+  nlohmann::json verification_;                   // the latest, null when none
+  std::vector<nlohmann::json> verification_trend_;  // summaries, oldest first
 
   std::mutex sink_mu_;  // one FlushEvents at a time, so events keep their order
   std::jthread acquisition_;
