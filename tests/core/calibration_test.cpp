@@ -193,8 +193,21 @@ TEST(Calibration, ResultJsonCarriesTheSchema) {
   EXPECT_EQ(j["uncertainty"]["std"]["skew"].get<double>(), 0.0);  // not estimated
   EXPECT_NEAR(j["validation"]["held_out_rms_px"].get<double>(), lm.rms_px, 0.2 * lm.rms_px);
   EXPECT_EQ(j["validation"]["leave_one_view_out"].size(), 15u);
+  // Outliers (none in this clean set), fixed parameters and the quality gate's verdict.
+  EXPECT_EQ(j["outliers"]["run"], true);
+  EXPECT_EQ(j["outliers"]["num_corners_rejected"], 0);
+  EXPECT_TRUE(j["outliers"]["views"].empty());
+  EXPECT_TRUE(j["fixed_parameters"].is_array());
+  EXPECT_EQ(j["requested_parameters"].size(),
+            j["free_parameters"].size() + j["fixed_parameters"].size());
+  EXPECT_EQ(j["verdict"], "pass") << j["verdict_reasons"].dump();
+  EXPECT_TRUE(j["verdict_reasons"].empty());
+  EXPECT_GT(j["coverage"].get<double>(), 0.6);
   // The paper method says why it has none.
   const nlohmann::json p = RunMethod(CalibrationMethod::kPaper);
+  EXPECT_EQ(p["verdict"], "fail");
+  EXPECT_FALSE(p["verdict_reasons"].empty());
+  EXPECT_FALSE(p.contains("outliers") && p["outliers"]["run"].get<bool>());
   EXPECT_EQ(p["uncertainty"]["ok"], false);
   EXPECT_NE(p["validation"]["error"].get<std::string>().find("not computed for the paper method"),
             std::string::npos);
