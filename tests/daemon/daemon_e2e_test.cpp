@@ -133,6 +133,30 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
     EXPECT_TRUE(fs::exists(dir / "state/active/calibration.json"));
     EXPECT_TRUE(fs::exists(dir / "state/active/calibration.yaml"));
 
+    // Verification on fresh views of the same (replayed) camera: ok, as a drift event.
+    std::vector<json> verify_events;
+    const json verify = Call(*client, "verify");
+    ASSERT_TRUE(verify["ok"]) << verify.dump();
+    const json drift = WaitForEvent(
+        *events, [](const json& e) { return e["event"] == "drift"; }, 60s, &verify_events);
+    ASSERT_FALSE(drift.is_null()) << daemon.Log();
+    EXPECT_EQ(drift["verdict"], "ok") << drift.dump(2);
+    EXPECT_TRUE(fs::exists(dir / "state/verification_trend.json"));
+    status = Call(*client, "status");
+    EXPECT_EQ(status["state"], "done") << "verification returns to the state before it";
+    EXPECT_EQ(status["verification"]["verdict"], "ok");
+
+    // calibctl writes the active calibration in the field's formats.
+    const std::string calibctl =
+        std::string(CALIBD_BINARY_DIR) + "/daemon/calibctl --socket " + socket;
+    const auto exported =
+        testing::RunShell(calibctl + " export --format ros --out " + (dir / "ros.yaml"));
+    EXPECT_EQ(exported.exit_code, 0) << exported.output;
+    EXPECT_TRUE(fs::exists(dir / "ros.yaml"));
+    const auto report = testing::RunShell(calibctl + " report --out " + (dir / "report"));
+    EXPECT_EQ(report.exit_code, 0) << report.output;
+    EXPECT_TRUE(fs::exists(dir / "report/report.html"));
+
     status = Call(*client, "status");
     kept_before_restart = status["capture"]["kept"].get<size_t>();
     EXPECT_EQ(status["active"]["id"], first_id);
