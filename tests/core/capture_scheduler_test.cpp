@@ -586,8 +586,11 @@ TEST(CaptureSchedulerOnRenderedSequence, KeepsOneStillSharpViewPerHoldAndCalibra
   EXPECT_GT(counts.at(RejectReason::kMoving), 0);
 
   // Accuracy against the true camera over the whole image.
+  // What the scheduler's choice of frames is worth on its own: plain LM, no outlier rejection
+  // (which rescues much of an unfiltered set: printed below for the record).
   CalibrationOptions lm;
   lm.method = CalibrationMethod::kLm;
+  lm.outliers.enabled = false;
   auto error_px = [&](const CalibrationData& data) {
     const CalibrationResult r = Calibrate(data, lm);
     EXPECT_TRUE(r.usable) << r.error;
@@ -602,8 +605,15 @@ TEST(CaptureSchedulerOnRenderedSequence, KeepsOneStillSharpViewPerHoldAndCalibra
       "views (frame k of each hold, k = 1..5):",
       scheduler.kept().size(), kept_px, hand_picked[0].views.size());
   for (double h : hand_px) std::printf(" %.4f", h);
-  std::printf("; every detected frame (%zu views, %d moving) %.4f\n", every.views.size(),
+  std::printf("; every detected frame (%zu views, %d moving) %.4f", every.views.size(),
               num_detected_moving, every_px);
+  {
+    CalibrationOptions robust;
+    robust.method = CalibrationMethod::kLm;
+    const CalibrationResult r = Calibrate(every, robust);
+    std::printf(", with outlier rejection %.4f\n",
+                CompareProjections(r.intrinsics, truth, size).rms_px);
+  }
   // One still frame per pose either way, so equal up to the noise draw: at least as good as
   // the median hand-picked set within the spread of the noise draw (the five sets span a
   // factor of four), and far better than every detected frame.
