@@ -403,7 +403,7 @@ json CalibrationService::StatusLocked() const {
                  {"verification", VerificationSummary(verification_)}};
   if (state_ == ServiceState::kVerifying && verify_scheduler_) {
     status["verification_progress"] = {{"kept", verify_scheduler_->kept().size()},
-                                       {"target", kVerificationViews}};
+                                       {"target", config_.verify.views}};
   }
   if (state_ == ServiceState::kFailed && !error_.empty()) status["error"] = error_;
   return status;
@@ -497,6 +497,7 @@ void CalibrationService::AcquisitionLoop(std::stop_token stop) {
 
 void CalibrationService::ProcessFrame(const Frame& frame) {
   bool capturing;
+  bool periodic = false;
   {
     std::lock_guard lock(mu_);
     ++frames_;
@@ -506,8 +507,9 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
     }
     last_frame_ns_ = frame.host_timestamp_ns;
     capturing = state_ == ServiceState::kCapturing || state_ == ServiceState::kVerifying;
+    periodic = !capturing && PeriodicVerificationDueLocked();
   }
-  if (!capturing) {
+  if (!capturing && !periodic) {
     prefilter_.Reset();
     return;
   }
@@ -523,7 +525,7 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
   if (!moving) detection = DetectBoard(gray, config_.board, DetectorOptions{});
 
   std::lock_guard lock(mu_);
-  if (state_ == ServiceState::kVerifying) {
+  if (state_ == ServiceState::kVerifying || (periodic && PeriodicVerificationDueLocked())) {
     FeedVerificationLocked(cf, size, moving, detection);
     return;
   }
@@ -581,8 +583,31 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
 // Verification: fresh views of the board, in a scheduler of their own, checked against the
 // active calibration (core/verification.h) once enough are kept.
 
+bool CalibrationService::PeriodicVerificationDueLocked() const {
+  if (config_.verify.every_s <= 0.0 || active_.is_null()) return false;
+  if (state_ != ServiceState::kIdle && state_ != ServiceState::kDone &&
+      state_ != ServiceState::kFailed) {
+    return false;
+  }
+  return last_verification_ == std::chrono::steady_clock::time_point{} ||
+         std::chrono::steady_clock::now() - last_verification_ >=
+             std::chrono::duration<double>(config_.verify.every_s);
+}
+
 void CalibrationService::FeedVerificationLocked(const CaptureFrame& frame, const ImageSize& size,
                                                 bool moving, const BoardDetection& detection) {
+  if (state_ != ServiceState::kVerifying && verification_trigger_ != "periodic") {
+    // A periodic verification starts: it reads the active calibration as `verify` does.
+    std::string error;
+    if (!CalibrationDocumentFromJson(active_, &active_document_, &error)) {
+      spdlog::error("periodic verification: the active calibration cannot be read: {}", error);
+      last_verification_ = std::chrono::steady_clock::now();
+      return;
+    }
+    active_size_ = active_document_.image_size;
+    verify_scheduler_.reset();
+    verification_trigger_ = "periodic";
+  }
   if (!verify_scheduler_) {
     if (!(size == active_size_)) {
       FinishVerificationLocked(nullptr, "frames are " + std::to_string(size.width) + "x" +
@@ -598,23 +623,26 @@ void CalibrationService::FeedVerificationLocked(const CaptureFrame& frame, const
       moving ? verify_scheduler_->FeedMoving(frame) : verify_scheduler_->Feed(frame, detection);
   if (!d.kept) return;
   const int kept = static_cast<int>(verify_scheduler_->kept().size());
-  spdlog::info("verification: kept fresh view {} of {}", kept, kVerificationViews);
+  spdlog::info("verification: kept fresh view {} of {}", kept, config_.verify.views);
   QueueEventLocked("view", {{"frame", d.kept->frame_id},
                             {"kept", true},
                             {"verification", true},
                             {"reason", d.kept->reason},
                             {"kept_count", kept}});
-  if (kept < kVerificationViews) return;
+  if (kept < config_.verify.views) return;
   const CalibrationData fresh = verify_scheduler_->ToCalibrationData();
   const VerificationResult r = VerifyCalibration(active_document_, fresh, VerificationOptions{});
   json doc = r;
   doc["verified_at"] = UtcNow();
   doc["views"] = kept;
+  doc["trigger"] = verification_trigger_;
   FinishVerificationLocked(doc, r.usable ? "" : r.error);
 }
 
 void CalibrationService::FinishVerificationLocked(const json& result, const std::string& error) {
   verify_scheduler_.reset();
+  verification_trigger_.clear();
+  last_verification_ = std::chrono::steady_clock::now();
   if (!error.empty() || result.is_null()) {
     verification_ = {{"verdict", nullptr}, {"error", error}, {"verified_at", UtcNow()}};
     spdlog::error("verification failed: {}", error);
@@ -635,7 +663,9 @@ void CalibrationService::FinishVerificationLocked(const json& result, const std:
     }
   }
   QueueEventLocked("drift", VerificationSummary(verification_));
-  SetStateLocked(state_before_verify_, "verification finished");
+  if (state_ == ServiceState::kVerifying) {
+    SetStateLocked(state_before_verify_, "verification finished");
+  }
 }
 
 json CalibrationService::VerificationSummary(const json& v) {
@@ -646,6 +676,7 @@ json CalibrationService::VerificationSummary(const json& v) {
   if (v.contains("error") && !v["error"].is_null() && v["error"] != "") s["error"] = v["error"];
   if (v.contains("reasons")) s["reasons"] = v["reasons"];
   if (v.contains("views")) s["views"] = v["views"];
+  if (v.contains("trigger")) s["trigger"] = v["trigger"];
   if (v.contains("residuals") && v["residuals"].is_object()) {
     s["residual_rms_px"] = v["residuals"].value("rms_px", 0.0);
     s["residual_ratio"] = v["residuals"].value("residual_ratio", 0.0);
@@ -774,11 +805,12 @@ json CalibrationService::Reply(const ControlRequest& request) {
       }
       active_size_ = active_document_.image_size;
       verify_scheduler_.reset();
+      verification_trigger_ = "request";
       state_before_verify_ = state_;
       SetStateLocked(ServiceState::kVerifying,
-                     "verify: show the board in " + std::to_string(kVerificationViews) +
+                     "verify: show the board in " + std::to_string(config_.verify.views) +
                          " still poses");
-      return OkReply(request.id, {{"state", "verifying"}, {"views", kVerificationViews}});
+      return OkReply(request.id, {{"state", "verifying"}, {"views", config_.verify.views}});
     }
 
     case ControlCommand::kStartCapture: {
@@ -792,6 +824,8 @@ json CalibrationService::Reply(const ControlRequest& request) {
       }
       frames_since_kept_ = 0;
       capture_error_.clear();
+      verify_scheduler_.reset();  // a periodic verification gives way
+      verification_trigger_.clear();
       SetStateLocked(ServiceState::kCapturing, "start_capture");
       return OkReply(request.id, {{"state", ServiceStateName(state_)}});
     }

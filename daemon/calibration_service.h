@@ -12,6 +12,8 @@
 //   done, failed --start_capture--> capturing                     (adds views to the session)
 //   any but calibrating --reset--> idle                           (drops views and candidate)
 //   idle, done, failed --verify--> verifying --enough fresh views / cancel--> back
+//   With verify.every_s > 0, the daemon also verifies on its own while idle, done or failed,
+//   from the frames in which the board is in view (no state change; a `drift` event).
 //   `save` (not while calibrating) makes the candidate the active calibration, only when it
 //   passed the quality gate or `force` is given; a failing candidate never replaces the active
 //   one by itself.
@@ -64,9 +66,6 @@ const char* ServiceStateName(ServiceState state);  // "idle", "capturing", ...
 // Fewest kept views `calibrate` accepts (Zhang's closed form needs three; the quality gate
 // judges whether the views are enough for a result that is used).
 inline constexpr int kMinViewsToCalibrate = 3;
-// Fresh views a `verify` collects before it decides (core/verification.h refits the
-// intrinsics from 4 views on).
-inline constexpr int kVerificationViews = 5;
 
 // The scheduler's options from the config's free-form `capture` object, strictly: every
 // unknown key, wrong type and out-of-range value is one error naming "capture.<key>".
@@ -135,6 +134,7 @@ class CalibrationService {
   void FeedVerificationLocked(const CaptureFrame& frame, const ImageSize& size, bool moving,
                               const BoardDetection& detection);
   void FinishVerificationLocked(const nlohmann::json& result, const std::string& error);
+  bool PeriodicVerificationDueLocked() const;
   static nlohmann::json VerificationSummary(const nlohmann::json& verification);
 
   Config config_;
@@ -184,6 +184,8 @@ class CalibrationService {
   CalibrationDocument active_document_;
   ImageSize active_size_;
   nlohmann::json verification_;                   // the latest, null when none
+  std::string verification_trigger_;              // "request" or "periodic" while one runs
+  std::chrono::steady_clock::time_point last_verification_{};
   std::vector<nlohmann::json> verification_trend_;  // summaries, oldest first
 
   std::mutex sink_mu_;  // one FlushEvents at a time, so events keep their order

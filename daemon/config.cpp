@@ -526,7 +526,8 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
     return result;
   }
   const Section top(root, "", &errors);
-  top.CheckKeys({"camera", "board", "capture", "calibration", "control", "state_dir", "log"});
+  top.CheckKeys(
+      {"camera", "board", "capture", "calibration", "control", "state_dir", "log", "verify"});
 
   top.Required("camera");
   if (const json* camera = top.Object("camera")) {
@@ -607,6 +608,18 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
           return false;
         },
         &c.log.level);
+  }
+
+  if (const json* verify = top.Object("verify")) {
+    const Section s(*verify, "verify", &errors);
+    s.CheckKeys({"every_s", "views"});
+    if (s.Double("every_s", &c.verify.every_s)) {
+      s.Check(c.verify.every_s >= 0.0 && c.verify.every_s <= 1e7, "every_s",
+              "must be in [0, 10000000] s (0 = no periodic verification)");
+    }
+    if (s.Int("views", &c.verify.views)) {
+      s.Check(c.verify.views >= 1 && c.verify.views <= 50, "views", "must be in [1, 50]");
+    }
   }
 
   result.errors = std::move(errors.list());
@@ -702,7 +715,8 @@ json ConfigToJson(const Config& c) {
             {"allow_uids", c.control.allow_uids},
             {"allow_gids", c.control.allow_gids}}},
           {"state_dir", c.state_dir},
-          {"log", {{"level", c.log.level}}}};
+          {"log", {{"level", c.log.level}}},
+          {"verify", {{"every_s", c.verify.every_s}, {"views", c.verify.views}}}};
 }
 
 }  // namespace calibd

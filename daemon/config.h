@@ -62,6 +62,14 @@ struct LogConfig {
   std::string level = "info";
 };
 
+// Verification of the active calibration (core/verification.h): how many fresh views a
+// `verify` collects, and how often the daemon verifies on its own whenever the board is in
+// view while it is idle (0 = only on request).
+struct VerifyConfig {
+  double every_s = 0.0;
+  int views = 5;
+};
+
 struct Config {
   CameraConfig camera;
   BoardSpec board;
@@ -75,6 +83,7 @@ struct Config {
   // (absolute after resolution).
   std::string state_dir;
   LogConfig log;
+  VerifyConfig verify;
 };
 
 struct ConfigLoadResult {

@@ -112,6 +112,25 @@ TEST(ConfigTest, RelativePathsResolveAgainstTheConfigFolder) {
   EXPECT_EQ(r.config.state_dir, "/etc/calibd/state");
 }
 
+TEST(ConfigTest, VerifySection) {
+  const ConfigLoadResult ok =
+      ParseConfig(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                               R"(, "verify": {"every_s": 600, "views": 6})"),
+                  "t.json", "");
+  ASSERT_THAT(ok.errors, IsEmpty());
+  EXPECT_EQ(ok.config.verify.every_s, 600.0);
+  EXPECT_EQ(ok.config.verify.views, 6);
+  EXPECT_EQ(ConfigToJson(ok.config)["verify"]["views"], 6);
+  const ConfigLoadResult defaults = ParseConfig(ReplayConfig(), "t.json", "");
+  EXPECT_EQ(defaults.config.verify.every_s, 0.0) << "no periodic verification by default";
+  EXPECT_EQ(defaults.config.verify.views, 5);
+  EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                  R"(, "verify": {"every_s": -1, "views": 0, "often": true})")),
+              ElementsAre(HasSubstr("verify.often: unknown key"),
+                          HasSubstr("verify.every_s = -1: must be in [0, 10000000] s"),
+                          HasSubstr("verify.views = 0: must be in [1, 50]")));
+}
+
 TEST(ConfigTest, AllowLists) {
   const ConfigLoadResult r = ParseConfig(
       R"({"camera": {"source": "replay", "path": "p"}, "state_dir": "/s",
@@ -173,7 +192,7 @@ TEST(ConfigTest, UnknownKeysListTheAllowedOnes) {
                           "bayer_output)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})", R"(, "stat_dir": 1)")),
               ElementsAre("stat_dir: unknown key (allowed: camera, board, capture, calibration, "
-                          "control, state_dir, log)"));
+                          "control, state_dir, log, verify)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})",
                                   R"(, "calibration": {"paper_box": {"skew": 1}})")),
               ElementsAre("calibration.paper_box.skew: unknown key (allowed: focal_fraction, "

@@ -279,6 +279,47 @@ TEST(DaemonE2E, KillNineDuringSaveNeverLeavesABrokenActiveCalibration) {
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0);
 }
 
+// With verify.every_s, the daemon verifies the active calibration on its own whenever the
+// board is in view while it is idle: a `drift` event (trigger "periodic") and the trend.
+TEST(DaemonE2E, PeriodicVerificationPublishesDriftEventsAndKeepsTheTrend) {
+  TempDir dir("e2e-periodic");
+  json config = testing::ReplayConfig(dir.path());
+  config["verify"] = {{"every_s", 0.5}, {"views", 4}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  const std::string socket = config["control"]["socket"];
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client) << error;
+  auto events = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(events) << error;
+  ASSERT_TRUE(Call(*events, "subscribe", {{"events", {"drift"}}})["ok"]);
+  ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+  WaitForStatus(*client, [](const json& s) { return s["capture"]["frames_seen"].get<int>() >= 130; },
+                60s);
+  ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
+  json status = WaitForStatus(
+      *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; }, 120s);
+  ASSERT_EQ(status["state"], "done") << daemon.Log();
+  ASSERT_TRUE(Call(*client, "save")["ok"]) << daemon.Log();
+  std::vector<json> seen;
+  for (int i = 0; i < 2; ++i) {
+    const json drift = WaitForEvent(
+        *events, [](const json& e) { return e["event"] == "drift"; }, 60s, &seen);
+    ASSERT_FALSE(drift.is_null()) << daemon.Log();
+    EXPECT_EQ(drift["trigger"], "periodic");
+    EXPECT_EQ(drift["verdict"], "ok") << drift.dump(2);
+  }
+  status = Call(*client, "status");
+  EXPECT_EQ(status["state"], "done") << "a periodic verification changes no state";
+  std::ifstream in(dir / "state/verification_trend.json");
+  json trend;
+  ASSERT_NO_THROW(in >> trend);
+  EXPECT_GE(trend["verifications"].size(), 2u);
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
+}
+
 TEST(DaemonE2E, SigtermDuringCalibrationStopsWithinTwoSecondsAndKeepsTheSession) {
   TempDir dir("e2e-term");
   json config = testing::ReplayConfig(dir.path());
