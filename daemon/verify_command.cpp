@@ -32,6 +32,7 @@
 #include "core/verification.h"
 #include "daemon/atomic_file.h"
 #include "daemon/commands.h"
+#include "daemon/image_folder.h"
 
 namespace calibd {
 namespace {
@@ -121,37 +122,6 @@ std::optional<std::string> ResolveBoard(const Args& args, BoardSpec* board) {
   }
   if (const auto e = board->Validate(); !e.empty()) return e.front();
   return std::nullopt;
-}
-
-bool IsImageFile(const fs::path& p) {
-  std::string ext = p.extension().string();
-  std::transform(ext.begin(), ext.end(), ext.begin(),
-                 [](unsigned char c) { return std::tolower(c); });
-  return ext == ".png" || ext == ".jpg" || ext == ".jpeg" || ext == ".pgm" || ext == ".tif" ||
-         ext == ".tiff";
-}
-
-// An 8- or 16-bit single-channel image, or empty when the file is unreadable.
-cv::Mat ReadGray(const std::string& path) {
-  cv::Mat raw = cv::imread(path, cv::IMREAD_ANYDEPTH | cv::IMREAD_ANYCOLOR);
-  if (raw.empty()) return raw;
-  if (raw.channels() == 3) cv::cvtColor(raw, raw, cv::COLOR_BGR2GRAY);
-  if (raw.channels() == 4) cv::cvtColor(raw, raw, cv::COLOR_BGRA2GRAY);
-  if (raw.depth() != CV_8U && raw.depth() != CV_16U) return cv::Mat();
-  return raw;
-}
-
-std::string DetectionReason(const BoardDetection& d) {
-  switch (d.failure) {
-    case DetectionFailure::kTouchesBorder:
-      return "board touches the image border";
-    case DetectionFailure::kNoBoard:
-      return "no board found";
-    case DetectionFailure::kRefinementFailed:
-      return "corner refinement failed" + (d.message.empty() ? "" : ": " + d.message);
-    default:
-      return "board detection failed" + (d.message.empty() ? "" : ": " + d.message);
-  }
 }
 
 void PrintFigures(const VerificationResult& r) {

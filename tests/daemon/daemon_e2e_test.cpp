@@ -23,15 +23,12 @@ namespace {
 
 using nlohmann::json;
 using testing::Call;
+using testing::ExitCode;
 using testing::DaemonProcess;
 using testing::TempDir;
 using testing::WaitForStatus;
 using namespace std::chrono_literals;
 namespace fs = std::filesystem;
-
-int ExitCode(std::optional<int> status) {
-  return status && WIFEXITED(*status) ? WEXITSTATUS(*status) : -1;
-}
 
 // Reads events until one satisfies pred (returned) or the timeout passes (null). Every event
 // read is appended to *seen.

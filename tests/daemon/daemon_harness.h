@@ -149,6 +149,11 @@ class DaemonProcess {
   int status_ = 0;
 };
 
+// The exit code in a wait status from DaemonProcess::Wait, -1 when none (timeout, signal).
+inline int ExitCode(std::optional<int> wait_status) {
+  return wait_status && WIFEXITED(*wait_status) ? WEXITSTATUS(*wait_status) : -1;
+}
+
 struct CommandOutput {
   int exit_code = -1;  // -1 when it did not exit normally
   std::string output;  // stdout (stderr appended when redirected by the command)

@@ -19,15 +19,12 @@ namespace {
 
 using nlohmann::json;
 using testing::Call;
+using testing::ExitCode;
 using testing::DaemonProcess;
 using testing::TempDir;
 using testing::WaitForStatus;
 using namespace std::chrono_literals;
 namespace fs = std::filesystem;
-
-int ExitCode(std::optional<int> status) {
-  return status && WIFEXITED(*status) ? WEXITSTATUS(*status) : -1;
-}
 
 TEST(DaemonFakeCamera, CaptureCalibrateSaveRestartOverGigEVision) {
   // The bundled views, each for 30 consecutive frames (1 s at 30 fps): held poses.
