@@ -221,13 +221,16 @@ TEST(DaemonE2E, KillNineDuringSaveNeverLeavesABrokenActiveCalibration) {
     auto client = daemon.Connect(socket, 10s, &error);
     ASSERT_TRUE(client) << error;
     ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
-    WaitForStatus(*client, [](const json& s) { return s["capture"]["kept"].get<int>() >= 6; },
-                  60s);
+    // A whole pass of the stream: enough views for the candidate to pass its quality gate.
+    WaitForStatus(
+        *client, [](const json& s) { return s["capture"]["frames_seen"].get<int>() >= 130; },
+        60s);
     ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
     const json status = WaitForStatus(
         *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; },
         120s);
     ASSERT_EQ(status["state"], "done") << daemon.Log();
+    ASSERT_EQ(status["result"]["verdict"], "pass") << status.dump(2);
     daemon.Signal(SIGTERM);
     ASSERT_EQ(ExitCode(daemon.Wait(5s)), 0);
   }

@@ -45,6 +45,9 @@ TEST(DaemonFakeCamera, CaptureCalibrateSaveRestartOverGigEVision) {
   json config = testing::ReplayConfig(dir.path());
   config["camera"] = {{"source", "aravis"}, {"id", "127.0.0.1"},   {"width", 1624},
                       {"height", 1234},     {"pixel_format", "Mono8"}, {"fps", 30}};
+  // Six views are enough for this test; the default gate asks for ten before a calibration
+  // may become active.
+  config["calibration"]["gate"] = {{"min_views", 6}};
   const std::string config_path = testing::WriteConfig(dir.path(), config);
   const std::string socket = config["control"]["socket"];
   std::string error;
@@ -70,6 +73,7 @@ TEST(DaemonFakeCamera, CaptureCalibrateSaveRestartOverGigEVision) {
         120s);
     ASSERT_EQ(status["state"], "done") << status.dump(2) << daemon.Log();
     EXPECT_LT(status["result"]["rms_px"].get<double>(), 0.05);
+    EXPECT_EQ(status["result"]["verdict"], "pass") << status.dump(2);
     const json saved = Call(*client, "save");
     ASSERT_TRUE(saved["ok"]) << saved.dump();
     active_id = saved["active"]["id"];
