@@ -515,7 +515,7 @@ std::string FormatStatus(const json& status) {
     const json& history = Member(status, "history");
     out += Line("history", (history.is_array() ? std::to_string(history.size())
                                                : Count(status, "history")) +
-                               " earlier calibrations");
+                               " calibrations activated (the active one included)");
   }
   return out;
 }

@@ -164,7 +164,7 @@ TEST(CalibctlFormatTest, StatusShowsEverySection) {
   const std::string active = LineOf(text, "active");
   EXPECT_TRUE(Contains(active, "20261213T181500.123Z")) << active;
   EXPECT_TRUE(Contains(active, "RMS 0.0101 px")) << active;
-  EXPECT_EQ(LineOf(text, "history"), "history    3 earlier calibrations");
+  EXPECT_EQ(LineOf(text, "history"), "history    3 calibrations activated (the active one included)");
   EXPECT_EQ(LineOf(text, "error"), "");
 }
 
