@@ -46,6 +46,7 @@ void FillViews(const CalibrationData& data, const CameraIntrinsics& intrinsics,
     v.num_points = data.views[i].NumPoints();
     v.pose = poses[i];
     v.rms_px = std::sqrt(ViewSse(data.views[i], intrinsics, poses[i]) / std::max(1, v.num_points));
+    if (v.num_points == data.board.cols * data.board.rows) v.corners_px = data.views[i].corners_px;
     result->views.push_back(v);
   }
 }
@@ -434,6 +435,11 @@ void to_json(nlohmann::json& j, const CalibrationResult& r) {
                      {"rvec", {v.pose.rvec.x(), v.pose.rvec.y(), v.pose.rvec.z()}},
                      {"tvec_mm", {v.pose.tvec_mm.x(), v.pose.tvec_mm.y(), v.pose.tvec_mm.z()}}});
     if (!v.used) views.back()["reason"] = v.reason;
+    if (!v.corners_px.empty()) {
+      nlohmann::json corners = nlohmann::json::array();
+      for (const auto& c : v.corners_px) corners.push_back({c.x(), c.y()});
+      views.back()["corners_px"] = std::move(corners);
+    }
   }
   nlohmann::json history = nlohmann::json::array();
   for (const auto& h : r.history) {

@@ -171,6 +171,9 @@ struct ViewResult {
   int num_corners_rejected = 0;   // rejected as outlier corners
   double rms_px = 0.0;
   Pose pose;  // cam_from_board
+  // The observed corners, canonical order, when the view holds every corner of the board
+  // (empty otherwise): what a report needs to draw residuals without the images.
+  std::vector<Eigen::Vector2d> corners_px;
 };
 
 // A parameter the data could not determine, fixed instead of estimated.

@@ -184,6 +184,10 @@ TEST(Calibration, ResultJsonCarriesTheSchema) {
   EXPECT_EQ(j["distortion"].size(), 5u);
   EXPECT_EQ(j["views"].size(), 15u);
   EXPECT_TRUE(j["views"][0].contains("tvec_mm"));
+  // The observed corners of each whole-board view, so a report can draw residuals later.
+  ASSERT_EQ(j["views"][0]["corners_px"].size(), 88u);
+  EXPECT_EQ(j["views"][0]["corners_px"][0].size(), 2u);
+  EXPECT_EQ(j["views"][14]["corners_px"].size(), 88u);
   EXPECT_TRUE(j["initial"].contains("rms_px"));
   EXPECT_EQ(j["method"], "lm");
   // Uncertainty and held-out validation come with every least-squares result.
