@@ -435,6 +435,12 @@ void CaptureScheduler::SetCalibrationUncertainty(double focal_std_fraction,
 
 bool CaptureScheduler::IsReady() const { return Guidance().ready; }
 
+double CaptureScheduler::coverage() const {
+  int covered = 0;
+  for (const int hits : cell_hits_) covered += hits > 0;
+  return static_cast<double>(covered) / (options_.coverage_cols * options_.coverage_rows);
+}
+
 CaptureGuidance CaptureScheduler::Guidance() const {
   CaptureGuidance g;
   g.num_kept = static_cast<int>(kept_.size());
@@ -445,13 +451,12 @@ CaptureGuidance CaptureScheduler::Guidance() const {
   const int cols = options_.coverage_cols, rows = options_.coverage_rows;
   const double cw = static_cast<double>(image_size_.width) / cols;
   const double ch = static_cast<double>(image_size_.height) / rows;
-  int covered = 0, border = 0, border_covered = 0;
+  int border = 0, border_covered = 0;
   std::vector<CaptureGuidance::Region> missing_corner_cells, missing_edge_cells, missing_inner;
   for (int r = 0; r < rows; ++r) {
     for (int c = 0; c < cols; ++c) {
       const bool on_border = r == 0 || c == 0 || r == rows - 1 || c == cols - 1;
       const bool hit = cell_hits_[r * cols + c] > 0;
-      covered += hit;
       border += on_border;
       border_covered += on_border && hit;
       if (hit) continue;
@@ -482,7 +487,7 @@ CaptureGuidance CaptureScheduler::Guidance() const {
   for (auto* list : {&missing_corner_cells, &missing_edge_cells, &missing_inner}) {
     for (auto& region : *list) g.missing_regions.push_back(region);
   }
-  g.coverage = static_cast<double>(covered) / (rows * cols);
+  g.coverage = coverage();
   g.border_coverage = border > 0 ? static_cast<double>(border_covered) / border : 1.0;
 
   for (const auto& t : kTiltDirections) {

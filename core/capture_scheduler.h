@@ -294,6 +294,9 @@ class CaptureScheduler {
 
   bool IsReady() const;
   CaptureGuidance Guidance() const;
+  // Fraction of coverage cells covered by the kept views, [0, 1] (Guidance().coverage, without
+  // building the rest of the guidance: cheap enough for every frame).
+  double coverage() const;
   const std::vector<CapturedView>& kept() const { return kept_; }
   // The largest number of frames pending at once (images the caller must hold): 2.
   static constexpr int MaxPendingFrames() { return 2; }

@@ -37,6 +37,7 @@
 #include "core/board_detector.h"
 #include "core/calibration.h"
 #include "core/capture_scheduler.h"
+#include "core/export.h"
 #include "daemon/atomic_file.h"
 #include "daemon/commands.h"
 #include "daemon/image_folder.h"
@@ -418,26 +419,12 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
 
   const fs::path out_yaml = fs::path(out_json).replace_extension(".yaml");
   std::string error;
-  const bool yaml_ok = WriteFileAtomicallyWith(
-      out_yaml.string(),
-      [&](const std::string& tmp, std::string* err) {
-        cv::FileStorage fsw(tmp, cv::FileStorage::WRITE | cv::FileStorage::FORMAT_YAML);
-        if (!fsw.isOpened()) {
-          *err = "cannot create '" + tmp + "'";
-          return false;
-        }
-        const auto d = result.intrinsics.Distortion();
-        fsw << "image_width" << result.image_size.width;
-        fsw << "image_height" << result.image_size.height;
-        fsw << "camera_matrix" << cv::Mat(result.intrinsics.CameraMatrix());
-        fsw << "distortion_coefficients"
-            << cv::Mat(std::vector<double>(d.begin(), d.end())).reshape(1, 1);
-        fsw << "avg_reprojection_error" << result.rms_px;
-        fsw << "method" << CalibrationMethodName(result.method);
-        fsw.release();
-        return true;
-      },
-      &error);
+  ExportCalibration yaml;
+  yaml.image_size = result.image_size;
+  yaml.intrinsics = result.intrinsics;
+  yaml.rms_px = result.rms_px;
+  yaml.method = CalibrationMethodName(result.method);
+  const bool yaml_ok = WriteFileAtomically(out_yaml.string(), ToOpenCvYaml(yaml), &error);
   if (!yaml_ok) return Failure(error);
   if (!WriteFileAtomically(out_json.string(), doc.dump(2) + "\n", &error)) {
     fs::remove(out_yaml, ec);  // never leave half the output behind

@@ -5,12 +5,12 @@
 #include <ctime>
 #include <set>
 
-#include <opencv2/core/persistence.hpp>
 #include <spdlog/spdlog.h>
 
 #include "core/board_detector.h"
 #include "core/calibration.h"
 #include "core/calibration_document.h"
+#include "core/export.h"
 #include "core/verification.h"
 #include "daemon/atomic_file.h"
 #include "daemon/state_store.h"
@@ -32,7 +32,7 @@ std::string UtcNow() {
       1000);
   std::tm tm{};
   gmtime_r(&t, &tm);
-  char buf[40];
+  char buf[80];
   std::snprintf(buf, sizeof(buf), "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", tm.tm_year + 1900,
                 tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec, ms);
   return buf;
@@ -44,29 +44,6 @@ json Error(const ControlRequest& request, ControlErrorCode code, std::string mes
 
 const char* const kParamNames[CameraIntrinsics::kNumParams] = {"fx", "fy", "skew", "cx", "cy",
                                                                 "k1", "k2", "p1",   "p2", "k3"};
-
-// OpenCV FileStorage YAML of a result document: what `calibd calibrate` writes next to its
-// JSON, so both are read the same way.
-std::optional<std::string> OpenCvYaml(const json& doc, std::string* error) {
-  try {
-    const CameraIntrinsics k = doc.at("intrinsics").get<CameraIntrinsics>();
-    cv::FileStorage fs(".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY |
-                                    cv::FileStorage::FORMAT_YAML);
-    const auto d = k.Distortion();
-    // "image_size": [width, height]
-    fs << "image_width" << doc.at("image_size").at(0).get<int>();
-    fs << "image_height" << doc.at("image_size").at(1).get<int>();
-    fs << "camera_matrix" << cv::Mat(k.CameraMatrix());
-    fs << "distortion_coefficients"
-       << cv::Mat(std::vector<double>(d.begin(), d.end())).reshape(1, 1);
-    fs << "avg_reprojection_error" << doc.at("rms_px").get<double>();
-    fs << "method" << doc.at("method").get<std::string>();
-    return fs.releaseAndGetString();
-  } catch (const std::exception& e) {
-    *error = std::string("cannot write the OpenCV YAML of the candidate: ") + e.what();
-    return std::nullopt;
-  }
-}
 
 }  // namespace
 
@@ -88,66 +65,12 @@ const char* ServiceStateName(ServiceState state) {
   return "unknown";
 }
 
-std::vector<std::string> ParseCaptureOptions(const json& capture,
-                                             CaptureSchedulerOptions* options) {
-  std::vector<std::string> errors;
-  if (!capture.is_object()) {
-    errors.push_back("capture: expected an object, got " + std::string(capture.type_name()));
-    return errors;
-  }
-  // Every known key with its default, from the options' own serialisation.
-  const json defaults = CaptureSchedulerOptions();
-  json merged = defaults;
-  for (const auto& [key, value] : capture.items()) {
-    if (!defaults.contains(key)) {
-      errors.push_back("capture." + key + ": unknown key (known: " + [&] {
-        std::string names;
-        for (const auto& [k, v] : defaults.items()) names += (names.empty() ? "" : ", ") + k;
-        return names;
-      }() + ")");
-      continue;
-    }
-    const json& d = defaults[key];
-    const bool type_ok = d.is_boolean()  ? value.is_boolean()
-                         : d.is_number_integer() ? value.is_number_integer()
-                         : d.is_number()         ? value.is_number()
-                                                 : value.type() == d.type();
-    if (!type_ok) {
-      errors.push_back("capture." + key + ": expected " +
-                       (d.is_number_integer() ? std::string("an integer")
-                        : d.is_number()       ? std::string("a number")
-                                              : std::string("a ") + d.type_name()) +
-                       ", got " + value.dump());
-      continue;
-    }
-    merged[key] = value;
-  }
-  if (!errors.empty()) return errors;
-  try {
-    *options = merged.get<CaptureSchedulerOptions>();
-  } catch (const json::exception& e) {
-    errors.push_back(std::string("capture: ") + e.what());
-    return errors;
-  }
-  for (std::string e : options->Validate()) {
-    // Validate() already names its fields "capture.<key>".
-    errors.push_back(std::move(e));
-  }
-  return errors;
-}
-
 std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& config,
                                                                std::unique_ptr<FrameSource> source,
                                                                EventSink sink,
                                                                std::string* error) {
   std::unique_ptr<CalibrationService> s(new CalibrationService());
   s->config_ = config;
-  if (auto errors = ParseCaptureOptions(config.capture, &s->capture_options_); !errors.empty()) {
-    std::string joined;
-    for (const auto& e : errors) joined += (joined.empty() ? "" : "; ") + e;
-    *error = joined;
-    return nullptr;
-  }
   s->source_ = std::move(source);
   s->sink_ = std::move(sink);
   std::string err;
@@ -355,7 +278,7 @@ json CalibrationService::StatusLocked() const {
   if (!camera_error_.empty()) camera["error"] = camera_error_;
 
   json capture = {{"kept", 0},
-                  {"target", capture_options_.min_views},
+                  {"target", config_.capture_options.min_views},
                   {"coverage", 0.0},
                   {"border_coverage", 0.0},
                   {"ready", false},
@@ -531,7 +454,7 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
   }
   if (state_ != ServiceState::kCapturing) return;  // stopped while detecting
   if (!scheduler_) {
-    scheduler_.emplace(config_.board, size, capture_options_);
+    scheduler_.emplace(config_.board, size, config_.capture_options);
     session_size_ = size;
   }
   if (!(session_size_ == size)) {
@@ -546,26 +469,29 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
   }
   const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
   ++frames_since_kept_;
-  const CaptureGuidance g = scheduler_->Guidance();
+  // Per frame only the cheap figures; the full guidance when a view was kept.
+  const int num_kept = static_cast<int>(scheduler_->kept().size());
+  const double coverage = scheduler_->coverage();
   std::set<uint64_t> reported;
   for (const auto& [id, reason] : d.settled) {
     QueueEventLocked("view", {{"frame", id},
                               {"kept", false},
                               {"reason", RejectReasonName(reason)},
-                              {"kept_count", g.num_kept},
-                              {"coverage", g.coverage}});
+                              {"kept_count", num_kept},
+                              {"coverage", coverage}});
     reported.insert(id);
   }
   if (d.rejected != RejectReason::kNone && !reported.count(cf.frame_id)) {
     QueueEventLocked("view", {{"frame", cf.frame_id},
                               {"kept", false},
                               {"reason", RejectReasonName(d.rejected)},
-                              {"kept_count", g.num_kept},
-                              {"coverage", g.coverage}});
+                              {"kept_count", num_kept},
+                              {"coverage", coverage}});
   }
   if (d.kept) {
+    const CaptureGuidance g = scheduler_->Guidance();
     frames_since_kept_ = 0;
-    spdlog::info("kept view {} of {} (frame {}): {}", g.num_kept, capture_options_.min_views,
+    spdlog::info("kept view {} of {} (frame {}): {}", g.num_kept, config_.capture_options.min_views,
                  d.kept->frame_id, d.kept->reason);
     QueueEventLocked("view", {{"frame", d.kept->frame_id},
                               {"kept", true},
@@ -617,7 +543,7 @@ void CalibrationService::FeedVerificationLocked(const CaptureFrame& frame, const
                                             std::to_string(active_size_.height));
       return;
     }
-    verify_scheduler_.emplace(config_.board, size, capture_options_);
+    verify_scheduler_.emplace(config_.board, size, config_.capture_options);
   }
   const FrameDecision d =
       moving ? verify_scheduler_->FeedMoving(frame) : verify_scheduler_->Feed(frame, detection);
@@ -915,11 +841,15 @@ json CalibrationService::Reply(const ControlRequest& request) {
                          "); the active calibration is unchanged. save with force to use it anyway");
       }
       std::string error;
-      const auto yaml = OpenCvYaml(candidate_, &error);
-      if (!yaml) return Error(request, ControlErrorCode::kInternal, error);
+      CalibrationDocument candidate;
+      if (!CalibrationDocumentFromJson(candidate_, &candidate, &error)) {
+        return Error(request, ControlErrorCode::kInternal,
+                     "the candidate calibration cannot be read: " + error);
+      }
+      const std::string yaml = ToOpenCvYaml(ExportCalibrationFromDocument(candidate));
       json doc = candidate_;
       if (request.force && candidate_.value("verdict", "pass") != "pass") doc["forced"] = true;
-      const auto id = store_->Activate(doc, *yaml, &error);
+      const auto id = store_->Activate(doc, yaml, &error);
       if (!id) return Error(request, ControlErrorCode::kInternal, error);
       std::string load_error;
       if (auto active = store_->LoadActive(&load_error)) active_ = std::move(*active);

@@ -67,11 +67,6 @@ const char* ServiceStateName(ServiceState state);  // "idle", "capturing", ...
 // judges whether the views are enough for a result that is used).
 inline constexpr int kMinViewsToCalibrate = 3;
 
-// The scheduler's options from the config's free-form `capture` object, strictly: every
-// unknown key, wrong type and out-of-range value is one error naming "capture.<key>".
-std::vector<std::string> ParseCaptureOptions(const nlohmann::json& capture,
-                                             CaptureSchedulerOptions* options);
-
 class CalibrationService {
  public:
   // Receives every event (kind, data) from any of the service's threads; must not block for
@@ -138,7 +133,6 @@ class CalibrationService {
   static nlohmann::json VerificationSummary(const nlohmann::json& verification);
 
   Config config_;
-  CaptureSchedulerOptions capture_options_;
   std::unique_ptr<FrameSource> source_;
   EventSink sink_;
   std::unique_ptr<StateStore> store_;

@@ -510,6 +510,54 @@ const char* CameraSourceName(CameraConfig::Source source) {
   return source == CameraConfig::Source::kAravis ? "aravis" : "replay";
 }
 
+std::vector<std::string> ParseCaptureOptions(const json& capture,
+                                             CaptureSchedulerOptions* options) {
+  std::vector<std::string> errors;
+  if (!capture.is_object()) {
+    errors.push_back("capture: expected an object, got " + std::string(capture.type_name()));
+    return errors;
+  }
+  // Every known key with its default, from the options' own serialisation.
+  const json defaults = CaptureSchedulerOptions();
+  json merged = defaults;
+  for (const auto& [key, value] : capture.items()) {
+    if (!defaults.contains(key)) {
+      errors.push_back("capture." + key + ": unknown key (allowed: " + [&] {
+        std::string names;
+        for (const auto& [k, v] : defaults.items()) names += (names.empty() ? "" : ", ") + k;
+        return names;
+      }() + ")");
+      continue;
+    }
+    const json& d = defaults[key];
+    const bool type_ok = d.is_boolean()  ? value.is_boolean()
+                         : d.is_number_integer() ? value.is_number_integer()
+                         : d.is_number()         ? value.is_number()
+                                                 : value.type() == d.type();
+    if (!type_ok) {
+      errors.push_back("capture." + key + ": expected " +
+                       (d.is_number_integer() ? std::string("an integer")
+                        : d.is_number()       ? std::string("a number")
+                                              : std::string("a ") + d.type_name()) +
+                       ", got " + value.dump());
+      continue;
+    }
+    merged[key] = value;
+  }
+  if (!errors.empty()) return errors;
+  try {
+    *options = merged.get<CaptureSchedulerOptions>();
+  } catch (const json::exception& e) {
+    errors.push_back(std::string("capture: ") + e.what());
+    return errors;
+  }
+  for (std::string e : options->Validate()) {
+    // Validate() already names its fields "capture.<key>".
+    errors.push_back(std::move(e));
+  }
+  return errors;
+}
+
 ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
                              const std::string& base_dir) {
   ConfigLoadResult result;
@@ -555,7 +603,12 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   }
   AddValidateErrors(c.board.Validate(), "board.", "board.", {}, root, &errors);
 
-  if (const json* capture = top.Object("capture")) c.capture = *capture;
+  if (const json* capture = top.Object("capture")) {
+    c.capture = *capture;
+    for (const std::string& e : ParseCaptureOptions(*capture, &c.capture_options)) {
+      errors.Add("capture", e);
+    }
+  }
 
   if (const json* calibration = top.Object("calibration")) {
     ReadCalibration(Section(*calibration, "calibration", &errors), &c.calibration, &errors);

@@ -27,10 +27,17 @@
 
 #include "core/board.h"
 #include "core/calibration.h"
+#include "core/capture_scheduler.h"
 #include "drivers/aravis_source.h"
 #include "drivers/replay_source.h"
 
 namespace calibd {
+
+// The scheduler's options from the config's `capture` object, strictly: every unknown key,
+// wrong type and out-of-range value is one error naming "capture.<key>". ParseConfig applies
+// it; exposed for the tests.
+std::vector<std::string> ParseCaptureOptions(const nlohmann::json& capture,
+                                             CaptureSchedulerOptions* options);
 
 // sysexits.h EX_CONFIG: the exit status of `calibd run` for a configuration it refuses.
 inline constexpr int kExitConfigError = 78;
@@ -73,10 +80,11 @@ struct VerifyConfig {
 struct Config {
   CameraConfig camera;
   BoardSpec board;
-  // The capture scheduler's options, kept as the raw JSON object (an object is required, its
-  // keys are not checked here): the scheduler's options struct validates it when the daemon
-  // wires the scheduler in. Empty object when absent.
+  // The capture scheduler's options as written (an object; empty when absent), for
+  // ConfigToJson.
   nlohmann::json capture = nlohmann::json::object();
+  // The same, checked and with defaults filled in (ParseCaptureOptions): what the daemon uses.
+  CaptureSchedulerOptions capture_options;
   CalibrationOptions calibration;
   ControlConfig control;
   // Folder for the capture session, candidates, the active calibration and its history

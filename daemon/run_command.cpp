@@ -152,11 +152,7 @@ int RunRunCommand(const std::vector<std::string>& args) {
     return 2;
   }
 
-  ConfigLoadResult loaded = LoadConfig(run.config);
-  CaptureSchedulerOptions capture_options;
-  for (std::string& e : ParseCaptureOptions(loaded.config.capture, &capture_options)) {
-    loaded.errors.push_back(std::move(e));
-  }
+  const ConfigLoadResult loaded = LoadConfig(run.config);
   if (!loaded.ok()) {
     for (const auto& e : loaded.errors) std::fprintf(stderr, "calibd run: %s\n", e.c_str());
     std::fprintf(stderr, "calibd run: %zu problem(s) in %s; nothing was started\n",
