@@ -65,6 +65,14 @@ const char* ServiceStateName(ServiceState state) {
   return "unknown";
 }
 
+std::string VerdictReasonText(const json& reason) {
+  if (reason.is_string()) return reason.get<std::string>();
+  if (reason.is_object() && reason.contains("message") && reason["message"].is_string()) {
+    return reason["message"].get<std::string>();
+  }
+  return reason.dump();
+}
+
 std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& config,
                                                                std::unique_ptr<FrameSource> source,
                                                                EventSink sink,
@@ -260,7 +268,7 @@ json CalibrationService::ResultSummaryLocked() const {
   if (candidate_.contains("verdict_reasons")) s["verdict_reasons"] = candidate_["verdict_reasons"];
   if (candidate_.contains("validation") && candidate_["validation"].is_object()) {
     const json& v = candidate_["validation"];
-    if (v.contains("leave_one_out_rms_px")) s["held_out_rms_px"] = v["leave_one_out_rms_px"];
+    if (v.contains("held_out_rms_px")) s["held_out_rms_px"] = v["held_out_rms_px"];
   }
   if (candidate_.contains("intrinsics")) s["intrinsics"] = candidate_["intrinsics"];
   return s;
@@ -832,8 +840,7 @@ json CalibrationService::Reply(const ControlRequest& request) {
         std::string reasons;
         if (candidate_.contains("verdict_reasons")) {
           for (const auto& r : candidate_["verdict_reasons"]) {
-            reasons += (reasons.empty() ? "" : "; ") +
-                       (r.is_string() ? r.get<std::string>() : r.dump());
+            reasons += (reasons.empty() ? "" : "; ") + VerdictReasonText(r);
           }
         }
         return Error(request, ControlErrorCode::kInvalidState,

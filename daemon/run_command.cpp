@@ -122,15 +122,15 @@ void PrintResult(const json& doc, const std::string& state_dir) {
   std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.value("k1", 0.0),
               k.value("k2", 0.0), k.value("p1", 0.0), k.value("p2", 0.0), k.value("k3", 0.0));
   if (doc.contains("validation") && doc["validation"].is_object() &&
-      doc["validation"].contains("leave_one_out_rms_px")) {
+      doc["validation"].contains("held_out_rms_px")) {
     std::printf("held-out (leave one view out) RMS %.4f px\n",
-                doc["validation"]["leave_one_out_rms_px"].get<double>());
+                doc["validation"]["held_out_rms_px"].get<double>());
   }
   if (doc.contains("verdict")) {
     std::printf("verdict: %s\n", doc["verdict"].get<std::string>().c_str());
     if (doc.contains("verdict_reasons")) {
       for (const auto& r : doc["verdict_reasons"]) {
-        std::printf("  - %s\n", r.is_string() ? r.get<std::string>().c_str() : r.dump().c_str());
+        std::printf("  - %s\n", VerdictReasonText(r).c_str());
       }
     }
   }

@@ -156,6 +156,7 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
 
     status = Call(*client, "status");
     kept_before_restart = status["capture"]["kept"].get<size_t>();
+    EXPECT_GT(status["result"]["held_out_rms_px"].get<double>(), 0.0) << status.dump(2);
     EXPECT_EQ(status["active"]["id"], first_id);
 
     const auto t0 = std::chrono::steady_clock::now();
@@ -444,6 +445,7 @@ TEST(DaemonE2E, OnceRunsAWholeCycleAndExitsZero) {
   ASSERT_TRUE(status.has_value()) << daemon.Log();
   EXPECT_EQ(ExitCode(status), 0) << daemon.Log();
   EXPECT_THAT(daemon.Log(), ::testing::HasSubstr("activated"));
+  EXPECT_THAT(daemon.Log(), ::testing::HasSubstr("held-out (leave one view out) RMS"));
   EXPECT_TRUE(fs::exists(dir / "state/active/calibration.json"));
 }
 
