@@ -204,6 +204,7 @@ void CaptureScheduler::AddToSum(const Pending& p) {
     run_sum_.assign(p.corners_px.size(), Eigen::Vector2d::Zero());
   for (size_t i = 0; i < p.corners_px.size(); ++i) run_sum_[i] += p.corners_px[i];
   ++run_sum_frames_;
+  run_sum_ids_.push_back(p.frame.frame_id);
 }
 
 void CaptureScheduler::EndRun(FrameDecision* d) {
@@ -217,6 +218,7 @@ void CaptureScheduler::EndRun(FrameDecision* d) {
   run_max_motion_ = 0.0;
   run_sum_.clear();
   run_sum_frames_ = 0;
+  run_sum_ids_.clear();
 }
 
 FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetection& det) {
@@ -361,6 +363,7 @@ void CaptureScheduler::Evaluate(FrameDecision* d) {
   }
   // The window mean, described and stored (so a reloaded session describes it the same).
   int num_averaged = 1;
+  std::vector<std::uint64_t> averaged_ids = {cand.frame.frame_id};
   if (options_.average_window_corners) {
     AddToSum(cand);
     if (newest_ &&
@@ -370,6 +373,8 @@ void CaptureScheduler::Evaluate(FrameDecision* d) {
     for (auto& c : run_sum_) c /= run_sum_frames_;
     cand.corners_px = run_sum_;
     num_averaged = run_sum_frames_;
+    averaged_ids = run_sum_ids_;
+    std::sort(averaged_ids.begin(), averaged_ids.end());
   }
   const ViewDescriptor desc = Describe(cand.corners_px);
   for (const auto& k : kept_) {
@@ -409,6 +414,7 @@ void CaptureScheduler::Evaluate(FrameDecision* d) {
   if (adds.empty()) adds.push_back("new pose (position, size or tilt differs from every view)");
   CapturedView v;
   v.num_frames_averaged = num_averaged;
+  v.averaged_frame_ids = std::move(averaged_ids);
   v.frame_id = cand.frame.frame_id;
   v.timestamp_s = cand.frame.timestamp_s;
   v.image = cand.frame.image;
@@ -658,6 +664,7 @@ nlohmann::json CaptureScheduler::SessionToJson() const {
                      {"image", v.image},
                      {"corners_px", corners},
                      {"num_frames_averaged", v.num_frames_averaged},
+                     {"averaged_frame_ids", v.averaged_frame_ids},
                      {"sharpness_per_px", v.sharpness_per_px},
                      {"motion_px_per_frame", v.motion_px_per_frame},
                      {"descriptor", v.descriptor},
@@ -715,6 +722,14 @@ std::optional<CaptureScheduler> CaptureScheduler::FromSessionJson(const nlohmann
       v.image = jv.at("image").get<std::string>();
       v.sharpness_per_px = jv.at("sharpness_per_px").get<double>();
       v.num_frames_averaged = jv.value("num_frames_averaged", 1);
+      v.averaged_frame_ids = jv.contains("averaged_frame_ids")
+                                 ? jv["averaged_frame_ids"].get<std::vector<std::uint64_t>>()
+                                 : std::vector<std::uint64_t>{v.frame_id};
+      if (jv.contains("averaged_frame_ids") &&
+          static_cast<int>(v.averaged_frame_ids.size()) != v.num_frames_averaged) {
+        return fail(where + ".averaged_frame_ids: " + std::to_string(v.averaged_frame_ids.size()) +
+                    " ids, num_frames_averaged is " + std::to_string(v.num_frames_averaged));
+      }
       v.motion_px_per_frame = jv.at("motion_px_per_frame").get<double>();
       v.reason = jv.at("reason").get<std::string>();
       for (const auto& c : jv.at("corners_px")) {

@@ -184,6 +184,8 @@ struct CapturedView {
   // Canonical order; the window mean when average_window_corners (see num_frames_averaged).
   std::vector<Eigen::Vector2d> corners_px;
   int num_frames_averaged = 1;
+  // The frames whose corners were averaged, in time order (frame_id alone when not averaged).
+  std::vector<std::uint64_t> averaged_frame_ids;
   double sharpness_per_px = 0.0;     // of the frame kept
   double motion_px_per_frame = 0.0;  // largest of the window's frame-to-frame motions
   ViewDescriptor descriptor;
@@ -355,6 +357,7 @@ class CaptureScheduler {
   double run_max_motion_ = 0.0;           // largest frame-to-frame motion inside the run
   std::vector<Eigen::Vector2d> run_sum_;  // sum of the corners of the run's sharp frames
   int run_sum_frames_ = 0;
+  std::vector<std::uint64_t> run_sum_ids_;  // their frame ids
   void AddToSum(const Pending& p);
   // The previous detection (for motion) and the previous frame's time.
   std::optional<std::vector<Eigen::Vector2d>> last_corners_;
