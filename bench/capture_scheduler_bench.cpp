@@ -1,7 +1,8 @@
 // The capture path per frame at the Manta G-201's resolution (1624 x 1234) on one core
 // (cv::setNumThreads(1)): motion prefilter, board detection for the frames that pass, and the
-// scheduler. Frames come from a rendered hand-held sequence (6 held poses, 8 frames each,
-// 12-frame moves with motion blur, some moves out of view).
+// scheduler. Frames come from a rendered hand-held sequence (6 held poses, 8 frames each, held
+// with 0.15 px of hand tremor, some out of focus; 12-frame moves with motion blur, some moves
+// out of view).
 //
 //  - BM_CapturePipelinePerFrame: every frame of the sequence through the pipeline; counters
 //    give the per-frame cost distribution (p50/p90/p99/max, ms of thread CPU time, i.e. the
@@ -53,6 +54,8 @@ struct Sequence {
     o.render.supersample = 2;
     o.render.edge_samples = 55;
     o.render.num_time_samples = 4;
+    o.tremor_px = 0.15;  // a hand's tremor while holding; one hold in six out of focus
+    o.defocus_probability = 1.0 / 6.0;
     HandheldSequence seq(MantaG201Camera(), size, board, o);
     cv::setNumThreads(-1);  // render with every core, measure with one
     for (int i = 0; i < seq.NumFrames(); ++i) frames.push_back(seq.Render(i));

@@ -2,13 +2,16 @@
 // as a folder of frames with per-frame ground truth, for `calibd calibrate --replay`.
 //
 //   calibd_render_sequence --out DIR [--poses 8] [--seed 1] [--hold 8] [--move 12]
-//       [--away-probability 0.25] [--scale 1.0]
+//       [--away-probability 0.25] [--scale 1.0] [--tremor 0] [--defocus 0] [--distinct 0]
 //
 // Writes DIR/frame000000.png ... (8-bit grey, lossless) and DIR/sequence_truth.json:
 //   {"camera": {...}, "image_size": {...}, "board": {...}, "fps",
 //    "frames": [{"file", "index", "timestamp_s", "moving", "in_view", "hold", "motion_px",
-//                "rvec", "tvec_mm"}]}   (pose at exposure start)
+//                "blur_sigma_px", "defocused", "rvec", "tvec_mm"}]}   (pose at exposure start)
 // --scale renders the seed camera (Manta G-201) at a fraction of its resolution.
+// --tremor PX: hand tremor during holds (RMS px); --defocus P: probability that a hold is out
+// of focus; --distinct 1: poses no two of which are near-duplicates by the capture
+// scheduler's default novelty rule (tools/render/capture_experiment.h).
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -20,6 +23,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "tools/render/capture_experiment.h"
 #include "tools/render/handheld_sequence.h"
 
 namespace {
@@ -45,7 +49,8 @@ int main(int argc, char** argv) {
     if (key == "--help" || key == "-h") {
       std::printf(
           "usage: calibd_render_sequence --out DIR [--poses 8] [--seed 1] [--hold 8] "
-          "[--move 12]\n  [--away-probability 0.25] [--scale 1.0]\n");
+          "[--move 12]\n  [--away-probability 0.25] [--scale 1.0] [--tremor 0] [--defocus 0] "
+          "[--distinct 0]\n");
       return 0;
     }
     if (key.rfind("--", 0) != 0 || i + 1 >= argc) {
@@ -55,7 +60,8 @@ int main(int argc, char** argv) {
   }
   for (const auto& [key, value] : args) {
     if (key != "out" && key != "poses" && key != "seed" && key != "hold" && key != "move" &&
-        key != "away-probability" && key != "scale") {
+        key != "away-probability" && key != "scale" && key != "tremor" && key != "defocus" &&
+        key != "distinct") {
       return Fail("unknown option --" + key);
     }
   }
@@ -67,12 +73,23 @@ int main(int argc, char** argv) {
     }
     return ParseDouble(args[key], out);
   };
-  double poses = 0, seed = 0, hold = 0, move = 0, away = 0, scale = 0;
-  if (!number("poses", 8, &poses) || !number("seed", 1, &seed) || !number("hold", 8, &hold) ||
-      !number("move", 12, &move) || !number("away-probability", 0.25, &away) ||
-      !number("scale", 1.0, &scale)) {
-    return Fail("options take numbers");
+  double poses = 0, seed = 0, hold = 0, move = 0, away = 0, scale = 0, tremor = 0, defocus = 0,
+         distinct = 0;
+  for (const auto& [key, value] : args) {
+    double ignored = 0;
+    if (key != "out" && !ParseDouble(value, &ignored)) {
+      return Fail("--" + key + " '" + value + "': not a number");
+    }
   }
+  number("poses", 8, &poses);
+  number("seed", 1, &seed);
+  number("hold", 8, &hold);
+  number("move", 12, &move);
+  number("away-probability", 0.25, &away);
+  number("scale", 1.0, &scale);
+  number("tremor", 0.0, &tremor);
+  number("defocus", 0.0, &defocus);
+  number("distinct", 0.0, &distinct);
   if (!(scale > 0.1 && scale <= 1.0)) return Fail("--scale must be in (0.1, 1]");
   CameraIntrinsics camera = MantaG201Camera();
   ImageSize size = MantaG201ImageSize();
@@ -89,6 +106,14 @@ int main(int argc, char** argv) {
   o.hold_frames = static_cast<int>(hold);
   o.move_frames = static_cast<int>(move);
   o.out_of_view_probability = away;
+  o.tremor_px = tremor;
+  o.defocus_probability = defocus;
+  if (distinct != 0.0) {
+    std::string error;
+    o.poses = DistinctPoses(camera, size, board, o.views, o.num_poses, CaptureSchedulerOptions(),
+                            1.3, o.render.margin_squares, &error);
+    if (o.poses.empty()) return Fail(error);
+  }
   HandheldSequence seq(camera, size, board, o);
   if (!seq.error().empty()) return Fail(seq.error());
   const std::filesystem::path dir(args["out"]);
@@ -111,6 +136,8 @@ int main(int argc, char** argv) {
          {"in_view", f.in_view},
          {"hold", f.hold},
          {"motion_px", f.motion_px},
+         {"blur_sigma_px", f.blur_sigma_px},
+         {"defocused", f.defocused},
          {"rvec", {f.pose_start.rvec.x(), f.pose_start.rvec.y(), f.pose_start.rvec.z()}},
          {"tvec_mm",
           {f.pose_start.tvec_mm.x(), f.pose_start.tvec_mm.y(), f.pose_start.tvec_mm.z()}}});

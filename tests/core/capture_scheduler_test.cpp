@@ -15,6 +15,7 @@
 #include "core/calibration.h"
 #include "core/model_comparison.h"
 #include "tools/render/board_renderer.h"
+#include "tools/render/capture_experiment.h"
 #include "tools/render/handheld_sequence.h"
 
 namespace calibd {
@@ -131,6 +132,7 @@ TEST_F(CaptureSchedulerTest, StillHoldKeepsItsSharpestFrameOnce) {
   EXPECT_DOUBLE_EQ(f.kept[0].sharpness_per_px, 0.48);
   // Its corners are the mean of the window's frames 0..5 (noise 0.03 px / sqrt(6)).
   EXPECT_EQ(f.kept[0].num_frames_averaged, 6);
+  EXPECT_EQ(f.kept[0].averaged_frame_ids, (std::vector<std::uint64_t>{0, 1, 2, 3, 4, 5}));
   const auto truth = TrueCorners(camera_, board_, pose);
   double sq = 0;
   for (size_t i = 0; i < truth.size(); ++i)
@@ -416,6 +418,7 @@ TEST_F(CaptureSchedulerTest, SessionRoundTripsThroughJson) {
     EXPECT_EQ(loaded->kept()[i].image, s.kept()[i].image);
     EXPECT_EQ(loaded->kept()[i].reason, s.kept()[i].reason);
     EXPECT_EQ(loaded->kept()[i].corners_px, s.kept()[i].corners_px);
+    EXPECT_EQ(loaded->kept()[i].averaged_frame_ids, s.kept()[i].averaged_frame_ids);
     EXPECT_DOUBLE_EQ(loaded->kept()[i].descriptor.tilt_x_deg, s.kept()[i].descriptor.tilt_x_deg);
   }
   EXPECT_EQ(nlohmann::json(loaded->Guidance()), nlohmann::json(s.Guidance()));
@@ -438,6 +441,15 @@ TEST_F(CaptureSchedulerTest, SessionRoundTripsThroughJson) {
   bad["options"]["min_views"] = 0;
   EXPECT_FALSE(CaptureScheduler::FromSessionJson(bad, &error));
   EXPECT_EQ(error, "capture session: options: capture.min_views = 0: must be >= 1");
+  bad = nlohmann::json::parse(text);
+  bad["views"][0]["averaged_frame_ids"].erase(0);
+  EXPECT_FALSE(CaptureScheduler::FromSessionJson(bad, &error));
+  EXPECT_EQ(error.rfind("capture session: views[0].averaged_frame_ids: ", 0), 0u) << error;
+  bad = nlohmann::json::parse(text);  // a session from before the ids were kept
+  for (auto& v : bad["views"]) v.erase("averaged_frame_ids");
+  const auto old = CaptureScheduler::FromSessionJson(bad, &error);
+  ASSERT_TRUE(old) << error;
+  EXPECT_EQ(old->kept()[0].averaged_frame_ids, std::vector<std::uint64_t>{old->kept()[0].frame_id});
 }
 
 // --- Rendered hand-held sequences -------------------------------------------------------
@@ -512,83 +524,61 @@ TEST(HandheldSequence, GroundTruthDescribesHoldsMovesAndAbsences) {
             "(0, 1]");
 }
 
-TEST(CaptureSchedulerOnRenderedSequence, KeepsOneStillSharpViewPerHoldAndCalibratesBetter) {
+TEST(HandheldSequence, TremorShakesHeldFramesAndDefocusBlursWholeHolds) {
+  const BoardSpec board;
+  HandheldSequenceOptions o = TestSequenceOptions(6, 3);
+  o.tremor_px = 0.3;
+  o.defocus_probability = 0.5;
+  HandheldSequence seq(HalfManta(), HalfMantaSize(), board, o);
+  ASSERT_TRUE(seq.error().empty()) << seq.error();
+  // Held frames are shaken (not `moving`: the board is not travelling), by about the tremor's
+  // speed: amplitude 0.3 px at 6.3-11.7 Hz over a 1/60 s exposure smears up to ~0.5 px.
+  double largest = 0.0;
+  int held = 0, defocused_holds = 0;
+  std::set<int> holds;
+  for (const auto& f : seq.frames()) {
+    if (f.hold < 0) continue;
+    ++held;
+    EXPECT_FALSE(f.moving);
+    EXPECT_GT(f.motion_px, 0.0);
+    largest = std::max(largest, f.motion_px);
+    if (holds.insert(f.hold).second && f.defocused) ++defocused_holds;
+    EXPECT_NEAR(f.blur_sigma_px, f.defocused ? std::hypot(0.8, 2.5) : 0.8, 1e-12);
+  }
+  EXPECT_EQ(held, 6 * 7);
+  EXPECT_GT(largest, 0.15);
+  EXPECT_LT(largest, 0.6);
+  EXPECT_GT(defocused_holds, 0);
+  EXPECT_LT(defocused_holds, 6);
+  // Two frames of one hold differ by more than their noise: the board moved.
+  const int first = [&] {
+    for (const auto& f : seq.frames())
+      if (f.hold == 0) return f.index;
+    return -1;
+  }();
+  const cv::Mat a = seq.Render(first + 1), b = seq.Render(first + 3);
+  HandheldSequenceOptions still = TestSequenceOptions(6, 3);
+  HandheldSequence calm(HalfManta(), HalfMantaSize(), board, still);
+  const cv::Mat c = calm.Render(first + 1), d = calm.Render(first + 3);
+  EXPECT_GT(cv::norm(a, b, cv::NORM_L2), 1.2 * cv::norm(c, d, cv::NORM_L2));
+
+  HandheldSequenceOptions bad = o;
+  bad.tremor_px = -1;
+  bad.defocus_sigma_px = 0;
+  EXPECT_EQ(HandheldSequence(HalfManta(), HalfMantaSize(), board, bad).error(),
+            "handheld.tremor_px = -1: must be >= 0; handheld.defocus_sigma_px = 0: must be > 0");
+}
+
+// Issue 4's end-to-end properties, on rendered hand-held sequences: distinct poses (as an
+// operator following the guidance shows them: DistinctPoses), held with hand tremor, some
+// holds out of focus, motion-blurred moves, some moves out of view. The frames go through the
+// daemon's capture path (motion prefilter, detection, scheduler: RunCaptureExperiment).
+// bench/capture_accuracy_bench runs the same over more sequences (README: figures).
+TEST(CaptureSchedulerOnRenderedSequence, KeepsOneStillSharpViewPerPoseAndCalibratesBetter) {
   const BoardSpec board;
   const CameraIntrinsics truth = HalfManta();
   const ImageSize size = HalfMantaSize();
-  HandheldSequence seq(truth, size, board, TestSequenceOptions(10, 3));
-  ASSERT_TRUE(seq.error().empty()) << seq.error();
-
-  CaptureScheduler scheduler(board, size);
-  CalibrationData every;
-  every.image_size = size;
-  every.board = board;
-  // Hand-picked still frames: frame k of every hold, for k = 1..5 (five equally good choices,
-  // which differ by their noise only).
-  std::vector<CalibrationData> hand_picked(5, every);
-
-  // The pipeline as the daemon runs it: the motion prefilter first, detection only for frames
-  // that pass. For the every-detected-frame baseline every frame is detected as well, by a
-  // faster search at 406 px (blurred frames cost 2-5x less there), falling back to the
-  // pipeline's detection.
-  MotionPrefilter prefilter;
-  int num_detected_moving = 0, num_prefiltered = 0, num_held_prefiltered = 0;
-  DetectorOptions fast;
-  fast.min_search_width_px = 400;
-  int hold_index = 0;
-  for (int i = 0; i < seq.NumFrames(); ++i) {
-    const HandheldFrameTruth& f = seq.frames()[i];
-    hold_index = (i > 0 && f.hold >= 0 && seq.frames()[i - 1].hold == f.hold) ? hold_index + 1 : 0;
-    const cv::Mat image = seq.Render(i);
-    const CaptureFrame frame{static_cast<uint64_t>(i), f.timestamp_s, ""};
-    BoardDetection d;
-    if (prefilter.Changed(image)) {
-      ++num_prefiltered;
-      // A held frame whose predecessor was already the same pose must never be flagged.
-      if (hold_index > 0) ++num_held_prefiltered;
-      scheduler.FeedMoving(frame);
-      d = DetectBoard(image, board, fast);
-    } else {
-      d = DetectBoard(image, board);
-      scheduler.Feed(frame, d);
-      if (!d.found) d = DetectBoard(image, board, fast);
-    }
-    if (!d.found) continue;
-    every.views.push_back(CalibrationData::FullBoardView(board, std::to_string(i), d.corners_px));
-    num_detected_moving += f.moving;
-    if (f.hold >= 0 && hold_index >= 1 && hold_index <= 5) {
-      hand_picked[hold_index - 1].views.push_back(
-          CalibrationData::FullBoardView(board, std::to_string(i), d.corners_px));
-    }
-  }
-  std::printf("prefilter: %d of %d frames flagged\n", num_prefiltered, seq.NumFrames());
-  EXPECT_EQ(num_held_prefiltered, 0);
-  EXPECT_GT(num_prefiltered, seq.NumFrames() / 4);
-  scheduler.Flush();
-
-  // No moving or out-of-view frame kept, at most one view per hold, and every kept frame is
-  // as sharp as the gate asks.
-  std::set<int> holds;
-  for (const auto& v : scheduler.kept()) {
-    const HandheldFrameTruth& f = seq.frames()[v.frame_id];
-    EXPECT_FALSE(f.moving) << "frame " << v.frame_id << " moves " << f.motion_px << " px";
-    EXPECT_TRUE(f.in_view);
-    ASSERT_GE(f.hold, 0);
-    EXPECT_TRUE(holds.insert(f.hold).second) << "hold " << f.hold << " kept twice";
-    EXPECT_GE(v.sharpness_per_px, CaptureSchedulerOptions().min_sharpness_per_px);
-  }
-  EXPECT_GE(scheduler.kept().size(), 8u);  // distinct generated poses are not duplicates
-  EXPECT_GT(num_detected_moving, 20);      // the sequence does test the motion gate
-  const auto& counts = scheduler.rejected();
-  int total = static_cast<int>(scheduler.kept().size());
-  for (const auto& [reason, n] : counts) total += n;
-  EXPECT_EQ(total, seq.NumFrames());
-  EXPECT_GT(counts.at(RejectReason::kMoving), 0);
-
-  // Accuracy against the true camera over the whole image.
-  // What the scheduler's choice of frames is worth on its own: plain LM, no outlier rejection
-  // (which rescues much of an unfiltered set: printed below for the record).
-  CalibrationOptions lm;
+  CalibrationOptions lm;  // what a view set is worth on its own: plain LM, no outlier rejection
   lm.method = CalibrationMethod::kLm;
   lm.outliers.enabled = false;
   auto error_px = [&](const CalibrationData& data) {
@@ -596,31 +586,96 @@ TEST(CaptureSchedulerOnRenderedSequence, KeepsOneStillSharpViewPerHoldAndCalibra
     EXPECT_TRUE(r.usable) << r.error;
     return CompareProjections(r.intrinsics, truth, size).rms_px;
   };
-  const double kept_px = error_px(scheduler.ToCalibrationData());
-  std::vector<double> hand_px;
-  for (const auto& data : hand_picked) hand_px.push_back(error_px(data));
-  const double every_px = error_px(every);
-  std::printf(
-      "projection difference vs truth (rms px): kept %zu views %.4f; hand-picked %zu "
-      "views (frame k of each hold, k = 1..5):",
-      scheduler.kept().size(), kept_px, hand_picked[0].views.size());
-  for (double h : hand_px) std::printf(" %.4f", h);
-  std::printf("; every detected frame (%zu views, %d moving) %.4f", every.views.size(),
-              num_detected_moving, every_px);
-  {
+  double log_every_over_kept = 0.0, log_kept_over_stillest = 0.0, log_kept_over_middle = 0.0;
+  const std::vector<std::uint64_t> seeds = {1, 2, 3};
+  for (const std::uint64_t seed : seeds) {
+    SCOPED_TRACE("sequence seed " + std::to_string(seed));
+    HandheldSequenceOptions o = TestSequenceOptions(10, seed);
+    o.tremor_px = 0.15;
+    o.defocus_probability = 0.15;  // as bench/capture_accuracy_bench: its seeds 1-3
+    std::string error;
+    o.poses = DistinctPoses(truth, size, board, o.views, 10, CaptureSchedulerOptions(), 1.3,
+                            o.render.margin_squares, &error);
+    ASSERT_EQ(o.poses.size(), 10u) << error;
+    HandheldSequence seq(truth, size, board, o);
+    ASSERT_TRUE(seq.error().empty()) << seq.error();
+    const CaptureExperiment e = RunCaptureExperiment(seq);
+    const CaptureScheduler& scheduler = *e.scheduler;
+
+    // The prefilter skips the moves and never a held frame (tremor included).
+    EXPECT_EQ(e.num_held_prefiltered, 0);
+    EXPECT_GT(e.num_prefiltered, seq.NumFrames() / 4);
+    // The sequence tests every gate: moving and out-of-focus frames are detected, and shaken.
+    EXPECT_GT(e.num_every_moving, 5);
+    EXPECT_GT(e.num_every_defocused, 0);
+    EXPECT_LT(e.num_in_focus_holds, 10);
+
+    // No moving, shaken, defocused or out-of-view frame kept; one view per in-focus pose.
+    // A still board moves < max_motion_px_per_frame (0.5 px) per frame interval, so < 0.25 px
+    // during a half-frame exposure at the same speed; a hand's tremor is not steady, and the
+    // scheduler sees frame-to-frame motion, not the smear: allowed 0.3 px.
+    std::set<int> holds;
+    for (const auto& v : scheduler.kept()) {
+      const HandheldFrameTruth& f = seq.frames()[v.frame_id];
+      EXPECT_FALSE(f.moving) << "frame " << v.frame_id << " moves " << f.motion_px << " px";
+      EXPECT_LE(f.motion_px, 0.3) << "frame " << v.frame_id;
+      EXPECT_FALSE(f.defocused) << "frame " << v.frame_id;
+      EXPECT_TRUE(f.in_view);
+      ASSERT_GE(f.hold, 0);
+      EXPECT_TRUE(holds.insert(f.hold).second) << "hold " << f.hold << " kept twice";
+      EXPECT_GE(v.sharpness_per_px, CaptureSchedulerOptions().min_sharpness_per_px);
+    }
+    EXPECT_EQ(static_cast<int>(scheduler.kept().size()), e.num_in_focus_holds);
+    int defocused_holds = 10 - e.num_in_focus_holds;
+    EXPECT_GE(scheduler.rejected().at(RejectReason::kBlurred), defocused_holds);
+    int total = static_cast<int>(scheduler.kept().size());
+    for (const auto& [reason, n] : scheduler.rejected()) total += n;
+    EXPECT_EQ(total, seq.NumFrames());
+
+    // Corners: the kept views (each the mean of its still window's sharp frames) are closer
+    // to the truth than any single frame a person could pick (bench: 0.0064 against 0.0108 px,
+    // median of 12 sequences; the rest is a per-pose error that averaging cannot remove).
+    EXPECT_EQ(e.hand_stillest.views.size(), scheduler.kept().size());
+    EXPECT_LT(e.kept_corner_rms_px, 0.8 * e.stillest_corner_rms_px);
+    EXPECT_LT(e.kept_corner_rms_px, 0.8 * e.middle_corner_rms_px);
+
+    // The calibration against the true camera over the whole image, against the best single
+    // frame per pose (the least smeared, by the ground truth), the middle frame of each hold,
+    // and every detected frame.
+    const double kept_px = error_px(scheduler.ToCalibrationData());
+    const double stillest_px = error_px(e.hand_stillest);
+    const double middle_px = error_px(e.hand_middle);
+    const double every_px = error_px(e.every);
     CalibrationOptions robust;
     robust.method = CalibrationMethod::kLm;
-    const CalibrationResult r = Calibrate(every, robust);
-    std::printf(", with outlier rejection %.4f\n",
-                CompareProjections(r.intrinsics, truth, size).rms_px);
+    const CalibrationResult every_robust = Calibrate(e.every, robust);
+    std::printf(
+        "seed %d, corners vs truth (rms px): kept %.4f, stillest %.4f, middle %.4f; projection "
+        "difference vs truth (rms px): kept %zu views %.4f; hand-picked %zu views: stillest "
+        "%.4f, middle %.4f; every detected frame (%zu views, %d moving, %d defocused) %.4f, "
+        "with outlier rejection %.4f\n",
+        static_cast<int>(seed), e.kept_corner_rms_px, e.stillest_corner_rms_px,
+        e.middle_corner_rms_px, scheduler.kept().size(), kept_px, e.hand_stillest.views.size(),
+        stillest_px, middle_px, e.every.views.size(), e.num_every_moving, e.num_every_defocused,
+        every_px, CompareProjections(every_robust.intrinsics, truth, size).rms_px);
+    // With 6-10 views a calibration's error varies by 2-4x with the noise draw alone, so one
+    // sequence cannot rank two sets of the same poses: per sequence only a loose bound, the
+    // claim is over the sequences (below).
+    EXPECT_LT(kept_px, 2.5 * stillest_px);
+    EXPECT_LT(kept_px, every_px);
+    log_kept_over_stillest += std::log(kept_px / stillest_px);
+    log_kept_over_middle += std::log(kept_px / middle_px);
+    log_every_over_kept += std::log(every_px / kept_px);
   }
-  // One still frame per pose either way, so equal up to the noise draw: at least as good as
-  // the median hand-picked set within the spread of the noise draw (the five sets span a
-  // factor of four), and far better than every detected frame.
-  std::vector<double> sorted = hand_px;
-  std::sort(sorted.begin(), sorted.end());
-  EXPECT_LE(kept_px, 1.5 * sorted[2]);
-  EXPECT_LT(kept_px, 0.25 * every_px);
+  // At least as accurate as one hand-picked frame per pose, in the geometric mean over the
+  // sequences (bench/capture_accuracy_bench over 12 sequences: kept / stillest median 0.86,
+  // 0.15-2.16; kept beats the middle frame in 11 of 12).
+  EXPECT_LE(std::exp(log_kept_over_stillest / seeds.size()), 1.0);
+  EXPECT_LE(std::exp(log_kept_over_middle / seeds.size()), 1.0);
+  // Far better than every detected frame (fitted as it comes, without outlier rejection): a
+  // factor of 4 or more in the geometric mean (bench: median 6.2, 2.7-67 between sequences:
+  // it depends on how badly the few detections of a moving board land).
+  EXPECT_GT(std::exp(log_every_over_kept / seeds.size()), 4.0);
 }
 
 }  // namespace

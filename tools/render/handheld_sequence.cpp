@@ -66,6 +66,14 @@ std::vector<std::string> HandheldSequenceOptions::Validate() const {
     add("out_of_view_probability", out_of_view_probability, "must be in [0, 1]");
   }
   if (out_of_view_frames < 1) add("out_of_view_frames", out_of_view_frames, "must be >= 1");
+  if (!(tremor_px >= 0.0) || !std::isfinite(tremor_px)) add("tremor_px", tremor_px, "must be >= 0");
+  if (!(tremor_hz > 0.0) || !std::isfinite(tremor_hz)) add("tremor_hz", tremor_hz, "must be > 0");
+  if (!(defocus_probability >= 0.0 && defocus_probability <= 1.0)) {
+    add("defocus_probability", defocus_probability, "must be in [0, 1]");
+  }
+  if (!(defocus_sigma_px > 0.0) || !std::isfinite(defocus_sigma_px)) {
+    add("defocus_sigma_px", defocus_sigma_px, "must be > 0");
+  }
   if (!(fps > 0.0) || !std::isfinite(fps)) add("fps", fps, "must be > 0");
   if (!(exposure_fraction > 0.0 && exposure_fraction <= 1.0)) {
     add("exposure_fraction", exposure_fraction, "must be in (0, 1]");
@@ -138,32 +146,73 @@ HandheldSequence::HandheldSequence(const CameraIntrinsics& camera, const ImageSi
     }
   }
   const int num_frames = frame;
-  // Segments cover the timeline without gaps except between the end of a still segment's
-  // last exposure and the next frame start, where the pose is that of the still segment.
-  auto pose_at = [&](double t, int* hold) {
-    const Segment* seg = &segments.front();
-    for (const auto& s : segments) {
-      if (t >= s.t0 - 1e-9) seg = &s;
+
+  // Tremor and focus per hold, from their own generator (so sequences without them are the
+  // same as before they existed).
+  struct Tremor {
+    double hz_x = 0, hz_y = 0, phase_x = 0, phase_y = 0;
+  };
+  std::vector<Tremor> tremor(poses_.size());
+  defocused_.assign(poses_.size(), false);
+  std::mt19937_64 hand_rng(options.seed ^ 0x9e3779b97f4a7c15ULL);
+  for (size_t p = 0; p < poses_.size(); ++p) {
+    tremor[p].hz_x = options.tremor_hz * (0.7 + 0.6 * uniform(hand_rng));
+    tremor[p].hz_y = options.tremor_hz * (0.7 + 0.6 * uniform(hand_rng));
+    tremor[p].phase_x = 2.0 * M_PI * uniform(hand_rng);
+    tremor[p].phase_y = 2.0 * M_PI * uniform(hand_rng);
+    defocused_[p] = uniform(hand_rng) < options.defocus_probability;
+  }
+  // The pose of segment `s` at time t (frame units).
+  auto pose_in = [&](const Segment& seg, double t) {
+    if (!seg.still || seg.t1 <= seg.t0) {
+      if (seg.still) return seg.to;
+      return Interpolate(seg.from, seg.to, Smoothstep((t - seg.t0) / (seg.t1 - seg.t0)));
     }
-    if (hold) *hold = seg->hold;
-    if (seg->still || seg->t1 <= seg->t0) return seg->to;
-    return Interpolate(seg->from, seg->to, Smoothstep((t - seg->t0) / (seg->t1 - seg->t0)));
+    Pose pose = seg.to;
+    if (seg.hold >= 0 && options.tremor_px > 0.0) {
+      // Sinusoid amplitude tremor_px per axis: tremor_px RMS over both axes.
+      const Tremor& tr = tremor[seg.hold];
+      const double ts = t / options.fps;
+      const double z = std::max(pose.tvec_mm.z(), 1.0);
+      pose.tvec_mm.x() +=
+          options.tremor_px * z / camera.fx_px * std::sin(2.0 * M_PI * tr.hz_x * ts + tr.phase_x);
+      pose.tvec_mm.y() +=
+          options.tremor_px * z / camera.fy_px * std::sin(2.0 * M_PI * tr.hz_y * ts + tr.phase_y);
+    }
+    return pose;
+  };
+  // The segment a time falls in: the last one started by then.
+  auto segment_at = [&](double t) {
+    size_t index = 0;
+    for (size_t k = 0; k < segments.size(); ++k) {
+      if (t >= segments[k].t0 - 1e-9) index = k;
+    }
+    return index;
   };
   for (int i = 0; i < num_frames; ++i) {
     HandheldFrameTruth f;
     f.index = i;
     f.timestamp_s = i / options.fps;
-    int hold_start = -1;
-    f.pose_start = pose_at(i, &hold_start);
-    f.pose_end = pose_at(i + e, nullptr);
-    f.moving = (f.pose_start.rvec - f.pose_end.rvec).norm() > 1e-12 ||
-               (f.pose_start.tvec_mm - f.pose_end.tvec_mm).norm() > 1e-9;
-    f.motion_px = f.moving ? MaxCornerMotion(camera, board, f.pose_start, f.pose_end) : 0.0;
+    // The exposure [i, i + e] lies in the segment it starts in, or runs into the next one
+    // (segments cover the timeline, and a still segment lasts until its last exposure closes).
+    const size_t k = segment_at(i);
+    const Segment& seg = segments[k];
+    const bool within = i + e <= seg.t1 + 1e-9;
+    f.pose_start = pose_in(seg, i);
+    f.pose_end = within ? pose_in(seg, i + e) : pose_in(segments[segment_at(i + e)], i + e);
+    f.moving = !(seg.still && within);
+    const bool shaken =
+        (f.pose_start.rvec - f.pose_end.rvec).norm() > 1e-12 ||
+        (f.pose_start.tvec_mm - f.pose_end.tvec_mm).norm() > 1e-9;
+    f.motion_px = shaken ? MaxCornerMotion(camera, board, f.pose_start, f.pose_end) : 0.0;
     f.in_view =
         BoardInsideImage(camera, image_size, board, f.pose_start, options.render.margin_squares,
                          0.0) &&
         BoardInsideImage(camera, image_size, board, f.pose_end, options.render.margin_squares, 0.0);
-    f.hold = f.moving ? -1 : hold_start;
+    f.hold = f.moving ? -1 : seg.hold;
+    f.defocused = f.hold >= 0 && defocused_[f.hold];
+    f.blur_sigma_px = f.defocused ? std::hypot(options.render.blur_sigma_px, options.defocus_sigma_px)
+                                  : options.render.blur_sigma_px;
     frames_.push_back(f);
   }
 }
@@ -179,10 +228,13 @@ cv::Mat HandheldSequence::Render(int index) {
   // as a real background does); each frame then gets its own noise.
   RenderOptions clean = options_.render;
   clean.noise_sigma = 0.0;
+  clean.blur_sigma_px = f.blur_sigma_px;
+  // A held pose without tremor looks the same in every frame: drawn once, cached.
+  const bool cacheable = f.hold >= 0 && f.motion_px == 0.0;
   cv::Mat image;
-  if (f.moving) {
+  if (f.motion_px > 0.0) {
     image = RenderBoardView(camera_, image_size_, board_, f.pose_start, clean, f.pose_end);
-  } else if (f.hold < 0) {
+  } else if (!cacheable) {
     image = RenderBoardView(camera_, image_size_, board_, f.pose_start, clean);
   } else if (cached_hold_ != f.hold) {
     image = RenderBoardView(camera_, image_size_, board_, f.pose_start, clean);
@@ -190,7 +242,7 @@ cv::Mat HandheldSequence::Render(int index) {
     image.convertTo(cached_clean_, CV_32F);
   }
   cv::Mat base;
-  if (f.hold >= 0) {
+  if (cacheable) {
     base = cached_clean_;
   } else {
     image.convertTo(base, CV_32F);

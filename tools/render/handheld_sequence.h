@@ -16,7 +16,16 @@
 //    board slides sideways out of view over move_frames frames, stays away for
 //    out_of_view_frames frames (still, not in view), and slides from there to pose p + 1 over
 //    move_frames frames.
-// Held frames of one pose differ only by their noise. Every frame is rendered without noise
+// Hand tremor (tremor_px > 0): while a pose is held the board shakes about it, as a hand does:
+// a translation parallel to the image plane, each axis a sinusoid of random phase at a random
+// frequency in [0.7, 1.3] x tremor_hz, scaled so the board's image moves by tremor_px RMS.
+// Each held frame is then exposed while the board moves a little (rendered with motion
+// blur), so held frames differ in position and smear, and the sharpest frame of a hold is the
+// one exposed when the hand was slowest. Without tremor, held frames of one pose differ only
+// by their noise.
+// Defocus: with probability defocus_probability a hold is out of focus (the operator held the
+// board too close): its frames get the optical blur sqrt(blur^2 + defocus_sigma_px^2).
+// Every frame is rendered without noise
 // from the same RenderOptions::seed (so the background texture stays put between frames, as a
 // real background does), then gets its own seeded Gaussian noise (RenderOptions::noise_sigma,
 // seed ViewRenderSeed(render.seed, index)) before rounding; a held pose is rendered once and
@@ -56,9 +65,16 @@ struct HandheldSequenceOptions {
   double fps = 30.0;
   // Fraction of the frame interval the shutter is open, in (0, 1].
   double exposure_fraction = 0.5;
+  // Hand tremor during holds: RMS image displacement of the board, px, >= 0 (0 = perfectly
+  // still), and its typical frequency, Hz, > 0 (physiological tremor: 8-12 Hz).
+  double tremor_px = 0.0;
+  double tremor_hz = 9.0;
+  // Probability that a hold is out of focus, in [0, 1], and its extra blur, px, > 0.
+  double defocus_probability = 0.0;
+  double defocus_sigma_px = 2.5;
   // How frames are drawn (its seed is the base seed of every frame's noise).
   RenderOptions render;
-  // Seeds the out-of-view choices and the exits' directions.
+  // Seeds the out-of-view choices, the exits' directions, the tremor and the defocused holds.
   std::uint64_t seed = 1;
 
   // Every violated rule, one line each ("handheld.hold_frames = 0: must be >= 1"); includes
@@ -73,12 +89,18 @@ struct HandheldFrameTruth {
   // Pose at exposure start and end (equal unless moving).
   Pose pose_start;
   Pose pose_end;
-  bool moving = false;  // the board moved during the exposure
+  // The board travelled during the exposure (between poses, or out of / into view); a held
+  // frame with tremor is not `moving`, see motion_px.
+  bool moving = false;
   bool in_view =
       false;      // the whole board (squares and margin) inside the image at exposure start and end
   int hold = -1;  // index of the held pose (into HandheldSequence::poses), -1 while moving or away
-  // Largest displacement of any inner corner during the exposure, px (0 when still).
+  // Largest displacement of any inner corner during the exposure, px (0 when perfectly still;
+  // the tremor's smear for a held frame).
   double motion_px = 0.0;
+  // Optical blur sigma the frame was drawn with, px, and whether its hold is out of focus.
+  double blur_sigma_px = 0.0;
+  bool defocused = false;
 };
 
 class HandheldSequence {
@@ -109,6 +131,7 @@ class HandheldSequence {
   std::string error_;
   std::vector<Pose> poses_;
   std::vector<HandheldFrameTruth> frames_;
+  std::vector<bool> defocused_;  // per hold
   int cached_hold_ = -1;
   cv::Mat cached_clean_;
 };
