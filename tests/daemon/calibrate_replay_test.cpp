@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <filesystem>
@@ -108,6 +109,60 @@ TEST_F(CalibrateReplayTest, KeepsOnlyStillViewsAndReportsTheCapture) {
     EXPECT_TRUE(holds.insert(t.hold).second) << "hold " << t.hold << " kept twice";
   }
   EXPECT_LT(doc.at("rms_px").get<double>(), 0.05);
+}
+
+// The bundled recording (replay_data/handheld_seed3: four poses held with tremor, one out of
+// focus, two moves out of view), against its sequence_truth.json.
+TEST(CalibrateReplayBundled, KeepsOneViewPerInFocusHoldAndSaysWhatIsMissing) {
+  const fs::path dir = CALIBD_SOURCE_DIR "/replay_data/handheld_seed3";
+  std::ifstream truth_in(dir / "sequence_truth.json");
+  ASSERT_TRUE(truth_in) << dir;
+  const nlohmann::json truth = nlohmann::json::parse(truth_in);
+  const auto& frames = truth.at("frames");
+  std::set<int> in_focus_holds;
+  for (const auto& f : frames) {
+    if (f.at("hold").get<int>() >= 0 && !f.at("defocused").get<bool>()) {
+      in_focus_holds.insert(f.at("hold").get<int>());
+    }
+  }
+  ASSERT_EQ(in_focus_holds.size(), 3u);  // the recording's design: one hold of four defocused
+
+  const fs::path out =
+      fs::temp_directory_path() / ("calibd_bundled_" + std::to_string(::getpid()) + ".json");
+  const CommandRun r = Calibd("--replay " + dir.string() +
+                              " --board 11x8 --square-mm 30 --method lm --quiet --out " +
+                              out.string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  std::ifstream in(out);
+  const nlohmann::json doc = nlohmann::json::parse(in);
+  fs::remove(out);
+  fs::path yaml = out;
+  fs::remove(yaml.replace_extension(".yaml"));
+
+  const auto& capture = doc.at("capture");
+  EXPECT_EQ(capture.at("frames_seen").get<size_t>(), frames.size());
+  std::set<int> kept_holds;
+  for (const auto& v : doc.at("views")) {
+    const auto& t = frames.at(v.at("frame").get<size_t>());
+    EXPECT_EQ(v.at("image").get<std::string>(), t.at("file").get<std::string>());
+    EXPECT_FALSE(t.at("moving").get<bool>()) << t.at("file");
+    EXPECT_FALSE(t.at("defocused").get<bool>()) << t.at("file");
+    EXPECT_TRUE(t.at("in_view").get<bool>()) << t.at("file");
+    EXPECT_TRUE(kept_holds.insert(t.at("hold").get<int>()).second) << t.at("file");
+  }
+  EXPECT_EQ(kept_holds, in_focus_holds);
+  EXPECT_EQ(capture.at("kept").get<size_t>(), in_focus_holds.size());
+  const auto& rejected = capture.at("rejected");
+  EXPECT_GE(rejected.at("blurred").get<int>(), 1);  // the out-of-focus hold
+  EXPECT_GT(rejected.at("moving").get<int>(), 0);
+  EXPECT_GT(rejected.at("no_board").get<int>(), 0);  // out of view
+  // Three views are not ready; what is missing is named.
+  EXPECT_FALSE(capture.at("ready").get<bool>());
+  const auto& missing = capture.at("missing");
+  EXPECT_NE(std::find(missing.begin(), missing.end(), "region r0c0 (top-left corner)"),
+            missing.end())
+      << missing.dump();
+  EXPECT_EQ(doc.at("verdict").get<std::string>(), "fail");
 }
 
 TEST_F(CalibrateReplayTest, BadReplayArgumentsAreUsageErrors) {
