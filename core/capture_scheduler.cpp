@@ -439,6 +439,30 @@ void CaptureScheduler::SetCalibrationUncertainty(double focal_std_fraction,
   principal_std_px_ = principal_std_px;
 }
 
+bool CaptureScheduler::SetCalibrationUncertainty(const CalibrationResult& result) {
+  if (!result.usable || !result.uncertainty.error.empty() || result.uncertainty.std.empty()) {
+    return false;
+  }
+  const CameraIntrinsics& k = result.intrinsics;
+  const double fx = result.uncertainty.StdOf("fx") / std::abs(k.fx_px);
+  const double fy = result.uncertainty.StdOf("fy") / std::abs(k.fy_px);
+  const double cx = result.uncertainty.StdOf("cx"), cy = result.uncertainty.StdOf("cy");
+  if (!std::isfinite(fx) || !std::isfinite(fy) || !std::isfinite(cx) || !std::isfinite(cy)) {
+    return false;
+  }
+  SetCalibrationUncertainty(std::max(fx, fy), std::max(cx, cy));
+  return true;
+}
+
+CalibrationOptions CaptureScheduler::IntermediateCalibrationOptions() {
+  CalibrationOptions o;
+  o.method = CalibrationMethod::kLm;
+  o.estimate_uncertainty = true;
+  o.validate = false;
+  o.outliers.enabled = false;
+  return o;
+}
+
 bool CaptureScheduler::IsReady() const { return Guidance().ready; }
 
 double CaptureScheduler::coverage() const {

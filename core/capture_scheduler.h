@@ -66,6 +66,7 @@
 
 #include "core/board.h"
 #include "core/board_detector.h"
+#include "core/calibration.h"
 #include "core/calibration_data.h"
 #include "core/camera_model.h"
 
@@ -308,6 +309,23 @@ class CaptureScheduler {
   // Readiness by uncertainty: standard deviations from an intermediate calibration (fx, fy
   // as fractions of their value; cx, cy in px).
   void SetCalibrationUncertainty(double focal_std_fraction, double principal_std_px);
+  // The same from an intermediate calibration of the kept views (Calibrate() with
+  // IntermediateCalibrationOptions()): the larger of std(fx) / fx and std(fy) / fy, and of
+  // std(cx) and std(cy). Returns false, and changes nothing, when the result is not usable or
+  // carries no uncertainty (its error says why).
+  bool SetCalibrationUncertainty(const CalibrationResult& result);
+  // Whether readiness asks for an intermediate calibration's uncertainty
+  // (max_focal_std_fraction or max_principal_std_px > 0), and what was last reported
+  // (negative: nothing yet).
+  bool NeedsCalibrationUncertainty() const {
+    return options_.max_focal_std_fraction > 0 || options_.max_principal_std_px > 0;
+  }
+  double focal_std_fraction() const { return focal_std_fraction_; }
+  double principal_std_px() const { return principal_std_px_; }
+  // Options for that intermediate calibration: LM with the uncertainty and the fixing of
+  // undetermined parameters, without outlier rejection or held-out validation (the kept views
+  // passed the scheduler's gates; the final calibration does the rest).
+  static CalibrationOptions IntermediateCalibrationOptions();
 
   // The kept views as calibration input (names = CapturedView::image, or "frame<id>").
   CalibrationData ToCalibrationData() const;

@@ -162,6 +162,8 @@ void CalibrationService::Shutdown() {
   acquisition_.request_stop();
   if (worker_.joinable()) worker_.join();
   if (acquisition_.joinable()) acquisition_.join();
+  assess_.request_stop();  // only the acquisition thread starts it: none can start now
+  if (assess_.joinable()) assess_.join();
   {
     std::lock_guard lock(mu_);
     SaveSessionLocked();
@@ -303,6 +305,11 @@ json CalibrationService::StatusLocked() const {
     capture["rejected"] = g.rejected;
     capture["frames_seen"] = g.frames_seen;
     if (g.next_pose.valid) capture["next_pose"] = g.next_pose.text;
+    if (scheduler_->NeedsCalibrationUncertainty() && scheduler_->focal_std_fraction() >= 0) {
+      capture["uncertainty"] = {{"views", assessed_views_},
+                                {"focal_std_fraction", scheduler_->focal_std_fraction()},
+                                {"principal_std_px", scheduler_->principal_std_px()}};
+    }
   } else {
     capture["missing"] = json::array({"no frame seen yet"});
   }
@@ -510,7 +517,42 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
                               {"missing", g.missing}});
     SaveSessionLocked();
   }
+  MaybeAssessLocked();
   changed_.notify_all();
+}
+
+void CalibrationService::MaybeAssessLocked() {
+  if (!scheduler_ || !scheduler_->NeedsCalibrationUncertainty() || assessing_) return;
+  const int views = static_cast<int>(scheduler_->kept().size());
+  if (views < kMinViewsToCalibrate || views == assessed_views_) return;
+  // The previous run has finished (assessing_ is false): its thread only returns now.
+  if (assess_.joinable()) assess_.join();
+  assessing_ = true;
+  assess_ = std::jthread(
+      [this, data = scheduler_->ToCalibrationData(), serial = session_serial_, views](
+          std::stop_token stop) { AssessWorker(stop, data, serial, views); });
+}
+
+void CalibrationService::AssessWorker(std::stop_token stop, CalibrationData data, uint64_t serial,
+                                      int views) {
+  const CalibrationResult r = Calibrate(data, CaptureScheduler::IntermediateCalibrationOptions(),
+                                        nullptr, {}, stop);
+  std::lock_guard lock(mu_);
+  assessing_ = false;
+  if (stop.stop_requested() || serial != session_serial_ || !scheduler_) return;
+  assessed_views_ = views;  // tried: not again until the kept views change
+  if (scheduler_->SetCalibrationUncertainty(r)) {
+    spdlog::info(
+        "intermediate calibration of {} views: focal length std {:.3g}%, principal point std "
+        "{:.3g} px",
+        views, 100.0 * scheduler_->focal_std_fraction(), scheduler_->principal_std_px());
+  } else {
+    spdlog::warn("intermediate calibration of {} views gave no uncertainty: {}", views,
+                 !r.error.empty() ? r.error : r.uncertainty.error);
+  }
+  changed_.notify_all();
+  // Events are left to the next frame's flush: FlushEvents here could wait for mu_ while
+  // the acquisition thread, holding it, joins this thread.
 }
 
 // ---------------------------------------------------------------------------------------
@@ -879,6 +921,8 @@ json CalibrationService::Reply(const ControlRequest& request) {
         return Error(request, ControlErrorCode::kInternal, error);
       }
       scheduler_.reset();
+      ++session_serial_;
+      assessed_views_ = 0;
       candidate_ = nullptr;
       capture_error_.clear();
       error_.clear();

@@ -134,6 +134,11 @@ class CalibrationService {
                               const BoardDetection& detection);
   void FinishVerificationLocked(const nlohmann::json& result, const std::string& error);
   bool PeriodicVerificationDueLocked() const;
+  // Readiness by uncertainty (capture.max_focal_std_fraction / max_principal_std_px): an
+  // intermediate LM calibration of the kept views on a thread of its own (assess_), whenever
+  // the kept views changed and none is running; its uncertainty goes to the scheduler.
+  void MaybeAssessLocked();
+  void AssessWorker(std::stop_token stop, CalibrationData data, uint64_t serial, int views);
   static nlohmann::json VerificationSummary(const nlohmann::json& verification);
 
   Config config_;
@@ -158,6 +163,9 @@ class CalibrationService {
   std::string capture_error_;       // e.g. frames of another size than the session's
   int64_t recording_frames_ = 0;    // a replay's length in frames, 0 for a live camera
   int64_t frames_since_kept_ = 0;   // frames fed since the last kept view
+  uint64_t session_serial_ = 0;     // bumped when the session is discarded (`reset`)
+  bool assessing_ = false;          // an intermediate calibration is running
+  int assessed_views_ = 0;          // kept views the last one saw (0: none yet)
   // Camera figures.
   bool camera_connected_ = false;
   std::string camera_error_;
@@ -189,6 +197,7 @@ class CalibrationService {
   std::mutex sink_mu_;  // one FlushEvents at a time, so events keep their order
   std::jthread acquisition_;
   std::jthread worker_;
+  std::jthread assess_;
   std::atomic<bool> shut_down_{false};
 };
 

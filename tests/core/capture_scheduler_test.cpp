@@ -397,6 +397,33 @@ TEST_F(CaptureSchedulerTest, CoveringSequenceBecomesReady) {
   EXPECT_FALSE(strict->IsReady());
   strict->SetCalibrationUncertainty(0.0005, 0.5);
   EXPECT_TRUE(strict->IsReady());
+
+  // From an intermediate calibration of the kept views (what the daemon runs): 13 views of
+  // 88 corners with 0.03 px noise pin fx to well under 0.1% and the principal point to a
+  // fraction of a pixel.
+  auto fresh = CaptureScheduler::FromSessionJson(doc, &error);
+  ASSERT_TRUE(fresh) << error;
+  EXPECT_TRUE(fresh->NeedsCalibrationUncertainty());
+  EXPECT_LT(fresh->focal_std_fraction(), 0.0);  // nothing reported yet
+  const CalibrationResult r =
+      Calibrate(fresh->ToCalibrationData(), CaptureScheduler::IntermediateCalibrationOptions());
+  ASSERT_TRUE(r.usable) << r.error;
+  ASSERT_TRUE(fresh->SetCalibrationUncertainty(r));
+  EXPECT_NEAR(fresh->focal_std_fraction(),
+              std::max(r.uncertainty.StdOf("fx") / r.intrinsics.fx_px,
+                       r.uncertainty.StdOf("fy") / r.intrinsics.fy_px),
+              1e-15);
+  EXPECT_GT(fresh->focal_std_fraction(), 0.0);
+  EXPECT_LT(fresh->focal_std_fraction(), 0.001);
+  EXPECT_GT(fresh->principal_std_px(), 0.0);
+  EXPECT_LT(fresh->principal_std_px(), 1.0);
+  EXPECT_TRUE(fresh->IsReady()) << nlohmann::json(fresh->Guidance()).dump(1);
+  // A result without uncertainty changes nothing.
+  CalibrationResult unusable;
+  EXPECT_FALSE(fresh->SetCalibrationUncertainty(unusable));
+  EXPECT_TRUE(fresh->IsReady());
+  EXPECT_TRUE(CaptureScheduler(board_, size_, o).NeedsCalibrationUncertainty());
+  EXPECT_FALSE(CaptureScheduler(board_, size_).NeedsCalibrationUncertainty());
 }
 
 TEST_F(CaptureSchedulerTest, SessionRoundTripsThroughJson) {

@@ -5,6 +5,7 @@
 #include <sys/stat.h>
 
 #include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <random>
@@ -388,6 +389,56 @@ TEST(DaemonE2E, CancelStopsACalibrationQuickly) {
   // CI machine must not make this flaky, and the bound is checked by the benchmark.
   EXPECT_LT(cancel_s, 1.0);
   EXPECT_EQ(Call(*client, "status")["result"], nullptr);
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
+}
+
+// Readiness by uncertainty: the daemon fits the kept views as they come (an intermediate LM
+// calibration on a thread of its own) and hands their uncertainty to the scheduler. A focal
+// length bound no calibration can meet keeps the capture from being ready, and the guidance
+// says so; the principal point's loose bound is met and is not listed.
+TEST(DaemonE2E, ReadinessWaitsForTheIntermediateCalibrationsUncertainty) {
+  TempDir dir("e2e-uncertainty");
+  json config = testing::ReplayConfig(dir.path());
+  config["capture"] = {{"max_focal_std_fraction", 1e-9}, {"max_principal_std_px", 50.0}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error;
+  ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+  // A whole pass of the stream (15 views x 8 frames), and an assessment of every kept view.
+  const json status = WaitForStatus(
+      *client,
+      [](const json& s) {
+        const json& c = s["capture"];
+        return c["frames_seen"].get<int>() >= 130 && c.contains("uncertainty") &&
+               c["uncertainty"]["views"] == c["kept"];
+      },
+      60s);
+  const json& capture = status["capture"];
+  ASSERT_TRUE(capture.contains("uncertainty")) << status.dump(1) << daemon.Log();
+  EXPECT_GE(capture["kept"].get<int>(), 8);
+  const double focal = capture["uncertainty"]["focal_std_fraction"].get<double>();
+  const double principal = capture["uncertainty"]["principal_std_px"].get<double>();
+  std::printf("intermediate calibration of %d views: focal length std %.3g (fraction), principal "
+              "point std %.3g px\n",
+              capture["uncertainty"]["views"].get<int>(), focal, principal);
+  // 8+ views of 88 corners with 0.01 px noise: fractions of a pixel.
+  EXPECT_GT(focal, 1e-9);
+  EXPECT_LT(focal, 1e-3);
+  EXPECT_GT(principal, 0.0);
+  EXPECT_LT(principal, 1.0);
+  EXPECT_FALSE(capture["ready"].get<bool>());
+  bool focal_listed = false, principal_listed = false;
+  for (const auto& m : capture["missing"]) {
+    focal_listed = focal_listed || m.get<std::string>().find("focal length std") != std::string::npos;
+    principal_listed =
+        principal_listed || m.get<std::string>().find("principal point std") != std::string::npos;
+  }
+  EXPECT_TRUE(focal_listed) << capture["missing"].dump();
+  EXPECT_FALSE(principal_listed) << capture["missing"].dump();
+  EXPECT_NE(daemon.Log().find("intermediate calibration of"), std::string::npos);
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
 }
