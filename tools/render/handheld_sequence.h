@@ -5,7 +5,8 @@
 //
 // Timeline, in frame units (frame i's exposure opens at time i and lasts exposure_fraction of
 // the frame interval):
-//  - hold p: hold_frames frames whose exposures see pose p exactly (moving = false);
+//  - hold p: hold_frames frames whose exposures see pose p (exactly, or shaken by the tremor
+//    below; moving = false);
 //  - then move_frames frames during which the board travels to pose p + 1 along a smooth
 //    ease-in/ease-out path (slerp on rotation, linear on translation, smoothstep in time). The
 //    path starts when the last held exposure closes and ends when the next hold's first
@@ -25,11 +26,10 @@
 // by their noise.
 // Defocus: with probability defocus_probability a hold is out of focus (the operator held the
 // board too close): its frames get the optical blur sqrt(blur^2 + defocus_sigma_px^2).
-// Every frame is rendered without noise
-// from the same RenderOptions::seed (so the background texture stays put between frames, as a
-// real background does), then gets its own seeded Gaussian noise (RenderOptions::noise_sigma,
-// seed ViewRenderSeed(render.seed, index)) before rounding; a held pose is rendered once and
-// cached. Noise is thus added to the rounded noise-free image (one extra rounding, <= 0.5
+// Every frame is rendered without noise from the same RenderOptions::seed (so the background
+// texture stays put between frames, as a real background does), then gets its own seeded
+// Gaussian noise (RenderOptions::noise_sigma, seed ViewRenderSeed(render.seed, index)) before
+// rounding; a held pose without tremor is rendered once and cached. Noise is thus added to the rounded noise-free image (one extra rounding, <= 0.5
 // grey levels).
 #pragma once
 
