@@ -1,10 +1,11 @@
 #include "daemon/calibration_service.h"
 
 #include <cmath>
-#include <fstream>
 #include <ctime>
+#include <fstream>
 #include <set>
 
+#include <opencv2/imgcodecs.hpp>
 #include <spdlog/spdlog.h>
 
 #include "core/board_detector.h"
@@ -455,14 +456,17 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
                            ? ToGray8(frame.image, frame.pixel_format)
                            : frame.image;
   const ImageSize size{gray.cols, gray.rows};
+  // A kept view's image is saved in the state dir (StateStore::SaveSessionImage); its name
+  // there, relative to the state dir, is the view's `image`.
+  auto image_name = [](uint64_t id) { return "frame" + std::to_string(id) + ".png"; };
   const CaptureFrame cf{frame.frame_id, static_cast<double>(frame.host_timestamp_ns) * 1e-9,
-                        "frame" + std::to_string(frame.frame_id)};
+                        "session_images/" + image_name(frame.frame_id)};
   // Detection runs without the lock: status requests are answered meanwhile.
   const bool moving = prefilter_.Changed(gray);
   BoardDetection detection;
   if (!moving) detection = DetectBoard(gray, config_.board, DetectorOptions{});
 
-  std::lock_guard lock(mu_);
+  std::unique_lock lock(mu_);
   if (state_ == ServiceState::kVerifying || (periodic && PeriodicVerificationDueLocked())) {
     FeedVerificationLocked(cf, size, moving, detection);
     return;
@@ -484,6 +488,20 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
   }
   const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
   ++frames_since_kept_;
+  // The images of frames the scheduler may still keep (at most MaxPendingFrames()), until it
+  // settles them; the kept one is written below.
+  for (const auto& [id, reason] : d.settled) pending_images_.erase(id);
+  cv::Mat kept_image;
+  if (d.kept) {
+    const auto it = pending_images_.find(d.kept->frame_id);
+    if (it != pending_images_.end()) {
+      kept_image = std::move(it->second);
+      pending_images_.erase(it);
+    } else if (d.kept->frame_id == cf.frame_id) {
+      kept_image = gray;
+    }
+  }
+  if (d.pending) pending_images_[cf.frame_id] = gray.clone();  // the source reuses its buffers
   // Per frame only the cheap figures; the full guidance when a view was kept.
   const int num_kept = static_cast<int>(scheduler_->kept().size());
   const double coverage = scheduler_->coverage();
@@ -515,9 +533,35 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
                               {"coverage", g.coverage},
                               {"ready", g.ready},
                               {"missing", g.missing}});
-    SaveSessionLocked();
+    if (kept_image.empty()) {  // not expected: the scheduler names only frames it was fed
+      spdlog::error("kept view {} has no image to save", d.kept->frame_id);
+      SaveSessionLocked();
+    }
   }
   MaybeAssessLocked();
+  changed_.notify_all();
+  if (kept_image.empty()) return;
+
+  // The image first, then the session that names it (a crash in between leaves an image no
+  // session names). Encoding takes 30-100 ms: not under the lock.
+  const uint64_t serial = session_serial_;
+  lock.unlock();
+  std::vector<uchar> png;
+  std::string error;
+  if (!cv::imencode(".png", kept_image, png, {cv::IMWRITE_PNG_COMPRESSION, 1})) {
+    error = "cannot encode the image of frame " + std::to_string(d.kept->frame_id) + " as PNG";
+  }
+  lock.lock();
+  if (serial != session_serial_) return;  // `reset` meanwhile: the view is gone
+  if (error.empty()) {
+    store_->SaveSessionImage(image_name(d.kept->frame_id), std::string(png.begin(), png.end()),
+                             &error);
+  }
+  // On failure the view (its corners) stays; only its picture is missing from later reports.
+  if (!error.empty()) {
+    spdlog::error("kept view {}: its image was not saved: {}", d.kept->frame_id, error);
+  }
+  SaveSessionLocked();
   changed_.notify_all();
 }
 
@@ -921,6 +965,7 @@ json CalibrationService::Reply(const ControlRequest& request) {
         return Error(request, ControlErrorCode::kInternal, error);
       }
       scheduler_.reset();
+      pending_images_.clear();
       ++session_serial_;
       assessed_views_ = 0;
       candidate_ = nullptr;

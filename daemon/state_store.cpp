@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -369,6 +370,25 @@ bool StateStore::Recover(std::string* error) {
     removed_in_dir = true;
   }
 
+  // Temporaries of session images (a write killed before its rename).
+  const std::string images = SessionImagesPath();
+  if (Exists(images)) {
+    std::vector<std::string> files;
+    if (!ListDir(images, &files, error)) return false;
+    bool removed = false;
+    for (const auto& file : files) {
+      if (!IsAtomicFileTemporary(file)) continue;
+      const std::string path = Join(images, file);
+      if (::unlink(path.c_str()) != 0) {
+        *error = SysError("cannot remove the leftover", path);
+        return false;
+      }
+      recovery_.removed.push_back(path);
+      removed = true;
+    }
+    if (removed && !FsyncDir(images, error)) return false;
+  }
+
   const std::string history = HistoryPath();
   if (!ListDir(history, &names, error)) return false;
   std::optional<ParsedId> newest_complete;
@@ -496,7 +516,43 @@ bool StateStore::SaveSession(const json& session, std::string* error) {
 std::optional<json> StateStore::LoadSession(std::string* error) {
   return LoadJsonOrSetAside(SessionPath(), error);
 }
-bool StateStore::ClearSession(std::string* error) { return RemoveFile(SessionPath(), error); }
+bool StateStore::ClearSession(std::string* error) {
+  // The session first: a crash in between leaves images no session names (removed next time).
+  if (!RemoveFile(SessionPath(), error)) return false;
+  std::error_code ec;
+  fs::remove_all(SessionImagesPath(), ec);
+  if (ec) {
+    *error = "cannot remove '" + SessionImagesPath() + "': " + ec.message();
+    return false;
+  }
+  return FsyncDir(dir_, error);
+}
+
+std::string StateStore::SessionImagesPath() const { return Join(dir_, "session_images"); }
+
+bool StateStore::SaveSessionImage(const std::string& name, const std::string& bytes,
+                                  std::string* error) {
+  error->clear();
+  const bool plain =
+      !name.empty() && name[0] != '.' &&
+      std::all_of(name.begin(), name.end(), [](char c) {
+        return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
+      });
+  if (!plain) {
+    *error = "session image name '" + name + "': must be a plain file name ([A-Za-z0-9._-])";
+    return false;
+  }
+  const std::string folder = SessionImagesPath();
+  if (::mkdir(folder.c_str(), 0750) != 0) {
+    if (errno != EEXIST) {
+      *error = SysError("cannot create", folder);
+      return false;
+    }
+  } else if (!FsyncDir(dir_, error)) {
+    return false;
+  }
+  return WriteFileAtomically(Join(folder, name), bytes, error);
+}
 
 bool StateStore::SaveCandidate(const json& candidate, std::string* error) {
   return SaveJson(CandidatePath(), candidate, 2, error);

@@ -9,6 +9,7 @@
 // Layout under DIR:
 //   lock                          flock()ed by the StateStore that has DIR open; holds its pid
 //   session.json                  the capture session (kept board views), saved as it grows
+//   session_images/<name>         the kept views' images (SaveSessionImage), until ClearSession
 //   candidate.json                the latest finished calibration, pass or fail
 //   history/<id>/calibration.json one folder per activated calibration: the caller's JSON plus
 //   history/<id>/calibration.yaml   "id" and "activated_at", and the caller's OpenCV YAML plus
@@ -24,7 +25,8 @@
 // activate another resolves the link once (ActiveId()) and reads both from history/<id>/.
 //
 // How each write is made atomic:
-//   - session.json, candidate.json, and each file in a history folder: WriteFileAtomically
+//   - session.json, candidate.json, each session image and each file in a history folder:
+//     WriteFileAtomically
 //     (daemon/atomic_file.h: a temporary ".<name>.tmp-<pid>.<ext>", fsync, rename, fsync of
 //     the folder).
 //   - Activate(): mkdir history/<id>; write calibration.json, calibration.yaml, then the
@@ -127,7 +129,12 @@ class StateStore {
   // then finds no session. Clear removes it (no error when there is none).
   bool SaveSession(const nlohmann::json& session, std::string* error);
   std::optional<nlohmann::json> LoadSession(std::string* error);
-  bool ClearSession(std::string* error);
+  bool ClearSession(std::string* error);  // the session images too
+  // A kept view's image (encoded bytes, e.g. PNG) as DIR/session_images/<name>, atomically.
+  // `name` is a plain file name ([A-Za-z0-9._-], not starting with '.'); anything else is
+  // refused with an error naming it. Save the image before the session that refers to it.
+  bool SaveSessionImage(const std::string& name, const std::string& bytes, std::string* error);
+  std::string SessionImagesPath() const;  // DIR/session_images
 
   // The latest finished calibration, pass or fail (written indented, for people); the same
   // rules as the session, the corrupt file going to "candidate.json.corrupt-<UTC stamp>".

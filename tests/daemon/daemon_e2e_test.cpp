@@ -16,7 +16,9 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
 
+#include "core/board_detector.h"
 #include "tests/daemon/daemon_harness.h"
 
 namespace calibd {
@@ -89,6 +91,29 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
     const int kept = status["capture"]["kept"];
     EXPECT_GE(kept, 10) << status.dump(2);
     EXPECT_LE(kept, 15) << "at most one view per held pose";
+    // Each kept view's image is in the state dir, under the name the session gives it.
+    {
+      std::ifstream in(dir / "state/session.json");
+      const json session = json::parse(in);
+      ASSERT_GE(session["views"].size(), 10u);
+      for (const auto& v : session["views"]) {
+        const std::string image = v["image"];
+        EXPECT_EQ(image.rfind("session_images/frame", 0), 0u) << image;
+        const cv::Mat m = cv::imread(dir / ("state/" + image), cv::IMREAD_UNCHANGED);
+        ASSERT_FALSE(m.empty()) << image;
+        EXPECT_EQ(m.cols, 1624);
+        EXPECT_EQ(m.rows, 1234);
+        // It is the kept frame: the board is where the view's corners say.
+        const BoardDetection d = DetectBoard(m, BoardSpec{11, 8, 30.0});
+        ASSERT_TRUE(d.found) << image;
+        double largest = 0.0;
+        for (size_t i = 0; i < d.corners_px.size(); ++i) {
+          const Eigen::Vector2d c(v["corners_px"][i][0], v["corners_px"][i][1]);
+          largest = std::max(largest, (d.corners_px[i] - c).norm());
+        }
+        EXPECT_LT(largest, 0.05) << image;
+      }
+    }
     EXPECT_TRUE(status["camera"]["connected"]);
     EXPECT_GT(status["camera"]["fps"].get<double>(), 0.0);
 
@@ -205,6 +230,8 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
   EXPECT_EQ(status["capture"]["kept"], 0);
   EXPECT_EQ(status["result"], nullptr);
   EXPECT_EQ(status["active"]["id"], saved["active"]["id"]);
+  EXPECT_FALSE(fs::exists(dir / "state/session_images"));
+  EXPECT_FALSE(fs::exists(dir / "state/session.json"));
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
 }

@@ -171,6 +171,36 @@ TEST_F(StateStoreTest, SessionRoundTripAndClear) {
   EXPECT_THAT(Temporaries(dir_), IsEmpty());
 }
 
+TEST_F(StateStoreTest, SessionImagesAreWrittenAtomicallyAndClearedWithTheSession) {
+  StateStore store = OpenOrDie();
+  std::string error;
+  const std::string bytes("\x89PNG fake image bytes\0with a zero", 33);
+  ASSERT_TRUE(store.SaveSessionImage("frame12.png", bytes, &error)) << error;
+  EXPECT_EQ(ReadAll(store.SessionImagesPath() + "/frame12.png"), bytes);
+  EXPECT_EQ(store.SessionImagesPath(), dir_ + "/session_images");
+  ASSERT_TRUE(store.SaveSessionImage("frame12.png", "replaced", &error)) << error;
+  EXPECT_EQ(ReadAll(store.SessionImagesPath() + "/frame12.png"), "replaced");
+  EXPECT_THAT(Temporaries(store.SessionImagesPath()), IsEmpty());
+  // Only plain names: nothing is written outside the folder.
+  for (const std::string bad : {"../escape.png", "a/b.png", "", ".hidden", "sp ace.png"}) {
+    EXPECT_FALSE(store.SaveSessionImage(bad, "x", &error)) << bad;
+    EXPECT_EQ(error, "session image name '" + bad + "': must be a plain file name ([A-Za-z0-9._-])");
+  }
+  EXPECT_FALSE(fs::exists(dir_ + "/escape.png"));
+  // A write killed before its rename leaves a temporary: the next Open removes it.
+  { std::ofstream(store.SessionImagesPath() + "/.frame13.tmp-999.png") << "half"; }
+  ASSERT_TRUE(store.SaveSession({{"views", json::array()}}, &error)) << error;
+  {
+    StateStore moved = std::move(store);
+  }
+  StateStore reopened = OpenOrDie();
+  EXPECT_THAT(Temporaries(reopened.SessionImagesPath()), IsEmpty());
+  EXPECT_TRUE(fs::exists(reopened.SessionImagesPath() + "/frame12.png"));
+  ASSERT_TRUE(reopened.ClearSession(&error)) << error;
+  EXPECT_FALSE(fs::exists(reopened.SessionImagesPath()));
+  EXPECT_FALSE(fs::exists(reopened.SessionPath()));
+}
+
 TEST_F(StateStoreTest, SessionResumesAfterReopen) {
   json session = {{"views", json::array()}};
   for (int round = 0; round < 3; ++round) {
