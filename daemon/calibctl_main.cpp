@@ -209,7 +209,15 @@ int WriteActive(ControlClient* client, const ctl::CtlOptions& options,
     }
     result = RunExportCommand(args);
   } else {
-    result = RunReportCommand({"--calibration", path, "--out", options.out});
+    std::vector<std::string> args = {"--calibration", path, "--out", options.out};
+    // The views' images, when the daemon kept them with the calibration and this user may
+    // read them: residuals per corner and an undistorted sample. Without, the report says so.
+    const std::string folder = reply.value("folder", std::string());
+    if (!folder.empty() && ::access((folder + "/session_images").c_str(), R_OK | X_OK) == 0) {
+      args.push_back("--images");
+      args.push_back(folder);
+    }
+    result = RunReportCommand(args);
   }
   std::error_code ec;
   std::filesystem::remove_all(dir, ec);

@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <ctime>
+#include <filesystem>
 #include <fstream>
 #include <set>
 
@@ -804,7 +805,12 @@ json CalibrationService::Reply(const ControlRequest& request) {
                            {"verdict", h.verdict},
                            {"active", h.active}});
       }
-      return OkReply(request.id, {{"result", active_}, {"history", history}});
+      // The folder holds calibration.{json,yaml} and, when saved with them, the views' images
+      // (session_images/): what `calibctl report` reads when it can.
+      return OkReply(request.id,
+                     {{"result", active_},
+                      {"history", history},
+                      {"folder", store_->CalibrationFolder(active_.value("id", std::string()))}});
     }
 
     case ControlCommand::kVerify: {
@@ -942,7 +948,21 @@ json CalibrationService::Reply(const ControlRequest& request) {
       const std::string yaml = ToOpenCvYaml(ExportCalibrationFromDocument(candidate));
       json doc = candidate_;
       if (request.force && candidate_.value("verdict", "pass") != "pass") doc["forced"] = true;
-      const auto id = store_->Activate(doc, yaml, &error);
+      // The views' pictures go into the history folder with it (for later reports).
+      std::vector<std::string> images;
+      const std::string prefix = "session_images/";
+      for (const auto& v : doc.value("views", json::array())) {
+        const std::string image = v.is_object() ? v.value("image", std::string()) : "";
+        if (image.rfind(prefix, 0) != 0) continue;
+        const std::string name = image.substr(prefix.size());
+        if (std::filesystem::is_regular_file(store_->SessionImagesPath() + "/" + name)) {
+          images.push_back(name);
+        } else {
+          spdlog::warn("activating without the image of view {}: {} is missing", image,
+                       store_->SessionImagesPath() + "/" + name);
+        }
+      }
+      const auto id = store_->Activate(doc, yaml, &error, images);
       if (!id) return Error(request, ControlErrorCode::kInternal, error);
       std::string load_error;
       if (auto active = store_->LoadActive(&load_error)) active_ = std::move(*active);

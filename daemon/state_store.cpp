@@ -158,6 +158,14 @@ bool IsAtomicFileTemporary(const std::string& name) {
   return name.size() > 1 && name[0] == '.' && name.find(".tmp-") != std::string::npos;
 }
 
+// [A-Za-z0-9._-]+, not starting with '.': names a file inside a folder, never outside it.
+bool IsPlainFileName(const std::string& name) {
+  return !name.empty() && name[0] != '.' &&
+         std::all_of(name.begin(), name.end(), [](char c) {
+           return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
+         });
+}
+
 bool Exists(const std::string& path) {
   struct stat st;
   return ::lstat(path.c_str(), &st) == 0;
@@ -533,12 +541,7 @@ std::string StateStore::SessionImagesPath() const { return Join(dir_, "session_i
 bool StateStore::SaveSessionImage(const std::string& name, const std::string& bytes,
                                   std::string* error) {
   error->clear();
-  const bool plain =
-      !name.empty() && name[0] != '.' &&
-      std::all_of(name.begin(), name.end(), [](char c) {
-        return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
-      });
-  if (!plain) {
+  if (!IsPlainFileName(name)) {
     *error = "session image name '" + name + "': must be a plain file name ([A-Za-z0-9._-])";
     return false;
   }
@@ -562,10 +565,21 @@ std::optional<json> StateStore::LoadCandidate(std::string* error) {
 }
 bool StateStore::ClearCandidate(std::string* error) { return RemoveFile(CandidatePath(), error); }
 
+std::string StateStore::CalibrationFolder(const std::string& id) const {
+  return Join(HistoryPath(), id);
+}
+
 std::optional<std::string> StateStore::Activate(const json& calibration,
                                                 const std::string& opencv_yaml,
-                                                std::string* error) {
+                                                std::string* error,
+                                                const std::vector<std::string>& session_images) {
   error->clear();
+  for (const auto& name : session_images) {
+    if (!IsPlainFileName(name) || !fs::is_regular_file(Join(SessionImagesPath(), name))) {
+      *error = "Activate: session image '" + name + "': no such file in " + SessionImagesPath();
+      return std::nullopt;
+    }
+  }
   if (!calibration.is_object()) {
     *error = std::string("Activate: the calibration must be a JSON object, got ") +
              calibration.type_name();
@@ -617,6 +631,31 @@ std::optional<std::string> StateStore::Activate(const json& calibration,
   if (yaml_text.back() != '\n') yaml_text.push_back('\n');
   yaml_text += "# calibd calibration id: " + id + "\n";
 
+  if (!session_images.empty()) {
+    const std::string images = Join(folder, "session_images");
+    if (::mkdir(images.c_str(), kDirMode) != 0) {
+      *error = SysError("cannot create", images);
+      return fail();
+    }
+    for (const auto& name : session_images) {
+      const std::string from = Join(SessionImagesPath(), name), to = Join(images, name);
+      if (::link(from.c_str(), to.c_str()) == 0) continue;
+      // No hard links here (another file system, or not allowed): a copy.
+      std::error_code ec;
+      if (!fs::copy_file(from, to, ec)) {
+        *error = "cannot copy '" + from + "' to '" + to + "': " + ec.message();
+        return fail();
+      }
+      const int fd = ::open(to.c_str(), O_RDONLY | O_CLOEXEC);
+      const bool synced = fd >= 0 && ::fsync(fd) == 0;
+      if (fd >= 0) ::close(fd);
+      if (!synced) {
+        *error = SysError("cannot fsync", to);
+        return fail();
+      }
+    }
+    if (!FsyncDir(images, error)) return fail();
+  }
   if (!WriteFileAtomically(json_path, json_text, error) ||
       !WriteFileAtomically(Join(folder, kYamlName), yaml_text, error) ||
       !WriteFileAtomically(Join(folder, kMarkerName), id + "\n", error) ||

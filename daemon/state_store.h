@@ -14,6 +14,7 @@
 //   history/<id>/calibration.json one folder per activated calibration: the caller's JSON plus
 //   history/<id>/calibration.yaml   "id" and "activated_at", and the caller's OpenCV YAML plus
 //   history/<id>/complete           a last comment line "# calibd calibration id: <id>";
+//   history/<id>/session_images/    (the views' images, when Activate was given them)
 //                                   `complete` (holding the id) is written last. A folder with
 //                                   its marker is never modified again.
 //   active -> history/<id>        a relative symlink naming the active calibration
@@ -149,8 +150,14 @@ class StateStore {
   // and the new folder is removed; the one exception is a failed fsync of DIR after the
   // switch, reported as an error although `active` already names the new id (it may not
   // survive a power loss).
+  // `session_images` (plain names in DIR/session_images/) go with it into
+  // history/<id>/session_images/, hard-linked (copied where the file system cannot link),
+  // before the marker: the calibration's views keep their pictures after the session is
+  // reset. A name that is missing or not plain fails the activation, naming it.
   std::optional<std::string> Activate(const nlohmann::json& calibration,
-                                      const std::string& opencv_yaml, std::string* error);
+                                      const std::string& opencv_yaml, std::string* error,
+                                      const std::vector<std::string>& session_images = {});
+  std::string CalibrationFolder(const std::string& id) const;  // DIR/history/<id>
 
   // The id `active` names; nullopt with an empty *error when nothing was ever activated.
   std::optional<std::string> ActiveId(std::string* error) const;

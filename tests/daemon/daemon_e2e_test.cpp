@@ -155,6 +155,13 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
     EXPECT_FALSE(first_id.empty());
     EXPECT_TRUE(fs::exists(dir / "state/active/calibration.json"));
     EXPECT_TRUE(fs::exists(dir / "state/active/calibration.yaml"));
+    // The views' images went with it (hard links of the session's).
+    size_t saved_images = 0;
+    for (const auto& e : fs::directory_iterator(dir / "state/active/session_images")) {
+      EXPECT_TRUE(fs::exists(dir / ("state/session_images/" + e.path().filename().string())));
+      ++saved_images;
+    }
+    EXPECT_EQ(saved_images, result["result"]["views"].size());
 
     // Verification on fresh views of the same (replayed) camera: ok, as a drift event.
     std::vector<json> verify_events;
@@ -179,6 +186,13 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
     const auto report = testing::RunShell(calibctl + " report --out " + (dir / "report"));
     EXPECT_EQ(report.exit_code, 0) << report.output;
     EXPECT_TRUE(fs::exists(dir / "report/report.html"));
+    // With the saved images (the views carry their corners, so none is detected again): every
+    // view's image is found, and one is the undistorted sample.
+    EXPECT_NE(report.output.find(first_id + ": board detected in 0 of " +
+                                 std::to_string(saved_images) +
+                                 " used views (0 images missing or unreadable"),
+              std::string::npos)
+        << report.output;
 
     status = Call(*client, "status");
     kept_before_restart = status["capture"]["kept"].get<size_t>();
@@ -232,6 +246,9 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
   EXPECT_EQ(status["active"]["id"], saved["active"]["id"]);
   EXPECT_FALSE(fs::exists(dir / "state/session_images"));
   EXPECT_FALSE(fs::exists(dir / "state/session.json"));
+  // The activated calibrations keep their views' images.
+  EXPECT_TRUE(fs::is_directory(dir / ("state/history/" + first_id + "/session_images")));
+  EXPECT_FALSE(fs::is_empty(dir / ("state/history/" + first_id + "/session_images")));
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
 }

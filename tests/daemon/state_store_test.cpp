@@ -201,6 +201,29 @@ TEST_F(StateStoreTest, SessionImagesAreWrittenAtomicallyAndClearedWithTheSession
   EXPECT_FALSE(fs::exists(reopened.SessionPath()));
 }
 
+TEST_F(StateStoreTest, ActivationKeepsTheViewsImagesAfterTheSessionIsCleared) {
+  StateStore store = OpenOrDie();
+  std::string error;
+  ASSERT_TRUE(store.SaveSessionImage("frame1.png", "one", &error)) << error;
+  ASSERT_TRUE(store.SaveSessionImage("frame2.png", "two", &error)) << error;
+  const auto id = store.Activate(Calibration(0.1, "pass"), "%YAML:1.0\n", &error,
+                                 {"frame1.png", "frame2.png"});
+  ASSERT_TRUE(id) << error;
+  const std::string folder = store.CalibrationFolder(*id);
+  EXPECT_EQ(folder, dir_ + "/history/" + *id);
+  EXPECT_EQ(ReadAll(folder + "/session_images/frame1.png"), "one");
+  EXPECT_EQ(ReadAll(dir_ + "/active/session_images/frame2.png"), "two");
+  ASSERT_TRUE(store.ClearSession(&error)) << error;
+  EXPECT_EQ(ReadAll(folder + "/session_images/frame1.png"), "one");
+  // A missing image fails the activation, naming it; the active calibration stays.
+  EXPECT_FALSE(store.Activate(Calibration(0.2, "pass"), "%YAML:1.0\n", &error, {"frame9.png"}));
+  EXPECT_EQ(error, "Activate: session image 'frame9.png': no such file in " + dir_ +
+                       "/session_images");
+  EXPECT_FALSE(store.Activate(Calibration(0.2, "pass"), "%YAML:1.0\n", &error, {"../x"}));
+  EXPECT_EQ(store.ActiveId(&error), id);
+  EXPECT_EQ(store.History(&error).size(), 1u);
+}
+
 TEST_F(StateStoreTest, SessionResumesAfterReopen) {
   json session = {{"views", json::array()}};
   for (int round = 0; round < 3; ++round) {
