@@ -170,7 +170,8 @@ int main(int argc, char** argv) {
         std::string& line = lines[f.hold];
         if (line.empty()) {
           char head[96];
-          std::snprintf(head, sizeof(head), "  hold %2d%s:", f.hold, f.defocused ? " defocused" : "");
+          std::snprintf(head, sizeof(head), "  hold %2d%s:", f.hold,
+                        f.defocused ? " defocused" : "");
           line = head;
         }
         char cell[64];
@@ -180,9 +181,10 @@ int main(int argc, char** argv) {
         line += cell;
       }
       for (const auto& [h, line] : lines) {
-        const ViewDescriptor d = e.scheduler->Describe(TrueCorners(camera, seq.board(), seq.poses()[h]));
-        std::printf("%s\n      at (%.2f, %.2f) size %.2f tilt %+.0f %+.0f\n", line.c_str(), d.center_u,
-                    d.center_v, d.size, d.tilt_x_deg, d.tilt_y_deg);
+        const ViewDescriptor d =
+            e.scheduler->Describe(TrueCorners(camera, seq.board(), seq.poses()[h]));
+        std::printf("%s\n      at (%.2f, %.2f) size %.2f tilt %+.0f %+.0f\n", line.c_str(),
+                    d.center_u, d.center_v, d.size, d.tilt_x_deg, d.tilt_y_deg);
       }
       for (const auto& v : e.scheduler->kept()) {
         std::printf("  kept frame %llu: %s\n", static_cast<unsigned long long>(v.frame_id),
@@ -198,8 +200,7 @@ int main(int argc, char** argv) {
         "%4d %5d %4zu  | %7.4f  %7.4f  %7.4f  %7.4f | %7.4f  %7.4f  | %7.4f %13s | %5zu %6d %9d "
         "%7d\n",
         seed, e.num_in_focus_holds, kept.views.size(), k, s, m, a, kr, ar, ss, "",
-                e.every.views.size(), e.num_every_moving, e.num_every_defocused,
-                e.num_every_smeared);
+        e.every.views.size(), e.num_every_moving, e.num_every_defocused, e.num_every_smeared);
     std::fflush(stdout);
     col["kept"].push_back(k);
     col["stillest"].push_back(s);
@@ -211,15 +212,16 @@ int main(int argc, char** argv) {
     col["corner_kept"].push_back(e.kept_corner_rms_px);
     col["corner_stillest"].push_back(e.stillest_corner_rms_px);
     col["corner_middle"].push_back(e.middle_corner_rms_px);
-    std::printf("     corners vs truth, rms px: kept %.4f (%.1f frames averaged), stillest %.4f, "
-                "middle %.4f\n",
-                e.kept_corner_rms_px,
-                [&] {
-                  double n = 0;
-                  for (const auto& v : e.scheduler->kept()) n += v.num_frames_averaged;
-                  return e.scheduler->kept().empty() ? 0.0 : n / e.scheduler->kept().size();
-                }(),
-                e.stillest_corner_rms_px, e.middle_corner_rms_px);
+    std::printf(
+        "     corners vs truth, rms px: kept %.4f (%.1f frames averaged), stillest %.4f, "
+        "middle %.4f\n",
+        e.kept_corner_rms_px,
+        [&] {
+          double n = 0;
+          for (const auto& v : e.scheduler->kept()) n += v.num_frames_averaged;
+          return e.scheduler->kept().empty() ? 0.0 : n / e.scheduler->kept().size();
+        }(),
+        e.stillest_corner_rms_px, e.middle_corner_rms_px);
     kept_over_stillest.push_back(k / s);
     kept_over_same.push_back(k / ss);
     every_over_kept.push_back(a / k);
@@ -229,9 +231,9 @@ int main(int argc, char** argv) {
     std::printf("no sequence could be rendered\n");
     return 1;
   }
-  std::printf("median           | %7.4f  %7.4f  %7.4f  %7.4f | %7.4f  %7.4f\n",
-              Median(col["kept"]), Median(col["stillest"]), Median(col["middle"]),
-              Median(col["every"]), Median(col["kept+rej"]), Median(col["every+rej"]));
+  std::printf("median           | %7.4f  %7.4f  %7.4f  %7.4f | %7.4f  %7.4f\n", Median(col["kept"]),
+              Median(col["stillest"]), Median(col["middle"]), Median(col["every"]),
+              Median(col["kept+rej"]), Median(col["every+rej"]));
   auto range = [](const std::vector<double>& v) {
     return std::pair{*std::min_element(v.begin(), v.end()), *std::max_element(v.begin(), v.end())};
   };

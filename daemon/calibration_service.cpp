@@ -6,8 +6,8 @@
 #include <fstream>
 #include <set>
 
-#include <opencv2/imgcodecs.hpp>
 #include <spdlog/spdlog.h>
+#include <opencv2/imgcodecs.hpp>
 
 #include "core/board_detector.h"
 #include "core/calibration.h"
@@ -573,15 +573,15 @@ void CalibrationService::MaybeAssessLocked() {
   // The previous run has finished (assessing_ is false): its thread only returns now.
   if (assess_.joinable()) assess_.join();
   assessing_ = true;
-  assess_ = std::jthread(
-      [this, data = scheduler_->ToCalibrationData(), serial = session_serial_, views](
-          std::stop_token stop) { AssessWorker(stop, data, serial, views); });
+  assess_ =
+      std::jthread([this, data = scheduler_->ToCalibrationData(), serial = session_serial_,
+                    views](std::stop_token stop) { AssessWorker(stop, data, serial, views); });
 }
 
 void CalibrationService::AssessWorker(std::stop_token stop, CalibrationData data, uint64_t serial,
                                       int views) {
-  const CalibrationResult r = Calibrate(data, CaptureScheduler::IntermediateCalibrationOptions(),
-                                        nullptr, {}, stop);
+  const CalibrationResult r =
+      Calibrate(data, CaptureScheduler::IntermediateCalibrationOptions(), nullptr, {}, stop);
   std::lock_guard lock(mu_);
   assessing_ = false;
   if (stop.stop_requested() || serial != session_serial_ || !scheduler_) return;

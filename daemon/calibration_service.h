@@ -166,8 +166,8 @@ class CalibrationService {
   int64_t frames_since_kept_ = 0;   // frames fed since the last kept view
   uint64_t session_serial_ = 0;     // bumped when the session is discarded (`reset`)
   std::map<uint64_t, cv::Mat> pending_images_;  // frames the scheduler may still keep
-  bool assessing_ = false;          // an intermediate calibration is running
-  int assessed_views_ = 0;          // kept views the last one saw (0: none yet)
+  bool assessing_ = false;                      // an intermediate calibration is running
+  int assessed_views_ = 0;                      // kept views the last one saw (0: none yet)
   // Camera figures.
   bool camera_connected_ = false;
   std::string camera_error_;

@@ -160,10 +160,9 @@ bool IsAtomicFileTemporary(const std::string& name) {
 
 // [A-Za-z0-9._-]+, not starting with '.': names a file inside a folder, never outside it.
 bool IsPlainFileName(const std::string& name) {
-  return !name.empty() && name[0] != '.' &&
-         std::all_of(name.begin(), name.end(), [](char c) {
-           return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
-         });
+  return !name.empty() && name[0] != '.' && std::all_of(name.begin(), name.end(), [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
+  });
 }
 
 bool Exists(const std::string& path) {
@@ -570,8 +569,7 @@ std::string StateStore::CalibrationFolder(const std::string& id) const {
 }
 
 std::optional<std::string> StateStore::Activate(const json& calibration,
-                                                const std::string& opencv_yaml,
-                                                std::string* error,
+                                                const std::string& opencv_yaml, std::string* error,
                                                 const std::vector<std::string>& session_images) {
   error->clear();
   for (const auto& name : session_images) {

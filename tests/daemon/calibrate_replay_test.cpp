@@ -129,9 +129,9 @@ TEST(CalibrateReplayBundled, KeepsOneViewPerInFocusHoldAndSaysWhatIsMissing) {
 
   const fs::path out =
       fs::temp_directory_path() / ("calibd_bundled_" + std::to_string(::getpid()) + ".json");
-  const CommandRun r = Calibd("--replay " + dir.string() +
-                              " --board 11x8 --square-mm 30 --method lm --quiet --out " +
-                              out.string());
+  const CommandRun r =
+      Calibd("--replay " + dir.string() +
+             " --board 11x8 --square-mm 30 --method lm --quiet --out " + out.string());
   ASSERT_EQ(r.status, 0) << r.output;
   std::ifstream in(out);
   const nlohmann::json doc = nlohmann::json::parse(in);

@@ -188,10 +188,10 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
     EXPECT_TRUE(fs::exists(dir / "report/report.html"));
     // With the saved images (the views carry their corners, so none is detected again): every
     // view's image is found, and one is the undistorted sample.
-    EXPECT_NE(report.output.find(first_id + ": board detected in 0 of " +
-                                 std::to_string(saved_images) +
-                                 " used views (0 images missing or unreadable"),
-              std::string::npos)
+    EXPECT_NE(
+        report.output.find(first_id + ": board detected in 0 of " + std::to_string(saved_images) +
+                           " used views (0 images missing or unreadable"),
+        std::string::npos)
         << report.output;
 
     status = Call(*client, "status");
@@ -465,9 +465,10 @@ TEST(DaemonE2E, ReadinessWaitsForTheIntermediateCalibrationsUncertainty) {
   EXPECT_GE(capture["kept"].get<int>(), 8);
   const double focal = capture["uncertainty"]["focal_std_fraction"].get<double>();
   const double principal = capture["uncertainty"]["principal_std_px"].get<double>();
-  std::printf("intermediate calibration of %d views: focal length std %.3g (fraction), principal "
-              "point std %.3g px\n",
-              capture["uncertainty"]["views"].get<int>(), focal, principal);
+  std::printf(
+      "intermediate calibration of %d views: focal length std %.3g (fraction), principal "
+      "point std %.3g px\n",
+      capture["uncertainty"]["views"].get<int>(), focal, principal);
   // 8+ views of 88 corners with 0.01 px noise: fractions of a pixel.
   EXPECT_GT(focal, 1e-9);
   EXPECT_LT(focal, 1e-3);
@@ -476,7 +477,8 @@ TEST(DaemonE2E, ReadinessWaitsForTheIntermediateCalibrationsUncertainty) {
   EXPECT_FALSE(capture["ready"].get<bool>());
   bool focal_listed = false, principal_listed = false;
   for (const auto& m : capture["missing"]) {
-    focal_listed = focal_listed || m.get<std::string>().find("focal length std") != std::string::npos;
+    focal_listed =
+        focal_listed || m.get<std::string>().find("focal length std") != std::string::npos;
     principal_listed =
         principal_listed || m.get<std::string>().find("principal point std") != std::string::npos;
   }

@@ -184,15 +184,14 @@ TEST_F(StateStoreTest, SessionImagesAreWrittenAtomicallyAndClearedWithTheSession
   // Only plain names: nothing is written outside the folder.
   for (const std::string bad : {"../escape.png", "a/b.png", "", ".hidden", "sp ace.png"}) {
     EXPECT_FALSE(store.SaveSessionImage(bad, "x", &error)) << bad;
-    EXPECT_EQ(error, "session image name '" + bad + "': must be a plain file name ([A-Za-z0-9._-])");
+    EXPECT_EQ(error,
+              "session image name '" + bad + "': must be a plain file name ([A-Za-z0-9._-])");
   }
   EXPECT_FALSE(fs::exists(dir_ + "/escape.png"));
   // A write killed before its rename leaves a temporary: the next Open removes it.
   { std::ofstream(store.SessionImagesPath() + "/.frame13.tmp-999.png") << "half"; }
   ASSERT_TRUE(store.SaveSession({{"views", json::array()}}, &error)) << error;
-  {
-    StateStore moved = std::move(store);
-  }
+  { StateStore moved = std::move(store); }
   StateStore reopened = OpenOrDie();
   EXPECT_THAT(Temporaries(reopened.SessionImagesPath()), IsEmpty());
   EXPECT_TRUE(fs::exists(reopened.SessionImagesPath() + "/frame12.png"));
@@ -206,8 +205,8 @@ TEST_F(StateStoreTest, ActivationKeepsTheViewsImagesAfterTheSessionIsCleared) {
   std::string error;
   ASSERT_TRUE(store.SaveSessionImage("frame1.png", "one", &error)) << error;
   ASSERT_TRUE(store.SaveSessionImage("frame2.png", "two", &error)) << error;
-  const auto id = store.Activate(Calibration(0.1, "pass"), "%YAML:1.0\n", &error,
-                                 {"frame1.png", "frame2.png"});
+  const auto id =
+      store.Activate(Calibration(0.1, "pass"), "%YAML:1.0\n", &error, {"frame1.png", "frame2.png"});
   ASSERT_TRUE(id) << error;
   const std::string folder = store.CalibrationFolder(*id);
   EXPECT_EQ(folder, dir_ + "/history/" + *id);
@@ -217,8 +216,8 @@ TEST_F(StateStoreTest, ActivationKeepsTheViewsImagesAfterTheSessionIsCleared) {
   EXPECT_EQ(ReadAll(folder + "/session_images/frame1.png"), "one");
   // A missing image fails the activation, naming it; the active calibration stays.
   EXPECT_FALSE(store.Activate(Calibration(0.2, "pass"), "%YAML:1.0\n", &error, {"frame9.png"}));
-  EXPECT_EQ(error, "Activate: session image 'frame9.png': no such file in " + dir_ +
-                       "/session_images");
+  EXPECT_EQ(error,
+            "Activate: session image 'frame9.png': no such file in " + dir_ + "/session_images");
   EXPECT_FALSE(store.Activate(Calibration(0.2, "pass"), "%YAML:1.0\n", &error, {"../x"}));
   EXPECT_EQ(store.ActiveId(&error), id);
   EXPECT_EQ(store.History(&error).size(), 1u);

@@ -128,7 +128,8 @@ CaptureExperiment RunCaptureExperiment(HandheldSequence& seq,
     }
     if (!d.found) continue;
     found[i] = d.corners_px;
-    out.every.views.push_back(CalibrationData::FullBoardView(board, std::to_string(i), d.corners_px));
+    out.every.views.push_back(
+        CalibrationData::FullBoardView(board, std::to_string(i), d.corners_px));
     out.num_every_moving += f.moving;
     out.num_every_defocused += f.defocused;
     out.num_every_smeared += !f.moving && f.motion_px > 0.25;
@@ -160,7 +161,8 @@ CaptureExperiment RunCaptureExperiment(HandheldSequence& seq,
     for (auto [data, index] : picks) {
       const auto it = found.find(index);
       if (it == found.end()) continue;  // not detected: a person would have had none either
-      data->views.push_back(CalibrationData::FullBoardView(board, std::to_string(index), it->second));
+      data->views.push_back(
+          CalibrationData::FullBoardView(board, std::to_string(index), it->second));
     }
   }
   std::vector<std::vector<std::uint64_t>> kept_frames;

@@ -201,9 +201,8 @@ HandheldSequence::HandheldSequence(const CameraIntrinsics& camera, const ImageSi
     f.pose_start = pose_in(seg, i);
     f.pose_end = within ? pose_in(seg, i + e) : pose_in(segments[segment_at(i + e)], i + e);
     f.moving = !(seg.still && within);
-    const bool shaken =
-        (f.pose_start.rvec - f.pose_end.rvec).norm() > 1e-12 ||
-        (f.pose_start.tvec_mm - f.pose_end.tvec_mm).norm() > 1e-9;
+    const bool shaken = (f.pose_start.rvec - f.pose_end.rvec).norm() > 1e-12 ||
+                        (f.pose_start.tvec_mm - f.pose_end.tvec_mm).norm() > 1e-9;
     f.motion_px = shaken ? MaxCornerMotion(camera, board, f.pose_start, f.pose_end) : 0.0;
     f.in_view =
         BoardInsideImage(camera, image_size, board, f.pose_start, options.render.margin_squares,
@@ -211,8 +210,9 @@ HandheldSequence::HandheldSequence(const CameraIntrinsics& camera, const ImageSi
         BoardInsideImage(camera, image_size, board, f.pose_end, options.render.margin_squares, 0.0);
     f.hold = f.moving ? -1 : seg.hold;
     f.defocused = f.hold >= 0 && defocused_[f.hold];
-    f.blur_sigma_px = f.defocused ? std::hypot(options.render.blur_sigma_px, options.defocus_sigma_px)
-                                  : options.render.blur_sigma_px;
+    f.blur_sigma_px = f.defocused
+                          ? std::hypot(options.render.blur_sigma_px, options.defocus_sigma_px)
+                          : options.render.blur_sigma_px;
     frames_.push_back(f);
   }
 }

@@ -29,8 +29,8 @@
 // Every frame is rendered without noise from the same RenderOptions::seed (so the background
 // texture stays put between frames, as a real background does), then gets its own seeded
 // Gaussian noise (RenderOptions::noise_sigma, seed ViewRenderSeed(render.seed, index)) before
-// rounding; a held pose without tremor is rendered once and cached. Noise is thus added to the rounded noise-free image (one extra rounding, <= 0.5
-// grey levels).
+// rounding; a held pose without tremor is rendered once and cached. Noise is thus added to the
+// rounded noise-free image (one extra rounding, <= 0.5 grey levels).
 #pragma once
 
 #include <cstdint>
