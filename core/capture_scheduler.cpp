@@ -378,12 +378,7 @@ void CaptureScheduler::Evaluate(FrameDecision* d) {
   }
   const ViewDescriptor desc = Describe(cand.corners_px);
   for (const auto& k : kept_) {
-    const auto& o = k.descriptor;
-    if (std::abs(desc.center_u - o.center_u) < options_.position_step &&
-        std::abs(desc.center_v - o.center_v) < options_.position_step &&
-        std::abs(std::log(desc.size / o.size)) < std::log(options_.size_step) &&
-        std::abs(desc.tilt_x_deg - o.tilt_x_deg) < options_.tilt_step_deg &&
-        std::abs(desc.tilt_y_deg - o.tilt_y_deg) < options_.tilt_step_deg) {
+    if (SamePose(desc, k.descriptor, options_)) {
       Settle(cand, RejectReason::kDuplicate, d);
       settle_newest(RejectReason::kDuplicate);
       return;
@@ -437,6 +432,15 @@ void CaptureScheduler::SetCalibrationUncertainty(double focal_std_fraction,
                                                  double principal_std_px) {
   focal_std_fraction_ = focal_std_fraction;
   principal_std_px_ = principal_std_px;
+}
+
+bool CaptureScheduler::SamePose(const ViewDescriptor& a, const ViewDescriptor& b,
+                                const CaptureSchedulerOptions& o, double margin) {
+  return std::abs(a.center_u - b.center_u) < margin * o.position_step &&
+         std::abs(a.center_v - b.center_v) < margin * o.position_step &&
+         std::abs(std::log(a.size / b.size)) < margin * std::log(o.size_step) &&
+         std::abs(a.tilt_x_deg - b.tilt_x_deg) < margin * o.tilt_step_deg &&
+         std::abs(a.tilt_y_deg - b.tilt_y_deg) < margin * o.tilt_step_deg;
 }
 
 bool CaptureScheduler::SetCalibrationUncertainty(const CalibrationResult& result) {

@@ -332,6 +332,11 @@ class CaptureScheduler {
 
   // The descriptor of a set of corners (canonical order) in this scheduler's image.
   ViewDescriptor Describe(const std::vector<Eigen::Vector2d>& corners_px) const;
+  // The novelty rule: a and b are the same pose when they are within margin x position_step,
+  // a factor size_step^margin in size and margin x tilt_step_deg on both tilts, all at once
+  // (margin 1: the scheduler's own duplicate test).
+  static bool SamePose(const ViewDescriptor& a, const ViewDescriptor& b,
+                       const CaptureSchedulerOptions& options, double margin = 1.0);
 
   // Session document ("schema": "calibd.capture_session/1"): board, image_size, options,
   // views (CapturedView fields; corners as [[u, v], ...]), frames_seen, rejected counts.

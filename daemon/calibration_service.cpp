@@ -461,7 +461,8 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
   // there, relative to the state dir, is the view's `image`.
   auto image_name = [](uint64_t id) { return "frame" + std::to_string(id) + ".png"; };
   const CaptureFrame cf{frame.frame_id, static_cast<double>(frame.host_timestamp_ns) * 1e-9,
-                        "session_images/" + image_name(frame.frame_id)};
+                        std::string(StateStore::kSessionImagesFolder) + "/" +
+                            image_name(frame.frame_id)};
   // Detection runs without the lock: status requests are answered meanwhile.
   const bool moving = prefilter_.Changed(gray);
   BoardDetection detection;
@@ -502,7 +503,8 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
       kept_image = gray;
     }
   }
-  if (d.pending) pending_images_[cf.frame_id] = gray.clone();  // the source reuses its buffers
+  // A copy: frames share the source's small buffer pool, which must not be held for long.
+  if (d.pending) pending_images_[cf.frame_id] = gray.clone();
   // Per frame only the cheap figures; the full guidance when a view was kept.
   const int num_kept = static_cast<int>(scheduler_->kept().size());
   const double coverage = scheduler_->coverage();
@@ -950,7 +952,7 @@ json CalibrationService::Reply(const ControlRequest& request) {
       if (request.force && candidate_.value("verdict", "pass") != "pass") doc["forced"] = true;
       // The views' pictures go into the history folder with it (for later reports).
       std::vector<std::string> images;
-      const std::string prefix = "session_images/";
+      const std::string prefix = std::string(StateStore::kSessionImagesFolder) + "/";
       for (const auto& v : doc.value("views", json::array())) {
         const std::string image = v.is_object() ? v.value("image", std::string()) : "";
         if (image.rfind(prefix, 0) != 0) continue;

@@ -357,45 +357,42 @@ std::chrono::system_clock::time_point StateStore::Now() const {
   return options_.now ? options_.now() : std::chrono::system_clock::now();
 }
 
+bool StateStore::RemoveLeftovers(const std::string& folder, bool active_links, bool* removed,
+                                 std::string* error) {
+  std::vector<std::string> names;
+  if (!ListDir(folder, &names, error)) return false;
+  for (const auto& name : names) {
+    const bool leftover = IsAtomicFileTemporary(name) ||
+                          (active_links && name.rfind(kActiveTmpPrefix, 0) == 0);
+    if (!leftover) continue;
+    const std::string path = Join(folder, name);
+    if (::unlink(path.c_str()) != 0) {
+      *error = SysError("cannot remove the leftover", path);
+      return false;
+    }
+    recovery_.removed.push_back(path);
+    *removed = true;
+  }
+  return true;
+}
+
 bool StateStore::Recover(std::string* error) {
   recovery_ = Recovery{};
   std::optional<std::string> active = ReadActiveLink(ActiveLinkPath(), error);
   if (!error->empty()) return false;
 
   // We hold the lock, so no other writer exists: every temporary is a crash leftover.
-  std::vector<std::string> names;
-  if (!ListDir(dir_, &names, error)) return false;
   bool removed_in_dir = false;
-  for (const auto& name : names) {
-    if (name.rfind(kActiveTmpPrefix, 0) != 0 && !IsAtomicFileTemporary(name)) continue;
-    const std::string path = Join(dir_, name);
-    if (::unlink(path.c_str()) != 0) {
-      *error = SysError("cannot remove the leftover", path);
-      return false;
-    }
-    recovery_.removed.push_back(path);
-    removed_in_dir = true;
-  }
-
+  if (!RemoveLeftovers(dir_, /*active_links=*/true, &removed_in_dir, error)) return false;
   // Temporaries of session images (a write killed before its rename).
   const std::string images = SessionImagesPath();
   if (Exists(images)) {
-    std::vector<std::string> files;
-    if (!ListDir(images, &files, error)) return false;
     bool removed = false;
-    for (const auto& file : files) {
-      if (!IsAtomicFileTemporary(file)) continue;
-      const std::string path = Join(images, file);
-      if (::unlink(path.c_str()) != 0) {
-        *error = SysError("cannot remove the leftover", path);
-        return false;
-      }
-      recovery_.removed.push_back(path);
-      removed = true;
-    }
+    if (!RemoveLeftovers(images, /*active_links=*/false, &removed, error)) return false;
     if (removed && !FsyncDir(images, error)) return false;
   }
 
+  std::vector<std::string> names;
   const std::string history = HistoryPath();
   if (!ListDir(history, &names, error)) return false;
   std::optional<ParsedId> newest_complete;
@@ -418,19 +415,8 @@ bool StateStore::Recover(std::string* error) {
       continue;
     }
     // A complete folder has none, but a hand-copied one might.
-    std::vector<std::string> files;
-    if (!ListDir(folder, &files, error)) return false;
     bool removed_in_folder = false;
-    for (const auto& file : files) {
-      if (!IsAtomicFileTemporary(file)) continue;
-      const std::string path = Join(folder, file);
-      if (::unlink(path.c_str()) != 0) {
-        *error = SysError("cannot remove the leftover", path);
-        return false;
-      }
-      recovery_.removed.push_back(path);
-      removed_in_folder = true;
-    }
+    if (!RemoveLeftovers(folder, /*active_links=*/false, &removed_in_folder, error)) return false;
     if (removed_in_folder && !FsyncDir(folder, error)) return false;
     if (!newest_complete || IdBefore(*newest_complete, *id)) newest_complete = id;
   }
@@ -535,7 +521,7 @@ bool StateStore::ClearSession(std::string* error) {
   return FsyncDir(dir_, error);
 }
 
-std::string StateStore::SessionImagesPath() const { return Join(dir_, "session_images"); }
+std::string StateStore::SessionImagesPath() const { return Join(dir_, kSessionImagesFolder); }
 
 bool StateStore::SaveSessionImage(const std::string& name, const std::string& bytes,
                                   std::string* error) {
@@ -630,7 +616,7 @@ std::optional<std::string> StateStore::Activate(const json& calibration,
   yaml_text += "# calibd calibration id: " + id + "\n";
 
   if (!session_images.empty()) {
-    const std::string images = Join(folder, "session_images");
+    const std::string images = Join(folder, kSessionImagesFolder);
     if (::mkdir(images.c_str(), kDirMode) != 0) {
       *error = SysError("cannot create", images);
       return fail();

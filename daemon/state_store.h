@@ -136,6 +136,9 @@ class StateStore {
   // refused with an error naming it. Save the image before the session that refers to it.
   bool SaveSessionImage(const std::string& name, const std::string& bytes, std::string* error);
   std::string SessionImagesPath() const;  // DIR/session_images
+  // The folder of the session images, under DIR and under each history/<id>/; the daemon
+  // names a view's image "session_images/<name>", relative to either.
+  static constexpr const char* kSessionImagesFolder = "session_images";
 
   // The latest finished calibration, pass or fail (written indented, for people); the same
   // rules as the session, the corrupt file going to "candidate.json.corrupt-<UTC stamp>".
@@ -183,6 +186,10 @@ class StateStore {
   StateStore(std::string dir, StateStoreOptions options, int lock_fd);
   std::chrono::system_clock::time_point Now() const;
   bool Recover(std::string* error);
+  // Removes the atomic-write temporaries in `folder` (and "active.tmp-*" links when
+  // active_links), recording them in recovery_; *removed is set when any was. No fsync.
+  bool RemoveLeftovers(const std::string& folder, bool active_links, bool* removed,
+                       std::string* error);
   // *switched: the rename over `active` happened (only the fsync after it can have failed).
   bool SwitchActive(const std::string& id, bool* switched, std::string* error);
   bool SaveJson(const std::string& path, const nlohmann::json& value, int indent,

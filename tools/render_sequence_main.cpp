@@ -66,30 +66,22 @@ int main(int argc, char** argv) {
     }
   }
   if (!args.count("out")) return Fail("--out DIR is required");
-  auto number = [&](const char* key, double fallback, double* out) {
-    if (!args.count(key)) {
-      *out = fallback;
-      return true;
-    }
-    return ParseDouble(args[key], out);
-  };
-  double poses = 0, seed = 0, hold = 0, move = 0, away = 0, scale = 0, tremor = 0, defocus = 0,
-         distinct = 0;
+  // Every option but --out is a number.
+  std::map<std::string, double> values;
   for (const auto& [key, value] : args) {
-    double ignored = 0;
-    if (key != "out" && !ParseDouble(value, &ignored)) {
+    if (key == "out") continue;
+    if (!ParseDouble(value, &values[key])) {
       return Fail("--" + key + " '" + value + "': not a number");
     }
   }
-  number("poses", 8, &poses);
-  number("seed", 1, &seed);
-  number("hold", 8, &hold);
-  number("move", 12, &move);
-  number("away-probability", 0.25, &away);
-  number("scale", 1.0, &scale);
-  number("tremor", 0.0, &tremor);
-  number("defocus", 0.0, &defocus);
-  number("distinct", 0.0, &distinct);
+  auto number = [&](const char* key, double fallback) {
+    const auto it = values.find(key);
+    return it == values.end() ? fallback : it->second;
+  };
+  const double poses = number("poses", 8), seed = number("seed", 1), hold = number("hold", 8),
+               move = number("move", 12), away = number("away-probability", 0.25),
+               scale = number("scale", 1.0), tremor = number("tremor", 0.0),
+               defocus = number("defocus", 0.0), distinct = number("distinct", 0.0);
   if (!(scale > 0.1 && scale <= 1.0)) return Fail("--scale must be in (0.1, 1]");
   CameraIntrinsics camera = MantaG201Camera();
   ImageSize size = MantaG201ImageSize();

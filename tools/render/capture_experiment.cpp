@@ -52,7 +52,6 @@ std::vector<Pose> DistinctPoses(const CameraIntrinsics& camera, const ImageSize&
                                 const CaptureSchedulerOptions& scheduler_options, double margin,
                                 double margin_squares, std::string* error) {
   const CaptureScheduler describer(board, image_size, scheduler_options);
-  const CaptureSchedulerOptions& o = scheduler_options;
   // Batches of `count` generated poses, each from its own seed (a batch the generator
   // cannot place is skipped), until `count` distinct ones are found.
   std::vector<Pose> chosen;
@@ -68,12 +67,7 @@ std::vector<Pose> DistinctPoses(const CameraIntrinsics& camera, const ImageSize&
       const ViewDescriptor d = describer.Describe(TrueCorners(camera, board, pose));
       bool near = false;
       for (const ViewDescriptor& c : described) {
-        const double size_ratio = std::max(d.size, c.size) / std::min(d.size, c.size);
-        near = near || (std::abs(d.center_u - c.center_u) < margin * o.position_step &&
-                        std::abs(d.center_v - c.center_v) < margin * o.position_step &&
-                        size_ratio < std::pow(o.size_step, margin) &&
-                        std::abs(d.tilt_x_deg - c.tilt_x_deg) < margin * o.tilt_step_deg &&
-                        std::abs(d.tilt_y_deg - c.tilt_y_deg) < margin * o.tilt_step_deg);
+        near = near || CaptureScheduler::SamePose(d, c, scheduler_options, margin);
       }
       if (near) continue;
       chosen.push_back(pose);
