@@ -280,40 +280,61 @@ TEST(DaemonE2E, KillNineDuringSaveNeverLeavesABrokenActiveCalibration) {
     daemon.Signal(SIGTERM);
     ASSERT_EQ(ExitCode(daemon.Wait(5s)), 0);
   }
+  // Each round sends `save` and kills the daemon at a random instant within `window`. How long
+  // a save takes depends on the machine and its load (a few ms when quiet, far more when the
+  // other test job is busy), so the window adapts instead of being fixed: it doubles after a
+  // round in which the kill landed before the save completed, and halves after one in which it
+  // landed after. The test goes on until kills landed on both sides of a completed save
+  // (kMinEachSide each), bounded in rounds; what it asserts holds after every kill either way.
+  constexpr int kMinEachSide = 3;
+  constexpr int kMaxRounds = 60;
   std::mt19937 rng(5);
-  int killed_before_reply = 0;
+  std::chrono::microseconds window(15000);
+  int rounds = 0, killed_before = 0, killed_after = 0;
+  std::string previous_id;  // the active id before the round ("" while none)
   std::set<std::string> ids;
-  for (int round = 0; round < 12; ++round) {
+  for (; rounds < kMaxRounds && (killed_before < kMinEachSide || killed_after < kMinEachSide);
+       ++rounds) {
     DaemonProcess daemon(config_path, dir / "round.log");
     auto client = daemon.Connect(socket, 10s, &error);
     ASSERT_TRUE(client) << error << daemon.Log();
-    // Send save and kill at a random instant around its writes (a save takes a few ms).
     // (Call with a 1 ms timeout only sends: the reply is not awaited.)
-    client->Call({{"cmd", "save"}, {"id", round}}, 1ms, &error);
-    std::this_thread::sleep_for(std::chrono::microseconds(rng() % 15000));
+    client->Call({{"cmd", "save"}, {"id", rounds}}, 1ms, &error);
+    std::this_thread::sleep_for(std::chrono::microseconds(rng() % (window.count() + 1)));
     daemon.Signal(SIGKILL);
     daemon.Wait(5s);
-    const fs::path active = dir / "state/active/calibration.json";
-    if (!fs::exists(dir / "state/active")) {
-      ++killed_before_reply;
-      continue;
+    std::string id;  // the active id the kill left ("" when none)
+    if (fs::exists(dir / "state/active")) {
+      std::ifstream in(dir / "state/active/calibration.json");
+      json doc;
+      ASSERT_NO_THROW(in >> doc) << "round " << rounds << ": active/calibration.json is broken";
+      ASSERT_TRUE(doc.contains("id")) << "round " << rounds;
+      id = doc["id"].get<std::string>();
+      std::ifstream yaml(dir / "state/active/calibration.yaml");
+      std::stringstream ss;
+      ss << yaml.rdbuf();
+      EXPECT_NE(ss.str().find(id), std::string::npos)
+          << "round " << rounds << ": the YAML is not the JSON's calibration";
+      EXPECT_NE(ss.str().find("camera_matrix"), std::string::npos) << "round " << rounds;
+      ids.insert(id);
     }
-    std::ifstream in(active);
-    json doc;
-    ASSERT_NO_THROW(in >> doc) << "round " << round << ": active/calibration.json is broken";
-    ASSERT_TRUE(doc.contains("id")) << "round " << round;
-    ids.insert(doc["id"].get<std::string>());
-    std::ifstream yaml(dir / "state/active/calibration.yaml");
-    std::stringstream ss;
-    ss << yaml.rdbuf();
-    EXPECT_NE(ss.str().find(doc["id"].get<std::string>()), std::string::npos)
-        << "round " << round << ": the YAML is not the JSON's calibration";
-    EXPECT_NE(ss.str().find("camera_matrix"), std::string::npos) << "round " << round;
+    if (id == previous_id) {  // this round's save had not completed: a longer window
+      ++killed_before;
+      window = std::min(window * 2, std::chrono::microseconds(4'000'000));
+    } else {  // a new activation completed before the kill: a shorter window
+      ++killed_after;
+      window = std::max(window / 2, std::chrono::microseconds(500));
+    }
+    previous_id = id;
   }
-  std::printf("kill -9 rounds: 12, active absent after %d, distinct active ids seen %zu\n",
-              killed_before_reply, ids.size());
-  // At least some kills landed after a completed save, or the test proves nothing.
-  EXPECT_FALSE(ids.empty());
+  std::printf("kill -9 rounds: %d, killed before the save completed %d, after %d, "
+              "distinct active ids seen %zu, last window %lld us\n",
+              rounds, killed_before, killed_after, ids.size(),
+              static_cast<long long>(window.count()));
+  // Kills landed on both sides of a completed save, or the test proves nothing.
+  EXPECT_GE(killed_before, kMinEachSide);
+  EXPECT_GE(killed_after, kMinEachSide);
+  EXPECT_EQ(ids.size(), static_cast<size_t>(killed_after)) << "every completed save is a new id";
   // And the daemon starts cleanly on what the kills left.
   DaemonProcess daemon(config_path, dir / "final.log");
   auto client = daemon.Connect(socket, 10s, &error);
