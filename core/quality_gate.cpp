@@ -74,6 +74,25 @@ std::vector<GateCheck> QualityVerdict::Reasons() const {
   return out;
 }
 
+std::optional<std::string> VerdictReasonMessage(const nlohmann::json& reason) {
+  if (reason.is_string()) return reason.get<std::string>();
+  if (reason.is_object()) {
+    const auto it = reason.find("message");
+    if (it != reason.end() && it->is_string()) return it->get<std::string>();
+  }
+  return std::nullopt;
+}
+
+std::string VerdictReasonText(const nlohmann::json& reason) {
+  if (auto message = VerdictReasonMessage(reason)) return *message;
+  // dump() escapes control characters and (with replace) invalid UTF-8, so the text is safe
+  // to print; the cut keeps a huge entry from flooding a log.
+  constexpr size_t kMaxBytes = 200;
+  std::string text = reason.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+  if (text.size() > kMaxBytes) text = text.substr(0, kMaxBytes) + "...";
+  return text;
+}
+
 double ImageCoverage(const CalibrationData& data, int cols, int rows) {
   const int w = data.image_size.width, h = data.image_size.height;
   if (w <= 0 || h <= 0 || cols < 1 || rows < 1) return 0.0;

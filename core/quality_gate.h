@@ -10,6 +10,7 @@
 // validation for the paper method) fails its check: a line cannot trust what was not shown.
 #pragma once
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -88,6 +89,17 @@ struct QualityVerdict {
   std::vector<GateCheck> Reasons() const;
   const char* Name() const { return pass ? "pass" : "fail"; }
 };
+
+// One entry of a verdict's reasons, as a result document holds it: the quality gate's
+// "verdict_reasons" are GateCheck objects (figure, value, limit, rule, passed, message), a
+// verification's "reasons" (core/verification.h) are strings. Every reader of a document
+// (report, calibctl, the daemon's log) shows a reason through these, so both forms read alike.
+//   - VerdictReasonMessage: the string itself, or the object's "message" when it is a string;
+//     nullopt for anything else (for strict readers, which refuse a malformed document);
+//   - VerdictReasonText: the same, with anything else shown as its JSON text cut to 200
+//     bytes (for logs and screens, which show whatever a document holds).
+std::optional<std::string> VerdictReasonMessage(const nlohmann::json& reason);
+std::string VerdictReasonText(const nlohmann::json& reason);
 
 // Fraction of the cols x rows cells of the image that hold at least one corner of `data`
 // (every view's corners together), in [0, 1]; 0 for an empty image size.

@@ -4,8 +4,11 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <optional>
 
 #include <opencv2/imgproc.hpp>
+
+#include "core/quality_gate.h"
 
 namespace calibd {
 namespace {
@@ -321,27 +324,41 @@ bool ReportInputFromDocument(const CalibrationDocument& doc, ReportInput* out,
   }
 
   // The verdict: document["verification"] {verdict, reasons}, or "verdict" and "reasons".
-  const json* reasons = raw.contains("verdict_reasons") ? &raw["verdict_reasons"]
-                        : raw.contains("reasons")       ? &raw["reasons"]
-                                                        : nullptr;
+  const json* reasons = nullptr;
+  std::string reasons_name;
+  for (const char* key : {"verdict_reasons", "reasons"}) {
+    if (reasons == nullptr && raw.contains(key)) {
+      reasons = &raw[key];
+      reasons_name = key;
+    }
+  }
   if (raw.contains("verification") && raw["verification"].is_object()) {
     const json& ver = raw["verification"];
     if (ver.contains("verdict") && ver["verdict"].is_string()) {
       in.verdict = ver["verdict"].get<std::string>();
     }
-    if (ver.contains("reasons")) reasons = &ver["reasons"];
+    if (ver.contains("reasons")) {
+      reasons = &ver["reasons"];
+      reasons_name = "verification.reasons";
+    }
   }
   if (reasons != nullptr) {
+    // The quality gate's reasons are its failed checks (objects with a "message"), a
+    // verification's are strings: both are shown by their text.
+    const std::string& name = reasons_name;
     if (!reasons->is_array()) {
-      *error = "reasons: must be an array of strings";
+      *error = name + ": must be an array of strings or of checks with a \"message\"";
       return false;
     }
-    for (const auto& r : *reasons) {
-      if (!r.is_string()) {
-        *error = "reasons: must be an array of strings, got " + r.dump();
+    for (size_t i = 0; i < reasons->size(); ++i) {
+      const std::optional<std::string> text = VerdictReasonMessage((*reasons)[i]);
+      if (!text) {
+        *error = name + "[" + std::to_string(i) +
+                 "]: must be a string or a check with a \"message\" string, got " +
+                 VerdictReasonText((*reasons)[i]);
         return false;
       }
-      in.verdict_reasons.push_back(r.get<std::string>());
+      in.verdict_reasons.push_back(*text);
     }
   }
   // The quality gate's checks (core/quality_gate.h), when present.

@@ -67,14 +67,6 @@ const char* ServiceStateName(ServiceState state) {
   return "unknown";
 }
 
-std::string VerdictReasonText(const json& reason) {
-  if (reason.is_string()) return reason.get<std::string>();
-  if (reason.is_object() && reason.contains("message") && reason["message"].is_string()) {
-    return reason["message"].get<std::string>();
-  }
-  return reason.dump();
-}
-
 std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& config,
                                                                std::unique_ptr<FrameSource> source,
                                                                EventSink sink,

@@ -68,9 +68,7 @@ const char* ServiceStateName(ServiceState state);  // "idle", "capturing", ...
 // judges whether the views are enough for a result that is used).
 inline constexpr int kMinViewsToCalibrate = 3;
 
-// One entry of a result's "verdict_reasons" as text: its "message" (the quality gate's reasons
-// are objects with figure, value, limit and message), or the entry as JSON.
-std::string VerdictReasonText(const nlohmann::json& reason);
+// A reason of a result's verdict as text: VerdictReasonText, core/quality_gate.h.
 
 class CalibrationService {
  public:

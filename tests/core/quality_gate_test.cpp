@@ -108,6 +108,25 @@ TEST(QualityGate, EveryFailedFigureIsAReasonWithValueAndLimit) {
   EXPECT_TRUE(EvaluateQualityGate(f, loose).pass) << ::testing::PrintToString(Messages(EvaluateQualityGate(f, loose)));
 }
 
+// A result's reasons come in two forms (the gate's checks, a verification's strings); every
+// reader shows both by their text, and anything else as escaped, bounded JSON.
+TEST(QualityGate, ReasonTextReadsBothForms) {
+  GateCheck check;
+  check.figure = "views";
+  check.message = "views = 9: must be >= 10";
+  EXPECT_EQ(VerdictReasonMessage(nlohmann::json(check)), check.message);
+  EXPECT_EQ(VerdictReasonText(nlohmann::json(check)), check.message);
+  EXPECT_EQ(VerdictReasonMessage("drifted: fx moved"), "drifted: fx moved");
+  EXPECT_EQ(VerdictReasonMessage(nlohmann::json(5)), std::nullopt);
+  EXPECT_EQ(VerdictReasonMessage(nlohmann::json({{"figure", "views"}})), std::nullopt);
+  EXPECT_EQ(VerdictReasonMessage(nlohmann::json({{"message", 1}})), std::nullopt);
+  EXPECT_EQ(VerdictReasonText(nlohmann::json({{"message", 1}})), "{\"message\":1}");
+  EXPECT_EQ(VerdictReasonText(nlohmann::json({{"x", "a\nb"}})), "{\"x\":\"a\\nb\"}");
+  const std::string huge = VerdictReasonText(nlohmann::json::array({std::string(1000, 'a')}));
+  EXPECT_EQ(huge.size(), 203u);
+  EXPECT_EQ(huge.substr(200), "...");
+}
+
 TEST(QualityGate, FiguresNotComputedFail) {
   QualityFigures f = GoodFigures();
   f.held_out_ok = false;

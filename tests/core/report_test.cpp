@@ -372,6 +372,48 @@ TEST(ReportInputTest, FromTheResultDocument) {
   EXPECT_EQ(in.verdict_reasons, std::vector<std::string>{"fresh RMS 1.8x the predicted"});
 }
 
+// A failing calibration's reasons are the quality gate's failed checks, objects with a
+// "message" (a verification's are strings): the report shows either by its text, and refuses
+// anything else naming the entry.
+TEST(ReportInputTest, GateReasonsAreChecksWithAMessage) {
+  json j = Document();
+  j["verdict"] = "fail";
+  j["verdict_reasons"] = json::array();
+  QualityFigures figures;
+  figures.usable = true;
+  figures.num_views = 9;
+  for (const GateCheck& c : EvaluateQualityGate(figures, {}).Reasons()) {
+    j["verdict_reasons"].push_back(c);
+  }
+  ASSERT_TRUE(j["verdict_reasons"][0].is_object());
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  ReportInput in;
+  ASSERT_TRUE(ReportInputFromDocument(doc, &in, &error)) << error;
+  EXPECT_EQ(in.verdict, "fail");
+  ASSERT_EQ(in.verdict_reasons.size(), j["verdict_reasons"].size());
+  EXPECT_EQ(in.verdict_reasons[0], "views = 9: must be >= 10");
+  EXPECT_NE(ReportHtml(in, {}).find("views = 9: must be &gt;= 10"), std::string::npos);
+
+  j["verdict_reasons"].push_back("a plain string is a reason too");
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  ASSERT_TRUE(ReportInputFromDocument(doc, &in, &error)) << error;
+  EXPECT_EQ(in.verdict_reasons.back(), "a plain string is a reason too");
+
+  for (const json& bad : {json(5), json({{"figure", "views"}}), json({{"message", 3}})}) {
+    j["verdict_reasons"] = {"ok", bad};
+    ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+    EXPECT_FALSE(ReportInputFromDocument(doc, &in, &error)) << bad.dump();
+    EXPECT_EQ(error, "verdict_reasons[1]: must be a string or a check with a \"message\" string, "
+                     "got " + bad.dump());
+  }
+  j["verdict_reasons"] = "views";
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_FALSE(ReportInputFromDocument(doc, &in, &error));
+  EXPECT_EQ(error, "verdict_reasons: must be an array of strings or of checks with a \"message\"");
+}
+
 TEST(ReportInputTest, ObservedCornersGiveResiduals) {
   json j = Document();
   CalibrationDocument doc;
