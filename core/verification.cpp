@@ -200,10 +200,12 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
                      std::to_string(active.image_size.width) + "x" +
                      std::to_string(active.image_size.height));
   }
-  if (!active.uncertainty.present) {
-    errors.push_back(
-        "the calibration has no uncertainty (its \"uncertainty\" is missing or not ok): "
-        "verification needs it; calibrate with method lm, qpso or hybrid");
+  const bool has_uncertainty = active.uncertainty.present;
+  if (!has_uncertainty) {
+    if (!(active.rms_px > 0) || !std::isfinite(active.rms_px)) {
+      errors.push_back("the calibration has no uncertainty and its rms_px = " + Num(active.rms_px) +
+                       ": one of them must give the corner noise (rms_px must be > 0)");
+    }
   } else if (!(active.uncertainty.residual_sigma_px > 0)) {
     errors.push_back("the calibration's uncertainty.residual_sigma_px = " +
                      Num(active.uncertainty.residual_sigma_px) +
@@ -223,7 +225,10 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
 
   const CameraIntrinsics& k = active.intrinsics;
   const IntrinsicsMask mask = active.FreeMask();
-  const Eigen::MatrixXd c_active = active.uncertainty.CovarianceOrDiagonal();
+  // Without the calibration's uncertainty its own error is taken as 0 (see the header).
+  const Eigen::MatrixXd c_active = has_uncertainty
+                                       ? active.uncertainty.CovarianceOrDiagonal()
+                                       : Eigen::MatrixXd::Zero(mask.NumFree(), mask.NumFree());
 
   // (a) Poses only, intrinsics fixed.
   std::vector<Pose> poses;
@@ -254,7 +259,10 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
     return finish(VerificationTermination::kFailed,
                   "the fresh views' normal equations are singular or not finite");
   }
-  a.calibration_sigma_px = active.uncertainty.residual_sigma_px;
+  // The per-coordinate noise: the uncertainty's estimate, else the RMS per corner (two
+  // coordinates) without the correction for the fitted parameters, a few percent low.
+  a.calibration_sigma_px =
+      has_uncertainty ? active.uncertainty.residual_sigma_px : active.rms_px / std::sqrt(2.0);
   a.predicted_noise_sse_px2 = a.calibration_sigma_px * a.calibration_sigma_px * dof;
   a.predicted_calibration_sse_px2 = Trace(h, c_active);
   a.predicted_sse_px2 = a.predicted_noise_sse_px2 + a.predicted_calibration_sse_px2;
@@ -263,7 +271,9 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
 
   // (b) Refit the same free parameters on the fresh views.
   RefitCheck& b = r.refit;
-  b.covariance_source = active.uncertainty.has_covariance ? "full" : "diagonal";
+  b.covariance_source = !has_uncertainty                    ? "none"
+                        : active.uncertainty.has_covariance ? "full"
+                                                            : "diagonal";
   b.dof = mask.NumFree();
   if (!options.refit_intrinsics) {
     b.not_run_reason = "disabled";
@@ -313,6 +323,14 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
   }
 
   r.verdict = DecideVerdict(a, b, options, &r.reasons);
+  if (!has_uncertainty) {
+    r.reasons.push_back(
+        "note: the calibration has no uncertainty (the paper method computes none): the noise "
+        "is its RMS per coordinate (" +
+        Fixed("%.4f", a.calibration_sigma_px) +
+        " px) and its own error is left out of both predictions, so this verdict errs "
+        "toward degraded and drifted");
+  }
   return finish(VerificationTermination::kDone, "");
 }
 

@@ -27,6 +27,12 @@
 //      difference between the two models over a 32 x 24 grid covering the whole image, a
 //      small camera rotation absorbed (CompareProjections, the way mrcal compares models).
 //
+// A calibration without uncertainty (the paper method computes none: its extrinsics are held
+// fixed) is verified too, with less to go on: the corner noise sigma is its RMS per
+// coordinate (rms_px / sqrt(2)) and its own error is taken as zero (C = 0 in (a) and (b)), so
+// both predictions are too small and the verdict errs toward degraded and drifted. The refit
+// says "covariance_source": "none", and a last reason says so.
+//
 // Verdict (worst of the rules that apply; `reasons` lists every rule that fired):
 //  - drifted: the intrinsics changed significantly AND by an amount that matters:
 //      significance_sigma >= drifted_sigma (5) and projection RMS >= drifted_projection_px;
@@ -149,7 +155,8 @@ struct RefitCheck {
   std::vector<Parameter> parameters;  // the free ones, packed order
   // "full": the calibration file holds the intrinsics covariance; "diagonal": it holds only
   // the standard deviations, correlations taken as 0 (less exact; re-run calibrate to get the
-  // covariance).
+  // covariance); "none": it holds no uncertainty, the calibration's own error is taken as 0
+  // (see the header).
   std::string covariance_source;
   int dof = 0;                   // k, the number of free parameters
   double chi2 = 0.0;             // D^2
@@ -180,8 +187,9 @@ struct VerificationResult {
 void to_json(nlohmann::json& j, const VerificationResult& result);
 
 // Verifies `active` on `fresh_views`, which must use the calibration's image size and board.
-// The calibration must carry its uncertainty (calibd calibrate writes it for lm, qpso and
-// hybrid). Never throws: bad input gives kInvalidInput with every reason in `error`.
+// The calibration should carry its uncertainty (calibd calibrate writes it for lm, qpso and
+// hybrid); without it (paper) the verification is the cruder one the header describes. Never
+// throws: bad input gives kInvalidInput with every reason in `error`.
 VerificationResult VerifyCalibration(const CalibrationDocument& active,
                                      const CalibrationData& fresh_views,
                                      const VerificationOptions& options = {});

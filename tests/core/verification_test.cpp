@@ -297,6 +297,27 @@ TEST_F(SyntheticVerificationTest, DiagonalCovarianceStillVerifies) {
             "full");
 }
 
+// A calibration without uncertainty (as the paper method writes it) is still verified, from
+// its RMS, and still tells an unchanged camera from a drifted one; it says what it lacked.
+TEST_F(SyntheticVerificationTest, WithoutUncertaintyTheRmsGivesTheNoise) {
+  CalibrationDocument bare = *active_;
+  bare.uncertainty = {};
+  const VerificationResult same =
+      VerifyCalibration(bare, Fresh(testing::SeedCamera(), 6, kNoisePx, 3));
+  ASSERT_TRUE(same.usable) << same.error;
+  EXPECT_EQ(same.refit.covariance_source, "none");
+  EXPECT_DOUBLE_EQ(same.residuals.calibration_sigma_px, bare.rms_px / std::sqrt(2.0));
+  EXPECT_EQ(same.residuals.predicted_calibration_sse_px2, 0.0);
+  EXPECT_EQ(same.verdict, Verdict::kOk) << same.BriefReport();
+  ASSERT_FALSE(same.reasons.empty());
+  EXPECT_EQ(same.reasons.back().rfind("note: the calibration has no uncertainty", 0), 0u)
+      << same.reasons.back();
+  const VerificationResult moved =
+      VerifyCalibration(bare, Fresh(Drifted(testing::SeedCamera()), 6, kNoisePx, 3));
+  ASSERT_TRUE(moved.usable) << moved.error;
+  EXPECT_EQ(moved.verdict, Verdict::kDrifted) << moved.BriefReport();
+}
+
 TEST_F(SyntheticVerificationTest, JsonDocument) {
   const VerificationResult r =
       VerifyCalibration(*active_, Fresh(Drifted(testing::SeedCamera()), 5, kNoisePx, 2));
@@ -324,12 +345,16 @@ TEST_F(SyntheticVerificationTest, JsonDocument) {
 TEST_F(SyntheticVerificationTest, InvalidInputNamesWhatIsWrong) {
   const CalibrationData fresh = Fresh(testing::SeedCamera(), 5, kNoisePx, 0);
 
-  CalibrationDocument no_uncertainty = *active_;
-  no_uncertainty.uncertainty = {};
-  VerificationResult r = VerifyCalibration(no_uncertainty, fresh);
+  // Neither an uncertainty nor an RMS: nothing gives the corner noise.
+  CalibrationDocument no_noise = *active_;
+  no_noise.uncertainty = {};
+  no_noise.rms_px = 0.0;
+  VerificationResult r = VerifyCalibration(no_noise, fresh);
   EXPECT_EQ(r.termination, VerificationTermination::kInvalidInput);
   EXPECT_FALSE(r.usable);
-  EXPECT_NE(r.error.find("the calibration has no uncertainty"), std::string::npos) << r.error;
+  EXPECT_EQ(r.error,
+            "the calibration has no uncertainty and its rms_px = 0: one of them must give the "
+            "corner noise (rms_px must be > 0)");
   EXPECT_EQ(json(r)["verdict"], nullptr);
 
   CalibrationData other_size = fresh;
