@@ -1,6 +1,9 @@
 #include "daemon/config.h"
 
+#include <algorithm>
 #include <cerrno>
+#include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -47,6 +50,56 @@ class Errors {
   std::set<std::string> keys_;
   std::vector<std::string> list_;
 };
+
+// The range of a rate or duration: [lo, hi] (lo excluded when `lo_open`), in `unit`, plus
+// optionally the value 0 with its own meaning. Every rate and duration the daemon turns into
+// a std::chrono duration (int64 nanoseconds, overflowing at 292 years) or into a 1 / rate
+// interval is bounded far inside what that can represent, and to what makes sense for a
+// camera: see config/README.md for each key's bound.
+struct Bound {
+  double lo = 0.0, hi = 0.0;
+  const char* unit = "";
+  bool lo_open = false;
+  const char* zero_means = nullptr;  // 0 allowed too, meaning this ("no periodic verification")
+
+  bool Contains(double v) const {
+    if (zero_means != nullptr && v == 0.0) return true;
+    return std::isfinite(v) && (lo_open ? v > lo : v >= lo) && v <= hi;
+  }
+  std::string Rule() const {
+    std::string text = std::string("must be in ") + (lo_open ? "(" : "[") + Number(lo) + ", " +
+                       Number(hi) + "]" + (*unit ? std::string(" ") + unit : "");
+    if (zero_means != nullptr) text += ", or 0 (" + std::string(zero_means) + ")";
+    return text;
+  }
+  // 10000000 rather than 1e+07 or 10000000.0, as an operator writes it.
+  static std::string Number(double v) {
+    char text[32];
+    if (v == std::floor(v) && std::fabs(v) < 1e15) {
+      std::snprintf(text, sizeof text, "%lld", static_cast<long long>(v));
+    } else {
+      std::snprintf(text, sizeof text, "%.10g", v);
+    }
+    return text;
+  }
+};
+
+// The bounds (config/README.md lists them; the tests check both sides of each).
+// Frame rates: a frame every 100 s up to 10 kHz (a GigE camera with a small ROI).
+constexpr Bound kFpsBound{0.01, 10000.0, "Hz"};
+// Exposure: up to 100 s; the camera's own range is checked when it is opened.
+constexpr Bound kExposureBound{0.0, 1e8, "us", /*lo_open=*/true};
+// How long without a frame before the camera counts as lost: 10 ms to an hour.
+constexpr Bound kFrameTimeoutBound{0.01, 3600.0, "s"};
+// Reconnection backoff: 1 ms to an hour.
+constexpr Bound kBackoffBound{0.001, 3600.0, "s"};
+// Periodic verification: at most every 0.1 s (one needs several still views anyway), at least
+// every 10^7 s (116 days); 0 = only on request.
+constexpr Bound kVerifyEveryBound{0.1, 1e7, "s", false, "no periodic verification"};
+// The capture scheduler's time constants (core/capture_scheduler.h).
+constexpr Bound kNominalFpsBound{0.01, 10000.0, "Hz"};
+constexpr Bound kStillWindowBound{0.0, 60.0, "s"};
+constexpr Bound kMaxGapBound{0.0, 60.0, "s", /*lo_open=*/true};
 
 // Reads one JSON object at `path` (e.g. "camera"), checking types as it goes.
 class Section {
@@ -206,6 +259,15 @@ class Section {
   void Check(bool ok, const std::string& key, const std::string& rule) const {
     if (!ok) errors_->Add(KeyPath(key), KeyPath(key) + " = " + Literal(*Find(key)) + ": " + rule);
   }
+  // A number that must lie in `bound`, stored in *out only when it does (so a refused value
+  // never feeds another rule, e.g. reconnect_max_backoff_s >= reconnect_initial_backoff_s).
+  bool Bounded(const std::string& key, const Bound& bound, double* out) const {
+    double value = 0.0;
+    if (!Double(key, &value)) return false;
+    Check(bound.Contains(value), key, bound.Rule());
+    if (bound.Contains(value)) *out = value;
+    return bound.Contains(value);
+  }
 
  private:
   void TypeError(const std::string& key, const std::string& expected, const json& v) const {
@@ -321,10 +383,9 @@ void ReadAravis(const Section& s, AravisSourceOptions* o) {
   s.String("pixel_format", &o->pixel_format);
   // The drivers read <= 0 (< 0 for gain) as "keep the camera's value"; in a config that is
   // written by leaving the key out, so a given value must be a real one.
-  if (s.Double("exposure_us", &o->exposure_us))
-    s.Check(o->exposure_us > 0, "exposure_us", "must be > 0");
+  s.Bounded("exposure_us", kExposureBound, &o->exposure_us);
   if (s.Double("gain_db", &o->gain_db)) s.Check(o->gain_db >= 0, "gain_db", "must be >= 0");
-  if (s.Double("fps", &o->fps)) s.Check(o->fps > 0, "fps", "must be > 0");
+  s.Bounded("fps", kFpsBound, &o->fps);
   s.Enum("trigger", {"free-run", "software"}, ParseTrigger, &o->trigger);
   s.Enum("bayer_output", {"raw", "gray", "bgr"}, ParseBayerOutput, &o->bayer_output);
   s.Int("packet_size_bytes", &o->packet_size_bytes);
@@ -333,9 +394,9 @@ void ReadAravis(const Section& s, AravisSourceOptions* o) {
   s.Int("socket_buffer_bytes", &o->socket_buffer_bytes);
   s.Bool("use_packet_socket", &o->use_packet_socket);
   s.Bool("request_resend", &o->request_resend);
-  s.Double("frame_timeout_s", &o->frame_timeout_s);
-  s.Double("reconnect_initial_backoff_s", &o->reconnect_initial_backoff_s);
-  s.Double("reconnect_max_backoff_s", &o->reconnect_max_backoff_s);
+  s.Bounded("frame_timeout_s", kFrameTimeoutBound, &o->frame_timeout_s);
+  s.Bounded("reconnect_initial_backoff_s", kBackoffBound, &o->reconnect_initial_backoff_s);
+  s.Bounded("reconnect_max_backoff_s", kBackoffBound, &o->reconnect_max_backoff_s);
 }
 
 void ReadReplay(const Section& s, ReplaySourceOptions* o) {
@@ -344,7 +405,7 @@ void ReadReplay(const Section& s, ReplaySourceOptions* o) {
   s.String("path", &o->path);
   if (s.Has("path"))
     s.Check(!o->path.empty(), "path", "must name a folder of images or a manifest");
-  if (s.Double("fps", &o->fps)) s.Check(o->fps > 0, "fps", "must be > 0");
+  s.Bounded("fps", kFpsBound, &o->fps);
   s.Bool("loop", &o->loop);
   s.Enum("pacing", {"fast", "fixed", "recorded"}, ParsePacing, &o->pacing);
   s.Enum("bayer_output", {"raw", "gray", "bgr"}, ParseBayerOutput, &o->bayer_output);
@@ -555,6 +616,19 @@ std::vector<std::string> ParseCaptureOptions(const json& capture,
     // Validate() already names its fields "capture.<key>".
     errors.push_back(std::move(e));
   }
+  // The time constants, bounded to what makes sense (the scheduler's own rules only ask for
+  // finite positive values), unless Validate() already refused the key.
+  const std::pair<const char*, const Bound*> bounded[] = {{"nominal_fps", &kNominalFpsBound},
+                                                          {"still_window_s", &kStillWindowBound},
+                                                          {"max_gap_s", &kMaxGapBound}};
+  for (const auto& [key, bound] : bounded) {
+    const std::string path = std::string("capture.") + key;
+    const bool refused = std::any_of(errors.begin(), errors.end(), [&](const std::string& e) {
+      return e.rfind(path + " ", 0) == 0 || e.rfind(path + ":", 0) == 0;
+    });
+    if (refused || !capture.contains(key) || bound->Contains(merged[key].get<double>())) continue;
+    errors.push_back(path + " = " + capture[key].dump() + ": " + bound->Rule());
+  }
   return errors;
 }
 
@@ -666,10 +740,7 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   if (const json* verify = top.Object("verify")) {
     const Section s(*verify, "verify", &errors);
     s.CheckKeys({"every_s", "views"});
-    if (s.Double("every_s", &c.verify.every_s)) {
-      s.Check(c.verify.every_s >= 0.0 && c.verify.every_s <= 1e7, "every_s",
-              "must be in [0, 10000000] s (0 = no periodic verification)");
-    }
+    s.Bounded("every_s", kVerifyEveryBound, &c.verify.every_s);
     if (s.Int("views", &c.verify.views)) {
       s.Check(c.verify.views >= 1 && c.verify.views <= 50, "views", "must be in [1, 50]");
     }
@@ -680,6 +751,25 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
 }
 
 ConfigLoadResult LoadConfig(const std::string& path) {
+  // Only a regular file of a sane size: opening a FIFO would block until something writes to
+  // it (at start, or on SIGHUP, in the daemon's main thread), and a huge file is a mistake.
+  std::error_code ec;
+  const fs::file_status status = fs::status(path, ec);
+  if (!ec && fs::exists(status) && !fs::is_regular_file(status)) {
+    ConfigLoadResult result;
+    result.errors.push_back(path + ": cannot read the configuration: not a regular file");
+    return result;
+  }
+  if (!ec && fs::is_regular_file(status)) {
+    const uintmax_t size = fs::file_size(path, ec);
+    if (!ec && size > kMaxConfigBytes) {
+      ConfigLoadResult result;
+      result.errors.push_back(path + ": cannot read the configuration: " +
+                              std::to_string(size) + " bytes, at most " +
+                              std::to_string(kMaxConfigBytes) + " allowed");
+      return result;
+    }
+  }
   std::ifstream in(path, std::ios::binary);
   if (!in) {
     ConfigLoadResult result;
@@ -693,7 +783,7 @@ ConfigLoadResult LoadConfig(const std::string& path) {
     result.errors.push_back(path + ": cannot read the configuration: " + std::strerror(errno));
     return result;
   }
-  std::error_code ec;
+  ec.clear();
   fs::path absolute = fs::absolute(path, ec);
   const std::string base_dir = ec ? "" : absolute.parent_path().string();
   return ParseConfig(text.str(), path, base_dir);

@@ -103,8 +103,10 @@ struct ConfigLoadResult {
 };
 
 // Reads and checks the file. An unreadable file is one error naming the path and the system
-// error; invalid JSON is one error "PATH:LINE:COLUMN: invalid JSON: <what>". Relative paths
-// inside are resolved against the file's folder.
+// error, and so is anything but a regular file (a FIFO is refused, not waited on) and a file
+// larger than kMaxConfigBytes; invalid JSON is one error "PATH:LINE:COLUMN: invalid JSON:
+// <what>". Relative paths inside are resolved against the file's folder.
+inline constexpr uintmax_t kMaxConfigBytes = 1 << 20;
 ConfigLoadResult LoadConfig(const std::string& path);
 
 // As LoadConfig() on `text`; `name` is used in parse errors, `base_dir` resolves relative

@@ -2,6 +2,9 @@
 
 #include "drivers/replay_source.h"
 
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <filesystem>
 #include <fstream>
 
@@ -127,7 +130,8 @@ TEST(ConfigTest, VerifySection) {
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
                                   R"(, "verify": {"every_s": -1, "views": 0, "often": true})")),
               ElementsAre(HasSubstr("verify.often: unknown key"),
-                          HasSubstr("verify.every_s = -1: must be in [0, 10000000] s"),
+                          "verify.every_s = -1: must be in [0.1, 10000000] s, or 0 (no periodic "
+                          "verification)",
                           HasSubstr("verify.views = 0: must be in [1, 50]")));
 }
 
@@ -144,9 +148,9 @@ TEST(ConfigTest, AllowLists) {
 
 TEST(ConfigTest, OutOfRangeNamesKeyValueAndRule) {
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p", "fps": -3})")),
-              ElementsAre("camera.fps = -3: must be > 0"));
+              ElementsAre("camera.fps = -3: must be in [0.01, 10000] Hz"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "aravis", "id": "cam", "fps": -3})")),
-              ElementsAre("camera.fps = -3: must be > 0"));
+              ElementsAre("camera.fps = -3: must be in [0.01, 10000] Hz"));
   // Through BoardSpec::Validate(), with the value as written in the file.
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})",
                                   R"(, "board": {"cols": 2, "square_mm": 0})")),
@@ -176,6 +180,90 @@ TEST(ConfigTest, OutOfRangeNamesKeyValueAndRule) {
   EXPECT_THAT(
       Errors(ReplayConfig(R"({"source": "aravis", "id": "c", "pixel_format": "RGB8"})")),
       ElementsAre(HasSubstr("camera.pixel_format = \"RGB8\": unknown; allowed: Mono8, Mono12")));
+}
+
+// Every rate and duration is bounded on both sides, to what the code can represent (a 1 / fps
+// interval or a std::chrono duration in int64 nanoseconds) and what makes sense for a camera;
+// the value just inside each bound is accepted, the one just outside is refused, naming the
+// key, the value as written and the rule.
+TEST(ConfigTest, RatesAndDurationsAreBoundedOnBothSides) {
+  struct Case {
+    std::string camera;   // the camera object's source and required key, without braces
+    std::string section;  // "camera", "verify" or "capture"
+    std::string key;
+    std::vector<std::string> accepted, refused;
+    std::string rule;
+  };
+  const std::string replay = R"("source": "replay", "path": "p")";
+  const std::string aravis = R"("source": "aravis", "id": "cam")";
+  const std::vector<Case> cases = {
+      // 1e-10 Hz is the issue's: 1e9 / fps overflows int64 nanoseconds in the replay pacing.
+      {replay,
+       "camera",
+       "fps",
+       {"0.01", "10000"},
+       {"1e-10", "0.0099", "10000.5", "1e+300"},
+       "must be in [0.01, 10000] Hz"},
+      {aravis,
+       "camera",
+       "fps",
+       {"0.01", "10000"},
+       {"1e-10", "0.0099", "10001"},
+       "must be in [0.01, 10000] Hz"},
+      {aravis,
+       "camera",
+       "exposure_us",
+       {"1e-3", "100000000"},
+       {"0", "-1", "100000001"},
+       "must be in (0, 100000000] us"},
+      {aravis,
+       "camera",
+       "frame_timeout_s",
+       {"0.01", "3600"},
+       {"0.009", "0", "3601", "1e+30"},
+       "must be in [0.01, 3600] s"},
+      {aravis,
+       "camera",
+       "reconnect_initial_backoff_s",
+       {"0.001", "1"},
+       {"0.0009", "3601"},
+       "must be in [0.001, 3600] s"},
+      {aravis,
+       "camera",
+       "reconnect_max_backoff_s",
+       {"4", "3600"},
+       {"3600.5", "1e+20"},
+       "must be in [0.001, 3600] s"},
+      {replay,
+       "verify",
+       "every_s",
+       {"0", "0.1", "10000000"},
+       {"1e-09", "0.09", "10000001", "-1"},
+       "must be in [0.1, 10000000] s, or 0 (no periodic verification)"},
+      {replay,
+       "capture",
+       "nominal_fps",
+       {"0.01", "10000"},
+       {"1e-10", "20000"},
+       "must be in [0.01, 10000] Hz"},
+      {replay, "capture", "still_window_s", {"0", "60"}, {"61", "1e+300"}, "must be in [0, 60] s"},
+      {replay, "capture", "max_gap_s", {"0.001", "60"}, {"60.5", "1e+300"}, "must be in (0, 60] s"},
+  };
+  for (const Case& c : cases) {
+    auto config = [&](const std::string& value) {
+      const std::string entry = "\"" + c.key + "\": " + value;
+      if (c.section == "camera") return ReplayConfig("{" + c.camera + ", " + entry + "}");
+      return ReplayConfig("{" + c.camera + "}", ", \"" + c.section + "\": {" + entry + "}");
+    };
+    for (const auto& v : c.accepted) {
+      EXPECT_THAT(Errors(config(v)), IsEmpty()) << c.section << "." << c.key << " = " << v;
+    }
+    for (const auto& v : c.refused) {
+      EXPECT_THAT(Errors(config(v)),
+                  ElementsAre(c.section + "." + c.key + " = " + v + ": " + c.rule))
+          << c.section << "." << c.key << " = " << v;
+    }
+  }
 }
 
 TEST(ConfigTest, UnknownKeysListTheAllowedOnes) {
@@ -245,8 +333,8 @@ TEST(ConfigTest, EveryProblemReportedAtOnce) {
       errors,
       ElementsAre("camera.colour: unknown key (allowed: source, path, fps, loop, "
                   "pacing, bayer_output)",
-                  "camera.fps = 0: must be > 0", "board.cols: expected an integer, got string",
-                  "board.rows = 1: must be >= 3",
+                  "camera.fps = 0: must be in [0.01, 10000] Hz",
+                  "board.cols: expected an integer, got string", "board.rows = 1: must be >= 3",
                   "calibration.method = \"newton\": must be one of paper, qpso, "
                   "lm, hybrid",
                   "calibration.iterations = 0: must be in [1, 100000]",
@@ -284,6 +372,25 @@ TEST(ConfigTest, UnreadableFile) {
   EXPECT_THAT(r.errors, ElementsAre("/nonexistent/calibd.json: cannot read the configuration: "
                                     "No such file or directory"));
   EXPECT_EQ(ConfigExitStatus(r.errors), kExitConfigError);
+}
+
+// The daemon reads its configuration on its main thread, at start and on SIGHUP: a FIFO
+// must be refused rather than waited on, and a huge file refused unread.
+TEST(ConfigTest, OnlyARegularFileOfSaneSizeIsRead) {
+  const fs::path dir = fs::temp_directory_path() / ("calibd_config_" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  const std::string fifo = (dir / "fifo.json").string();
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0);
+  EXPECT_THAT(LoadConfig(fifo).errors,
+              ElementsAre(fifo + ": cannot read the configuration: not a regular file"));
+  EXPECT_THAT(LoadConfig(dir.string()).errors,
+              ElementsAre(dir.string() + ": cannot read the configuration: not a regular file"));
+  const std::string big = (dir / "big.json").string();
+  std::ofstream(big) << std::string(kMaxConfigBytes + 1, ' ');
+  EXPECT_THAT(LoadConfig(big).errors,
+              ElementsAre(big + ": cannot read the configuration: 1048577 bytes, at most "
+                                "1048576 allowed"));
+  fs::remove_all(dir);
 }
 
 TEST(ConfigTest, ToJsonParsesBackToTheSameConfig) {
