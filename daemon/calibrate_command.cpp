@@ -9,9 +9,11 @@
 // Reads every PNG/JPEG/PGM/TIFF in DIR in name order, detects the board, calibrates, prints a
 // Table-1-style progress table, and writes result.json and result.yaml (OpenCV FileStorage)
 // atomically, then the held-out error, the outliers rejected, the parameters fixed and the
-// quality gate's verdict with its reasons. Exit status: 0 done (whatever the verdict: a
-// failing calibration is still written, as a candidate, with "verdict": "fail"), 1 runtime
-// failure (nothing written), 2 usage error.
+// quality gate's verdict with its reasons. Exit status (daemon/commands.h): 0 written and
+// the verdict is "pass", 12 (kExitVerdictFail) written but the verdict is "fail" (a failing
+// calibration is still written, as a candidate an operator can `report` on, so a script on
+// the line tells it from a good one by the status alone), 1 runtime failure (nothing
+// written), 2 usage error.
 //
 // --replay treats DIR as a recorded stream (frame i at i / fps seconds) and runs the capture
 // scheduler over it the way the daemon does live (core/capture_scheduler.h: motion prefilter,
@@ -58,7 +60,9 @@ constexpr const char* kUsage =
     "                   the seed paper did; the start still uses every view\n"
     "  --replay DIR     DIR is a recorded stream (frame i at i / fps s): the capture scheduler\n"
     "                   keeps the sharp, still, novel views, and only those are calibrated\n"
-    "  --fps N          frame rate of the --replay recording (default 30)\n";
+    "  --fps N          frame rate of the --replay recording, in [0.01, 10000] (default 30)\n"
+    "exit status: 0 written, verdict pass; 12 written, verdict fail (the quality gate's\n"
+    "reasons are printed); 1 runtime failure, nothing written; 2 usage error\n";
 
 struct Args {
   std::string images;
@@ -73,12 +77,12 @@ struct Args {
 
 int UsageError(const std::string& message) {
   std::fprintf(stderr, "calibd calibrate: %s\n%s", message.c_str(), kUsage);
-  return 2;
+  return kExitUsage;
 }
 
 int Failure(const std::string& message) {
   std::fprintf(stderr, "calibd calibrate: %s\n", message.c_str());
-  return 1;
+  return kExitFailure;
 }
 
 template <typename T>
@@ -120,8 +124,9 @@ std::optional<std::string> ParseArgs(const std::vector<std::string>& argv, Args*
   if (values.count("--fps")) {
     if (!args->replay) return std::string("--fps goes with --replay");
     double fps = 0;
-    if (!ParseNumber(values["--fps"], &fps) || !(fps > 0) || !std::isfinite(fps)) {
-      return "--fps '" + values["--fps"] + "': must be a number > 0";
+    // The bound of the config's camera.fps: frame i is at i / fps s, which must stay finite.
+    if (!ParseNumber(values["--fps"], &fps) || !(fps >= 0.01 && fps <= 10000)) {
+      return "--fps '" + values["--fps"] + "': must be a number in [0.01, 10000]";
     }
     args->fps = fps;
   }
@@ -439,7 +444,7 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
   std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
   PrintAssessment(result);
   std::printf("wrote %s and %s\n", out_json.string().c_str(), out_yaml.string().c_str());
-  return 0;
+  return result.verdict.pass ? kExitOk : kExitVerdictFail;
 }
 
 }  // namespace calibd

@@ -39,9 +39,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr int kExitDegraded = 10;
-constexpr int kExitDrifted = 11;
-
 constexpr const char* kUsage =
     "usage: calibd verify --images DIR --calibration FILE.json [--out FILE.json]\n"
     "                     [--board COLSxROWS] [--square-mm MM] [--quiet]\n"
@@ -246,9 +243,9 @@ int RunVerifyCommand(const std::vector<std::string>& argv) {
     case Verdict::kOk:
       return 0;
     case Verdict::kDegraded:
-      return kExitDegraded;
+      return kExitVerifyDegraded;
     case Verdict::kDrifted:
-      return kExitDrifted;
+      return kExitVerifyDrifted;
   }
   return 1;
 }

@@ -86,7 +86,7 @@ TEST_F(CalibrateCommandTest, WritesJsonAndYamlAndListsUnreadableImages) {
   CopyViews(5);
   std::ofstream(dir_ / "in" / "bad.png") << "this is not a PNG";
   const CommandRun r = Calibd(Args("--method lm --quiet"));
-  ASSERT_EQ(r.status, 0) << r.output;
+  ASSERT_EQ(r.status, 12) << r.output;  // written; 5 views fail the quality gate
   EXPECT_EQ(OutFiles(), (std::vector<std::string>{"result.json", "result.yaml"}));
   const auto j = nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"));
   EXPECT_EQ(j["schema"], "calibd.calibration/1");
@@ -114,10 +114,36 @@ TEST_F(CalibrateCommandTest, WritesJsonAndYamlAndListsUnreadableImages) {
 TEST_F(CalibrateCommandTest, PrintsTheTableOneProgress) {
   CopyViews(4);
   const CommandRun r = Calibd(Args("--method paper --iterations 200"));
-  ASSERT_EQ(r.status, 0) << r.output;
+  ASSERT_EQ(r.status, 12) << r.output;  // written; 4 views fail the quality gate
   EXPECT_NE(r.output.find("Table 1 (paper)"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("alpha"), std::string::npos);
   EXPECT_NE(r.output.find("f [px^2]"), std::string::npos);
+}
+
+// The exit status tells a script on the line whether the calibration can be used: 0 when
+// the quality gate passed, 12 when it failed. Either way both files are written (a failing
+// calibration is what an operator needs the report for) and the reasons are printed.
+TEST_F(CalibrateCommandTest, ExitStatusSaysWhetherTheQualityGatePassed) {
+  const std::string bundled = std::string(CALIBD_SOURCE_DIR) + "/replay_data/manta_seed15";
+  const CommandRun pass = Calibd("--images " + bundled + " --board 11x8 --square-mm 30 --out " +
+                                 (dir_ / "out" / "result.json").string() + " --method lm --quiet");
+  ASSERT_EQ(pass.status, 0) << pass.output;
+  EXPECT_NE(pass.output.find("verdict: pass"), std::string::npos) << pass.output;
+  EXPECT_EQ(nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"))["verdict"], "pass");
+
+  CopyViews(5);
+  const CommandRun fail = Calibd(Args("--method lm --quiet"));
+  ASSERT_EQ(fail.status, 12) << fail.output;
+  EXPECT_NE(fail.output.find("verdict: fail\n  views = 5: must be >= 10"), std::string::npos)
+      << fail.output;
+  EXPECT_EQ(OutFiles(), (std::vector<std::string>{"result.json", "result.yaml"}));
+  EXPECT_EQ(nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"))["verdict"], "fail");
+
+  const CommandRun help = Calibd("--help");
+  EXPECT_EQ(help.status, 0);
+  EXPECT_NE(help.output.find("exit status: 0 written, verdict pass; 12 written, verdict fail"),
+            std::string::npos)
+      << help.output;
 }
 
 TEST_F(CalibrateCommandTest, MissingFolder) {

@@ -74,9 +74,11 @@ TEST_F(CalibrateReplayTest, KeepsOnlyStillViewsAndReportsTheCapture) {
   const CommandRun r =
       Calibd("--replay " + (*dir_ / "in").string() +
              " --board 11x8 --square-mm 30 --method lm --quiet --out " + out.string());
-  ASSERT_EQ(r.status, 0) << r.output;
+  // 12: written, but 4 or 5 views fail the quality gate (it wants 10).
+  ASSERT_EQ(r.status, 12) << r.output;
   std::ifstream in(out);
   const nlohmann::json doc = nlohmann::json::parse(in);
+  EXPECT_EQ(doc.at("verdict"), "fail");
   const auto& capture = doc.at("capture");
   EXPECT_EQ(capture.at("frames_seen").get<int>(), static_cast<int>(truth_->size()));
   const int kept = capture.at("kept").get<int>();
@@ -132,7 +134,7 @@ TEST(CalibrateReplayBundled, KeepsOneViewPerInFocusHoldAndSaysWhatIsMissing) {
   const CommandRun r =
       Calibd("--replay " + dir.string() +
              " --board 11x8 --square-mm 30 --method lm --quiet --out " + out.string());
-  ASSERT_EQ(r.status, 0) << r.output;
+  ASSERT_EQ(r.status, 12) << r.output;  // written; 4 views fail the quality gate
   std::ifstream in(out);
   const nlohmann::json doc = nlohmann::json::parse(in);
   fs::remove(out);
@@ -176,9 +178,14 @@ TEST_F(CalibrateReplayTest, BadReplayArgumentsAreUsageErrors) {
   r = Calibd("--images " + in + " --fps 30 --board 11x8 --square-mm 30 --out " + out);
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.output.find("--fps goes with --replay"), std::string::npos) << r.output;
-  r = Calibd("--replay " + in + " --fps 0 --board 11x8 --square-mm 30 --out " + out);
-  EXPECT_EQ(r.status, 2);
-  EXPECT_NE(r.output.find("--fps '0': must be a number > 0"), std::string::npos) << r.output;
+  // The bounds of the config's camera.fps, both sides (frame i is at i / fps s).
+  for (const char* fps : {"0", "1e-10", "0.0099", "10000.5", "inf", "nan"}) {
+    r = Calibd("--replay " + in + " --fps " + fps + " --board 11x8 --square-mm 30 --out " + out);
+    EXPECT_EQ(r.status, 2) << fps;
+    EXPECT_NE(r.output.find("--fps '" + std::string(fps) + "': must be a number in [0.01, 10000]"),
+              std::string::npos)
+        << r.output;
+  }
   r = Calibd("--replay /nonexistent/dir --board 11x8 --square-mm 30 --out " + out);
   EXPECT_EQ(r.status, 1);
   EXPECT_NE(r.output.find("--replay '/nonexistent/dir': no such directory"), std::string::npos)

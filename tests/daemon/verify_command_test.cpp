@@ -78,7 +78,9 @@ class VerifyCommandTest : public ::testing::Test {
         RunCalibd("calibrate --images " + (*root_ / "calibration_images").string() +
                   " --board 11x8 --square-mm 30 --method lm --quiet --out " +
                   (*root_ / "calibration.json").string());
-    ASSERT_EQ(r.status, 0) << r.output;
+    // 12: written, with the verdict "fail" (6 views, the gate wants 10): verify reads it all
+    // the same.
+    ASSERT_EQ(r.status, 12) << r.output;
   }
   static void TearDownTestSuite() {
     fs::remove_all(*root_);
