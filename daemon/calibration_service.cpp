@@ -598,6 +598,11 @@ void CalibrationService::AssessWorker(std::stop_token stop, CalibrationData data
 // Verification: fresh views of the board, in a scheduler of their own, checked against the
 // active calibration (core/verification.h) once enough are kept.
 
+void CalibrationService::SetVerifyEverySeconds(double every_s) {
+  std::lock_guard lock(mu_);
+  config_.verify.every_s = every_s;
+}
+
 bool CalibrationService::PeriodicVerificationDueLocked() const {
   if (config_.verify.every_s <= 0.0 || active_.is_null()) return false;
   if (state_ != ServiceState::kIdle && state_ != ServiceState::kDone &&

@@ -113,6 +113,10 @@ class CalibrationService {
   nlohmann::json Candidate() const;
   nlohmann::json Active() const;
 
+  // SIGHUP (daemon/run_command.cpp): the period of the daemon's own verification
+  // (VerifyConfig::every_s, s, 0 = only on request), in force from the next frame on.
+  void SetVerifyEverySeconds(double every_s);
+
  private:
   CalibrationService() = default;
   void AcquisitionLoop(std::stop_token stop);

@@ -1,33 +1,53 @@
 // `calibd run --config FILE [--once] [--timeout S]`: the daemon for one camera.
 //
 // Start-up order (systemd's Type=notify sees READY only when clients can connect):
-//   1. load and check the configuration: any error -> every problem printed, exit 78;
-//   2. open the state directory and restore the session (CalibrationService::Create);
-//   3. take the control socket from systemd (socket activation) or create it, and start
-//      the control server;
-//   4. start acquisition (a camera that is absent or dies is a state shown in `status`, not a
+//   1. load and check the configuration, then the paths it names (CheckConfiguredPaths):
+//      any problem -> every problem printed, exit 78 (EX_CONFIG, not restarted by the unit);
+//   2. take the control socket from systemd (socket activation; a socket for another path is
+//      a configuration error, 78);
+//   3. open the state directory and restore the session (CalibrationService::Create);
+//   4. start the control server on the inherited socket, or create the socket;
+//   5. start acquisition (a camera that is absent or dies is a state shown in `status`, not a
 //      start failure), then notify READY.
-// The main thread then only waits for SIGTERM/SIGINT and pings the systemd watchdog. On a
-// signal: STOPPING, the calibration is cancelled, acquisition stopped, the session saved, the
-// socket closed; exit 0.
+// A failure in steps 3-4 that the path checks did not foresee (another daemon holds the state
+// directory or answers on the socket, a full disk, an I/O error) is a runtime failure: exit 1,
+// which the unit restarts after RestartSec=.
+//
+// The main thread then only waits for signals and pings the systemd watchdog:
+//   - SIGTERM, SIGINT: STOPPING, the calibration is cancelled, acquisition stopped, the
+//     session saved, the socket closed (and its file removed unless systemd owns it); exit 0.
+//   - SIGHUP (`systemctl reload`): the configuration file is read again (ReloadConfig below).
+//     Applied at once: log.level and verify.every_s. Every other key that changed is named in
+//     the log as needing a restart, and its running value stays in force. A file that is not
+//     valid changes nothing: the errors are logged, each naming its key. The daemon logs to
+//     stderr only (the journal under systemd), so there is no log file to reopen.
 //
 // --once (the README's demonstration, and what scripts use on a recording): start capturing,
 // calibrate as soon as the capture is complete (the scheduler is ready, or a recording has
 // nothing more to show), save the result if it passes the quality gate, print it and exit: 0
-// when a calibration was activated, 1 otherwise. The control socket serves meanwhile, so
-// `calibctl watch` can follow it.
+// when a calibration was activated, kExitVerdictFail (12) when the calibration finished but
+// failed the quality gate (kept as the candidate, not activated), 1 otherwise. The control
+// socket serves meanwhile, so `calibctl watch` can follow it.
 #include <signal.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
+#include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <functional>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
+#include "core/quality_gate.h"
 #include "daemon/calibration_service.h"
 #include "daemon/commands.h"
 #include "daemon/config.h"
@@ -45,8 +65,13 @@ constexpr const char* kUsage =
     "usage: calibd run --config FILE [--once] [--timeout S]\n"
     "  --config FILE   the camera's configuration (config/README.md)\n"
     "  --once          capture, calibrate when the capture is complete, save if the result\n"
-    "                  passes the quality gate, print it and exit (0: activated, 1: not)\n"
-    "  --timeout S     with --once: give up after S seconds (default 600)\n";
+    "                  passes the quality gate, print it and exit\n"
+    "  --timeout S     with --once: give up after S seconds (default 600, at most 1000000)\n"
+    "signals: SIGTERM/SIGINT stop (exit 0); SIGHUP re-reads the configuration: log.level and\n"
+    "verify.every_s apply at once, other changes are logged as needing a restart\n"
+    "exit status: 0 (--once: a calibration was activated), 1 runtime failure, 2 usage error,\n"
+    "12 --once: the calibration failed its quality gate (kept as the candidate),\n"
+    "78 configuration error (nothing was started)\n";
 
 struct RunArgs {
   std::string config;
@@ -72,8 +97,9 @@ std::string ParseArgs(const std::vector<std::string>& args, RunArgs* out) {
       if (!value(&v)) return "--timeout needs a number of seconds";
       char* end = nullptr;
       out->timeout_s = std::strtod(v.c_str(), &end);
-      if (end == v.c_str() || *end != '\0' || !(out->timeout_s > 0)) {
-        return "--timeout " + v + ": expected a positive number of seconds";
+      // Bounded so that the deadline (int64 milliseconds) cannot overflow.
+      if (end == v.c_str() || *end != '\0' || !(out->timeout_s > 0) || !(out->timeout_s <= 1e6)) {
+        return "--timeout " + v + ": expected a number of seconds in (0, 1000000]";
       }
     } else {
       return "unknown argument '" + a + "'";
@@ -84,8 +110,10 @@ std::string ParseArgs(const std::vector<std::string>& args, RunArgs* out) {
 }
 
 // Waits up to `ms` for SIGTERM/SIGINT (blocked in every thread, see RunRunCommand) while
-// pinging the watchdog; true when a signal arrived.
-bool WaitForSignal(const sigset_t& signals, std::chrono::milliseconds ms) {
+// pinging the watchdog; true when one arrived. A SIGHUP meanwhile calls `reload` and the wait
+// goes on.
+bool WaitForSignal(const sigset_t& signals, std::chrono::milliseconds ms,
+                   const std::function<void()>& reload) {
   const auto watchdog = WatchdogInterval();
   const auto deadline = std::chrono::steady_clock::now() + ms;
   while (true) {
@@ -102,7 +130,186 @@ bool WaitForSignal(const sigset_t& signals, std::chrono::milliseconds ms) {
       spdlog::info("received {}: stopping", sig == SIGTERM ? "SIGTERM" : "SIGINT");
       return true;
     }
+    if (sig == SIGHUP) reload();
   }
+}
+
+// What kind of file `st` describes, for messages ("a regular file").
+std::string FileKind(const struct stat& st) {
+  if (S_ISREG(st.st_mode)) return "a regular file";
+  if (S_ISDIR(st.st_mode)) return "a directory";
+  if (S_ISLNK(st.st_mode)) return "a symbolic link";
+  if (S_ISFIFO(st.st_mode)) return "a FIFO";
+  if (S_ISSOCK(st.st_mode)) return "a socket";
+  if (S_ISCHR(st.st_mode)) return "a character device";
+  if (S_ISBLK(st.st_mode)) return "a block device";
+  return "a special file";
+}
+
+// The deepest existing ancestor of `path` (itself when it exists), its stat in *st; "" with
+// *error_number when an ancestor cannot be examined for another reason than not existing.
+std::string ExistingAncestor(const std::string& path, struct stat* st, int* error_number) {
+  namespace fs = std::filesystem;
+  fs::path p = fs::path(path).lexically_normal();
+  while (true) {
+    if (::stat(p.c_str(), st) == 0) return p.string();
+    if (errno != ENOENT && errno != ENOTDIR) {
+      *error_number = errno;
+      return "";
+    }
+    if (!p.has_parent_path() || p.parent_path() == p) {
+      *error_number = ENOENT;
+      return "";
+    }
+    p = p.parent_path();
+  }
+}
+
+// Start-up checks of the paths the configuration names, before anything is opened: problems
+// that only an edit of the configuration (or of the file system it names) can fix, so they
+// are configuration errors (exit 78) rather than failures a restart may cure. Root passes
+// every access() check, as it passes the real operations.
+std::vector<std::string> CheckConfiguredPaths(const Config& config, bool socket_inherited) {
+  std::vector<std::string> errors;
+  // state_dir: a writable directory, or one that can be created (StateStore::Open creates it
+  // with its missing parents).
+  {
+    const std::string& dir = config.state_dir;
+    const std::string key = "state_dir = \"" + dir + "\": ";
+    struct stat st {};
+    int error_number = 0;
+    const std::string found = ExistingAncestor(dir, &st, &error_number);
+    const bool exists =
+        !found.empty() && found == std::filesystem::path(dir).lexically_normal().string();
+    if (found.empty()) {
+      errors.push_back(key + "cannot be examined: " + std::strerror(error_number));
+    } else if (exists && !S_ISDIR(st.st_mode)) {
+      errors.push_back(key + "is " + FileKind(st) + ", not a directory");
+    } else if (exists && ::access(found.c_str(), W_OK | X_OK) != 0) {
+      errors.push_back(key + "the directory is not writable: " + std::strerror(errno));
+    } else if (!exists && !S_ISDIR(st.st_mode)) {
+      errors.push_back(key + "cannot be created: '" + found + "' is " + FileKind(st) +
+                       ", not a directory");
+    } else if (!exists && ::access(found.c_str(), W_OK | X_OK) != 0) {
+      errors.push_back(key + "cannot be created in '" + found + "': " + std::strerror(errno));
+    }
+  }
+  // control.socket: bound by the control server unless systemd passed it. Its folder must
+  // exist (the daemon does not create it; under systemd the socket unit does) and be
+  // writable; a file already at the path must be a socket (a stale one is replaced).
+  if (!socket_inherited) {
+    const std::string& path = config.control.socket;
+    const std::string key = "control.socket = \"" + path + "\": ";
+    const std::filesystem::path folder = std::filesystem::path(path).parent_path();
+    struct stat st {};
+    if (::stat(folder.c_str(), &st) != 0) {
+      errors.push_back(key + "its directory '" + folder.string() + "' cannot be used: " +
+                       std::strerror(errno) + " (the daemon does not create it)");
+    } else if (!S_ISDIR(st.st_mode)) {
+      errors.push_back(key + "'" + folder.string() + "' is " + FileKind(st) + ", not a directory");
+    } else if (::access(folder.c_str(), W_OK | X_OK) != 0) {
+      errors.push_back(key + "its directory '" + folder.string() +
+                       "' is not writable: " + std::strerror(errno));
+    } else if (::lstat(path.c_str(), &st) == 0 && !S_ISSOCK(st.st_mode)) {
+      errors.push_back(key + "is " + FileKind(st) +
+                       ", not a socket; it is left alone (remove it or choose another path)");
+    }
+  }
+  return errors;
+}
+
+// The keys SIGHUP applies without a restart (config/README.md, "Reloading").
+const std::set<std::string> kReloadableKeys = {"log.level", "verify.every_s"};
+
+// Every key whose value differs between two ConfigToJson() documents, as "a.b" paths: objects
+// are compared key by key, anything else (numbers, strings, lists) as a whole.
+void ChangedKeys(const json& before, const json& after, const std::string& path,
+                 std::vector<std::string>* out) {
+  if (before.is_object() && after.is_object()) {
+    std::set<std::string> keys;
+    for (const auto& [k, v] : before.items()) keys.insert(k);
+    for (const auto& [k, v] : after.items()) keys.insert(k);
+    for (const auto& k : keys) {
+      const std::string child = path.empty() ? k : path + "." + k;
+      ChangedKeys(before.value(k, json()), after.value(k, json()), child, out);
+    }
+  } else if (before != after) {
+    out->push_back(path);
+  }
+}
+
+// An error text as it may be printed: a key name from the file may hold any character, so
+// control characters are written as \xNN and the text is cut at 512 bytes.
+std::string Printable(const std::string& text) {
+  constexpr size_t kMaxBytes = 512;
+  std::string out;
+  for (const char c : text) {
+    if (out.size() >= kMaxBytes) return out + "...";
+    const auto byte = static_cast<unsigned char>(c);
+    if (byte < 0x20 || byte == 0x7f) {
+      char escaped[8];
+      std::snprintf(escaped, sizeof escaped, "\\x%02x", byte);
+      out += escaped;
+    } else {
+      out += c;
+    }
+  }
+  return out;
+}
+
+std::string Join(const std::vector<std::string>& items, const std::string& separator) {
+  std::string out;
+  for (const auto& item : items) out += (out.empty() ? "" : separator) + item;
+  return out;
+}
+
+// SIGHUP: re-reads the configuration file and applies what can change without a restart.
+// Runs on the main thread; `running` is the configuration in force (updated here).
+void ReloadConfig(const std::string& path, Config* running, CalibrationService* service) {
+  NotifyReloading();
+  spdlog::info("received SIGHUP: re-reading the configuration {}", path);
+  const ConfigLoadResult loaded = LoadConfig(path);
+  if (!loaded.ok()) {
+    std::vector<std::string> errors;
+    for (const auto& e : loaded.errors) errors.push_back(Printable(e));
+    spdlog::error(
+        "SIGHUP: {} has {} problem(s), nothing was changed (the running "
+        "configuration stays in force): {}",
+        path, errors.size(), Join(errors, "; "));
+    NotifyReady("");
+    return;
+  }
+  const json before = ConfigToJson(*running);
+  const json after = ConfigToJson(loaded.config);
+  std::vector<std::string> changed;
+  ChangedKeys(before, after, "", &changed);
+  std::vector<std::string> applied, need_restart;
+  for (const std::string& key : changed) {
+    if (kReloadableKeys.count(key) == 0) {
+      need_restart.push_back(key);
+      continue;
+    }
+    const json::json_pointer pointer("/" + std::string(key).replace(key.find('.'), 1, "/"));
+    applied.push_back(key + " " + before.at(pointer).dump() + " -> " + after.at(pointer).dump());
+  }
+  if (running->log.level != loaded.config.log.level) {
+    running->log.level = loaded.config.log.level;
+    spdlog::set_level(spdlog::level::from_str(running->log.level));
+  }
+  if (running->verify.every_s != loaded.config.verify.every_s) {
+    running->verify.every_s = loaded.config.verify.every_s;
+    service->SetVerifyEverySeconds(running->verify.every_s);
+  }
+  if (changed.empty()) {
+    spdlog::info("SIGHUP: {} reloaded, nothing changed", path);
+  } else {
+    spdlog::info(
+        "SIGHUP: {} reloaded; applied: {}; need a restart to apply (the running "
+        "values stay in force): {}",
+        path, applied.empty() ? "nothing" : Join(applied, ", "),
+        need_restart.empty() ? "nothing" : Join(need_restart, ", "));
+  }
+  NotifyReady("");
 }
 
 std::unique_ptr<FrameSource> MakeSource(const CameraConfig& camera) {
@@ -152,14 +359,50 @@ int RunRunCommand(const std::vector<std::string>& args) {
     return 2;
   }
 
+  // SIGTERM, SIGINT and SIGHUP are taken by the main thread only (sigtimedwait): block them
+  // before anything else (a SIGHUP during start-up must not kill the daemon: it is served by
+  // the first wait) and before any thread starts, so every thread inherits the mask. A
+  // client that disconnects must not kill the daemon: SIGPIPE is ignored (the server also
+  // writes with MSG_NOSIGNAL).
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGTERM);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGHUP);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  signal(SIGPIPE, SIG_IGN);
+
   const ConfigLoadResult loaded = LoadConfig(run.config);
   if (!loaded.ok()) {
-    for (const auto& e : loaded.errors) std::fprintf(stderr, "calibd run: %s\n", e.c_str());
+    for (const auto& e : loaded.errors) {
+      std::fprintf(stderr, "calibd run: %s\n", Printable(e).c_str());
+    }
     std::fprintf(stderr, "calibd run: %zu problem(s) in %s; nothing was started\n",
                  loaded.errors.size(), run.config.c_str());
     return ConfigExitStatus(loaded.errors);
   }
-  const Config& config = loaded.config;
+  // The configuration in force; SIGHUP updates the parts it applies.
+  Config config = loaded.config;
+
+  // systemd's socket first: whether the control socket path is ours to check depends on it.
+  std::string error;
+  const int listen_fd = TakeListenSocket(config.control.socket, &error);
+  if (listen_fd < 0 && !error.empty()) {
+    // systemd handed over a socket for another path: only an edit of the configuration (or
+    // of the socket unit) fixes that, so do not let the unit restart in a loop.
+    std::fprintf(stderr, "calibd run: %s\n", error.c_str());
+    std::fprintf(stderr, "calibd run: 1 problem(s) in %s; nothing was started\n",
+                 run.config.c_str());
+    return kExitConfigError;
+  }
+  if (const auto problems = CheckConfiguredPaths(config, listen_fd >= 0); !problems.empty()) {
+    for (const auto& e : problems) {
+      std::fprintf(stderr, "calibd run: %s\n", Printable(e).c_str());
+    }
+    std::fprintf(stderr, "calibd run: %zu problem(s) in %s; nothing was started\n", problems.size(),
+                 run.config.c_str());
+    return kExitConfigError;
+  }
 
   auto logger = spdlog::stderr_color_mt("calibd");
   spdlog::set_default_logger(logger);
@@ -168,18 +411,7 @@ int RunRunCommand(const std::vector<std::string>& args) {
   spdlog::info("calibd {} starting: config {}, camera {}, state {}", CALIBD_VERSION, run.config,
                CameraSourceName(config.camera.source), config.state_dir);
 
-  // SIGTERM and SIGINT are taken by the main thread only (sigtimedwait): block them before any
-  // thread starts, so every thread inherits the mask. A client that disconnects must not kill
-  // the daemon: SIGPIPE is ignored (the server also writes with MSG_NOSIGNAL).
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGTERM);
-  sigaddset(&signals, SIGINT);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
-  signal(SIGPIPE, SIG_IGN);
-
   std::atomic<ControlServer*> server_ptr{nullptr};
-  std::string error;
   auto service = CalibrationService::Create(
       config, MakeSource(config.camera),
       [&server_ptr](const std::string& kind, const json& data) {
@@ -187,19 +419,15 @@ int RunRunCommand(const std::vector<std::string>& args) {
       },
       &error);
   if (!service) {
+    // The paths were checked above: what is left (the directory is locked by another daemon,
+    // a full disk, an I/O error) may pass by itself, so a restart is worth it.
     spdlog::critical("{}", error);
     return 1;
   }
 
   ControlServerOptions server_options;
   server_options.socket_path = config.control.socket;
-  server_options.listen_fd = TakeListenSocket(config.control.socket, &error);
-  if (server_options.listen_fd < 0 && !error.empty()) {
-    // systemd handed over a socket for another path: only an edit of the configuration (or
-    // of the socket unit) fixes that, so do not let the unit restart in a loop.
-    spdlog::critical("{}", error);
-    return kExitConfigError;
-  }
+  server_options.listen_fd = listen_fd;
   server_options.policy.allow_uids = config.control.allow_uids;
   server_options.policy.allow_gids = config.control.allow_gids;
   server_options.policy.daemon_uid = static_cast<uint32_t>(getuid());
@@ -212,12 +440,15 @@ int RunRunCommand(const std::vector<std::string>& args) {
       },
       &error);
   if (!server) {
+    // As above: the path was checked, so this is another daemon answering on the socket or a
+    // system call failing, a runtime failure.
     spdlog::critical("control socket: {}", error);
     return 1;
   }
   server_ptr.store(server.get());
   spdlog::info("control socket {}{}", server->socket_path(),
                server_options.listen_fd >= 0 ? " (from systemd)" : "");
+  const auto reload = [&] { ReloadConfig(run.config, &config, svc); };
 
   service->Start();
   NotifyReady("listening on " + server->socket_path());
@@ -244,7 +475,7 @@ int RunRunCommand(const std::vector<std::string>& args) {
     // Capture until complete, checking for signals between short waits.
     while (!stopped && !service->CaptureComplete() && time_left().count() > 0) {
       service->WaitForCaptureComplete(std::chrono::milliseconds(200));
-      stopped = WaitForSignal(signals, std::chrono::milliseconds(1));
+      stopped = WaitForSignal(signals, std::chrono::milliseconds(1), reload);
     }
     if (!stopped && !service->CaptureComplete()) {
       spdlog::error("--once: capture not complete after {} s: {}", run.timeout_s,
@@ -254,12 +485,11 @@ int RunRunCommand(const std::vector<std::string>& args) {
       if (!reply.value("ok", false)) {
         spdlog::error("calibrate: {}", reply["error"].value("message", ""));
       } else {
-        while (!stopped && time_left().count() > 0 &&
-               service->WaitForState({ServiceState::kDone, ServiceState::kFailed,
-                                      ServiceState::kIdle},
-                                     std::chrono::milliseconds(200)) ==
-                   ServiceState::kCalibrating) {
-          stopped = WaitForSignal(signals, std::chrono::milliseconds(1));
+        while (
+            !stopped && time_left().count() > 0 &&
+            service->WaitForState({ServiceState::kDone, ServiceState::kFailed, ServiceState::kIdle},
+                                  std::chrono::milliseconds(200)) == ServiceState::kCalibrating) {
+          stopped = WaitForSignal(signals, std::chrono::milliseconds(1), reload);
         }
         const ServiceState s = service->state();
         if (s == ServiceState::kDone) {
@@ -272,6 +502,9 @@ int RunRunCommand(const std::vector<std::string>& args) {
             status = 0;
           } else {
             std::printf("not activated: %s\n", reply["error"].value("message", "").c_str());
+            // A finished calibration the gate refused has its own status, as `calibd
+            // calibrate` gives it, so a script can tell it from a failure to calibrate.
+            if (candidate.value("verdict", "") == "fail") status = kExitVerdictFail;
           }
         } else if (s == ServiceState::kFailed) {
           std::printf("calibration failed: %s\n",
@@ -284,7 +517,7 @@ int RunRunCommand(const std::vector<std::string>& args) {
   } else {
     // `systemctl status` shows the state line, updated when it changes.
     std::string shown;
-    while (!WaitForSignal(signals, std::chrono::seconds(1))) {
+    while (!WaitForSignal(signals, std::chrono::seconds(1), reload)) {
       const json st = service->Status();
       std::string line = st.value("state", "?") + ", " +
                          std::to_string(st["capture"].value("kept", 0)) + " views kept, camera " +

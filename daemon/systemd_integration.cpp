@@ -10,7 +10,9 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
+#include <string>
 
 namespace calibd {
 namespace {
@@ -101,6 +103,14 @@ void NotifyReady(const std::string& status) {
 }
 
 void NotifyStatus(const std::string& status) { Notify("STATUS=" + OneLine(status)); }
+
+void NotifyReloading() {
+  timespec now{};
+  ::clock_gettime(CLOCK_MONOTONIC, &now);
+  const uint64_t usec =
+      static_cast<uint64_t>(now.tv_sec) * 1000000u + static_cast<uint64_t>(now.tv_nsec) / 1000u;
+  Notify("RELOADING=1\nMONOTONIC_USEC=" + std::to_string(usec));
+}
 
 void NotifyStopping() { Notify("STOPPING=1"); }
 

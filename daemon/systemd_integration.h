@@ -15,7 +15,9 @@
 //      missing camera is a state, not a start failure);
 //   4. NotifyWatchdog() from the main loop every WatchdogInterval() / 2, while it really
 //      makes progress; NotifyStatus() on each state change;
-//   5. NotifyStopping() as soon as SIGTERM arrives, before the slow shutdown work.
+//   5. on SIGHUP (`systemctl reload`, the unit's ExecReload=): NotifyReloading() before the
+//      configuration is re-read, NotifyReady() when it has been applied (or refused);
+//   6. NotifyStopping() as soon as SIGTERM arrives, before the slow shutdown work.
 //
 // All functions are thread-safe (each notification is one datagram on a fresh socket).
 #pragma once
@@ -36,6 +38,12 @@ void NotifyReady(const std::string& status);
 // Sends "STATUS=<status>": the one-line text `systemctl status calibd@cam0` shows, e.g.
 // "capturing: 12/20 views kept". Newlines become spaces, as in NotifyReady().
 void NotifyStatus(const std::string& status);
+
+// Sends "RELOADING=1" with "MONOTONIC_USEC=<now, CLOCK_MONOTONIC, us>" in one datagram: the
+// daemon has begun re-reading its configuration; systemd shows "reloading" until the next
+// NotifyReady(). (systemd >= 253 requires MONOTONIC_USEC with RELOADING=1 to match it with
+// the reload request; older versions ignore it.)
+void NotifyReloading();
 
 // Sends "STOPPING=1": the daemon has begun shutting down (call it when SIGTERM arrives), so
 // systemd shows "deactivating" and does not take the exit for a crash in the meantime.

@@ -12,7 +12,9 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <cstdint>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <optional>
 #include <string>
@@ -156,6 +158,31 @@ TEST(SystemdNotifyTest, EachCallSendsExactlyItsAssignmentInOrder) {
   EXPECT_EQ(manager.Next(), "STATUS=capturing: 3/20 views kept");
   EXPECT_EQ(manager.Next(), "WATCHDOG=1");
   EXPECT_EQ(manager.Next(), "STOPPING=1");
+  EXPECT_EQ(manager.Next(), std::nullopt);
+}
+
+// What `systemctl reload` (ExecReload=/bin/kill -HUP) waits for: RELOADING=1 with the
+// monotonic time of the reload in the same datagram, then READY=1 once it is done.
+TEST(SystemdNotifyTest, ReloadingSendsReloadingWithTheMonotonicTime) {
+  ScopedEnv env;
+  NotifyReceiver manager(&env);
+  timespec before{}, after{};
+  ::clock_gettime(CLOCK_MONOTONIC, &before);
+  NotifyReloading();
+  ::clock_gettime(CLOCK_MONOTONIC, &after);
+  const std::optional<std::string> message = manager.Next();
+  ASSERT_TRUE(message.has_value());
+  const std::string prefix = "RELOADING=1\nMONOTONIC_USEC=";
+  ASSERT_EQ(message->substr(0, prefix.size()), prefix) << *message;
+  const std::string digits = message->substr(prefix.size());
+  ASSERT_FALSE(digits.empty());
+  EXPECT_EQ(digits.find_first_not_of("0123456789"), std::string::npos) << digits;
+  const uint64_t usec = std::stoull(digits);
+  const auto micros = [](const timespec& t) {
+    return static_cast<uint64_t>(t.tv_sec) * 1000000u + static_cast<uint64_t>(t.tv_nsec) / 1000u;
+  };
+  EXPECT_GE(usec, micros(before));
+  EXPECT_LE(usec, micros(after));
   EXPECT_EQ(manager.Next(), std::nullopt);
 }
 

@@ -425,6 +425,12 @@ TEST_F(UnitsTest, ServiceIsANotifyServiceWithAWatchdog) {
   EXPECT_GE(*stop_us, std::chrono::seconds(14)) << "TimeoutStopSec=" << *stop;
 }
 
+// `systemctl reload` sends SIGHUP, which the daemon answers by re-reading its configuration
+// (daemon/run_command.cpp); without ExecReload= systemd would refuse the reload.
+TEST_F(UnitsTest, ReloadSendsSighup) {
+  EXPECT_EQ(Value(service_, "Service", "ExecReload"), "/bin/kill -HUP $MAINPID");
+}
+
 TEST_F(UnitsTest, ConfigErrorsAreNotRestarted) {
   EXPECT_EQ(Value(service_, "Service", "Restart"), "on-failure");
   const auto prevent = Value(service_, "Service", "RestartPreventExitStatus");
@@ -665,6 +671,48 @@ TEST_F(ActivationTest, DaemonTakesThePassedSocketNotifiesAndLeavesTheSocket) {
   }
   // systemd keeps the socket across restarts: the daemon must not have unlinked it.
   EXPECT_TRUE(fs::is_socket(socket_path)) << socket_path << " was removed by the daemon";
+}
+
+// SIGHUP (what ExecReload= sends): RELOADING=1 with the monotonic time, then READY=1 once the
+// configuration is re-read; the daemon goes on serving and still stops cleanly.
+TEST_F(ActivationTest, SighupNotifiesReloadingThenReadyAndKeepsServing) {
+  const std::string socket_path = dir_ + "/cam0.sock";
+  Launch(socket_path, WriteConfig(socket_path));
+  if (HasFatalFailure()) return;
+  ASSERT_TRUE(ReadLine()) << ReadFile(dir_ + "/daemon.err");  // the greeting
+  while (true) {
+    const auto n = NextNotification(20000);
+    ASSERT_TRUE(n) << "no READY=1\n" << ReadFile(dir_ + "/daemon.err");
+    if (n->rfind("READY=1", 0) == 0) break;
+  }
+
+  ASSERT_EQ(::kill(pid_, SIGHUP), 0);
+  std::vector<std::string> seen;
+  bool reloading = false;
+  while (true) {
+    const auto n = NextNotification(20000);
+    ASSERT_TRUE(n) << "after SIGHUP: " << ::testing::PrintToString(seen) << "\n"
+                   << ReadFile(dir_ + "/daemon.err");
+    seen.push_back(*n);
+    if (n->rfind("RELOADING=1\nMONOTONIC_USEC=", 0) == 0) {
+      reloading = true;
+    } else if (*n == "READY=1") {
+      break;
+    } else {
+      EXPECT_TRUE(*n == "WATCHDOG=1" || n->rfind("STATUS=", 0) == 0) << *n;
+    }
+  }
+  EXPECT_TRUE(reloading) << "READY=1 without RELOADING=1 first: " << ::testing::PrintToString(seen);
+
+  const std::string request = "{\"id\": 8, \"cmd\": \"status\"}\n";
+  ASSERT_EQ(::send(client_fd_, request.data(), request.size(), MSG_NOSIGNAL),
+            static_cast<ssize_t>(request.size()));
+  const auto reply = ReadLine();
+  ASSERT_TRUE(reply) << ReadFile(dir_ + "/daemon.err");
+  EXPECT_THAT(*reply, HasSubstr("\"ok\":true"));
+  ASSERT_EQ(::kill(pid_, SIGTERM), 0);
+  EXPECT_EQ(Reap(), 0) << ReadFile(dir_ + "/daemon.err");
+  EXPECT_THAT(ReadFile(dir_ + "/daemon.err"), HasSubstr("reloaded, nothing changed"));
 }
 
 TEST_F(ActivationTest, MismatchedControlSocketRefusesToStartNamingBothPaths) {
