@@ -155,7 +155,9 @@ class ResultRoundTripTest : public ::testing::TestWithParam<std::string> {
     const std::string html = Read(out / "report.html");
     EXPECT_THAT(html, HasSubstr(verdict));
     ASSERT_TRUE(doc.contains("verdict_reasons"));
-    if (verdict == "fail") EXPECT_FALSE(doc["verdict_reasons"].empty());
+    if (verdict == "fail") {
+      EXPECT_FALSE(doc["verdict_reasons"].empty());
+    }
     for (const auto& reason : doc["verdict_reasons"]) {
       EXPECT_THAT(html, HasSubstr(HtmlEscaped(VerdictReasonText(reason)))) << reason.dump();
     }
