@@ -67,14 +67,6 @@ const char* ServiceStateName(ServiceState state) {
   return "unknown";
 }
 
-std::string VerdictReasonText(const json& reason) {
-  if (reason.is_string()) return reason.get<std::string>();
-  if (reason.is_object() && reason.contains("message") && reason["message"].is_string()) {
-    return reason["message"].get<std::string>();
-  }
-  return reason.dump();
-}
-
 std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& config,
                                                                std::unique_ptr<FrameSource> source,
                                                                EventSink sink,
@@ -605,6 +597,11 @@ void CalibrationService::AssessWorker(std::stop_token stop, CalibrationData data
 // ---------------------------------------------------------------------------------------
 // Verification: fresh views of the board, in a scheduler of their own, checked against the
 // active calibration (core/verification.h) once enough are kept.
+
+void CalibrationService::SetVerifyEverySeconds(double every_s) {
+  std::lock_guard lock(mu_);
+  config_.verify.every_s = every_s;
+}
 
 bool CalibrationService::PeriodicVerificationDueLocked() const {
   if (config_.verify.every_s <= 0.0 || active_.is_null()) return false;

@@ -68,9 +68,7 @@ const char* ServiceStateName(ServiceState state);  // "idle", "capturing", ...
 // judges whether the views are enough for a result that is used).
 inline constexpr int kMinViewsToCalibrate = 3;
 
-// One entry of a result's "verdict_reasons" as text: its "message" (the quality gate's reasons
-// are objects with figure, value, limit and message), or the entry as JSON.
-std::string VerdictReasonText(const nlohmann::json& reason);
+// A reason of a result's verdict as text: VerdictReasonText, core/quality_gate.h.
 
 class CalibrationService {
  public:
@@ -114,6 +112,10 @@ class CalibrationService {
   // The latest candidate and the active calibration documents (null when none).
   nlohmann::json Candidate() const;
   nlohmann::json Active() const;
+
+  // SIGHUP (daemon/run_command.cpp): the period of the daemon's own verification
+  // (VerifyConfig::every_s, s, 0 = only on request), in force from the next frame on.
+  void SetVerifyEverySeconds(double every_s);
 
  private:
   CalibrationService() = default;
