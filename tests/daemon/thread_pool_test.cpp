@@ -26,11 +26,18 @@ TEST(ThreadPool, RunsOnSeveralThreads) {
   ThreadPool pool(2);
   std::mutex m;
   std::set<std::thread::id> ids;
-  std::atomic<int> inside{0}, overlap{0};
+  std::atomic<int> inside{0}, overlap{0}, started{0};
   pool.ParallelFor(0, 2, [&](int) {
+    ++started;
     if (++inside == 2) overlap = 1;
-    // Wait (bounded) for the other task, so both must run at once to see overlap.
-    for (int k = 0; k < 2000 && inside < 2; ++k) std::this_thread::sleep_for(std::chrono::microseconds(500));
+    // Wait until the other task has started, so both must run at once (each waits for the
+    // other: one thread alone never gets past the first). `started` never goes down, so a
+    // task that came and went while this one slept still counts. The deadline only bounds a
+    // failure: on a loaded machine the second worker may start late.
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+    while (started < 2 && std::chrono::steady_clock::now() < deadline) {
+      std::this_thread::sleep_for(std::chrono::microseconds(500));
+    }
     {
       std::lock_guard lock(m);
       ids.insert(std::this_thread::get_id());

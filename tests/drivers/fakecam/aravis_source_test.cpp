@@ -350,7 +350,8 @@ TEST_F(AravisSourceTest, SoftwareTriggerGivesOneFramePerTrigger) {
   EXPECT_EQ(source.WaitForFrame(milliseconds(400), &frame), WaitStatus::kTimeout);
   for (int i = 0; i < 3; ++i) {
     ASSERT_TRUE(source.SoftwareTrigger());
-    ASSERT_EQ(source.WaitForFrame(milliseconds(1500), &frame), WaitStatus::kFrame) << i;
+    // The bound only limits a failure: a loaded machine may take long to serve the frame.
+    ASSERT_EQ(source.WaitForFrame(milliseconds(10000), &frame), WaitStatus::kFrame) << i;
     EXPECT_EQ(frame.image.cols, 320);
   }
   EXPECT_EQ(source.WaitForFrame(milliseconds(300), &frame), WaitStatus::kTimeout);

@@ -132,7 +132,7 @@ TEST_F(RecordCommandTest, ResumesAfterAFourSecondOutageWithoutRestart) {
   StartFake(640, 480);
   const fs::path dir = FreshDir("calibd_record_outage");
   auto result = std::async(std::launch::async, [&] {
-    return RunRecordCommand({"--camera", "127.0.0.1", "--frames", "60", "--out", dir.string(),
+    return RunRecordCommand({"--camera", "127.0.0.1", "--frames", "150", "--out", dir.string(),
                              "--width", "640", "--height", "480", "--fps", "30"});
   });
   // Pull the cable once some frames are on disk.
@@ -142,13 +142,15 @@ TEST_F(RecordCommandTest, ResumesAfterAFourSecondOutageWithoutRestart) {
   }
   const int before = CountPngs(dir);
   ASSERT_GE(before, 10);
-  ASSERT_LT(before, 60);
+  // 150 frames (5 s at 30 fps) leave room for a starved test thread to see the first ten
+  // and still pull the cable before the recording is complete.
+  ASSERT_LT(before, 150);
   fake_.Unplug();
   std::this_thread::sleep_for(std::chrono::seconds(4));
   ASSERT_TRUE(fake_.Plug().ok());
   ASSERT_EQ(result.wait_for(std::chrono::seconds(40)), std::future_status::ready);
   ASSERT_EQ(result.get(), 0);
-  const nlohmann::json manifest = CheckRecording(dir, 60, served_);
+  const nlohmann::json manifest = CheckRecording(dir, 150, served_);
   const auto& stats = manifest["statistics"];
   EXPECT_GE(stats["num_disconnects"].get<uint64_t>(), 1u);
   EXPECT_GE(stats["num_reconnects"].get<uint64_t>(), 1u);
