@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
+#include <optional>
+#include <unordered_set>
 
 namespace calibd {
 namespace {
@@ -37,6 +39,8 @@ const CommandSpec& SpecOf(ControlCommand command) {
   for (const auto& s : Specs()) {
     if (s.command == command) return s;
   }
+  // A programmer-error invariant, not reachable from input: ParseControlRequest only returns
+  // commands found in this table, so only a cast in calibd's own code gets here.
   std::fprintf(stderr, "%s:%d: unknown ControlCommand %d\n", __FILE__, __LINE__,
                static_cast<int>(command));
   std::abort();
@@ -103,8 +107,112 @@ ControlError Error(ControlErrorCode code, std::string message) {
   return ControlError{code, std::move(message)};
 }
 
-// Deepest array/object nesting in `text`, outside strings; stops counting past `limit`.
-int NestingDepth(std::string_view text, int limit) {
+bool IsJsonSpace(char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r'; }
+
+// Index just past the JSON string starting at text[i] == '"'; text.size() if unterminated.
+size_t SkipJsonString(std::string_view text, size_t i) {
+  for (++i; i < text.size(); ++i) {
+    if (text[i] == '\\') {
+      ++i;
+    } else if (text[i] == '"') {
+      return i + 1;
+    }
+  }
+  return text.size();
+}
+
+// Index just past the JSON value starting at text[i] (valid JSON text, already parsed).
+size_t SkipJsonValue(std::string_view text, size_t i) {
+  if (i >= text.size()) return text.size();
+  if (text[i] == '"') return SkipJsonString(text, i);
+  if (text[i] == '[' || text[i] == '{') {
+    int depth = 0;
+    while (i < text.size()) {
+      const char c = text[i];
+      if (c == '"') {
+        i = SkipJsonString(text, i);
+        continue;
+      }
+      if (c == '[' || c == '{') ++depth;
+      if ((c == ']' || c == '}') && --depth == 0) return i + 1;
+      ++i;
+    }
+    return text.size();
+  }
+  while (i < text.size() && text[i] != ',' && text[i] != '}' && text[i] != ']' &&
+         !IsJsonSpace(text[i])) {
+    ++i;
+  }
+  return i;
+}
+
+// `text` without the whitespace between its tokens (strings are kept as they are).
+std::string CompactJson(std::string_view text) {
+  std::string out;
+  out.reserve(text.size());
+  for (size_t i = 0; i < text.size();) {
+    if (text[i] == '"') {
+      const size_t end = SkipJsonString(text, i);
+      out.append(text.substr(i, end - i));
+      i = end;
+    } else {
+      if (!IsJsonSpace(text[i])) out.push_back(text[i]);
+      ++i;
+    }
+  }
+  return out;
+}
+
+// The text of the value of the top-level key "id" in `line`, a JSON object that has already
+// parsed without duplicate keys, compacted; empty when there is no "id" (or, defensively, when
+// the text does not scan as the parser said it would).
+std::string IdText(std::string_view line) {
+  size_t i = 0;
+  auto skip_space = [&] {
+    while (i < line.size() && IsJsonSpace(line[i])) ++i;
+  };
+  skip_space();
+  if (i >= line.size() || line[i] != '{') return "";
+  ++i;
+  while (true) {
+    skip_space();
+    if (i >= line.size() || line[i] != '"') return "";
+    const size_t key_begin = i;
+    i = SkipJsonString(line, i);
+    const std::string_view key = line.substr(key_begin, i - key_begin);
+    skip_space();
+    if (i >= line.size() || line[i] != ':') return "";
+    ++i;
+    skip_space();
+    const size_t value_begin = i;
+    i = SkipJsonValue(line, i);
+    bool is_id = key == "\"id\"";
+    if (!is_id && key.find('\\') != std::string_view::npos) {
+      // Escapes ("i\u0064") are decoded as the parser decoded them.
+      const json decoded = json::parse(key, nullptr, /*allow_exceptions=*/false);
+      is_id = decoded.is_string() && decoded.get_ref<const std::string&>() == "id";
+    }
+    if (is_id) return CompactJson(line.substr(value_begin, i - value_begin));
+    skip_space();
+    if (i >= line.size() || line[i] != ',') return "";
+    ++i;
+  }
+}
+
+std::string DataProblem(const json& data, std::initializer_list<const char*> reserved) {
+  if (!data.is_object()) return std::string("its data is ") + TypeName(data) + ", not an object";
+  for (const char* key : reserved) {
+    if (data.contains(key)) return std::string("its data has the reserved key \"") + key + "\"";
+  }
+  return "";
+}
+
+// What a daemon bug in the data of a message is told as, to the client and in the log.
+constexpr const char* kBugNote = " (a bug in calibd: please report it)";
+
+}  // namespace
+
+int JsonNestingDepth(std::string_view text, int limit) {
   int depth = 0, max_depth = 0;
   bool in_string = false, escaped = false;
   for (char c : text) {
@@ -130,18 +238,6 @@ int NestingDepth(std::string_view text, int limit) {
   return max_depth;
 }
 
-void CheckData(const json& data, std::initializer_list<const char*> reserved, const char* what) {
-  bool ok = data.is_object();
-  for (const char* key : reserved) ok = ok && !data.contains(key);
-  if (!ok) {
-    std::fprintf(stderr, "%s:%d: %s data must be an object without reserved keys: %s\n", __FILE__,
-                 __LINE__, what, data.dump().substr(0, 200).c_str());
-    std::abort();
-  }
-}
-
-}  // namespace
-
 const char* ControlErrorCodeName(ControlErrorCode code) {
   switch (code) {
     case ControlErrorCode::kInvalidJson:
@@ -160,6 +256,10 @@ const char* ControlErrorCodeName(ControlErrorCode code) {
       return "permission_denied";
     case ControlErrorCode::kInvalidState:
       return "invalid_state";
+    case ControlErrorCode::kTooManyClients:
+      return "too_many_clients";
+    case ControlErrorCode::kIdleTimeout:
+      return "idle_timeout";
     case ControlErrorCode::kInternal:
       return "internal";
   }
@@ -196,25 +296,56 @@ ParsedControlRequest ParseControlRequest(std::string_view line) {
     out.error = Error(code, std::move(message));
     return out;
   };
-  if (NestingDepth(line, kMaxControlNestingDepth) > kMaxControlNestingDepth) {
+  if (JsonNestingDepth(line, kMaxControlNestingDepth) > kMaxControlNestingDepth) {
     return fail(
         ControlErrorCode::kInvalidJson,
         "invalid JSON: nested deeper than " + std::to_string(kMaxControlNestingDepth) + " levels");
   }
   json request;
+  // Keys seen in each object being parsed (innermost last), and the first key seen twice in
+  // one object: nlohmann keeps the last of duplicates silently, so the parser callback
+  // watches for them.
+  std::vector<std::unordered_set<std::string>> open_objects;
+  std::optional<std::string> duplicate;
+  bool duplicate_is_top_level_id = false;
+  const json::parser_callback_t watch_keys = [&](int /*depth*/, json::parse_event_t event,
+                                                 json& parsed) {
+    if (event == json::parse_event_t::object_start) {
+      open_objects.emplace_back();
+    } else if (event == json::parse_event_t::object_end) {
+      if (!open_objects.empty()) open_objects.pop_back();
+    } else if (event == json::parse_event_t::key && !open_objects.empty() && parsed.is_string()) {
+      const std::string& key = parsed.get_ref<const std::string&>();
+      if (!open_objects.back().insert(key).second) {
+        if (!duplicate) duplicate = key;
+        if (open_objects.size() == 1 && key == "id") duplicate_is_top_level_id = true;
+      }
+    }
+    return true;
+  };
   try {
-    request = json::parse(line.begin(), line.end());
+    request = json::parse(line.begin(), line.end(), watch_keys);
   } catch (const json::exception& e) {
-    // parse_error says where and why; out_of_range.406 is a number too large for a double
-    // (thrown even by the non-throwing parse, so it is caught here, not tested for).
+    // parse_error says where and why; out_of_range.406 is a number too large for a double.
     return fail(ControlErrorCode::kInvalidJson, "invalid JSON: " + JsonErrorDetail(e));
   }
   if (!request.is_object()) {
     return fail(ControlErrorCode::kNotAnObject,
                 std::string("a request must be a JSON object, got ") + TypeName(request));
   }
-  if (auto it = request.find("id"); it != request.end()) out.id = *it;
+  if (auto it = request.find("id"); it != request.end() && !duplicate_is_top_level_id) {
+    out.id = *it;
+    // The literal text, so that numbers nlohmann rounds to a double are echoed as written.
+    out.id_text = IdText(line);
+    if (out.id_text.empty())
+      out.id_text = out.id.dump(-1, ' ', false, json::error_handler_t::replace);
+  }
   out.request.id = out.id;
+  out.request.id_text = out.id_text;
+  if (duplicate) {
+    return fail(ControlErrorCode::kInvalidJson, "invalid JSON: duplicate key " + Quote(*duplicate) +
+                                                    " (a key may appear only once in an object)");
+  }
 
   const auto cmd = request.find("cmd");
   if (cmd == request.end()) {
@@ -298,8 +429,15 @@ json GreetingMessage(const std::string& daemon_version) {
           {"daemon_version", daemon_version}};
 }
 
+std::string ReplyDataProblem(const json& data) { return DataProblem(data, {"id", "ok", "error"}); }
+
+std::string EventDataProblem(const json& data) { return DataProblem(data, {"event", "ok"}); }
+
 json OkReply(const json& id, const json& data) {
-  CheckData(data, {"id", "ok", "error"}, "OkReply");
+  if (const std::string problem = ReplyDataProblem(data); !problem.empty()) {
+    return ErrorReply(id, Error(ControlErrorCode::kInternal,
+                                "the daemon built an invalid reply: " + problem + kBugNote));
+  }
   json reply = data;
   reply["id"] = id;
   reply["ok"] = true;
@@ -313,7 +451,13 @@ json ErrorReply(const json& id, const ControlError& error) {
 }
 
 json EventMessage(const std::string& kind, const json& data) {
-  CheckData(data, {"event", "ok"}, "EventMessage");
+  if (const std::string problem = EventDataProblem(data); !problem.empty()) {
+    return {{"event", kind},
+            {"error",
+             {{"code", ControlErrorCodeName(ControlErrorCode::kInternal)},
+              {"message",
+               "the daemon built an invalid " + Cut(kind, 64) + " event: " + problem + kBugNote}}}};
+  }
   json event = data;
   event["event"] = kind;
   return event;
@@ -321,6 +465,23 @@ json EventMessage(const std::string& kind, const json& data) {
 
 std::string ToControlLine(const json& message) {
   std::string line = message.dump(-1, ' ', false, json::error_handler_t::replace);
+  line.push_back('\n');
+  return line;
+}
+
+std::string ToControlReplyLine(json reply, std::string_view id_text) {
+  if (!reply.is_object()) {
+    reply = ErrorReply(nullptr, Error(ControlErrorCode::kInternal,
+                                      std::string("the daemon built a reply that is ") +
+                                          TypeName(reply) + ", not an object" + kBugNote));
+  }
+  reply.erase("id");
+  const std::string rest = reply.dump(-1, ' ', false, json::error_handler_t::replace);
+  std::string line = "{\"id\":";
+  line.append(id_text.empty() ? std::string_view("null") : id_text);
+  // rest is "{}" or "{...}": its keys follow the id.
+  if (rest.size() > 2) line.push_back(',');
+  line.append(rest, 1, std::string::npos);
   line.push_back('\n');
   return line;
 }
@@ -385,15 +546,27 @@ bool IsPrivilegedPeer(const PeerCredentials& peer, const AccessPolicy& policy) {
   auto listed = [](const std::vector<uint32_t>& list, uint32_t id) {
     return id != kOverflowId && std::find(list.begin(), list.end(), id) != list.end();
   };
-  return listed(policy.allow_uids, peer.uid) || listed(policy.allow_gids, peer.gid);
+  if (listed(policy.allow_uids, peer.uid) || listed(policy.allow_gids, peer.gid)) return true;
+  for (uint32_t group : peer.groups) {
+    if (listed(policy.allow_gids, group)) return true;
+  }
+  return false;
 }
 
 std::optional<ControlError> CheckPermission(ControlCommand command, const PeerCredentials& peer,
                                             const AccessPolicy& policy) {
   if (!IsMutating(command) || IsPrivilegedPeer(peer, policy)) return std::nullopt;
+  std::string groups;
+  constexpr size_t kMaxGroupsNamed = 16;
+  for (size_t i = 0; i < peer.groups.size() && i < kMaxGroupsNamed; ++i) {
+    groups += (i == 0 ? ", groups " : ", ") + std::to_string(peer.groups[i]);
+  }
+  if (peer.groups.size() > kMaxGroupsNamed) {
+    groups += ", ... (" + std::to_string(peer.groups.size()) + " groups)";
+  }
   return Error(ControlErrorCode::kPermissionDenied,
                std::string(ControlCommandName(command)) + " changes the daemon's state: uid " +
-                   std::to_string(peer.uid) + " (gid " + std::to_string(peer.gid) +
+                   std::to_string(peer.uid) + " (gid " + std::to_string(peer.gid) + groups +
                    ") is neither root, the daemon's user (uid " +
                    std::to_string(policy.daemon_uid) +
                    ") nor listed in control.allow_uids / control.allow_gids");

@@ -11,8 +11,15 @@
 //   reply (success):     {"id":<echoed>,"ok":true,...data}
 //   reply (failure):     {"id":<echoed>,"ok":false,"error":{"code":"<code>","message":"..."}}
 //   event (subscribers): {"event":"<kind>",...}   never has an "ok" key
-// Replies come in request order. `id` is echoed exactly (null when the request had none or
-// could not be read as an object). A bad line gets an error reply and the connection goes on.
+// Replies come in request order. `id` is echoed exactly: its JSON text as the client wrote it,
+// with only the whitespace between its tokens removed, so a number keeps its literal (an id
+// 123456789012345678901234567890 or 18446744073709551615 comes back as those digits, never as a
+// rounded float) and a string its escapes; the server writes it as the first key of the reply
+// (ToControlReplyLine). It is null when the request had none or could not be read as an object
+// (invalid JSON, a duplicate "id" key). A bad line gets an error reply and the connection goes
+// on. A key that appears twice in one object, at any depth (`{"cmd":"status","cmd":"reset"}`),
+// makes the line invalid_json naming the key: JSON leaves duplicates' meaning open, and a
+// request must never mean something other than what a reader of it sees.
 //
 // Commands (arguments other than "id" and "cmd"; any other key is a bad_argument):
 //   status         read-only  none                       the status JSON
@@ -66,6 +73,10 @@ enum class ControlErrorCode {
   kLineTooLong,       // the line exceeded kMaxControlLineBytes; it was discarded
   kPermissionDenied,  // a mutating command from a peer without permission
   kInvalidState,      // the command makes no sense in the daemon's current state
+  kTooManyClients,    // on connect, instead of the greeting: a connection limit was reached
+                      // (ControlServerOptions: max_clients, max_clients_per_uid,
+                      // reserved_privileged); the message names the limit; then closed
+  kIdleTimeout,       // a connection sent no request for idle_timeout_s; then closed
   kInternal,          // the daemon failed (e.g. could not write a file); the message says how
 };
 NLOHMANN_JSON_SERIALIZE_ENUM(ControlErrorCode,
@@ -77,6 +88,8 @@ NLOHMANN_JSON_SERIALIZE_ENUM(ControlErrorCode,
                               {ControlErrorCode::kLineTooLong, "line_too_long"},
                               {ControlErrorCode::kPermissionDenied, "permission_denied"},
                               {ControlErrorCode::kInvalidState, "invalid_state"},
+                              {ControlErrorCode::kTooManyClients, "too_many_clients"},
+                              {ControlErrorCode::kIdleTimeout, "idle_timeout"},
                               {ControlErrorCode::kInternal, "internal"}})
 const char* ControlErrorCodeName(ControlErrorCode code);
 
@@ -98,7 +111,9 @@ enum class ControlCommand {
   kGetActive,
   kVerify,
 };
-// The wire name ("start_capture"); ParseControlCommand is its inverse (false if unknown).
+// The wire name ("start_capture"); ParseControlCommand is its inverse (false if unknown). A
+// value outside the enum (only a cast in calibd's own code can make one) is a programmer error
+// and aborts; every command ParseControlRequest returns is in the table.
 const char* ControlCommandName(ControlCommand command);
 bool ParseControlCommand(std::string_view name, ControlCommand* command);
 // Every command, in the order above.
@@ -115,6 +130,9 @@ inline const std::vector<std::string>& ControlEventKinds() {
 
 struct ControlRequest {
   nlohmann::json id;  // as sent; null when absent
+  // The id's exact JSON text (see the wire format above); "null" when absent. The server
+  // writes the reply's id from this, not from `id`, whose numbers nlohmann may have rounded.
+  std::string id_text = "null";
   ControlCommand command = ControlCommand::kStatus;
   bool force = false;               // save
   std::vector<std::string> events;  // subscribe; empty = all kinds
@@ -122,29 +140,54 @@ struct ControlRequest {
 
 struct ParsedControlRequest {
   bool ok = false;
-  ControlRequest request;  // when ok
-  ControlError error;      // when !ok
-  nlohmann::json id;       // to echo in the reply either way (null if unknown)
+  ControlRequest request;        // when ok
+  ControlError error;            // when !ok
+  nlohmann::json id;             // to echo in the reply either way (null if unknown)
+  std::string id_text = "null";  // its exact text, as ControlRequest::id_text
 };
 
 // Parses one line (without its '\n'). Never throws; every failure is an error value.
 ParsedControlRequest ParseControlRequest(std::string_view line);
 
 // The request as it would be sent (id only when not null, arguments only when not default);
-// ParseControlRequest(RequestToJson(r).dump()) gives r back.
+// ParseControlRequest(RequestToJson(r).dump()) gives r back, except id_text where nlohmann
+// writes a number differently from the client (1e2 as 100.0).
 nlohmann::json RequestToJson(const ControlRequest& request);
 
-// Messages. `data` must be an object without the keys "id", "ok", "error" (resp. "event");
-// anything else is a programmer error and aborts.
+// Messages. None of them ever aborts or throws, whatever `data` holds: data is built at run
+// time (from the state directory, a camera, a calibration), so a clash with the protocol's own
+// keys is a daemon bug that must reach the client as an error, not kill the daemon.
+//   OkReply:      `data` should be an object without the keys "id", "ok", "error". When it is
+//                 not, the reply is instead ErrorReply(id, {kInternal, "the daemon built an
+//                 invalid reply: its data has the reserved key \"error\" ..."}) naming the
+//                 first reserved key found (or the data's type); nothing of `data` is sent.
+//   EventMessage: `data` should be an object without the keys "event", "ok". When it is not,
+//                 the event is {"event": kind, "error": {"code": "internal", "message": "the
+//                 daemon built an invalid <kind> event: ..."}} (an event may carry an "error"
+//                 key of its own, e.g. a status event in state failed). EventDataProblem() says
+//                 beforehand whether that happens, so the publisher can log it.
 nlohmann::json GreetingMessage(const std::string& daemon_version);
 nlohmann::json OkReply(const nlohmann::json& id,
                        const nlohmann::json& data = nlohmann::json::object());
 nlohmann::json ErrorReply(const nlohmann::json& id, const ControlError& error);
 nlohmann::json EventMessage(const std::string& kind,
                             const nlohmann::json& data = nlohmann::json::object());
+// Empty when `data` is fit for OkReply (resp. EventMessage); else what is wrong with it.
+std::string ReplyDataProblem(const nlohmann::json& data);
+std::string EventDataProblem(const nlohmann::json& data);
 // One wire line: compact JSON plus '\n'. Invalid UTF-8 in strings is replaced (U+FFFD), never
 // thrown.
 std::string ToControlLine(const nlohmann::json& message);
+// The wire line of a reply to a request whose id was sent as `id_text` (ParsedControlRequest::
+// id_text): {"id":<id_text>, then the reply's other keys}, so the id is echoed exactly whatever
+// "id" the reply object holds. `id_text` must be compact JSON text as the parser produced it
+// (empty is taken as null). A `reply` that is not an object becomes an internal error reply.
+std::string ToControlReplyLine(nlohmann::json reply, std::string_view id_text);
+
+// The deepest array/object nesting in the JSON text `text`, not counting brackets inside
+// strings; stops counting (and returns) once past `limit`. Linear, no recursion: a reader
+// bounds nesting with it before anything recursive (dump, comparison) touches a value.
+int JsonNestingDepth(std::string_view text, int limit);
 
 // Splits a byte stream into lines with a bounded buffer. Feed bytes with Append() as they
 // arrive and drain Next() until it returns false. A line longer than `max_line_bytes` is
@@ -188,16 +231,22 @@ class LineReader {
 // The error reply for a too-long line (its id cannot be known).
 ControlError LineTooLongError(size_t max_line_bytes = kMaxControlLineBytes);
 
-// A peer as SO_PEERCRED reports it.
+// A peer as SO_PEERCRED (uid, gid, pid) and SO_PEERGROUPS (groups) report it, as of its
+// connect().
 struct PeerCredentials {
   uint32_t uid = 0;
-  uint32_t gid = 0;
+  uint32_t gid = 0;  // primary
   int32_t pid = 0;
+  // Supplementary groups (Linux >= 4.13). Empty when the peer has none or the kernel cannot
+  // tell (the server then logs once that control.allow_gids matches primary gids only).
+  std::vector<uint32_t> groups;
 };
 
 // Who may run mutating commands: root, the daemon's own user, and the configured lists
-// (control.allow_uids / control.allow_gids). The overflow id 65534 (what every peer looks
-// like under systemd's PrivateUsers=yes, and "nobody") is never granted through the lists.
+// (control.allow_uids; control.allow_gids, matched against the peer's primary gid and its
+// supplementary groups, as Unix groups are expected to work). The overflow id 65534 (what
+// every peer looks like under systemd's PrivateUsers=yes, and "nobody") is never granted
+// through the lists.
 struct AccessPolicy {
   std::vector<uint32_t> allow_uids;
   std::vector<uint32_t> allow_gids;
@@ -207,7 +256,8 @@ struct AccessPolicy {
 // True if `peer` may run mutating commands.
 bool IsPrivilegedPeer(const PeerCredentials& peer, const AccessPolicy& policy);
 // nullopt when `command` is read-only or the peer is privileged; else a kPermissionDenied
-// error naming the command, the peer's uid and gid and how to grant access.
+// error naming the command, the peer's uid, gid and (the first 16) groups and how to grant
+// access.
 std::optional<ControlError> CheckPermission(ControlCommand command, const PeerCredentials& peer,
                                             const AccessPolicy& policy);
 

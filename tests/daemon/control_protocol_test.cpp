@@ -43,6 +43,7 @@ TEST(ControlProtocolTest, EveryCommandParsesAndEchoesAnyId) {
       EXPECT_EQ(p.request.command, c);
       EXPECT_EQ(p.request.id, id);
       EXPECT_EQ(p.id, id);
+      EXPECT_EQ(p.id_text, id.dump());
       EXPECT_EQ(RequestToJson(p.request), request);
     }
   }
@@ -65,9 +66,8 @@ TEST(ControlProtocolTest, MutatingCommands) {
   for (ControlCommand c : AllControlCommands()) {
     (IsMutating(c) ? mutating : read_only).push_back(ControlCommandName(c));
   }
-  EXPECT_THAT(mutating,
-              ElementsAre("start_capture", "stop_capture", "calibrate", "cancel", "save", "reset",
-                          "verify"));
+  EXPECT_THAT(mutating, ElementsAre("start_capture", "stop_capture", "calibrate", "cancel", "save",
+                                    "reset", "verify"));
   EXPECT_THAT(read_only, ElementsAre("status", "get_result", "subscribe", "get_active"));
 }
 
@@ -153,6 +153,97 @@ TEST(ControlProtocolTest, NumberOverflowIsInvalidJson) {
   }
 }
 
+// Issue #12 item 11: {"cmd":"status","cmd":"reset"} ran reset (nlohmann keeps the last).
+TEST(ControlProtocolTest, DuplicateKeysAreRefusedNamingTheKey) {
+  ParsedControlRequest p = ParseControlRequest(R"({"id":5,"cmd":"status","cmd":"reset"})");
+  ASSERT_FALSE(p.ok);
+  EXPECT_EQ(p.error.code, ControlErrorCode::kInvalidJson);
+  EXPECT_EQ(p.error.message,
+            "invalid JSON: duplicate key \"cmd\" (a key may appear only once in an object)");
+  EXPECT_EQ(p.id, 5);  // the id itself is unambiguous: echoed
+  EXPECT_EQ(p.id_text, "5");
+  // Written differently, the same key (JSON escapes are decoded before comparing).
+  p = ParseControlRequest(R"({"cmd":"status","c\u006dd":"reset"})");
+  ASSERT_FALSE(p.ok);
+  EXPECT_THAT(p.error.message, HasSubstr("duplicate key \"cmd\""));
+  // A duplicated id cannot be echoed: which one?
+  p = ParseControlRequest(R"({"id":1,"cmd":"status","id":2})");
+  ASSERT_FALSE(p.ok);
+  EXPECT_THAT(p.error.message, HasSubstr("duplicate key \"id\""));
+  EXPECT_TRUE(p.id.is_null());
+  EXPECT_EQ(p.id_text, "null");
+  // At any depth, and an argument too.
+  EXPECT_THAT(ParseError(R"({"id":{"a":1,"b":{"c":1,"c":2}},"cmd":"status"})").message,
+              HasSubstr("duplicate key \"c\""));
+  EXPECT_THAT(ParseError(R"({"cmd":"save","force":false,"force":true})").message,
+              HasSubstr("duplicate key \"force\""));
+  // The same key in different objects is no duplicate.
+  p = ParseControlRequest(R"({"id":{"cmd":1,"x":{"cmd":2}},"cmd":"status"})");
+  EXPECT_TRUE(p.ok) << p.error.message;
+  p = ParseControlRequest(R"({"id":[{"a":1},{"a":2}],"cmd":"status"})");
+  EXPECT_TRUE(p.ok) << p.error.message;
+  // A long or odd key is quoted short and escaped.
+  const std::string key(300, 'k');
+  const ControlError e = ParseError("{\"" + key + "\":1,\"" + key + "\":2,\"cmd\":\"status\"}");
+  EXPECT_LE(e.message.size(), 200u);
+}
+
+// Issue #12 item 11: a big integer id came back as a float (1.2345678901234568e+29).
+TEST(ControlProtocolTest, TheIdIsEchoedExactlyAsWritten) {
+  struct Case {
+    std::string sent, echoed;
+  };
+  const std::vector<Case> cases = {
+      {"18446744073709551615", "18446744073709551615"},
+      {"-9223372036854775808", "-9223372036854775808"},
+      {"123456789012345678901234567890", "123456789012345678901234567890"},
+      {"-123456789012345678901234567890", "-123456789012345678901234567890"},
+      {"1e2", "1e2"},
+      {"1.50", "1.50"},
+      {"-0", "-0"},
+      {"7", "7"},
+      {R"("\u00e9\n")", R"("\u00e9\n")"},
+      {R"("a b")", R"("a b")"},
+      {"[ 1 , 123456789012345678901234567890 ,\t\"x y\" ]",
+       R"([1,123456789012345678901234567890,"x y"])"},
+      {R"({ "b" : 1 , "a" : [ ] })", R"({"b":1,"a":[]})"},
+      {"null", "null"},
+      {"true", "true"},
+  };
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.sent);
+    for (const std::string& line : {"{\"id\":" + c.sent + ",\"cmd\":\"status\"}",
+                                    "{ \"cmd\" : \"status\" , \"i\\u0064\" : " + c.sent + " }",
+                                    "{\"cmd\":\"nope\",\"id\":" + c.sent + "}"}) {
+      SCOPED_TRACE(line);
+      const ParsedControlRequest p = ParseControlRequest(line);
+      EXPECT_EQ(p.id_text, c.echoed);
+      EXPECT_EQ(p.id, json::parse(c.sent));
+      if (p.ok) {
+        EXPECT_EQ(p.request.id_text, c.echoed);
+      }
+      const json reply =
+          p.ok ? OkReply(p.request.id, {{"state", "idle"}}) : ErrorReply(p.id, p.error);
+      const std::string wire = ToControlReplyLine(reply, p.id_text);
+      EXPECT_EQ(wire.substr(0, 6 + c.echoed.size() + 1), "{\"id\":" + c.echoed + ",");
+      EXPECT_EQ(wire.back(), '\n');
+      EXPECT_EQ(wire.find('\n'), wire.size() - 1);
+      const json back = json::parse(wire);
+      EXPECT_EQ(back["id"], json::parse(c.sent));
+      EXPECT_EQ(back["ok"], p.ok);
+    }
+  }
+  // No id: null. An id the reply object lacks or gets wrong is still the request's.
+  EXPECT_EQ(ParseControlRequest(R"({"cmd":"status"})").id_text, "null");
+  EXPECT_EQ(ToControlReplyLine(json{{"ok", true}}, "12345678901234567890123"),
+            "{\"id\":12345678901234567890123,\"ok\":true}\n");
+  EXPECT_EQ(ToControlReplyLine(json{{"ok", true}, {"id", 3}}, ""), "{\"id\":null,\"ok\":true}\n");
+  EXPECT_EQ(ToControlReplyLine(json::object(), "1"), "{\"id\":1}\n");
+  const json not_object = json::parse(ToControlReplyLine(json::array(), "1"));
+  EXPECT_EQ(not_object["id"], 1);
+  EXPECT_EQ(not_object["error"]["code"], "internal");
+}
+
 TEST(ControlProtocolTest, InvalidJsonMessageQuotesLittleInput) {
   const std::string line = "{\"cmd\":\"status\",\"id\":\"" + std::string(5000, 'x') + "\u0001\"}";
   const ControlError e = ParseError(line);
@@ -205,10 +296,47 @@ TEST(ControlProtocolTest, RepliesAndEvents) {
   }
 }
 
-TEST(ControlProtocolDeathTest, ReservedKeysInDataAreProgrammerErrors) {
-  EXPECT_DEATH(OkReply(1, {{"ok", false}}), "reserved keys");
-  EXPECT_DEATH(OkReply(1, json::array()), "reserved keys");
-  EXPECT_DEATH(EventMessage("state", {{"ok", true}}), "reserved keys");
+// Issue #12 item 1: the service's status carried "error" in state failed and OkReply aborted
+// the daemon on it. Data is built at run time, so a reserved key must come back as a
+// well-formed internal error naming the key, never an abort.
+TEST(ControlProtocolTest, ReservedKeysInReplyDataAreAnInternalErrorNamingTheKey) {
+  for (const char* key : {"error", "ok", "id"}) {
+    SCOPED_TRACE(key);
+    const json data = {{"state", "failed"}, {key, "view 50 does not exist"}};
+    const json reply = OkReply(7, data);
+    EXPECT_EQ(reply["id"], 7);
+    EXPECT_EQ(reply["ok"], false);
+    EXPECT_EQ(reply["error"]["code"], "internal");
+    EXPECT_THAT(reply["error"]["message"].get<std::string>(),
+                HasSubstr("reserved key \"" + std::string(key) + "\""));
+    EXPECT_FALSE(reply.contains("state"));  // nothing of the data is sent
+    EXPECT_THAT(ReplyDataProblem(data), HasSubstr(key));
+    const json back = json::parse(ToControlLine(reply));
+    EXPECT_EQ(back, reply);
+  }
+  const json reply = OkReply("x", json::array({1, 2}));
+  EXPECT_EQ(reply["ok"], false);
+  EXPECT_EQ(reply["id"], "x");
+  EXPECT_THAT(reply["error"]["message"].get<std::string>(), HasSubstr("array, not an object"));
+  EXPECT_EQ(ReplyDataProblem({{"state", "idle"}}), "");
+}
+
+TEST(ControlProtocolTest, ReservedKeysInEventDataAreAVisibleInternalError) {
+  for (const json& data :
+       {json{{"ok", true}, {"state", "idle"}}, json{{"event", "view"}}, json("text")}) {
+    SCOPED_TRACE(data.dump());
+    EXPECT_NE(EventDataProblem(data), "");
+    const json event = EventMessage("state", data);
+    EXPECT_EQ(event["event"], "state");
+    EXPECT_FALSE(event.contains("ok"));
+    EXPECT_EQ(event["error"]["code"], "internal");
+    EXPECT_THAT(event["error"]["message"].get<std::string>(),
+                HasSubstr("the daemon built an invalid state event"));
+    EXPECT_FALSE(event.contains("state"));
+  }
+  // "error" is an event's own key (a status event in state failed carries one).
+  EXPECT_EQ(EventDataProblem({{"error", "x"}}), "");
+  EXPECT_EQ(EventMessage("status", {{"error", "x"}})["error"], "x");
 }
 
 TEST(ControlProtocolTest, InvalidUtf8NeverThrowsWhenSerialised) {
@@ -335,7 +463,7 @@ TEST(PermissionTest, RootDaemonUserAndListsMayMutate) {
   policy.allow_uids = {1000};
   policy.allow_gids = {27};
   auto allowed = [&](uint32_t uid, uint32_t gid) {
-    return IsPrivilegedPeer({uid, gid, 1}, policy);
+    return IsPrivilegedPeer({uid, gid, 1, {}}, policy);
   };
   EXPECT_TRUE(allowed(0, 0));        // root
   EXPECT_TRUE(allowed(998, 998));    // the daemon's own user
@@ -348,13 +476,36 @@ TEST(PermissionTest, RootDaemonUserAndListsMayMutate) {
   EXPECT_FALSE(allowed(65534, 65534));
 }
 
+// Issue #12 item 13: allow_gids matched the primary gid only.
+TEST(PermissionTest, SupplementaryGroupsCountForAllowGids) {
+  AccessPolicy policy;
+  policy.daemon_uid = 998;
+  policy.allow_gids = {27, 65534};
+  EXPECT_TRUE(IsPrivilegedPeer({1001, 1001, 1, {100, 27}}, policy));
+  EXPECT_FALSE(IsPrivilegedPeer({1001, 1001, 1, {100, 28}}, policy));
+  EXPECT_FALSE(IsPrivilegedPeer({1001, 1001, 1, {65534}}, policy));  // never the overflow id
+  const auto denied = CheckPermission(ControlCommand::kReset, {1001, 1001, 1, {100, 28}}, policy);
+  ASSERT_TRUE(denied);
+  EXPECT_EQ(denied->message,
+            "reset changes the daemon's state: uid 1001 (gid 1001, groups 100, 28) is neither "
+            "root, the daemon's user (uid 998) nor listed in control.allow_uids / "
+            "control.allow_gids");
+  // A peer in thousands of groups gets a message of bounded length.
+  PeerCredentials many{1001, 1001, 1, {}};
+  for (uint32_t g = 2000; g < 6000; ++g) many.groups.push_back(g);
+  const auto long_denied = CheckPermission(ControlCommand::kReset, many, policy);
+  ASSERT_TRUE(long_denied);
+  EXPECT_THAT(long_denied->message, HasSubstr("2015, ... (4000 groups)"));
+  EXPECT_LE(long_denied->message.size(), 400u);
+}
+
 TEST(PermissionTest, OnlyMutatingCommandsAreChecked) {
   const AccessPolicy policy{{}, {}, 998};
-  const PeerCredentials stranger{1234, 100, 42};
+  const PeerCredentials stranger{1234, 100, 42, {}};
   for (ControlCommand c : AllControlCommands()) {
     const auto denied = CheckPermission(c, stranger, policy);
     EXPECT_EQ(denied.has_value(), IsMutating(c)) << ControlCommandName(c);
-    EXPECT_FALSE(CheckPermission(c, {0, 0, 1}, policy).has_value());
+    EXPECT_FALSE(CheckPermission(c, {0, 0, 1, {}}, policy).has_value());
   }
   const auto denied = CheckPermission(ControlCommand::kSave, stranger, policy);
   ASSERT_TRUE(denied);
