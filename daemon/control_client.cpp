@@ -49,32 +49,37 @@ std::string ConnectError(const std::string& path, int err) {
   }
 }
 
+// The string at `key` of `object`, or `fallback` when it is absent or not a string (what a
+// peer sends is never trusted to have the right types: json::value() would throw).
+std::string StringAt(const json& object, const char* key, const std::string& fallback) {
+  const auto it = object.find(key);
+  return it != object.end() && it->is_string() ? it->get<std::string>() : fallback;
+}
+
 // Checks the greeting; empty when it is calibd's current protocol.
-std::string CheckGreeting(const std::string& path, const json& greeting) {
+std::string CheckGreeting(const std::string& path, const json& greeting, const std::string& line) {
   // A daemon serving too many clients answers an error reply instead of greeting.
   const auto ok = greeting.find("ok");
   const auto refusal = greeting.find("error");
-  if (ok != greeting.end() && *ok == false && refusal != greeting.end() &&
-      refusal->is_object()) {
-    return "the daemon at " + path + " refused the connection: " +
-           refusal->value("code", std::string("?")) + ": " +
-           refusal->value("message", std::string("?"));
+  if (ok != greeting.end() && *ok == false && refusal != greeting.end() && refusal->is_object()) {
+    return "the daemon at " + path + " refused the connection: " + StringAt(*refusal, "code", "?") +
+           ": " + StringAt(*refusal, "message", "?");
   }
   const auto event = greeting.find("event");
   const auto protocol = greeting.find("protocol");
   if (event == greeting.end() || *event != "hello" || protocol == greeting.end() ||
       *protocol != "calibd.control") {
-    return "the server at " + path +
-           " is not a calibd control socket (greeting: " + Excerpt(greeting.dump()) + ")";
+    return "the server at " + path + " is not a calibd control socket (greeting: " + Excerpt(line) +
+           ")";
   }
   const auto version = greeting.find("protocol_version");
   if (version == greeting.end() || !version->is_number_integer()) {
     return "the daemon at " + path + " sent no integer protocol_version in its greeting";
   }
   if (*version != kControlProtocolVersion) {
-    return "the daemon at " + path + " speaks calibd.control protocol version " +
-           version->dump() + ", this client speaks version " +
-           std::to_string(kControlProtocolVersion) + " (install matching calibd and calibctl)";
+    return "the daemon at " + path + " speaks calibd.control protocol version " + version->dump() +
+           ", this client speaks version " + std::to_string(kControlProtocolVersion) +
+           " (install matching calibd and calibctl)";
   }
   return "";
 }
@@ -130,7 +135,8 @@ std::unique_ptr<ControlClient> ControlClient::Connect(const std::string& socket_
   }
 
   json greeting;
-  switch (client->ReadMessage(deadline, &greeting, error)) {
+  std::string greeting_line;
+  switch (client->ReadMessage(deadline, &greeting, error, &greeting_line)) {
     case ReadResult::kMessage:
       break;
     case ReadResult::kTimeout:
@@ -141,7 +147,7 @@ std::unique_ptr<ControlClient> ControlClient::Connect(const std::string& socket_
       *error = "while waiting for the greeting: " + *error;
       return nullptr;
   }
-  *error = CheckGreeting(socket_path, greeting);
+  *error = CheckGreeting(socket_path, greeting, greeting_line);
   if (!error->empty()) return nullptr;
   client->greeting_ = std::move(greeting);
   return client;
@@ -184,9 +190,9 @@ bool ControlClient::WriteAll(const std::string& bytes, Clock::time_point deadlin
       }
       continue;
     }
-    Break(err == EPIPE || err == ECONNRESET ? "the daemon closed the connection (" +
-                                                  socket_path_ + ")"
-                                            : "cannot send to " + socket_path_ + ": " + Errno(err));
+    Break(err == EPIPE || err == ECONNRESET
+              ? "the daemon closed the connection (" + socket_path_ + ")"
+              : "cannot send to " + socket_path_ + ": " + Errno(err));
     *error = broken_;
     return false;
   }
@@ -194,7 +200,7 @@ bool ControlClient::WriteAll(const std::string& bytes, Clock::time_point deadlin
 }
 
 ControlClient::ReadResult ControlClient::ReadMessage(Clock::time_point deadline, json* message,
-                                                     std::string* error) {
+                                                     std::string* error, std::string* line) {
   for (;;) {
     // Lines already received come first, even after the daemon closed the connection.
     LineReader::Item item;
@@ -204,13 +210,26 @@ ControlClient::ReadResult ControlClient::ReadMessage(Clock::time_point deadline,
                  std::to_string(kMaxIncomingLineBytes) + " bytes";
         return ReadResult::kError;
       }
-      json parsed = json::parse(item.line, nullptr, /*allow_exceptions=*/false);
+      // Bounded before parsing: whoever reads the message may recurse into it (dump,
+      // comparison, calibctl's formatting), and a peer could nest it millions deep.
+      if (JsonNestingDepth(item.line, kMaxIncomingNestingDepth) > kMaxIncomingNestingDepth) {
+        *error = "the daemon at " + socket_path_ + " sent a line nested deeper than " +
+                 std::to_string(kMaxIncomingNestingDepth) + " levels: " + Excerpt(item.line);
+        return ReadResult::kError;
+      }
+      json parsed;
+      try {
+        parsed = json::parse(item.line, nullptr, /*allow_exceptions=*/false);
+      } catch (const json::exception&) {
+        parsed = json(json::value_t::discarded);
+      }
       if (!parsed.is_object()) {
-        *error = "the daemon at " + socket_path_ + " sent a line that is not a JSON object: " +
-                 Excerpt(item.line);
+        *error = "the daemon at " + socket_path_ +
+                 " sent a line that is not a JSON object: " + Excerpt(item.line);
         return ReadResult::kError;
       }
       *message = std::move(parsed);
+      if (line != nullptr) *line = std::move(item.line);
       return ReadResult::kMessage;
     }
     if (!broken_.empty()) {
@@ -272,8 +291,8 @@ std::optional<json> ControlClient::Call(json request, std::chrono::milliseconds 
       case ReadResult::kMessage:
         break;
       case ReadResult::kTimeout:
-        *error = "no reply from " + socket_path_ + " within " + std::to_string(timeout.count()) +
-                 " ms";
+        *error =
+            "no reply from " + socket_path_ + " within " + std::to_string(timeout.count()) + " ms";
         return std::nullopt;
       case ReadResult::kError:
         return std::nullopt;
@@ -284,8 +303,9 @@ std::optional<json> ControlClient::Call(json request, std::chrono::milliseconds 
     }
     const auto reply_id = message.find("id");
     if (reply_id != message.end() && *reply_id == id) return message;
-    const bool unreadable_request = (reply_id == message.end() || reply_id->is_null()) &&
-                                    message.value("ok", true) == false;
+    const auto ok = message.find("ok");
+    const bool unreadable_request =
+        (reply_id == message.end() || reply_id->is_null()) && ok != message.end() && *ok == false;
     if (unreadable_request) return message;
     // A late reply to an earlier call that timed out: nobody waits for it any more.
   }

@@ -36,6 +36,9 @@ class ControlClient {
   // (per-view poses, optimizer history), far more than the 64 KiB the daemon accepts from
   // clients; a longer line is a broken daemon and fails the call waiting for it.
   static constexpr size_t kMaxIncomingLineBytes = 64 * 1024 * 1024;
+  // Deepest array/object nesting accepted in a line from the daemon (its documents nest a
+  // handful of levels); a deeper line fails the call like a line that is not JSON.
+  static constexpr int kMaxIncomingNestingDepth = 256;
 
   // Connects to the daemon's socket and reads its greeting, within `timeout` in all. Checks
   // that the greeting is {"event":"hello","protocol":"calibd.control","protocol_version":
@@ -62,7 +65,9 @@ class ControlClient {
   // request this client sends carries an id.
   // Returns nullopt and sets *error on: a request that is not an object or whose line exceeds
   // kMaxControlLineBytes (nothing is sent), a timeout, the connection closing or failing, a
-  // line from the daemon that is not a JSON object. After a timeout the connection stays
+  // line from the daemon that is not a JSON object or is nested deeper than
+  // kMaxIncomingNestingDepth. Nothing the daemon (or whatever answers on the socket) sends
+  // makes a call throw or abort. After a timeout the connection stays
   // usable unless the request was only partly written (then every later call fails).
   std::optional<nlohmann::json> Call(nlohmann::json request, std::chrono::milliseconds timeout,
                                      std::string* error);
@@ -86,8 +91,9 @@ class ControlClient {
 
   using Clock = std::chrono::steady_clock;
   enum class ReadResult { kMessage, kTimeout, kError };
-  // The next JSON object from the daemon, reading until `deadline`.
-  ReadResult ReadMessage(Clock::time_point deadline, nlohmann::json* message, std::string* error);
+  // The next JSON object from the daemon, reading until `deadline`; its text in *line if given.
+  ReadResult ReadMessage(Clock::time_point deadline, nlohmann::json* message, std::string* error,
+                         std::string* line = nullptr);
   bool WriteAll(const std::string& bytes, Clock::time_point deadline, std::string* error);
   // Marks the connection dead; every later call fails with `reason`.
   void Break(const std::string& reason);

@@ -170,8 +170,7 @@ TEST(ControlClientTest, WrongProtocolVersionIsRefusedNamingBothVersions) {
   std::string error;
   EXPECT_EQ(ControlClient::Connect(server.path(), 2s, &error), nullptr);
   EXPECT_NE(error.find(server.path()), std::string::npos) << error;
-  EXPECT_NE(error.find("version " + std::to_string(kControlProtocolVersion + 1)),
-            std::string::npos)
+  EXPECT_NE(error.find("version " + std::to_string(kControlProtocolVersion + 1)), std::string::npos)
       << error;
   EXPECT_NE(error.find("version " + std::to_string(kControlProtocolVersion)), std::string::npos)
       << error;
@@ -199,9 +198,9 @@ TEST(ControlClientTest, ServerThatIsNotCalibdIsRefused) {
 
 TEST(ControlClientTest, RefusalInsteadOfAGreetingIsReported) {
   TempDir dir;
-  FakeServer server(
-      dir.path(), Echo,
-      ToControlLine(ErrorReply(nullptr, {ControlErrorCode::kInternal, "too many control clients"})));
+  FakeServer server(dir.path(), Echo,
+                    ToControlLine(ErrorReply(
+                        nullptr, {ControlErrorCode::kInternal, "too many control clients"})));
   std::string error;
   EXPECT_EQ(ControlClient::Connect(server.path(), 2s, &error), nullptr);
   EXPECT_EQ(error, "the daemon at " + server.path() +
@@ -506,13 +505,54 @@ TEST(ControlClientTest, BadRequestsAreRefusedWithoutSending) {
   ASSERT_NE(client, nullptr) << error;
   EXPECT_FALSE(client->Call(json::array({1}), 1s, &error));
   EXPECT_NE(error.find("must be a JSON object, got array"), std::string::npos) << error;
-  EXPECT_FALSE(
-      client->Call({{"cmd", "status"}, {"pad", std::string(kMaxControlLineBytes, 'x')}}, 1s,
-                   &error));
+  EXPECT_FALSE(client->Call({{"cmd", "status"}, {"pad", std::string(kMaxControlLineBytes, 'x')}},
+                            1s, &error));
   EXPECT_NE(error.find("the daemon accepts at most 65536"), std::string::npos) << error;
   // Still usable, and the server saw neither.
   ASSERT_TRUE(client->Call({{"cmd", "status"}}, 2s, &error)) << error;
   EXPECT_EQ(server.requests().size(), 1u);
+}
+
+// Issue #12 item 1 (a peer's behaviour): json::value() threw type_error on a refusal whose
+// code is not a string and on an "ok" that is not a boolean; whatever answers on the socket,
+// the client returns an error value and never throws.
+TEST(ControlClientTest, WrongTypesFromThePeerAreErrorsNotExceptions) {
+  TempDir dir;
+  FakeServer refusal(dir.path(), Echo,
+                     R"({"ok":false,"error":{"code":5,"message":[1]}})"
+                     "\n");
+  std::string error;
+  EXPECT_EQ(ControlClient::Connect(refusal.path(), 2s, &error), nullptr);
+  EXPECT_EQ(error, "the daemon at " + refusal.path() + " refused the connection: ?: ?");
+
+  TempDir dir2;
+  FakeServer odd_ok(dir2.path(), [](const json& request, Peer* peer) {
+    peer->Send(R"({"id":null,"ok":"no"})"
+               "\n");  // not our reply: ignored
+    peer->SendJson(OkReply(request["id"], {{"state", "idle"}}));
+  });
+  auto client = ControlClient::Connect(odd_ok.path(), 2s, &error);
+  ASSERT_NE(client, nullptr) << error;
+  const auto reply = client->Call({{"cmd", "status"}}, 2s, &error);
+  ASSERT_TRUE(reply) << error;
+  EXPECT_EQ((*reply)["state"], "idle");
+}
+
+TEST(ControlClientTest, ALineNestedMillionsDeepIsAnErrorNotAStackOverflow) {
+  TempDir dir;
+  const size_t depth = 4 * 1000 * 1000;
+  const std::string deep = "{\"a\":" + std::string(depth, '[') + std::string(depth, ']') + "}\n";
+  FakeServer greeting(dir.path(), Echo, deep);
+  std::string error;
+  EXPECT_EQ(ControlClient::Connect(greeting.path(), 10s, &error), nullptr);
+  EXPECT_NE(error.find("nested deeper than 256 levels"), std::string::npos) << error;
+
+  TempDir dir2;
+  FakeServer reply(dir2.path(), [&](const json&, Peer* peer) { peer->Send(deep); });
+  auto client = ControlClient::Connect(reply.path(), 2s, &error);
+  ASSERT_NE(client, nullptr) << error;
+  EXPECT_FALSE(client->Call({{"cmd", "status"}}, 10s, &error));
+  EXPECT_NE(error.find("nested deeper than 256 levels"), std::string::npos) << error;
 }
 
 // The client against the daemon's real server (daemon/control_server.h): the greeting,
