@@ -618,7 +618,8 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   top.Required("control");
   if (const json* control = top.Object("control")) {
     const Section s(*control, "control", &errors);
-    s.CheckKeys({"socket", "allow_uids", "allow_gids"});
+    s.CheckKeys({"socket", "allow_uids", "allow_gids", "max_clients", "max_clients_per_uid",
+                 "reserved_privileged", "idle_timeout_s"});
     s.Required("socket");
     if (s.String("socket", &c.control.socket)) {
       c.control.socket = Resolve(c.control.socket, base_dir);
@@ -638,6 +639,41 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
     ids.clear();
     if (s.IntList("allow_gids", 0, 4294967294LL, &ids))
       c.control.allow_gids.assign(ids.begin(), ids.end());
+    // Each connection costs a descriptor and up to 1 MiB of queued output: 4096 is far more
+    // than a camera's operators need and still bounded.
+    constexpr int kMaxClients = 4096;
+    const std::string clients_range = "must be in [1, " + std::to_string(kMaxClients) + "]";
+    // Absent (the default) or a valid value: the reserve is checked against it.
+    bool max_clients_ok = !s.Has("max_clients");
+    if (s.Int("max_clients", &c.control.max_clients)) {
+      max_clients_ok = c.control.max_clients >= 1 && c.control.max_clients <= kMaxClients;
+      s.Check(max_clients_ok, "max_clients", clients_range);
+    }
+    if (s.Int("max_clients_per_uid", &c.control.max_clients_per_uid)) {
+      s.Check(c.control.max_clients_per_uid >= 1 && c.control.max_clients_per_uid <= kMaxClients,
+              "max_clients_per_uid", clients_range);
+    }
+    if (s.Int("reserved_privileged", &c.control.reserved_privileged)) {
+      if (c.control.reserved_privileged < 0 || c.control.reserved_privileged >= kMaxClients) {
+        s.Check(false, "reserved_privileged",
+                "must be in [0, " + std::to_string(kMaxClients - 1) + "]");
+      } else if (max_clients_ok && c.control.reserved_privileged >= c.control.max_clients) {
+        s.Check(false, "reserved_privileged",
+                "must be in [0, control.max_clients - 1 = " +
+                    std::to_string(c.control.max_clients - 1) +
+                    "]: at least one connection must stay open to unprivileged peers");
+      }
+    } else if (max_clients_ok && !s.Has("reserved_privileged") &&
+               c.control.reserved_privileged >= c.control.max_clients) {
+      s.Check(false, "max_clients",
+              "the default control.reserved_privileged (" +
+                  std::to_string(c.control.reserved_privileged) +
+                  ") must be smaller: set control.reserved_privileged too");
+    }
+    if (s.Double("idle_timeout_s", &c.control.idle_timeout_s)) {
+      s.Check(c.control.idle_timeout_s >= 0.0 && c.control.idle_timeout_s <= 86400.0,
+              "idle_timeout_s", "must be in [0, 86400] (0 = never)");
+    }
   }
 
   top.Required("state_dir");
@@ -766,7 +802,11 @@ json ConfigToJson(const Config& c) {
           {"control",
            {{"socket", c.control.socket},
             {"allow_uids", c.control.allow_uids},
-            {"allow_gids", c.control.allow_gids}}},
+            {"allow_gids", c.control.allow_gids},
+            {"max_clients", c.control.max_clients},
+            {"max_clients_per_uid", c.control.max_clients_per_uid},
+            {"reserved_privileged", c.control.reserved_privileged},
+            {"idle_timeout_s", c.control.idle_timeout_s}}},
           {"state_dir", c.state_dir},
           {"log", {{"level", c.log.level}}},
           {"verify", {{"every_s", c.verify.every_s}, {"views", c.verify.views}}}};

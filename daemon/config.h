@@ -59,9 +59,19 @@ struct ControlConfig {
   // Unix stream socket path (absolute after resolution); shorter than 108 bytes (sun_path).
   std::string socket;
   // Peers allowed to run mutating commands besides root and the daemon's own user: by uid,
-  // or by their primary gid as SO_PEERCRED reports it. Empty = nobody else.
+  // or by group (the peer's primary gid or one of its supplementary groups, SO_PEERGROUPS).
+  // Empty = nobody else. These peers and root are the "privileged" ones below.
   std::vector<uint32_t> allow_uids;
   std::vector<uint32_t> allow_gids;
+  // Connection limits (daemon/control_server.h, "Connection limits"): connections served at
+  // once, in [1, 4096]; of those, connections one unprivileged uid may hold, in [1, 4096]; and
+  // slots kept for privileged peers, in [0, max_clients - 1].
+  int max_clients = 128;
+  int max_clients_per_uid = 32;
+  int reserved_privileged = 8;
+  // Seconds after which a connection that is not subscribed and sends no request (and takes
+  // none of its output) is closed; 0 = never. In [0, 86400].
+  double idle_timeout_s = 60.0;
 };
 
 struct LogConfig {

@@ -12,8 +12,8 @@
 #include <algorithm>
 #include <atomic>
 #include <cerrno>
-#include <cstddef>
 #include <chrono>
+#include <cstddef>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -43,6 +43,26 @@ constexpr int kMaxAcceptsPerWake = 32;
 // readable; it is left out of the epoll set this long instead of spinning on it.
 constexpr auto kAcceptPause = std::chrono::milliseconds(100);
 constexpr size_t kReadChunkBytes = 64 * 1024;
+// Bound on idle_timeout_s: a day, far below what a steady_clock duration can hold.
+constexpr double kMaxIdleTimeoutS = 86400.0;
+// SO_PEERGROUPS (Linux 4.13) as asm-generic/socket.h numbers it, for older libc headers.
+#ifndef SO_PEERGROUPS
+#define SO_PEERGROUPS 59
+#endif
+
+// True for 1, 10, 100, ...: what is logged of an event a peer can repeat at will, so that a
+// connect loop cannot flood the journal.
+bool PowerOfTen(uint64_t n) {
+  uint64_t power = 1;
+  while (power * 10 <= n) power *= 10;
+  return n == power;
+}
+
+std::string Seconds(double s) {
+  char text[32];
+  std::snprintf(text, sizeof(text), "%g", s);
+  return text;
+}
 
 std::string SystemError(int err) { return std::strerror(err); }
 
@@ -79,13 +99,40 @@ void CloseFd(int* fd) {
 
 }  // namespace
 
+std::vector<std::string> ControlServerOptions::Validate() const {
+  std::vector<std::string> errors;
+  if (max_clients < 1) errors.push_back("max_clients = 0: must be >= 1");
+  if (max_clients_per_uid < 1) errors.push_back("max_clients_per_uid = 0: must be >= 1");
+  if (max_clients >= 1 && reserved_privileged >= max_clients) {
+    errors.push_back("reserved_privileged = " + std::to_string(reserved_privileged) +
+                     ": must be < max_clients (" + std::to_string(max_clients) +
+                     "), or no unprivileged peer could ever connect");
+  }
+  if (!(idle_timeout_s >= 0.0 && idle_timeout_s <= kMaxIdleTimeoutS)) {
+    errors.push_back("idle_timeout_s = " + Seconds(idle_timeout_s) + ": must be in [0, " +
+                     Seconds(kMaxIdleTimeoutS) + "] (0 = never)");
+  }
+  if (max_queued_bytes_per_client < 1) {
+    errors.push_back("max_queued_bytes_per_client = 0: must be >= 1");
+  }
+  if ((socket_mode & ~mode_t{0777}) != 0) {
+    char mode[16];
+    std::snprintf(mode, sizeof(mode), "%o", static_cast<unsigned>(socket_mode));
+    errors.push_back(std::string("socket_mode = ") + mode +
+                     ": only permission bits (0777) are allowed");
+  }
+  return errors;
+}
+
 class ControlServer::Impl {
  public:
   struct Client {
     uint64_t id = 0;
     int fd = -1;
     PeerCredentials peer;
+    bool privileged = false;  // IsPrivilegedPeer, as of accept
     LineReader reader;
+    Clock::time_point last_active;  // last complete request line or output taken
 
     // Server thread only.
     std::string sending;  // being written; bytes before send_pos are gone
@@ -96,8 +143,8 @@ class ControlServer::Impl {
     uint32_t epoll_mask = 0;      // as registered
 
     // Guarded by mu_.
-    std::string queued;      // appended to by replies and Publish(), taken by the writer
-    size_t in_flight = 0;    // sending.size() - send_pos, as of the writer's last update
+    std::string queued;    // appended to by replies and Publish(), taken by the writer
+    size_t in_flight = 0;  // sending.size() - send_pos, as of the writer's last update
     bool subscribed = false;
     std::vector<std::string> kinds;  // empty = all
     bool dirty = false;              // listed in dirty_
@@ -105,7 +152,14 @@ class ControlServer::Impl {
   };
 
   Impl(const ControlServerOptions& options, Handler handler)
-      : options_(options), handler_(std::move(handler)), read_buffer_(kReadChunkBytes) {}
+      : options_(options),
+        handler_(std::move(handler)),
+        // Out of range (NaN included) is refused by Validate() in Open(); never converted.
+        idle_timeout_(options.idle_timeout_s > 0.0 && options.idle_timeout_s <= kMaxIdleTimeoutS
+                          ? std::chrono::duration_cast<Clock::duration>(
+                                std::chrono::duration<double>(options.idle_timeout_s))
+                          : Clock::duration::zero()),
+        read_buffer_(kReadChunkBytes) {}
 
   ~Impl() { Stop(); }
 
@@ -132,6 +186,12 @@ class ControlServer::Impl {
   bool AdoptSocket(std::string* error);
   void Loop();
   void Accept();
+  // Fills *peer from SO_PEERCRED and SO_PEERGROUPS; false (logged) if the first fails.
+  bool ReadPeer(int fd, PeerCredentials* peer);
+  // Empty when a new connection from `peer` may be served; else why not (the refusal line).
+  std::string Refusal(const PeerCredentials& peer, bool privileged) const;
+  // Closes the clients idle for idle_timeout_ and schedules the next check.
+  void CloseIdle();
   void SetAcceptEnabled(bool enabled);
   // Each returns false when it closed the client (which must then not be touched).
   bool ReadFrom(Client* c);
@@ -140,7 +200,8 @@ class ControlServer::Impl {
   void HandleLine(Client* c, const LineReader::Item& item);
   json Answer(Client* c, const ControlRequest& request);
   void Queue(Client* c, const std::string& line);
-  void UpdateEpoll(Client* c);
+  // False (logged) when epoll_ctl failed: the caller closes the client.
+  bool UpdateEpoll(Client* c);
   void ProcessDirty();
   void Close(Client* c, const char* why);
   size_t Unsent(const Client* c) {  // server thread; takes mu_
@@ -155,6 +216,7 @@ class ControlServer::Impl {
 
   const ControlServerOptions options_;
   const Handler handler_;
+  const Clock::duration idle_timeout_;  // zero: never
   std::string socket_path_;
   int listen_fd_ = -1;
   int epoll_fd_ = -1;
@@ -174,6 +236,12 @@ class ControlServer::Impl {
   std::vector<char> read_buffer_;
   bool accept_enabled_ = true;
   Clock::time_point accept_resume_at_;
+  std::unordered_map<uint32_t, size_t> unprivileged_per_uid_;  // open connections
+  // No client can be idle before this (it may be earlier than needed, never later).
+  Clock::time_point next_idle_check_ = Clock::time_point::max();
+  bool groups_unavailable_logged_ = false;
+  uint64_t idle_closed_ = 0;
+  uint64_t bad_events_ = 0;  // Publish() calls with data EventMessage refuses (under mu_)
 
   mutable std::mutex mu_;
   std::vector<Client*> subscribers_;  // clients stay alive while listed (Close() unlists)
@@ -187,19 +255,9 @@ bool ControlServer::Impl::Open(std::string* error) {
     *error = "control server: no request handler given";
     return false;
   }
-  if (options_.max_clients < 1) {
-    *error = "control server: max_clients = 0: must be >= 1";
-    return false;
-  }
-  if (options_.max_queued_bytes_per_client < 1) {
-    *error = "control server: max_queued_bytes_per_client = 0: must be >= 1";
-    return false;
-  }
-  if ((options_.socket_mode & ~mode_t{0777}) != 0) {
-    char mode[16];
-    std::snprintf(mode, sizeof(mode), "%o", static_cast<unsigned>(options_.socket_mode));
-    *error = std::string("control server: socket_mode = ") + mode +
-             ": only permission bits (0777) are allowed";
+  if (const std::vector<std::string> problems = options_.Validate(); !problems.empty()) {
+    *error = "control server:";
+    for (size_t i = 0; i < problems.size(); ++i) *error += (i ? "; " : " ") + problems[i];
     return false;
   }
   epoll_fd_ = ::epoll_create1(EPOLL_CLOEXEC);
@@ -253,8 +311,8 @@ bool ControlServer::Impl::CreateSocket(std::string* error) {
       return false;
     }
     if (err != ECONNREFUSED) {
-      *error = "cannot tell whether the socket " + path + " is in use: connect: " +
-               SystemError(err);
+      *error =
+          "cannot tell whether the socket " + path + " is in use: connect: " + SystemError(err);
       return false;
     }
     if (::unlink(path.c_str()) != 0 && errno != ENOENT) {
@@ -315,8 +373,9 @@ bool ControlServer::Impl::AdoptSocket(std::string* error) {
   len = sizeof(int);
   ::getsockopt(fd, SOL_SOCKET, SO_ACCEPTCONN, &listening, &len);
   if (domain != AF_UNIX || type != SOCK_STREAM || !listening) {
-    *error = name + " is not a listening Unix stream socket (check the ListenStream= of the "
-                    "calibd@.socket unit)";
+    *error = name +
+             " is not a listening Unix stream socket (check the ListenStream= of the "
+             "calibd@.socket unit)";
     return false;
   }
   const int flags = ::fcntl(fd, F_GETFL);
@@ -341,16 +400,19 @@ bool ControlServer::Impl::AdoptSocket(std::string* error) {
 void ControlServer::Impl::Loop() {
   epoll_event events[64];
   while (!stop_requested_.load()) {
+    Clock::time_point wake_at = next_idle_check_;
+    if (!accept_enabled_) wake_at = std::min(wake_at, accept_resume_at_);
     int timeout_ms = -1;
-    if (!accept_enabled_) {
-      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
-          accept_resume_at_ - Clock::now());
-      timeout_ms = static_cast<int>(std::max<int64_t>(0, left.count()) + 1);
+    if (wake_at != Clock::time_point::max()) {
+      // Rounded up, so the loop never wakes just before the deadline and spins.
+      const auto left = std::chrono::ceil<std::chrono::milliseconds>(wake_at - Clock::now());
+      timeout_ms = static_cast<int>(std::clamp<int64_t>(left.count(), 0, 1000 * 1000));
     }
     const int n = ::epoll_wait(epoll_fd_, events, 64, timeout_ms);
     if (n < 0) {
       if (errno == EINTR) continue;
-      // Only a broken descriptor (a programmer error) makes epoll_wait fail.
+      // Only a broken descriptor or argument (EBADF, EFAULT, EINVAL: a programmer error, never
+      // a peer's doing) makes epoll_wait fail.
       spdlog::critical("control server: epoll_wait: {}", SystemError(errno));
       std::abort();
     }
@@ -381,6 +443,7 @@ void ControlServer::Impl::Loop() {
     if (stop_requested_.load()) break;
     ProcessDirty();
     if (!accept_enabled_ && Clock::now() >= accept_resume_at_) SetAcceptEnabled(true);
+    if (Clock::now() >= next_idle_check_) CloseIdle();
   }
 }
 
@@ -410,13 +473,16 @@ void ControlServer::Impl::Accept() {
       SetAcceptEnabled(false);
       return;
     }
-    if (clients_.size() >= options_.max_clients) {
+    PeerCredentials peer;
+    if (!ReadPeer(fd, &peer)) {
+      ::close(fd);
+      continue;
+    }
+    const bool privileged = IsPrivilegedPeer(peer, options_.policy);
+    if (const std::string why = Refusal(peer, privileged); !why.empty()) {
       // One short line fits in a fresh socket's buffer, so this send does not block.
-      const std::string line = ToControlLine(ErrorReply(
-          nullptr, ControlError{ControlErrorCode::kInternal,
-                                "too many control clients: calibd serves at most " +
-                                    std::to_string(options_.max_clients) +
-                                    " at once; try again later"}));
+      const std::string line =
+          ToControlLine(ErrorReply(nullptr, ControlError{ControlErrorCode::kTooManyClients, why}));
       (void)!::send(fd, line.data(), line.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
       ::close(fd);
       uint64_t refused;
@@ -424,30 +490,23 @@ void ControlServer::Impl::Accept() {
         std::lock_guard lock(mu_);
         refused = ++stats_.clients_refused;
       }
-      // Logged at the 1st, 10th, 100th... refusal: a connect loop must not flood the journal.
-      uint64_t power = 1;
-      while (power * 10 <= refused) power *= 10;
-      if (refused == power) {
-        spdlog::warn("control server: {} already has {} clients; refused a connection ({} so far)",
-                     socket_path_, options_.max_clients, refused);
+      if (PowerOfTen(refused)) {
+        spdlog::warn("control server: refused a connection from pid {} uid {} ({} so far): {}",
+                     peer.pid, peer.uid, refused, why);
       }
-      continue;
-    }
-    ucred cred{};
-    socklen_t len = sizeof(cred);
-    if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0) {
-      spdlog::warn("control server: SO_PEERCRED on a new connection: {}; closing it",
-                   SystemError(errno));
-      ::close(fd);
       continue;
     }
     auto client = std::make_unique<Client>();
     Client* c = client.get();
     c->id = next_id_++;
     c->fd = fd;
-    c->peer.uid = cred.uid;
-    c->peer.gid = cred.gid;
-    c->peer.pid = cred.pid;
+    c->peer = std::move(peer);
+    c->privileged = privileged;
+    c->last_active = Clock::now();
+    if (!privileged) ++unprivileged_per_uid_[c->peer.uid];
+    if (idle_timeout_ > Clock::duration::zero()) {
+      next_idle_check_ = std::min(next_idle_check_, c->last_active + idle_timeout_);
+    }
     clients_.emplace(c->id, std::move(client));
     {
       std::lock_guard lock(mu_);
@@ -457,8 +516,106 @@ void ControlServer::Impl::Accept() {
     spdlog::debug("control server: client {} connected (pid {}, uid {}, gid {})", c->id,
                   c->peer.pid, c->peer.uid, c->peer.gid);
     Queue(c, ToControlLine(GreetingMessage(options_.daemon_version)));
-    UpdateEpoll(c);  // registers it
+    if (!UpdateEpoll(c)) {  // registers it
+      Close(c, "epoll_ctl failed");
+      continue;
+    }
     Flush(c);
+  }
+}
+
+bool ControlServer::Impl::ReadPeer(int fd, PeerCredentials* peer) {
+  ucred cred{};
+  socklen_t len = sizeof(cred);
+  if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0) {
+    spdlog::warn("control server: SO_PEERCRED on a new connection: {}; closing it",
+                 SystemError(errno));
+    return false;
+  }
+  peer->uid = cred.uid;
+  peer->gid = cred.gid;
+  peer->pid = cred.pid;
+  // The peer's supplementary groups as of its connect(); ERANGE tells the size needed.
+  std::vector<gid_t> groups(32);
+  for (int attempt = 0; attempt < 2; ++attempt) {
+    len = static_cast<socklen_t>(groups.size() * sizeof(gid_t));
+    if (::getsockopt(fd, SOL_SOCKET, SO_PEERGROUPS, groups.data(), &len) == 0) {
+      groups.resize(len / sizeof(gid_t));
+      peer->groups.assign(groups.begin(), groups.end());
+      return true;
+    }
+    if (errno != ERANGE) break;
+    groups.resize(len / sizeof(gid_t) + 1);
+  }
+  if (!groups_unavailable_logged_) {
+    groups_unavailable_logged_ = true;
+    spdlog::warn(
+        "control server: SO_PEERGROUPS unavailable ({}): control.allow_gids matches peers' "
+        "primary gid only, not their supplementary groups (needs Linux >= 4.13)",
+        SystemError(errno));
+  }
+  return true;
+}
+
+std::string ControlServer::Impl::Refusal(const PeerCredentials& peer, bool privileged) const {
+  const size_t open = clients_.size();
+  if (open >= options_.max_clients) {
+    return "too many control clients: calibd serves at most " +
+           std::to_string(options_.max_clients) + " at once (control.max_clients); try again later";
+  }
+  if (privileged) return "";
+  if (open >= options_.max_clients - options_.reserved_privileged) {
+    return "too many control clients: the " +
+           std::to_string(options_.max_clients - options_.reserved_privileged) +
+           " connections open to unprivileged peers are in use (control.max_clients = " +
+           std::to_string(options_.max_clients) + ", of which control.reserved_privileged = " +
+           std::to_string(options_.reserved_privileged) +
+           " are kept for root, the daemon's user and control.allow_uids / allow_gids); try "
+           "again later";
+  }
+  const auto it = unprivileged_per_uid_.find(peer.uid);
+  if (it != unprivileged_per_uid_.end() && it->second >= options_.max_clients_per_uid) {
+    return "too many control clients: uid " + std::to_string(peer.uid) + " already holds " +
+           std::to_string(it->second) + " connections, the most one user may " +
+           "(control.max_clients_per_uid = " + std::to_string(options_.max_clients_per_uid) +
+           "); close one and try again";
+  }
+  return "";
+}
+
+void ControlServer::Impl::CloseIdle() {
+  next_idle_check_ = Clock::time_point::max();
+  if (idle_timeout_ <= Clock::duration::zero()) return;
+  const Clock::time_point now = Clock::now();
+  std::vector<Client*> idle;
+  {
+    std::lock_guard lock(mu_);  // `subscribed` is guarded by it
+    for (auto& [id, c] : clients_) {
+      if (c->subscribed || c->dropped) continue;
+      const Clock::time_point due = c->last_active + idle_timeout_;
+      if (due <= now) {
+        idle.push_back(c.get());
+      } else {
+        next_idle_check_ = std::min(next_idle_check_, due);
+      }
+    }
+  }
+  for (Client* c : idle) {
+    Queue(c,
+          ToControlLine(ErrorReply(
+              nullptr, ControlError{ControlErrorCode::kIdleTimeout,
+                                    "closed: no request for " + Seconds(options_.idle_timeout_s) +
+                                        " s (control.idle_timeout_s); reconnect to go on"})));
+    {
+      std::lock_guard lock(mu_);
+      ++stats_.clients_closed_idle;
+    }
+    if (PowerOfTen(++idle_closed_)) {
+      spdlog::info("control server: closed client {} (pid {}, uid {}): idle for {} s ({} so far)",
+                   c->id, c->peer.pid, c->peer.uid, Seconds(options_.idle_timeout_s), idle_closed_);
+    }
+    // One attempt to get the line out; Flush() may already close it (the peer is gone).
+    if (Flush(c)) Close(c, "idle");
   }
 }
 
@@ -496,13 +653,14 @@ bool ControlServer::Impl::ProcessLines(Client* c) {
 }
 
 void ControlServer::Impl::HandleLine(Client* c, const LineReader::Item& item) {
+  c->last_active = Clock::now();  // a complete line, even a bad one, is not idleness
   if (item.kind == LineReader::Kind::kTooLong) {
     {
       std::lock_guard lock(mu_);
       ++stats_.requests_handled;
       ++stats_.lines_too_long;
     }
-    Queue(c, ToControlLine(ErrorReply(nullptr, LineTooLongError())));
+    Queue(c, ToControlReplyLine(ErrorReply(nullptr, LineTooLongError()), "null"));
     return;
   }
   ParsedControlRequest parsed = ParseControlRequest(item.line);
@@ -512,14 +670,15 @@ void ControlServer::Impl::HandleLine(Client* c, const LineReader::Item& item) {
       ++stats_.requests_handled;
       ++stats_.request_errors;
     }
-    Queue(c, ToControlLine(ErrorReply(parsed.id, parsed.error)));
+    Queue(c, ToControlReplyLine(ErrorReply(parsed.id, parsed.error), parsed.id_text));
     return;
   }
   const ControlRequest& request = parsed.request;
   if (request.command == ControlCommand::kSubscribe) {
     const std::vector<std::string>& kinds =
         request.events.empty() ? ControlEventKinds() : request.events;
-    const std::string line = ToControlLine(OkReply(request.id, {{"events", kinds}}));
+    const std::string line =
+        ToControlReplyLine(OkReply(request.id, {{"events", kinds}}), request.id_text);
     // The reply is queued in the same critical section that registers the subscriber, so
     // every event reaches the client after the reply, none before.
     std::lock_guard lock(mu_);
@@ -534,14 +693,14 @@ void ControlServer::Impl::HandleLine(Client* c, const LineReader::Item& item) {
     }
     return;
   }
-  if (std::optional<ControlError> denied = CheckPermission(request.command, c->peer,
-                                                           options_.policy)) {
+  if (std::optional<ControlError> denied =
+          CheckPermission(request.command, c->peer, options_.policy)) {
     {
       std::lock_guard lock(mu_);
       ++stats_.requests_handled;
       ++stats_.permission_denied;
     }
-    Queue(c, ToControlLine(ErrorReply(request.id, *denied)));
+    Queue(c, ToControlReplyLine(ErrorReply(request.id, *denied), request.id_text));
     return;
   }
   json reply = Answer(c, request);
@@ -550,7 +709,8 @@ void ControlServer::Impl::HandleLine(Client* c, const LineReader::Item& item) {
     ++stats_.requests_handled;
     ++stats_.handler_calls;
   }
-  Queue(c, ToControlLine(reply));
+  // The request's own id text, whatever id the handler put in: echoed exactly.
+  Queue(c, ToControlReplyLine(std::move(reply), request.id_text));
 }
 
 json ControlServer::Impl::Answer(Client* c, const ControlRequest& request) {
@@ -560,19 +720,17 @@ json ControlServer::Impl::Answer(Client* c, const ControlRequest& request) {
     if (reply.is_object()) return reply;
     spdlog::error("control server: the handler answered {} with a {}, not an object", command,
                   reply.type_name());
-    return ErrorReply(request.id,
-                      ControlError{ControlErrorCode::kInternal,
-                                   "the daemon built no valid reply to " + command});
+    return ErrorReply(request.id, ControlError{ControlErrorCode::kInternal,
+                                               "the daemon built no valid reply to " + command});
   } catch (const std::exception& e) {
     spdlog::error("control server: the handler failed on {}: {}", command, e.what());
-    return ErrorReply(request.id, ControlError{ControlErrorCode::kInternal,
-                                               "the daemon failed to answer " + command + ": " +
-                                                   e.what()});
-  } catch (...) {
-    spdlog::error("control server: the handler failed on {} (unknown exception)", command);
     return ErrorReply(request.id,
                       ControlError{ControlErrorCode::kInternal,
-                                   "the daemon failed to answer " + command});
+                                   "the daemon failed to answer " + command + ": " + e.what()});
+  } catch (...) {
+    spdlog::error("control server: the handler failed on {} (unknown exception)", command);
+    return ErrorReply(request.id, ControlError{ControlErrorCode::kInternal,
+                                               "the daemon failed to answer " + command});
   }
 }
 
@@ -600,6 +758,7 @@ bool ControlServer::Impl::Flush(Client* c) {
                                c->sending.size() - c->send_pos, MSG_NOSIGNAL | MSG_DONTWAIT);
       if (n > 0) {
         c->send_pos += static_cast<size_t>(n);
+        c->last_active = Clock::now();  // the peer takes its output: not idle
         continue;
       }
       if (n < 0 && errno == EINTR) continue;
@@ -626,26 +785,32 @@ bool ControlServer::Impl::Flush(Client* c) {
     Close(c, "peer closed");
     return false;
   }
-  UpdateEpoll(c);
+  if (!UpdateEpoll(c)) {
+    Close(c, "epoll_ctl failed");
+    return false;
+  }
   return true;
 }
 
-void ControlServer::Impl::UpdateEpoll(Client* c) {
+bool ControlServer::Impl::UpdateEpoll(Client* c) {
   uint32_t mask = 0;
   if (!c->reading_paused && !c->input_closed) mask |= EPOLLIN;
   if (c->send_pos < c->sending.size()) mask |= EPOLLOUT;
-  if (c->registered && c->epoll_mask == mask) return;
+  if (c->registered && c->epoll_mask == mask) return true;
   // An empty mask still reports EPOLLHUP/EPOLLERR, all a paused, written-out client needs.
   epoll_event ev{};
   ev.events = mask;
   ev.data.u64 = c->id;
   if (::epoll_ctl(epoll_fd_, c->registered ? EPOLL_CTL_MOD : EPOLL_CTL_ADD, c->fd, &ev) != 0) {
-    // Only a programmer error (a closed descriptor) can make this fail.
-    spdlog::critical("control server: epoll_ctl on client {}: {}", c->id, SystemError(errno));
-    std::abort();
+    // Not only a programmer error: ENOMEM, or ENOSPC past fs.epoll.max_user_watches, which
+    // many connections can reach. That client is closed; the others are served on.
+    spdlog::error("control server: epoll_ctl on client {}: {}; closing it", c->id,
+                  SystemError(errno));
+    return false;
   }
   c->registered = true;
   c->epoll_mask = mask;
+  return true;
 }
 
 void ControlServer::Impl::ProcessDirty() {
@@ -688,6 +853,12 @@ void ControlServer::Impl::Close(Client* c, const char* why) {
     dropped = c->dropped;
     stats_.clients_connected = clients_.size() - 1;
   }
+  if (!c->privileged) {
+    if (auto it = unprivileged_per_uid_.find(c->peer.uid);
+        it != unprivileged_per_uid_.end() && --it->second == 0) {
+      unprivileged_per_uid_.erase(it);
+    }
+  }
   if (dropped) {
     spdlog::warn(
         "control server: dropped subscriber {} (pid {}, uid {}): it read too slowly and more "
@@ -696,12 +867,25 @@ void ControlServer::Impl::Close(Client* c, const char* why) {
   } else {
     spdlog::debug("control server: client {} closed ({})", c->id, why);
   }
-  ::epoll_ctl(epoll_fd_, EPOLL_CTL_DEL, c->fd, nullptr);
+  if (c->registered) ::epoll_ctl(epoll_fd_, EPOLL_CTL_DEL, c->fd, nullptr);
   ::close(c->fd);
   clients_.erase(c->id);
 }
 
 void ControlServer::Impl::Publish(const std::string& kind, const json& data) {
+  if (const std::string problem = EventDataProblem(data); !problem.empty()) {
+    // A daemon bug, not the subscribers' business to crash over: they get EventMessage's
+    // internal-error event; the journal gets a line now and then.
+    uint64_t bad;
+    {
+      std::lock_guard lock(mu_);
+      bad = ++bad_events_;
+    }
+    if (PowerOfTen(bad)) {
+      spdlog::error("control server: an invalid {} event was published: {} ({} so far)",
+                    kind.substr(0, 64), problem, bad);
+    }
+  }
   {
     std::lock_guard lock(mu_);
     ++stats_.events_published;
@@ -714,7 +898,8 @@ void ControlServer::Impl::Publish(const std::string& kind, const json& data) {
     std::lock_guard lock(mu_);
     bool any_dropped = false;
     for (Client* c : subscribers_) {
-      if (!c->kinds.empty() && std::find(c->kinds.begin(), c->kinds.end(), kind) == c->kinds.end()) {
+      if (!c->kinds.empty() &&
+          std::find(c->kinds.begin(), c->kinds.end(), kind) == c->kinds.end()) {
         continue;
       }
       if (c->queued.size() + c->in_flight + line.size() > options_.max_queued_bytes_per_client) {
@@ -754,8 +939,9 @@ void ControlServer::Impl::Stop() {
   if (stopped_) return;
   if (thread_.joinable()) {
     if (std::this_thread::get_id() == thread_.get_id()) {
-      std::fprintf(stderr, "%s:%d: ControlServer::Stop() called from its own handler\n",
-                   __FILE__, __LINE__);
+      // A programmer error (the handler's code), never a peer's: joining itself would hang.
+      std::fprintf(stderr, "%s:%d: ControlServer::Stop() called from its own handler\n", __FILE__,
+                   __LINE__);
       std::abort();
     }
     stop_requested_ = true;
@@ -782,6 +968,7 @@ void ControlServer::Impl::Stop() {
     ::close(c->fd);
   }
   clients_.clear();
+  unprivileged_per_uid_.clear();
   {
     std::lock_guard lock(mu_);
     stats_.clients_connected = 0;
@@ -793,8 +980,8 @@ void ControlServer::Impl::Stop() {
   if (created_file_) {
     // Only the file this server bound: if a newer daemon replaced it, it is not ours.
     struct stat st;
-    if (::lstat(socket_path_.c_str(), &st) == 0 && S_ISSOCK(st.st_mode) &&
-        st.st_dev == file_dev_ && st.st_ino == file_ino_) {
+    if (::lstat(socket_path_.c_str(), &st) == 0 && S_ISSOCK(st.st_mode) && st.st_dev == file_dev_ &&
+        st.st_ino == file_ino_) {
       ::unlink(socket_path_.c_str());
     }
     created_file_ = false;

@@ -2,12 +2,33 @@
 // daemon/control_protocol.h to many clients at once from ONE thread (an epoll loop over
 // non-blocking sockets, woken by an eventfd).
 //
-// Per connection: SO_PEERCRED is read on accept and the greeting line is sent. Each request
+// Per connection: SO_PEERCRED and SO_PEERGROUPS are read on accept, the connection limits
+// below are checked, and the greeting line is sent. Each request
 // line is parsed (ParseControlRequest); a bad line, a too-long line (LineTooLongError) or a
 // mutating command from a peer without permission (CheckPermission) is answered with an error
 // reply by the server itself and the connection goes on. `subscribe` is handled by the server
 // too (it records the event kinds). Every other request goes to the Handler, whose reply is
-// sent as is. Replies come in request order.
+// sent as is, with the request's id written exactly as the client sent it
+// (ToControlReplyLine). Replies come in request order.
+//
+// Connection limits, so that no unprivileged user can lock the operator out. A peer is
+// privileged when IsPrivilegedPeer() says so (root, the daemon's user, control.allow_uids /
+// control.allow_gids). A connection over a limit gets one line, {"id":null,"ok":false,
+// "error":{"code":"too_many_clients","message":<which limit, its config key and value>}},
+// instead of the greeting, and is closed:
+//   - max_clients: connections served at once, privileged or not;
+//   - reserved_privileged: of those, slots only privileged peers may take: an unprivileged
+//     peer is refused once max_clients - reserved_privileged connections are open;
+//   - max_clients_per_uid: connections one unprivileged uid may hold at once (privileged peers
+//     are bounded by max_clients only). Under systemd's PrivateUsers=yes every peer looks like
+//     uid 65534, so this then bounds all unprivileged peers together.
+// Idle connections are closed: a connection is idle while it is not subscribed and it has
+// neither sent a complete request line (a bad or too-long line counts, an unfinished one does
+// not) nor taken any of its pending output (a reply being written that the peer reads);
+// after idle_timeout_s of that it is sent {"id":null,"ok":false,"error":{"code":
+// "idle_timeout",...}} (one attempt, without waiting) and closed. A subscriber is never idle:
+// it waits for events by design, and one that stops reading is dropped by the output bound
+// below instead.
 //
 // Output is buffered per client and written as the socket accepts it, so nothing a client
 // does (or fails to do) ever blocks the loop, the handler's caller or Publish():
@@ -29,6 +50,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -55,11 +77,24 @@ struct ControlServerOptions {
   AccessPolicy policy;
   // Sent in the greeting (GreetingMessage).
   std::string daemon_version;
-  // Clients served at once; one more is sent an error line and closed. >= 1.
+  // Connections served at once (see "Connection limits" above); one more is sent a
+  // too_many_clients line and closed. >= 1. Each costs a descriptor and up to
+  // max_queued_bytes_per_client of output.
   size_t max_clients = 128;
+  // Connections one unprivileged uid may hold at once. >= 1.
+  size_t max_clients_per_uid = 32;
+  // Of max_clients, the slots kept for privileged peers. < max_clients.
+  size_t reserved_privileged = 8;
+  // Seconds an idle connection (see above) is kept; 0 = never closed for idleness. In
+  // [0, 86400].
+  double idle_timeout_s = 60.0;
   // Bound on a client's unsent output, bytes (see above). >= 1; 1 MiB holds about a thousand
   // status events.
   size_t max_queued_bytes_per_client = size_t{1} << 20;
+
+  // Every violation of the ranges above, each naming the field, the value and the rule
+  // ("max_clients = 0: must be >= 1"); empty when the options are usable.
+  std::vector<std::string> Validate() const;
 };
 
 class ControlServer {
@@ -72,18 +107,19 @@ class ControlServer {
       std::function<nlohmann::json(const ControlRequest& request, const PeerCredentials& peer)>;
 
   struct Stats {
-    size_t clients_connected = 0;          // now
-    size_t subscribers = 0;                // now: connected clients that sent `subscribe`
-    uint64_t clients_accepted = 0;         // total, served connections since Start()
-    uint64_t clients_refused = 0;          // total, connections closed because of max_clients
-    uint64_t requests_handled = 0;         // request lines answered, errors included
-    uint64_t handler_calls = 0;            // of those, answered by the handler
-    uint64_t request_errors = 0;           // lines refused as invalid (parse errors)
-    uint64_t lines_too_long = 0;           // lines longer than kMaxControlLineBytes
-    uint64_t permission_denied = 0;        // mutating commands refused
-    uint64_t events_published = 0;         // Publish() calls
-    uint64_t events_queued = 0;            // event lines queued, summed over subscribers
-    uint64_t subscribers_dropped_slow = 0; // disconnected for exceeding the output bound
+    size_t clients_connected = 0;           // now
+    size_t subscribers = 0;                 // now: connected clients that sent `subscribe`
+    uint64_t clients_accepted = 0;          // total, served connections since Start()
+    uint64_t clients_refused = 0;           // total, connections refused by a connection limit
+    uint64_t clients_closed_idle = 0;       // total, connections closed after idle_timeout_s
+    uint64_t requests_handled = 0;          // request lines answered, errors included
+    uint64_t handler_calls = 0;             // of those, answered by the handler
+    uint64_t request_errors = 0;            // lines refused as invalid (parse errors)
+    uint64_t lines_too_long = 0;            // lines longer than kMaxControlLineBytes
+    uint64_t permission_denied = 0;         // mutating commands refused
+    uint64_t events_published = 0;          // Publish() calls
+    uint64_t events_queued = 0;             // event lines queued, summed over subscribers
+    uint64_t subscribers_dropped_slow = 0;  // disconnected for exceeding the output bound
   };
 
   // Creates (or adopts, with options.listen_fd) the listening socket and starts the server
@@ -94,8 +130,8 @@ class ControlServer {
   // The socket file is bound under a umask that allows no more than socket_mode, then chmod'ed
   // to exactly socket_mode, so it is never wider even for an instant. The umask is process
   // wide: call Start() before other threads create files (the daemon does, at startup).
-  static std::unique_ptr<ControlServer> Start(const ControlServerOptions& options,
-                                              Handler handler, std::string* error);
+  static std::unique_ptr<ControlServer> Start(const ControlServerOptions& options, Handler handler,
+                                              std::string* error);
 
   ~ControlServer();  // Stop()
   ControlServer(const ControlServer&) = delete;
@@ -107,7 +143,9 @@ class ControlServer {
   void Stop();
 
   // Sends the event {"event": kind, ...data} to every subscriber that asked for `kind` (or
-  // for all kinds). `data` must be an object without an "event" key (EventMessage). Any
+  // for all kinds). `data` should be an object without the keys "event" and "ok"; when it is
+  // not (a daemon bug), subscribers get EventMessage's internal-error event instead and the
+  // server logs it (the 1st, 10th, 100th... time). Any
   // thread; never waits for a client: the line is formatted once, appended to each
   // subscriber's buffer and the server thread is woken to write it. A subscriber whose buffer
   // would exceed max_queued_bytes_per_client is disconnected instead. The handler may publish
@@ -128,8 +166,8 @@ class ControlServer {
 
 // For the daemon's status JSON (e.g. under "control").
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ControlServer::Stats, clients_connected, subscribers,
-                                   clients_accepted, clients_refused, requests_handled,
-                                   handler_calls, request_errors, lines_too_long,
+                                   clients_accepted, clients_refused, clients_closed_idle,
+                                   requests_handled, handler_calls, request_errors, lines_too_long,
                                    permission_denied, events_published, events_queued,
                                    subscribers_dropped_slow)
 

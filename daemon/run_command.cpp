@@ -203,6 +203,10 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server_options.policy.allow_uids = config.control.allow_uids;
   server_options.policy.allow_gids = config.control.allow_gids;
   server_options.policy.daemon_uid = static_cast<uint32_t>(getuid());
+  server_options.max_clients = static_cast<size_t>(config.control.max_clients);
+  server_options.max_clients_per_uid = static_cast<size_t>(config.control.max_clients_per_uid);
+  server_options.reserved_privileged = static_cast<size_t>(config.control.reserved_privileged);
+  server_options.idle_timeout_s = config.control.idle_timeout_s;
   server_options.daemon_version = CALIBD_VERSION;
   CalibrationService* svc = service.get();
   auto server = ControlServer::Start(

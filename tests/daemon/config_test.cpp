@@ -142,6 +142,53 @@ TEST(ConfigTest, AllowLists) {
   EXPECT_THAT(r.config.control.allow_gids, ElementsAre(27u));
 }
 
+// Issue #12 item 4: the connection limits are configurable, bounded, and default to what the
+// server's own defaults are.
+TEST(ConfigTest, ControlConnectionLimits) {
+  const ConfigLoadResult defaults = ParseConfig(ReplayConfig(), "t.json", "");
+  ASSERT_THAT(defaults.errors, IsEmpty());
+  EXPECT_EQ(defaults.config.control.max_clients, 128);
+  EXPECT_EQ(defaults.config.control.max_clients_per_uid, 32);
+  EXPECT_EQ(defaults.config.control.reserved_privileged, 8);
+  EXPECT_EQ(defaults.config.control.idle_timeout_s, 60.0);
+  const ConfigLoadResult r = ParseConfig(
+      R"({"camera": {"source": "replay", "path": "p"}, "state_dir": "/s",
+          "control": {"socket": "/s.sock", "max_clients": 10, "max_clients_per_uid": 3,
+                      "reserved_privileged": 9, "idle_timeout_s": 0.5}})",
+      "t.json", "");
+  ASSERT_THAT(r.errors, IsEmpty());
+  EXPECT_EQ(r.config.control.max_clients, 10);
+  EXPECT_EQ(r.config.control.max_clients_per_uid, 3);
+  EXPECT_EQ(r.config.control.reserved_privileged, 9);
+  EXPECT_EQ(r.config.control.idle_timeout_s, 0.5);
+  const nlohmann::json written = ConfigToJson(r.config)["control"];
+  EXPECT_EQ(written["max_clients"], 10);
+  EXPECT_EQ(written["max_clients_per_uid"], 3);
+  EXPECT_EQ(written["reserved_privileged"], 9);
+  EXPECT_EQ(written["idle_timeout_s"], 0.5);
+  EXPECT_THAT(Errors(R"({"camera": {"source": "replay", "path": "p"}, "state_dir": "/s",
+                         "control": {"socket": "/c", "max_clients": 0, "max_clients_per_uid": 5000,
+                                     "reserved_privileged": 1, "idle_timeout_s": -1}})"),
+              ElementsAre("control.max_clients = 0: must be in [1, 4096]",
+                          "control.max_clients_per_uid = 5000: must be in [1, 4096]",
+                          "control.idle_timeout_s = -1: must be in [0, 86400] (0 = never)"));
+  EXPECT_THAT(Errors(R"({"camera": {"source": "replay", "path": "p"}, "state_dir": "/s",
+                         "control": {"socket": "/c", "max_clients": 4, "reserved_privileged": 4,
+                                     "idle_timeout_s": 1e6}})"),
+              ElementsAre("control.reserved_privileged = 4: must be in [0, control.max_clients - "
+                          "1 = 3]: at least one connection must stay open to unprivileged peers",
+                          "control.idle_timeout_s = 1000000.0: must be in [0, 86400] (0 = never)"));
+  EXPECT_THAT(Errors(R"({"camera": {"source": "replay", "path": "p"}, "state_dir": "/s",
+                         "control": {"socket": "/c", "reserved_privileged": -1,
+                                     "max_clients": "many"}})"),
+              ElementsAre("control.max_clients: expected an integer, got string",
+                          "control.reserved_privileged = -1: must be in [0, 4095]"));
+  // The default reserve (8) does not fit a smaller max_clients: said so, not clamped.
+  EXPECT_THAT(Errors(R"({"camera": {"source": "replay", "path": "p"}, "state_dir": "/s",
+                         "control": {"socket": "/c", "max_clients": 4}})"),
+              ElementsAre(HasSubstr("control.max_clients = 4: the default")));
+}
+
 TEST(ConfigTest, OutOfRangeNamesKeyValueAndRule) {
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p", "fps": -3})")),
               ElementsAre("camera.fps = -3: must be > 0"));

@@ -4,6 +4,7 @@
 
 #include <fcntl.h>
 #include <poll.h>
+#include <sys/prctl.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/syscall.h>
@@ -101,7 +102,8 @@ class RawClient {
       }
       scanned_ = buffer_.size();
       if (eof_) return std::nullopt;
-      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now());
+      const auto left =
+          std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now());
       if (left.count() <= 0) return std::nullopt;
       pollfd p{fd_, POLLIN, 0};
       const int rc = ::poll(&p, 1, static_cast<int>(left.count()));
@@ -245,8 +247,8 @@ TEST_F(ControlServerTest, PipelinedRequestsInOneWriteAreAnsweredInOrder) {
     } else if (i % 5 == 4) {
       batch += "{\"id\":" + std::to_string(i) + ",\"cmd\":\"subscribe\",\"events\":[\"state\"]}\n";
     } else {
-      batch += "{\"id\":" + std::to_string(i) + ",\"cmd\":\"" +
-               (i % 2 == 0 ? "status" : "save") + "\"}\r\n";
+      batch += "{\"id\":" + std::to_string(i) + ",\"cmd\":\"" + (i % 2 == 0 ? "status" : "save") +
+               "\"}\r\n";
     }
   }
   ASSERT_TRUE(client.Send(batch));
@@ -310,7 +312,8 @@ TEST_F(ControlServerTest, ATooLongLineIsRefusedAndTheNextRequestWorks) {
   StartServer();
   RawClient client;
   ASSERT_TRUE(client.ConnectGreeted(path_));
-  const std::string huge = "{\"id\":1,\"cmd\":\"status\",\"pad\":\"" + std::string(70 * 1024, 'x') + "\"}";
+  const std::string huge =
+      "{\"id\":1,\"cmd\":\"status\",\"pad\":\"" + std::string(70 * 1024, 'x') + "\"}";
   ASSERT_TRUE(client.Send(huge + "\n" + R"({"id":2,"cmd":"status"})" + "\n"));
   std::optional<json> reply = client.ReadJson();
   ASSERT_TRUE(reply);
@@ -403,12 +406,20 @@ struct ChildRun {
   int exit_status = -1;
 };
 
-// Forks a child that takes the given uid and gid, connects to `path`, sends `request`, and
-// reads until it has seen `lines` newlines; the parent gets what it read through a pipe.
-// The parent has other threads (the server's), so the child uses only raw system calls: no
-// allocation, no locks, no stdio.
+// Takes the given supplementary groups, gid and uid in a forked child, with raw system calls
+// only: the parent has other threads (the server's), so glibc's setuid() would try to signal
+// them, and the child may not allocate or lock. False if any call fails.
+bool BecomeInChild(uint32_t uid, uint32_t gid, const std::vector<gid_t>& groups) {
+  return ::syscall(SYS_setgroups, groups.size(), groups.empty() ? nullptr : groups.data()) == 0 &&
+         ::syscall(SYS_setresgid, gid, gid, gid) == 0 &&
+         ::syscall(SYS_setresuid, uid, uid, uid) == 0;
+}
+
+// Forks a child that takes the given uid, gid and supplementary groups, connects to `path`,
+// sends `request`, and reads until it has seen `lines` newlines; the parent gets what it read
+// through a pipe. The child uses only raw system calls: no allocation, no locks, no stdio.
 ChildRun RunClientAs(const std::string& path, uint32_t uid, uint32_t gid,
-                     const std::string& request, int lines) {
+                     const std::string& request, int lines, const std::vector<gid_t>& groups = {}) {
   ChildRun run;
   const sockaddr_un addr = Address(path);
   int pipe_fds[2];
@@ -417,10 +428,7 @@ ChildRun RunClientAs(const std::string& path, uint32_t uid, uint32_t gid,
   if (pid < 0) return run;
   if (pid == 0) {
     ::close(pipe_fds[0]);
-    // Raw syscalls: glibc's setuid() would try to signal the parent's other threads.
-    if (::syscall(SYS_setgroups, 0, nullptr) != 0) ::_exit(2);
-    if (::syscall(SYS_setresgid, gid, gid, gid) != 0) ::_exit(3);
-    if (::syscall(SYS_setresuid, uid, uid, uid) != 0) ::_exit(4);
+    if (!BecomeInChild(uid, gid, groups)) ::_exit(2);
     const int fd = ::socket(AF_UNIX, SOCK_STREAM, 0);
     if (fd < 0) ::_exit(5);
     timeval tv{5, 0};
@@ -498,8 +506,8 @@ TEST_F(ControlServerTest, MutatingCommandsNeedPermissionByUidOrGid) {
   options.policy.allow_uids = {4242, 65534};  // 65534 (nobody) is never granted by a list
   options.policy.allow_gids = {4300};
   StartServer(options);
-  const std::string requests = std::string(R"({"id":1,"cmd":"start_capture"})") + "\n" +
-                               R"({"id":2,"cmd":"status"})" + "\n";
+  const std::string requests =
+      std::string(R"({"id":1,"cmd":"start_capture"})") + "\n" + R"({"id":2,"cmd":"status"})" + "\n";
   struct Case {
     uint32_t uid, gid;
     bool allowed;
@@ -538,6 +546,283 @@ TEST_F(ControlServerTest, MutatingCommandsNeedPermissionByUidOrGid) {
   EXPECT_EQ(server_->stats().permission_denied, 2u);
 }
 
+// Issue #12 item 13: allow_gids matched only the primary gid, not the groups a user is in.
+TEST_F(ControlServerTest, ASupplementaryGroupInAllowGidsGrantsMutatingCommands) {
+  if (::geteuid() != 0) GTEST_SKIP() << "needs root to fork children with other groups";
+  ControlServerOptions options = Options();
+  options.socket_mode = 0666;
+  options.policy.allow_gids = {4300};
+  StartServer(options);
+  const std::string request = std::string(R"({"id":1,"cmd":"start_capture"})") + "\n";
+  // Primary gid 4301 is not listed; the supplementary group 4300 is.
+  ChildRun run = RunClientAs(path_, 4245, 4301, request, 2, {4302, 4300});
+  ASSERT_EQ(run.exit_status, 0) << run.output;
+  std::vector<json> lines = JsonLines(run.output);
+  ASSERT_EQ(lines.size(), 2u) << run.output;
+  EXPECT_EQ(lines[1]["ok"], true) << lines[1].dump();
+  EXPECT_EQ(handler_calls_.load(), 1);
+  // In neither: refused, and the message names the groups it saw.
+  run = RunClientAs(path_, 4245, 4301, request, 2, {4302});
+  ASSERT_EQ(run.exit_status, 0) << run.output;
+  lines = JsonLines(run.output);
+  ASSERT_EQ(lines.size(), 2u) << run.output;
+  EXPECT_EQ(ErrorCode(lines[1]), "permission_denied");
+  EXPECT_NE(lines[1]["error"]["message"].get<std::string>().find("(gid 4301, groups 4302)"),
+            std::string::npos)
+      << lines[1].dump();
+  EXPECT_EQ(handler_calls_.load(), 1);
+}
+
+// --- connection limits --------------------------------------------------------------------
+
+// A connection held open by a forked child with another uid: it connects, hands the first
+// line it reads (the greeting or a refusal) to the parent, then stays connected, sending
+// nothing, until killed (destroyed). It dies with the test process too (PR_SET_PDEATHSIG).
+class HeldConnection {
+ public:
+  HeldConnection(const std::string& path, uint32_t uid, uint32_t gid = 0) {
+    if (gid == 0) gid = uid;
+    const sockaddr_un addr = Address(path);
+    const pid_t parent = ::getpid();
+    int out[2];
+    if (::pipe2(out, O_CLOEXEC) != 0) return;
+    pid_ = ::fork();
+    if (pid_ == 0) {
+      ::close(out[0]);
+      if (!BecomeInChild(uid, gid, {})) ::_exit(2);
+      // After the uid change, which clears the parent-death signal.
+      ::prctl(PR_SET_PDEATHSIG, SIGKILL);
+      if (::getppid() != parent) ::_exit(5);
+      const int fd = ::socket(AF_UNIX, SOCK_STREAM, 0);
+      if (fd < 0) ::_exit(3);
+      timeval tv{10, 0};  // a server that never writes cannot hold the child forever
+      ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
+      if (::connect(fd, reinterpret_cast<const sockaddr*>(&addr), sizeof(addr)) != 0) ::_exit(3);
+      char c;
+      while (::read(fd, &c, 1) == 1) {
+        if (::write(out[1], &c, 1) != 1) ::_exit(4);
+        if (c == '\n') break;
+      }
+      ::close(out[1]);
+      while (true) ::pause();  // open and silent until killed
+    }
+    ::close(out[1]);
+    // The first line, or what came before the child closed its end.
+    const auto deadline = Clock::now() + std::chrono::seconds(10);
+    char buf[512];
+    while (Clock::now() < deadline && first_line_.find('\n') == std::string::npos) {
+      pollfd p{out[0], POLLIN, 0};
+      if (::poll(&p, 1, 200) <= 0) continue;
+      const ssize_t n = ::read(out[0], buf, sizeof(buf));
+      if (n <= 0) break;
+      first_line_.append(buf, static_cast<size_t>(n));
+    }
+    ::close(out[0]);
+  }
+  ~HeldConnection() {
+    if (pid_ > 0) {
+      ::kill(pid_, SIGKILL);
+      ::waitpid(pid_, nullptr, 0);
+    }
+  }
+  HeldConnection(const HeldConnection&) = delete;
+  HeldConnection& operator=(const HeldConnection&) = delete;
+
+  json first() const { return json::parse(first_line_, nullptr, false); }
+  bool greeted() const { return first() == GreetingMessage(kVersion); }
+
+ private:
+  pid_t pid_ = -1;
+  std::string first_line_;
+};
+
+// Issue #12 item 4: 128 idle connections from anyone locked everybody out, root included.
+TEST_F(ControlServerTest, UnprivilegedUsersFillingTheServerNeverLockOutRootOrTheAllowedUsers) {
+  if (::geteuid() != 0) GTEST_SKIP() << "needs root to fork children with other uids";
+  ControlServerOptions options = Options();
+  options.socket_mode = 0666;
+  options.max_clients = 7;
+  options.reserved_privileged = 3;
+  options.max_clients_per_uid = 2;
+  options.policy.allow_uids = {4242};
+  StartServer(options);
+  // Two users take the 4 unreserved slots with idle connections.
+  std::vector<std::unique_ptr<HeldConnection>> held;
+  for (uint32_t uid : {4001u, 4001u, 4002u, 4002u}) {
+    held.push_back(std::make_unique<HeldConnection>(path_, uid));
+    ASSERT_TRUE(held.back()->greeted()) << held.back()->first().dump();
+  }
+  // A third user is refused with a line naming the reserve...
+  HeldConnection third(path_, 4003);
+  EXPECT_EQ(ErrorCode(third.first()), "too_many_clients");
+  const std::string refusal = third.first()["error"]["message"];
+  EXPECT_NE(refusal.find("control.reserved_privileged = 3"), std::string::npos) << refusal;
+  EXPECT_TRUE(third.first()["id"].is_null());
+  // ...while root and an allowed uid still connect and are served.
+  RawClient root;
+  ASSERT_TRUE(root.ConnectGreeted(path_));
+  std::optional<json> reply = root.Ask(R"({"id":1,"cmd":"status"})");
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["ok"], true);
+  const ChildRun allowed = RunClientAs(path_, 4242, 4242, "{\"id\":2,\"cmd\":\"reset\"}\n", 2);
+  ASSERT_EQ(allowed.exit_status, 0) << allowed.output;
+  const std::vector<json> lines = JsonLines(allowed.output);
+  ASSERT_EQ(lines.size(), 2u) << allowed.output;
+  EXPECT_EQ(lines[1]["ok"], true) << lines[1].dump();
+  // The reserve is for privileged peers, not beyond max_clients: 4 + root + 2 more roots = 7.
+  ASSERT_TRUE(WaitFor([&] { return server_->stats().clients_connected == 5; }));
+  RawClient root2, root3, root4;
+  ASSERT_TRUE(root2.ConnectGreeted(path_));
+  ASSERT_TRUE(root3.ConnectGreeted(path_));
+  ASSERT_TRUE(root4.Connect(path_));
+  std::optional<json> full = root4.ReadJson();
+  ASSERT_TRUE(full);
+  EXPECT_EQ(ErrorCode(*full), "too_many_clients");
+  EXPECT_NE((*full)["error"]["message"].get<std::string>().find("at most 7"), std::string::npos)
+      << full->dump();
+  EXPECT_TRUE(root4.WaitClosed());
+  EXPECT_EQ(server_->stats().clients_refused, 2u);
+}
+
+TEST_F(ControlServerTest, ThePerUidLimitRefusesTheNextConnectionWithAClearLine) {
+  if (::geteuid() != 0) GTEST_SKIP() << "needs root to fork children with other uids";
+  ControlServerOptions options = Options();
+  options.socket_mode = 0666;
+  options.max_clients = 20;
+  options.reserved_privileged = 2;
+  options.max_clients_per_uid = 2;
+  StartServer(options);
+  auto first = std::make_unique<HeldConnection>(path_, 4001);
+  HeldConnection second(path_, 4001);
+  ASSERT_TRUE(first->greeted());
+  ASSERT_TRUE(second.greeted());
+  {
+    HeldConnection over(path_, 4001);
+    EXPECT_EQ(ErrorCode(over.first()), "too_many_clients");
+    EXPECT_EQ(over.first()["error"]["message"],
+              "too many control clients: uid 4001 already holds 2 connections, the most one user "
+              "may (control.max_clients_per_uid = 2); close one and try again");
+  }
+  HeldConnection other_user(path_, 4002);
+  EXPECT_TRUE(other_user.greeted()) << "the limit is per uid";
+  // Once one of them is gone, the user may connect again.
+  first.reset();
+  ASSERT_TRUE(WaitFor([&] { return server_->stats().clients_connected == 2; }));
+  HeldConnection again(path_, 4001);
+  EXPECT_TRUE(again.greeted()) << again.first().dump();
+  EXPECT_EQ(server_->stats().clients_refused, 1u);
+}
+
+TEST_F(ControlServerTest, AnIdleClientIsClosedAfterTheTimeoutASubscriberIsNot) {
+  ControlServerOptions options = Options();
+  options.idle_timeout_s = 0.5;
+  StartServer(options);
+  // The subscriber sends its request with the connect, before the server could call it idle.
+  RawClient subscriber;
+  ASSERT_TRUE(subscriber.Connect(path_));
+  ASSERT_TRUE(subscriber.Send(R"({"id":"s","cmd":"subscribe"})"
+                              "\n"));
+  std::optional<json> line = subscriber.ReadJson();
+  ASSERT_TRUE(line);
+  EXPECT_EQ(*line, GreetingMessage(kVersion));
+  line = subscriber.ReadJson();
+  ASSERT_TRUE(line);
+  EXPECT_EQ((*line)["ok"], true);
+
+  RawClient silent, trickle;
+  ASSERT_TRUE(silent.ConnectGreeted(path_));
+  ASSERT_TRUE(trickle.ConnectGreeted(path_));
+  ASSERT_TRUE(trickle.Send(R"({"cmd":"sta)"));  // an unfinished line is no request
+  for (RawClient* idle : {&silent, &trickle}) {
+    line = idle->ReadJson(20000);
+    ASSERT_TRUE(line) << "not closed as idle";
+    EXPECT_EQ(ErrorCode(*line), "idle_timeout");
+    EXPECT_TRUE((*line)["id"].is_null());
+    EXPECT_EQ((*line)["error"]["message"],
+              "closed: no request for 0.5 s (control.idle_timeout_s); reconnect to go on");
+    EXPECT_TRUE(idle->WaitClosed(20000));
+  }
+  EXPECT_EQ(server_->stats().clients_closed_idle, 2u);
+  // The subscriber, older than both, is still served.
+  server_->Publish("state", {{"state", "idle"}});
+  line = subscriber.ReadJson();
+  ASSERT_TRUE(line) << "the subscriber was closed";
+  EXPECT_EQ(*line, EventMessage("state", {{"state", "idle"}}));
+  EXPECT_EQ(server_->stats().clients_connected, 1u);
+}
+
+// --- protocol details on the wire (issue #12 items 1 and 11) -------------------------------
+
+TEST_F(ControlServerTest, ADuplicateKeyIsRefusedAndRunsNothing) {
+  StartServer();
+  RawClient client;
+  ASSERT_TRUE(client.ConnectGreeted(path_));
+  std::optional<json> reply = client.Ask(R"({"id":1,"cmd":"status","cmd":"reset"})");
+  ASSERT_TRUE(reply);
+  EXPECT_EQ(ErrorCode(*reply), "invalid_json");
+  EXPECT_EQ((*reply)["id"], 1);
+  EXPECT_NE((*reply)["error"]["message"].get<std::string>().find("duplicate key \"cmd\""),
+            std::string::npos)
+      << reply->dump();
+  EXPECT_EQ(handler_calls_.load(), 0);
+}
+
+TEST_F(ControlServerTest, ABigIntegerIdIsEchoedDigitForDigit) {
+  StartServer();
+  RawClient client;
+  ASSERT_TRUE(client.ConnectGreeted(path_));
+  for (const std::string id :
+       {"18446744073709551615", "-9223372036854775808", "123456789012345678901234567890"}) {
+    for (const std::string cmd : {"status", "subscribe", "reset", "frobnicate"}) {
+      SCOPED_TRACE(id + " " + cmd);
+      ASSERT_TRUE(client.Send("{\"id\": " + id + ", \"cmd\":\"" + cmd + "\"}\n"));
+      std::optional<std::string> line = client.ReadLine();
+      ASSERT_TRUE(line);
+      EXPECT_EQ(line->substr(0, 6 + id.size() + 1), "{\"id\":" + id + ",") << *line;
+    }
+  }
+}
+
+TEST_F(ControlServerTest, AnEventWithReservedKeysReachesSubscribersAsAnErrorNotAnAbort) {
+  StartServer();
+  RawClient client;
+  ASSERT_TRUE(client.ConnectGreeted(path_));
+  ASSERT_TRUE(client.Ask(R"({"id":1,"cmd":"subscribe"})"));
+  server_->Publish("status", {{"ok", true}, {"state", "failed"}});
+  std::optional<json> event = client.ReadJson();
+  ASSERT_TRUE(event);
+  EXPECT_EQ((*event)["event"], "status");
+  EXPECT_FALSE(event->contains("ok"));
+  EXPECT_EQ((*event)["error"]["code"], "internal");
+  std::optional<json> reply = client.Ask(R"({"id":2,"cmd":"status"})");
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["ok"], true);
+}
+
+// A handler whose data carries a reserved key (the service's status in state failed did)
+// gets an internal error back to the client, and the server goes on.
+TEST_F(ControlServerTest, AReplyWithReservedKeysIsAnInternalErrorNotAnAbort) {
+  std::string error;
+  server_ = ControlServer::Start(
+      Options(),
+      [](const ControlRequest& request, const PeerCredentials&) {
+        return OkReply(request.id, {{"state", "failed"}, {"error", "view 50 does not exist"}});
+      },
+      &error);
+  ASSERT_NE(server_, nullptr) << error;
+  RawClient client;
+  ASSERT_TRUE(client.ConnectGreeted(path_));
+  for (int i = 0; i < 2; ++i) {
+    std::optional<json> reply = client.Ask(R"({"id":7,"cmd":"status"})");
+    ASSERT_TRUE(reply);
+    EXPECT_EQ((*reply)["id"], 7);
+    EXPECT_EQ(ErrorCode(*reply), "internal");
+    EXPECT_NE((*reply)["error"]["message"].get<std::string>().find("reserved key \"error\""),
+              std::string::npos)
+        << reply->dump();
+  }
+}
+
 // --- load ---------------------------------------------------------------------------------
 
 TEST_F(ControlServerTest, FiftyConcurrentClientsAllGetTheirOwnReplies) {
@@ -554,8 +839,8 @@ TEST_F(ControlServerTest, FiftyConcurrentClientsAllGetTheirOwnReplies) {
       }
       for (int r = 0; r < kRequests; ++r) {
         const std::string id = std::to_string(t) + "/" + std::to_string(r);
-        std::optional<json> reply =
-            client.Ask("{\"id\":\"" + id + "\",\"cmd\":\"" + (r % 2 ? "get_result" : "status") + "\"}");
+        std::optional<json> reply = client.Ask("{\"id\":\"" + id + "\",\"cmd\":\"" +
+                                               (r % 2 ? "get_result" : "status") + "\"}");
         if (reply && (*reply)["id"] == id && (*reply)["ok"] == true) {
           ++good;
         } else {
@@ -634,6 +919,7 @@ TEST_F(ControlServerTest, AClientThatPipelinesWithoutReadingIsThrottledNotDroppe
 TEST_F(ControlServerTest, MoreThanMaxClientsAreToldAndClosed) {
   ControlServerOptions options = Options();
   options.max_clients = 2;
+  options.reserved_privileged = 0;
   StartServer(options);
   RawClient a, b, c;
   ASSERT_TRUE(a.ConnectGreeted(path_));
@@ -790,10 +1076,11 @@ TEST_F(ControlServerTest, ASubscriberThatNeverReadsIsDroppedWithoutSlowingAnyone
     publish_time += Clock::now() - t0;
   }
   reading.join();
-  std::printf("Publish: %d events of ~1 KB to 2 subscribers (one never reading): %.1f ms in "
-              "Publish, %.2f us per event\n",
-              kEvents, std::chrono::duration<double, std::milli>(publish_time).count(),
-              std::chrono::duration<double, std::micro>(publish_time).count() / kEvents);
+  std::printf(
+      "Publish: %d events of ~1 KB to 2 subscribers (one never reading): %.1f ms in "
+      "Publish, %.2f us per event\n",
+      kEvents, std::chrono::duration<double, std::milli>(publish_time).count(),
+      std::chrono::duration<double, std::micro>(publish_time).count() / kEvents);
   EXPECT_EQ(received.load(), kEvents);
   EXPECT_TRUE(in_order.load());
 
@@ -895,9 +1182,7 @@ TEST_F(ControlServerTest, AStaleSocketFileIsReplaced) {
 }
 
 TEST_F(ControlServerTest, SomethingElseAtThePathIsRefusedAndLeftInPlace) {
-  {
-    std::ofstream(path_) << "keep me";
-  }
+  { std::ofstream(path_) << "keep me"; }
   std::string error;
   EXPECT_EQ(ControlServer::Start(Options(), FakeHandler(), &error), nullptr);
   EXPECT_NE(error.find(path_), std::string::npos) << error;
@@ -927,9 +1212,7 @@ TEST_F(ControlServerTest, ASecondServerOnTheSamePathIsRefused) {
 TEST_F(ControlServerTest, StopLeavesAFileThatIsNoLongerItsOwn) {
   StartServer();
   ASSERT_EQ(::unlink(path_.c_str()), 0);
-  {
-    std::ofstream(path_) << "someone else's";
-  }
+  { std::ofstream(path_) << "someone else's"; }
   server_->Stop();
   struct stat st;
   ASSERT_EQ(::lstat(path_.c_str(), &st), 0);
@@ -958,6 +1241,18 @@ TEST_F(ControlServerTest, BadOptionsAreRefusedWithTheirReason) {
   options.max_clients = 0;
   EXPECT_EQ(ControlServer::Start(options, FakeHandler(), &error), nullptr);
   EXPECT_NE(error.find("max_clients"), std::string::npos) << error;
+
+  // Every violation at once.
+  options = Options();
+  options.max_clients = 4;
+  options.reserved_privileged = 4;
+  options.max_clients_per_uid = 0;
+  options.idle_timeout_s = -1;
+  EXPECT_EQ(ControlServer::Start(options, FakeHandler(), &error), nullptr);
+  EXPECT_EQ(error,
+            "control server: max_clients_per_uid = 0: must be >= 1; reserved_privileged = 4: "
+            "must be < max_clients (4), or no unprivileged peer could ever connect; "
+            "idle_timeout_s = -1: must be in [0, 86400] (0 = never)");
 
   options = Options();
   options.socket_mode = 04660;
