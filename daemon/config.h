@@ -69,8 +69,8 @@ struct ControlConfig {
   int max_clients = 128;
   int max_clients_per_uid = 32;
   int reserved_privileged = 8;
-  // Seconds after which a connection that is not subscribed and sends no request (and takes
-  // none of its output) is closed; 0 = never. In [0, 86400].
+  // Seconds after which an unprivileged connection that is not subscribed and sends no
+  // request (and takes none of its output) is closed; 0 = never. In [0, 86400].
   double idle_timeout_s = 60.0;
 };
 

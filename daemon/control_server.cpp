@@ -480,16 +480,16 @@ void ControlServer::Impl::Accept() {
     }
     const bool privileged = IsPrivilegedPeer(peer, options_.policy);
     if (const std::string why = Refusal(peer, privileged); !why.empty()) {
+      uint64_t refused;
+      {
+        std::lock_guard lock(mu_);  // counted before the peer can see the refusal
+        refused = ++stats_.clients_refused;
+      }
       // One short line fits in a fresh socket's buffer, so this send does not block.
       const std::string line =
           ToControlLine(ErrorReply(nullptr, ControlError{ControlErrorCode::kTooManyClients, why}));
       (void)!::send(fd, line.data(), line.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
       ::close(fd);
-      uint64_t refused;
-      {
-        std::lock_guard lock(mu_);
-        refused = ++stats_.clients_refused;
-      }
       if (PowerOfTen(refused)) {
         spdlog::warn("control server: refused a connection from pid {} uid {} ({} so far): {}",
                      peer.pid, peer.uid, refused, why);
@@ -504,7 +504,7 @@ void ControlServer::Impl::Accept() {
     c->privileged = privileged;
     c->last_active = Clock::now();
     if (!privileged) ++unprivileged_per_uid_[c->peer.uid];
-    if (idle_timeout_ > Clock::duration::zero()) {
+    if (!privileged && idle_timeout_ > Clock::duration::zero()) {
       next_idle_check_ = std::min(next_idle_check_, c->last_active + idle_timeout_);
     }
     clients_.emplace(c->id, std::move(client));
@@ -591,7 +591,7 @@ void ControlServer::Impl::CloseIdle() {
   {
     std::lock_guard lock(mu_);  // `subscribed` is guarded by it
     for (auto& [id, c] : clients_) {
-      if (c->subscribed || c->dropped) continue;
+      if (c->privileged || c->subscribed || c->dropped) continue;
       const Clock::time_point due = c->last_active + idle_timeout_;
       if (due <= now) {
         idle.push_back(c.get());

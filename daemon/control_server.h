@@ -22,13 +22,15 @@
 //   - max_clients_per_uid: connections one unprivileged uid may hold at once (privileged peers
 //     are bounded by max_clients only). Under systemd's PrivateUsers=yes every peer looks like
 //     uid 65534, so this then bounds all unprivileged peers together.
-// Idle connections are closed: a connection is idle while it is not subscribed and it has
-// neither sent a complete request line (a bad or too-long line counts, an unfinished one does
-// not) nor taken any of its pending output (a reply being written that the peer reads);
-// after idle_timeout_s of that it is sent {"id":null,"ok":false,"error":{"code":
-// "idle_timeout",...}} (one attempt, without waiting) and closed. A subscriber is never idle:
-// it waits for events by design, and one that stops reading is dropped by the output bound
-// below instead.
+// Idle unprivileged connections are closed: a connection is idle while it is not subscribed
+// and it has neither sent a complete request line (a bad or too-long line counts, an
+// unfinished one does not) nor taken any of its pending output (a reply being written that
+// the peer reads); after idle_timeout_s of that it is sent {"id":null,"ok":false,"error":
+// {"code":"idle_timeout",...}} (one attempt, without waiting) and closed. A subscriber is
+// never idle: it waits for events by design, and one that stops reading is dropped by the
+// output bound below instead. Privileged peers are never closed for idleness: they cannot
+// take an unprivileged user's slot, and the operator's tools (a line controller holding one
+// connection, calibctl or a test waiting on another) may rightly be quiet for minutes.
 //
 // Output is buffered per client and written as the socket accepts it, so nothing a client
 // does (or fails to do) ever blocks the loop, the handler's caller or Publish():
@@ -85,8 +87,8 @@ struct ControlServerOptions {
   size_t max_clients_per_uid = 32;
   // Of max_clients, the slots kept for privileged peers. < max_clients.
   size_t reserved_privileged = 8;
-  // Seconds an idle connection (see above) is kept; 0 = never closed for idleness. In
-  // [0, 86400].
+  // Seconds an idle unprivileged connection (see above) is kept; 0 = never closed for
+  // idleness. In [0, 86400].
   double idle_timeout_s = 60.0;
   // Bound on a client's unsent output, bytes (see above). >= 1; 1 MiB holds about a thousand
   // status events.

@@ -575,55 +575,57 @@ TEST_F(ControlServerTest, ASupplementaryGroupInAllowGidsGrantsMutatingCommands) 
 
 // --- connection limits --------------------------------------------------------------------
 
-// A connection held open by a forked child with another uid: it connects, hands the first
-// line it reads (the greeting or a refusal) to the parent, then stays connected, sending
-// nothing, until killed (destroyed). It dies with the test process too (PR_SET_PDEATHSIG).
+// A connection held by a forked child with another uid: it connects, sends `send` (if any)
+// at once, and relays everything the server sends to the parent through a pipe, which it
+// closes when the server closes the connection; it sends nothing else and lives until killed
+// (destroyed), or with the test process (PR_SET_PDEATHSIG). The constructor reads the first
+// line: the greeting, or a refusal.
 class HeldConnection {
  public:
-  HeldConnection(const std::string& path, uint32_t uid, uint32_t gid = 0) {
-    if (gid == 0) gid = uid;
+  HeldConnection(const std::string& path, uint32_t uid, const std::string& send = "") {
     const sockaddr_un addr = Address(path);
     const pid_t parent = ::getpid();
     int out[2];
     if (::pipe2(out, O_CLOEXEC) != 0) return;
     pid_ = ::fork();
     if (pid_ == 0) {
-      ::close(out[0]);
-      if (!BecomeInChild(uid, gid, {})) ::_exit(2);
+      // Only the pipe is kept: the server's own sockets (accepted in this process) must not
+      // live on in the child, or the server closing one would not end that connection.
+      if (::syscall(SYS_close_range, 3, out[1] - 1, 0) != 0 ||
+          ::syscall(SYS_close_range, out[1] + 1, ~0U, 0) != 0) {
+        ::_exit(6);
+      }
+      if (!BecomeInChild(uid, uid, {})) ::_exit(2);
       // After the uid change, which clears the parent-death signal.
       ::prctl(PR_SET_PDEATHSIG, SIGKILL);
       if (::getppid() != parent) ::_exit(5);
       const int fd = ::socket(AF_UNIX, SOCK_STREAM, 0);
       if (fd < 0) ::_exit(3);
-      timeval tv{10, 0};  // a server that never writes cannot hold the child forever
-      ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
       if (::connect(fd, reinterpret_cast<const sockaddr*>(&addr), sizeof(addr)) != 0) ::_exit(3);
-      char c;
-      while (::read(fd, &c, 1) == 1) {
-        if (::write(out[1], &c, 1) != 1) ::_exit(4);
-        if (c == '\n') break;
+      size_t sent = 0;
+      while (sent < send.size()) {
+        const ssize_t n = ::write(fd, send.data() + sent, send.size() - sent);
+        if (n <= 0) ::_exit(4);
+        sent += static_cast<size_t>(n);
       }
-      ::close(out[1]);
-      while (true) ::pause();  // open and silent until killed
+      char buf[4096];
+      ssize_t n;
+      while ((n = ::read(fd, buf, sizeof(buf))) > 0) {
+        if (::write(out[1], buf, static_cast<size_t>(n)) != n) ::_exit(4);
+      }
+      ::close(out[1]);         // the server closed the connection
+      while (true) ::pause();  // until killed
     }
     ::close(out[1]);
-    // The first line, or what came before the child closed its end.
-    const auto deadline = Clock::now() + std::chrono::seconds(10);
-    char buf[512];
-    while (Clock::now() < deadline && first_line_.find('\n') == std::string::npos) {
-      pollfd p{out[0], POLLIN, 0};
-      if (::poll(&p, 1, 200) <= 0) continue;
-      const ssize_t n = ::read(out[0], buf, sizeof(buf));
-      if (n <= 0) break;
-      first_line_.append(buf, static_cast<size_t>(n));
-    }
-    ::close(out[0]);
+    out_fd_ = out[0];
+    first_line_ = NextLine().value_or("");
   }
   ~HeldConnection() {
     if (pid_ > 0) {
       ::kill(pid_, SIGKILL);
       ::waitpid(pid_, nullptr, 0);
     }
+    if (out_fd_ >= 0) ::close(out_fd_);
   }
   HeldConnection(const HeldConnection&) = delete;
   HeldConnection& operator=(const HeldConnection&) = delete;
@@ -631,9 +633,40 @@ class HeldConnection {
   json first() const { return json::parse(first_line_, nullptr, false); }
   bool greeted() const { return first() == GreetingMessage(kVersion); }
 
+  // The next line the server sent; nullopt once it closed the connection, or on timeout.
+  std::optional<std::string> NextLine(int timeout_ms = 10000) {
+    const auto deadline = Clock::now() + std::chrono::milliseconds(timeout_ms);
+    while (true) {
+      if (const size_t nl = buffer_.find('\n'); nl != std::string::npos) {
+        std::string line = buffer_.substr(0, nl);
+        buffer_.erase(0, nl + 1);
+        return line;
+      }
+      if (eof_ || Clock::now() >= deadline) return std::nullopt;
+      pollfd p{out_fd_, POLLIN, 0};
+      if (::poll(&p, 1, 200) <= 0) continue;
+      char buf[4096];
+      const ssize_t n = ::read(out_fd_, buf, sizeof(buf));
+      if (n <= 0) {
+        eof_ = true;
+        continue;
+      }
+      buffer_.append(buf, static_cast<size_t>(n));
+    }
+  }
+  // True once the server has closed the connection (lines before are discarded).
+  bool WaitClosed(int timeout_ms = 10000) {
+    while (NextLine(timeout_ms)) {
+    }
+    return eof_;
+  }
+
  private:
   pid_t pid_ = -1;
+  int out_fd_ = -1;
   std::string first_line_;
+  std::string buffer_;
+  bool eof_ = false;
 };
 
 // Issue #12 item 4: 128 idle connections from anyone locked everybody out, root included.
@@ -714,41 +747,46 @@ TEST_F(ControlServerTest, ThePerUidLimitRefusesTheNextConnectionWithAClearLine) 
 }
 
 TEST_F(ControlServerTest, AnIdleClientIsClosedAfterTheTimeoutASubscriberIsNot) {
+  if (::geteuid() != 0) GTEST_SKIP() << "needs root to fork children with other uids";
   ControlServerOptions options = Options();
+  options.socket_mode = 0666;
   options.idle_timeout_s = 0.5;
   StartServer(options);
+  // Root never counts as idle: it is connected first and outlives the others.
+  RawClient root;
+  ASSERT_TRUE(root.ConnectGreeted(path_));
   // The subscriber sends its request with the connect, before the server could call it idle.
-  RawClient subscriber;
-  ASSERT_TRUE(subscriber.Connect(path_));
-  ASSERT_TRUE(subscriber.Send(R"({"id":"s","cmd":"subscribe"})"
-                              "\n"));
-  std::optional<json> line = subscriber.ReadJson();
+  HeldConnection subscriber(path_, 4001,
+                            R"({"id":"s","cmd":"subscribe"})"
+                            "\n");
+  ASSERT_TRUE(subscriber.greeted()) << subscriber.first().dump();
+  std::optional<std::string> line = subscriber.NextLine();
   ASSERT_TRUE(line);
-  EXPECT_EQ(*line, GreetingMessage(kVersion));
-  line = subscriber.ReadJson();
-  ASSERT_TRUE(line);
-  EXPECT_EQ((*line)["ok"], true);
+  EXPECT_EQ(json::parse(*line)["ok"], true) << *line;
 
-  RawClient silent, trickle;
-  ASSERT_TRUE(silent.ConnectGreeted(path_));
-  ASSERT_TRUE(trickle.ConnectGreeted(path_));
-  ASSERT_TRUE(trickle.Send(R"({"cmd":"sta)"));  // an unfinished line is no request
-  for (RawClient* idle : {&silent, &trickle}) {
-    line = idle->ReadJson(20000);
+  HeldConnection silent(path_, 4002);
+  HeldConnection trickle(path_, 4003, R"({"cmd":"sta)");  // an unfinished line is no request
+  for (HeldConnection* idle : {&silent, &trickle}) {
+    ASSERT_TRUE(idle->greeted()) << idle->first().dump();
+    line = idle->NextLine(20000);
     ASSERT_TRUE(line) << "not closed as idle";
-    EXPECT_EQ(ErrorCode(*line), "idle_timeout");
-    EXPECT_TRUE((*line)["id"].is_null());
-    EXPECT_EQ((*line)["error"]["message"],
+    const json closing = json::parse(*line, nullptr, false);
+    EXPECT_EQ(ErrorCode(closing), "idle_timeout");
+    EXPECT_TRUE(closing["id"].is_null());
+    EXPECT_EQ(closing["error"]["message"],
               "closed: no request for 0.5 s (control.idle_timeout_s); reconnect to go on");
     EXPECT_TRUE(idle->WaitClosed(20000));
   }
   EXPECT_EQ(server_->stats().clients_closed_idle, 2u);
-  // The subscriber, older than both, is still served.
+  // The subscriber, older than both, is still served, and so is root.
   server_->Publish("state", {{"state", "idle"}});
-  line = subscriber.ReadJson();
+  line = subscriber.NextLine();
   ASSERT_TRUE(line) << "the subscriber was closed";
-  EXPECT_EQ(*line, EventMessage("state", {{"state", "idle"}}));
-  EXPECT_EQ(server_->stats().clients_connected, 1u);
+  EXPECT_EQ(json::parse(*line), EventMessage("state", {{"state", "idle"}}));
+  std::optional<json> reply = root.Ask(R"({"id":1,"cmd":"status"})");
+  ASSERT_TRUE(reply) << "root was closed";
+  EXPECT_EQ((*reply)["ok"], true);
+  EXPECT_EQ(server_->stats().clients_connected, 2u);
 }
 
 // --- protocol details on the wire (issue #12 items 1 and 11) -------------------------------
