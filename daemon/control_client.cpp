@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <cstdio>
 #include <cstring>
 #include <thread>
 
@@ -27,10 +28,22 @@ int RemainingMs(Clock::time_point deadline) {
 
 std::string Errno(int err) { return std::strerror(err); }
 
-// What the daemon sent, quoted in an error: at most 64 bytes.
+// What the daemon sent, quoted in an error: at most 64 bytes of it, printable ASCII as is and
+// every other byte as \xNN, so that no control sequence reaches the operator's terminal.
 std::string Excerpt(const std::string& line) {
-  if (line.size() <= 64) return line;
-  return line.substr(0, 64) + "...";
+  std::string out;
+  for (size_t i = 0; i < line.size() && i < 64; ++i) {
+    const unsigned char c = static_cast<unsigned char>(line[i]);
+    if (c >= 0x20 && c < 0x7f && c != '\\') {
+      out.push_back(static_cast<char>(c));
+    } else {
+      char escaped[8];
+      std::snprintf(escaped, sizeof(escaped), "\\x%02X", c);
+      out += escaped;
+    }
+  }
+  if (line.size() > 64) out += "...";
+  return out;
 }
 
 std::string ConnectError(const std::string& path, int err) {

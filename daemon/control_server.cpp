@@ -19,6 +19,7 @@
 #include <cstring>
 #include <mutex>
 #include <optional>
+#include <system_error>
 #include <thread>
 #include <unordered_map>
 #include <vector>
@@ -1003,7 +1004,13 @@ std::unique_ptr<ControlServer> ControlServer::Start(const ControlServerOptions& 
     impl->Stop();  // closes what was opened, unlinks a file it bound
     return nullptr;
   }
-  impl->StartThread();
+  try {
+    impl->StartThread();
+  } catch (const std::system_error& e) {  // no thread could be created (EAGAIN)
+    *error = std::string("control server: cannot start its thread: ") + e.what();
+    impl->Stop();
+    return nullptr;
+  }
   return std::unique_ptr<ControlServer>(new ControlServer(std::move(impl)));
 }
 

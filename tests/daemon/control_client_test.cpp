@@ -497,6 +497,20 @@ TEST(ControlClientTest, GarbageFromTheServerFailsTheCall) {
   EXPECT_NE(error.find("not a JSON object: [1,2,3]"), std::string::npos) << error;
 }
 
+// What the peer sends is quoted escaped and short: no terminal control sequence or invalid
+// UTF-8 reaches the operator's screen through calibctl's error line.
+TEST(ControlClientTest, GarbageIsQuotedEscapedAndShort) {
+  TempDir dir;
+  FakeServer server(dir.path(), Echo, "\x1b[2J\xff" + std::string(100, 'x') + "\n");
+  std::string error;
+  EXPECT_EQ(ControlClient::Connect(server.path(), 2s, &error), nullptr);
+  EXPECT_NE(error.find("not a JSON object: \\x1B[2J\\xFFxxx"), std::string::npos) << error;
+  EXPECT_EQ(error.find('\x1b'), std::string::npos);
+  EXPECT_EQ(error.find('\xff'), std::string::npos);
+  EXPECT_NE(error.find("x..."), std::string::npos) << error;
+  EXPECT_LT(error.size(), 200u);
+}
+
 TEST(ControlClientTest, BadRequestsAreRefusedWithoutSending) {
   TempDir dir;
   FakeServer server(dir.path(), Echo);
