@@ -1,8 +1,8 @@
 // The control protocol spoken on calibd's Unix stream socket: pure functions and a line
 // reader, no sockets, so every rule here is unit-tested and fuzzed
-// (tools/fuzz/control_protocol_fuzz.cpp). The socket server (later) feeds bytes into a
-// LineReader, parses each line with ParseControlRequest(), checks CheckPermission() for mutating
-// commands, and writes the JSON built by the reply functions below, one object per line.
+// (tools/fuzz/control_protocol_fuzz.cpp). The socket server (daemon/control_server.h) feeds bytes
+// into a LineReader, parses each line with ParseControlRequest(), checks CheckPermission() for
+// mutating commands, and writes the JSON built by the reply functions below, one object per line.
 //
 // Wire format, UTF-8 JSON, one object per line ('\n'; a '\r' before it is ignored), each way:
 //   server, on connect:  {"event":"hello","protocol":"calibd.control","protocol_version":1,
@@ -11,6 +11,9 @@
 //   reply (success):     {"id":<echoed>,"ok":true,...data}
 //   reply (failure):     {"id":<echoed>,"ok":false,"error":{"code":"<code>","message":"..."}}
 //   event (subscribers): {"event":"<kind>",...}   never has an "ok" key
+//   server, then closes: {"id":null,"ok":false,"error":{"code":"too_many_clients",...}}
+//                        instead of the greeting (a connection limit), or "idle_timeout"
+//                        (daemon/control_server.h, "Connection limits")
 // Replies come in request order. `id` is echoed exactly: its JSON text as the client wrote it,
 // with only the whitespace between its tokens removed, so a number keeps its literal (an id
 // 123456789012345678901234567890 or 18446744073709551615 comes back as those digits, never as a
