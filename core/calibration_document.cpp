@@ -1,5 +1,6 @@
 #include "core/calibration_document.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -33,24 +34,30 @@ std::string Join(const std::string& parent_path, const std::string& key) {
 }
 
 double Number(const json& v, const std::string& field) {
-  if (!v.is_number()) Fail(field, "expected a number, got " + v.dump());
+  if (!v.is_number()) Fail(field, "expected a number, got " + JsonForMessage(v));
   const double d = v.get<double>();
   if (!std::isfinite(d)) Fail(field, "must be finite");
   return d;
 }
 
 int Integer(const json& v, const std::string& field) {
-  if (!v.is_number_integer()) Fail(field, "expected an integer, got " + v.dump());
+  if (!v.is_number_integer()) Fail(field, "expected an integer, got " + JsonForMessage(v));
+  // Compared, not std::abs()ed: abs(INT64_MIN) overflows.
   if (v.is_number_unsigned() ? v.get<uint64_t>() > 1000000000u
-                             : std::abs(v.get<int64_t>()) > 1000000000) {
-    Fail(field, v.dump() + ": out of range");
+                             : v.get<int64_t>() > 1000000000 || v.get<int64_t>() < -1000000000) {
+    Fail(field, JsonForMessage(v) + ": out of range");
   }
   return static_cast<int>(v.get<int64_t>());
 }
 
 std::string String(const json& v, const std::string& field) {
-  if (!v.is_string()) Fail(field, "expected a string, got " + v.dump());
+  if (!v.is_string()) Fail(field, "expected a string, got " + JsonForMessage(v));
   return v.get<std::string>();
+}
+
+std::string OptionalString(const json& parent, const char* key) {
+  if (!parent.contains(key)) return "";
+  return String(parent[key], key);
 }
 
 double RequireNumber(const json& parent, const std::string& path, const char* key) {
@@ -64,7 +71,7 @@ double OptionalNumber(const json& parent, const std::string& path, const char* k
 }
 
 void RequireObject(const json& v, const std::string& field) {
-  if (!v.is_object()) Fail(field, "expected an object, got " + v.dump());
+  if (!v.is_object()) Fail(field, "expected an object, got " + JsonForMessage(v));
 }
 
 Eigen::Vector3d Vector3(const json& v, const std::string& field) {
@@ -88,7 +95,8 @@ std::vector<std::string> ParamNames(const json& v, const std::string& field) {
     const std::string name = String(v[i], item);
     const int index = ParamIndex(name);
     if (index < 0) {
-      Fail(item, "'" + name + "' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3)");
+      Fail(item,
+           "'" + EscapeForMessage(name) + "' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3)");
     }
     if (index <= last) Fail(item, "'" + name + "' out of packed order or repeated");
     last = index;
@@ -106,11 +114,12 @@ ImageSize ReadImageSize(const json& v) {
     size.width = Integer(Require(v, "image_size", "width"), "image_size.width");
     size.height = Integer(Require(v, "image_size", "height"), "image_size.height");
   } else {
-    Fail("image_size", "expected [width, height] or {\"width\", \"height\"}, got " + v.dump());
+    Fail("image_size",
+         "expected [width, height] or {\"width\", \"height\"}, got " + JsonForMessage(v));
   }
   if (size.width <= 0 || size.height <= 0) {
-    Fail("image_size", std::to_string(size.width) + "x" + std::to_string(size.height) +
-                           ": must be positive");
+    Fail("image_size",
+         std::to_string(size.width) + "x" + std::to_string(size.height) + ": must be positive");
   }
   return size;
 }
@@ -122,6 +131,11 @@ BoardSpec ReadBoard(const json& v) {
   board.rows = Integer(Require(v, "board", "rows"), "board.rows");
   board.square_mm = RequireNumber(v, "board", "square_mm");
   if (const auto e = board.Validate(); !e.empty()) Fail("board", e.front());
+  if (board.cols > kMaxBoardSideCorners || board.rows > kMaxBoardSideCorners) {
+    Fail("board",
+         std::to_string(board.cols) + "x" + std::to_string(board.rows) +
+             " inner corners: each side must be <= " + std::to_string(kMaxBoardSideCorners));
+  }
   return board;
 }
 
@@ -193,7 +207,8 @@ CalibrationDocumentUncertainty ReadUncertainty(const json& v,
     const json& c = v["covariance"];
     const size_t n = u.names.size();
     if (!c.is_array() || c.size() != n) {
-      Fail("uncertainty.covariance", "expected " + std::to_string(n) + " rows (one per estimated parameter)");
+      Fail("uncertainty.covariance",
+           "expected " + std::to_string(n) + " rows (one per estimated parameter)");
     }
     u.covariance.resize(n, n);
     for (size_t r = 0; r < n; ++r) {
@@ -229,9 +244,9 @@ CalibrationDocumentUncertainty ReadUncertainty(const json& v,
       const json& g = p["grid_std_px"];
       if (u.grid_cols < 0 || u.grid_rows < 0 || !g.is_array() ||
           g.size() != static_cast<size_t>(u.grid_cols) * u.grid_rows) {
-        Fail(pp + ".grid_std_px", "expected grid_rows x grid_cols = " +
-                                      std::to_string(u.grid_rows) + " x " +
-                                      std::to_string(u.grid_cols) + " numbers");
+        Fail(pp + ".grid_std_px",
+             "expected grid_rows x grid_cols = " + std::to_string(u.grid_rows) + " x " +
+                 std::to_string(u.grid_cols) + " numbers");
       }
       for (size_t i = 0; i < g.size(); ++i) {
         u.grid_std_px.push_back(Number(g[i], pp + ".grid_std_px[" + std::to_string(i) + "]"));
@@ -242,6 +257,51 @@ CalibrationDocumentUncertainty ReadUncertainty(const json& v,
 }
 
 }  // namespace
+
+std::string EscapeForMessage(std::string_view bytes, size_t max_bytes) {
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::string out;
+  const size_t n = std::min(bytes.size(), max_bytes);
+  out.reserve(n + 16);
+  for (size_t i = 0; i < n; ++i) {
+    const unsigned char c = static_cast<unsigned char>(bytes[i]);
+    if (c >= 0x20 && c < 0x7f && c != '\\') {
+      out.push_back(static_cast<char>(c));
+    } else {
+      out += "\\x";
+      out.push_back(kHex[c >> 4]);
+      out.push_back(kHex[c & 15]);
+    }
+  }
+  if (bytes.size() > max_bytes) out += "... (" + std::to_string(bytes.size()) + " bytes)";
+  return out;
+}
+
+std::string JsonForMessage(const json& value) {
+  constexpr size_t kMaxBytes = 64;
+  if (value.is_array()) return "an array of " + std::to_string(value.size());
+  if (value.is_object()) return "an object of " + std::to_string(value.size()) + " keys";
+  if (!value.is_string()) return value.dump();
+  // Cut before dumping, so a huge string is never copied whole; a cut through a UTF-8
+  // sequence is replaced, not thrown (error_handler_t::replace).
+  const std::string& text = value.get_ref<const std::string&>();
+  const json cut = text.size() > kMaxBytes ? json(text.substr(0, kMaxBytes)) : value;
+  std::string out = cut.dump(-1, ' ', /*ensure_ascii=*/true, json::error_handler_t::replace);
+  if (text.size() > kMaxBytes) out += "... (" + std::to_string(text.size()) + " bytes)";
+  return out;
+}
+
+std::string JsonParseErrorForMessage(std::string_view what) {
+  // nlohmann ends a syntax error with "; last read: '<the token so far>'", which is the
+  // file's own bytes (a whole unterminated string, say).
+  constexpr std::string_view kLastRead = "; last read: '";
+  const size_t at = what.find(kLastRead);
+  if (at == std::string_view::npos) return EscapeForMessage(what, 300);
+  std::string_view token = what.substr(at + kLastRead.size());
+  if (!token.empty() && token.back() == '\'') token.remove_suffix(1);
+  return EscapeForMessage(what.substr(0, at), 300) + std::string(kLastRead) +
+         EscapeForMessage(token) + "'";
+}
 
 Eigen::MatrixXd CalibrationDocumentUncertainty::CovarianceOrDiagonal() const {
   if (!present) return Eigen::MatrixXd();
@@ -265,8 +325,8 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
     if (!j.is_object()) Fail("document", "expected a JSON object");
     const json& schema = Require(j, "", "schema");
     if (!schema.is_string() || schema.get<std::string>() != kCalibrationSchema) {
-      Fail("schema", std::string("must be \"") + kCalibrationSchema + "\", got " + schema.dump() +
-                         " (not a calibd calibration result)");
+      Fail("schema", std::string("must be \"") + kCalibrationSchema + "\", got " +
+                         JsonForMessage(schema) + " (not a calibd calibration result)");
     }
     CalibrationDocument d;
     if (j.contains("usable")) {
@@ -274,13 +334,16 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
       if (!j["usable"].get<bool>()) {
         Fail("usable", "false: the calibration failed" +
                            (j.contains("error") && j["error"].is_string()
-                                ? " (" + j["error"].get<std::string>() + ")"
+                                ? " (" + EscapeForMessage(j["error"].get<std::string>(), 200) + ")"
                                 : std::string()));
       }
     }
-    if (j.contains("id")) d.id = String(j["id"], "id");
-    if (j.contains("verdict")) d.verdict = String(j["verdict"], "verdict");
-    if (j.contains("method")) d.method = String(j["method"], "method");
+    d.id = OptionalString(j, "id");
+    d.verdict = OptionalString(j, "verdict");
+    d.method = OptionalString(j, "method");
+    d.termination = OptionalString(j, "termination");
+    d.finished_at = OptionalString(j, "finished_at");
+    d.activated_at = OptionalString(j, "activated_at");
     d.image_size = ReadImageSize(Require(j, "", "image_size"));
     d.board = ReadBoard(Require(j, "", "board"));
     d.intrinsics = ReadIntrinsics(Require(j, "", "intrinsics"));
@@ -291,6 +354,11 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
     if (j.contains("num_corners")) d.num_corners = Integer(j["num_corners"], "num_corners");
     d.sse_px2 = OptionalNumber(j, "", "sse_px2", 0.0);
     if (j.contains("views")) d.views = ReadViews(j["views"]);
+    // Not parsed here, but read by the daemon's status as an array and an object.
+    if (j.contains("verdict_reasons") && !j["verdict_reasons"].is_array()) {
+      Fail("verdict_reasons", "expected an array, got " + JsonForMessage(j["verdict_reasons"]));
+    }
+    if (j.contains("validation")) RequireObject(j["validation"], "validation");
     if (j.contains("uncertainty")) {
       d.uncertainty = ReadUncertainty(j["uncertainty"], d.free_parameters);
     }
@@ -300,9 +368,10 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
   } catch (const FieldError& e) {
     *error = e.message;
     return false;
-  } catch (const json::exception& e) {
-    // A type nlohmann could not convert (e.g. an integer beyond int's range).
-    *error = std::string("malformed document: ") + e.what();
+  } catch (const std::exception& e) {
+    // Not expected (every read above checks its type first), but a document must never
+    // throw out of here: e.g. a conversion nlohmann refuses, or memory for a huge matrix.
+    *error = "malformed document: " + EscapeForMessage(e.what(), 200);
     return false;
   }
 }
@@ -313,7 +382,7 @@ bool ParseCalibrationDocument(const std::string& text, CalibrationDocument* doc,
   try {
     j = json::parse(text);
   } catch (const json::exception& e) {
-    *error = std::string("not JSON: ") + e.what();
+    *error = "not JSON: " + JsonParseErrorForMessage(e.what());
     return false;
   }
   return CalibrationDocumentFromJson(j, doc, error);

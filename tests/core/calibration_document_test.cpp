@@ -1,13 +1,17 @@
 // Reading a calibration result back: a round trip through to_json(CalibrationResult) keeps
-// every field the readers need, and every malformed document is refused with the field named.
+// every field the readers need, and every malformed document is refused with the field named,
+// whatever the JSON types, without a throw and without quoting raw bytes.
 #include "core/calibration_document.h"
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <unistd.h>
 
+#include <cstdint>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 
 #include "core/calibration.h"
 #include "tests/core/synthetic_views.h"
@@ -21,7 +25,8 @@ using nlohmann::json;
 const CalibrationResult& Result() {
   static const CalibrationResult result = [] {
     const BoardSpec board;
-    const auto poses = testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, 8, 3);
+    const auto poses =
+        testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, 8, 3);
     const CalibrationData data =
         testing::SyntheticData(testing::SeedCamera(), testing::MantaSize(), board, poses, 0.05, 4);
     CalibrationOptions options;
@@ -156,7 +161,10 @@ TEST(CalibrationDocumentTest, EveryMalformedFieldIsNamed) {
   EXPECT_EQ(with([](json& j) { j["schema"] = "calibd.ground_truth/1"; }),
             "schema: must be \"calibd.calibration/1\", got \"calibd.ground_truth/1\" (not a "
             "calibd calibration result)");
-  EXPECT_EQ(with([](json& j) { j["usable"] = false; j["error"] = "zhang failed"; }),
+  EXPECT_EQ(with([](json& j) {
+              j["usable"] = false;
+              j["error"] = "zhang failed";
+            }),
             "usable: false: the calibration failed (zhang failed)");
   EXPECT_EQ(with([](json& j) { j["intrinsics"].erase("fx"); }), "intrinsics.fx: missing");
   EXPECT_EQ(with([](json& j) { j["intrinsics"]["cy"] = "638"; }),
@@ -167,36 +175,54 @@ TEST(CalibrationDocumentTest, EveryMalformedFieldIsNamed) {
   EXPECT_EQ(with([](json& j) { j.erase("image_size"); }), "image_size: missing");
   EXPECT_EQ(with([](json& j) { j["image_size"] = "1624x1234"; }),
             "image_size: expected [width, height] or {\"width\", \"height\"}, got \"1624x1234\"");
-  EXPECT_EQ(with([](json& j) { j["image_size"] = {1624, 0}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["image_size"] = {1624, 0};
+            }),
             "image_size: 1624x0: must be positive");
-  EXPECT_EQ(with([](json& j) { j["image_size"] = {1624, 1.5}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["image_size"] = {1624, 1.5};
+            }),
             "image_size[1]: expected an integer, got 1.5");
-  EXPECT_EQ(with([](json& j) { j["image_size"] = {{"width", 1624}}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["image_size"] = {{"width", 1624}};
+            }),
             "image_size.height: missing");
-  EXPECT_EQ(with([](json& j) { j["image_size"] = {1624, 12345678901234LL}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["image_size"] = {1624, 12345678901234LL};
+            }),
             "image_size[1]: 12345678901234: out of range");
   EXPECT_EQ(with([](json& j) { j["board"].erase("rows"); }), "board.rows: missing");
   EXPECT_EQ(with([](json& j) { j["board"]["cols"] = 2; }), "board: board.cols = 2: must be >= 3");
-  EXPECT_EQ(with([](json& j) { j["free_parameters"] = {"fx", "f"}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["free_parameters"] = {"fx", "f"};
+            }),
             "free_parameters[1]: 'f' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3)");
-  EXPECT_EQ(with([](json& j) { j["free_parameters"] = {"fy", "fx"}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["free_parameters"] = {"fy", "fx"};
+            }),
             "free_parameters[1]: 'fx' out of packed order or repeated");
   EXPECT_EQ(with([](json& j) { j["free_parameters"] = json::array(); }),
             "free_parameters: empty: nothing was estimated");
   EXPECT_EQ(with([](json& j) { j.erase("rms_px"); }), "rms_px: missing");
   EXPECT_EQ(with([](json& j) { j["views"][2].erase("tvec_mm"); }), "views[2].tvec_mm: missing");
-  EXPECT_EQ(with([](json& j) { j["views"][0]["rvec"] = {1, 2}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["views"][0]["rvec"] = {1, 2};
+            }),
             "views[0].rvec: expected an array of 3 numbers");
   EXPECT_EQ(with([](json& j) { j["views"][1]["used"] = "yes"; }),
             "views[1].used: expected true or false");
   EXPECT_EQ(with([](json& j) { j["uncertainty"]["std"].erase("k1"); }),
             "uncertainty.std.k1: missing");
-  EXPECT_EQ(with([](json& j) { j["uncertainty"]["estimated"] = {"fx", "fy"}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["uncertainty"]["estimated"] = {"fx", "fy"};
+            }),
             "uncertainty.estimated: does not match free_parameters");
   const std::string n = std::to_string(Result().uncertainty.names.size());
   EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"].erase(0); }),
             "uncertainty.covariance: expected " + n + " rows (one per estimated parameter)");
-  EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"][3] = {1, 2}; }),
+  EXPECT_EQ(with([](json& j) {
+              j["uncertainty"]["covariance"][3] = {1, 2};
+            }),
             "uncertainty.covariance[3]: expected " + n + " numbers");
   EXPECT_EQ(with([](json& j) { j["uncertainty"]["covariance"][0][1] = 1.0; }),
             "uncertainty.covariance: not symmetric");
@@ -230,6 +256,112 @@ TEST(CalibrationDocumentTest, TextAndFileErrors) {
   ASSERT_TRUE(ReadCalibrationDocumentFile(file, &doc, &error)) << error;
   EXPECT_EQ(doc.intrinsics.ToArray(), Result().intrinsics.ToArray());
   std::filesystem::remove_all(dir);
+}
+
+TEST(CalibrationDocumentTest, FieldsTheDaemonReadsAreTypeChecked) {
+  const json good = Document();
+  auto with = [&](const std::function<void(json&)>& edit) {
+    json j = good;
+    edit(j);
+    return ErrorOf(j);
+  };
+  EXPECT_EQ(with([](json& j) { j["termination"] = 3; }), "termination: expected a string, got 3");
+  EXPECT_EQ(with([](json& j) { j["finished_at"] = true; }),
+            "finished_at: expected a string, got true");
+  EXPECT_EQ(with([](json& j) { j["activated_at"] = json::array({1}); }),
+            "activated_at: expected a string, got an array of 1");
+  EXPECT_EQ(with([](json& j) {
+              j["verdict_reasons"] = {{"figure", "views"}};
+            }),
+            "verdict_reasons: expected an array, got an object of 1 keys");
+  EXPECT_EQ(with([](json& j) { j["validation"] = 5; }), "validation: expected an object, got 5");
+  EXPECT_EQ(with([](json& j) {
+              j["image_size"] = {1624, INT64_MIN};
+            }),
+            "image_size[1]: -9223372036854775808: out of range");
+  EXPECT_EQ(with([](json& j) { j["board"]["cols"] = 1001; }),
+            "board: 1001x" + std::to_string(Result().board.rows) +
+                " inner corners: each side must be <= 1000");
+  // The codec keeps what it read.
+  json j = good;
+  j["finished_at"] = "2026-12-13T18:15:00.000Z";
+  j["activated_at"] = "2026-12-13T18:16:00.000Z";
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_EQ(doc.termination, good["termination"].get<std::string>());
+  EXPECT_EQ(doc.finished_at, "2026-12-13T18:15:00.000Z");
+  EXPECT_EQ(doc.activated_at, "2026-12-13T18:16:00.000Z");
+}
+
+// Every field, nested ones included, replaced by a value of every other JSON type: an error
+// naming a field, never a throw, never a raw byte, never a long quote.
+TEST(CalibrationDocumentTest, AnyValueOfTheWrongTypeIsAnErrorNeverAThrow) {
+  const std::vector<json> values = {nullptr,
+                                    true,
+                                    -1,
+                                    0,
+                                    INT64_MIN,
+                                    UINT64_MAX,
+                                    1e300,
+                                    -0.5,
+                                    "x",
+                                    std::string(10000, 'y') + "\xc3\xa9\x01",
+                                    json::array(),
+                                    json::array({1, 2, 3}),
+                                    json::object(),
+                                    {{"fx", "a"}}};
+  // The leaves of the document, without repeats: two views, no corners or optimizer history.
+  json good = Document();
+  good["views"].erase(good["views"].begin() + 2, good["views"].end());
+  for (json& view : good["views"]) view.erase("corners_px");
+  good.erase("optimizer");
+  const json leaves = good.flatten();
+  int refused = 0;
+  for (const auto& item : leaves.items()) {
+    for (const json& v : values) {
+      json j = good;
+      j[json::json_pointer(item.key())] = v;
+      CalibrationDocument doc;
+      std::string error;
+      bool ok = false;
+      ASSERT_NO_THROW(ok = CalibrationDocumentFromJson(j, &doc, &error)) << item.key();
+      if (ok) continue;  // e.g. an unknown field, or a value of the right type
+      ++refused;
+      EXPECT_FALSE(error.empty());
+      EXPECT_LT(error.size(), 400u) << error;
+      for (char c : error) EXPECT_TRUE(c >= 0x20 && c < 0x7f) << item.key() << ": " << error;
+    }
+  }
+  EXPECT_GT(refused, 500);
+}
+
+TEST(CalibrationDocumentTest, MessagesQuoteUntrustedTextEscapedAndCut) {
+  EXPECT_EQ(EscapeForMessage("plain text"), "plain text");
+  EXPECT_EQ(EscapeForMessage(std::string("a\x01\n\xff\\b", 6)), "a\\x01\\x0a\\xff\\x5cb");
+  EXPECT_EQ(EscapeForMessage(std::string(100, 'z')), std::string(64, 'z') + "... (100 bytes)");
+  EXPECT_EQ(EscapeForMessage("abcdef", 3), "abc... (6 bytes)");
+  EXPECT_EQ(JsonForMessage(json(5)), "5");
+  EXPECT_EQ(JsonForMessage(json("caf\xc3\xa9")), "\"caf\\u00e9\"");
+  EXPECT_EQ(JsonForMessage(json(std::string(70, 'q'))),
+            "\"" + std::string(64, 'q') + "\"... (70 bytes)");
+  EXPECT_EQ(JsonForMessage(json::array({1, 2})), "an array of 2");
+  EXPECT_EQ(JsonForMessage(json::object()), "an object of 0 keys");
+  // A UTF-8 sequence cut in two is replaced, not thrown.
+  EXPECT_NO_THROW(JsonForMessage(json(std::string(63, 'q') + "\xc3\xa9")));
+  // nlohmann quotes the input it stopped at (here a whole unterminated string): escaped, cut.
+  for (const std::string& text :
+       {"\"" + std::string(500, 'w'), "\"\xff\xfe" + std::string(500, 'w')}) {
+    try {
+      (void)json::parse(text);
+      ADD_FAILURE() << "parsed";
+    } catch (const json::parse_error& e) {
+      const std::string m = JsonParseErrorForMessage(e.what());
+      EXPECT_LT(m.size(), 400u) << m;
+      EXPECT_THAT(m, ::testing::HasSubstr("last read: '"));
+      for (char c : m) EXPECT_TRUE(c >= 0x20 && c < 0x7f) << m;
+    }
+  }
 }
 
 }  // namespace
