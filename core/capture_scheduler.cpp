@@ -4,11 +4,14 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <limits>
 #include <sstream>
 
 #include <Eigen/Geometry>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
+
+#include "core/calibration_document.h"
 
 namespace calibd {
 namespace {
@@ -705,85 +708,203 @@ nlohmann::json CaptureScheduler::SessionToJson() const {
           {"rejected", rejected}};
 }
 
+namespace {
+
+// Strict readers for the session document: each checks the JSON type (and range) before it
+// converts, so a hostile file is an error naming the field, never a throw or an
+// out-of-range conversion (nlohmann's get<int>() of 1e300 is undefined behaviour).
+struct SessionFieldError {
+  std::string message;
+};
+
+// Bounds of a session's board and image: the calibration document's board bound, and an
+// image side far beyond any sensor (the coverage arithmetic stays exact in int).
+constexpr int64_t kMaxSessionBoardSide = kMaxBoardSideCorners;
+constexpr int64_t kMaxSessionImageSide = 100000;
+
+[[noreturn]] void SessionFail(const std::string& field, const std::string& what) {
+  throw SessionFieldError{field + ": " + what};
+}
+
+const nlohmann::json& SessionRequire(const nlohmann::json& parent, const std::string& path,
+                                     const char* key) {
+  const std::string field = path.empty() ? key : path + "." + key;
+  if (!parent.is_object()) SessionFail(path, "expected an object, got " + JsonForMessage(parent));
+  if (!parent.contains(key)) SessionFail(field, "missing");
+  return parent[key];
+}
+
+int64_t SessionInteger(const nlohmann::json& v, const std::string& field, int64_t lo, int64_t hi) {
+  if (!v.is_number_integer()) SessionFail(field, "expected an integer, got " + JsonForMessage(v));
+  if (v.is_number_unsigned() ? v.get<uint64_t>() > static_cast<uint64_t>(hi)
+                             : v.get<int64_t>() < lo || v.get<int64_t>() > hi) {
+    SessionFail(field, JsonForMessage(v) + ": must be in [" + std::to_string(lo) + ", " +
+                           std::to_string(hi) + "]");
+  }
+  return v.get<int64_t>();
+}
+
+uint64_t SessionFrameId(const nlohmann::json& v, const std::string& field) {
+  if (!v.is_number_integer() || (!v.is_number_unsigned() && v.get<int64_t>() < 0)) {
+    SessionFail(field, "expected an integer >= 0, got " + JsonForMessage(v));
+  }
+  return v.get<uint64_t>();
+}
+
+double SessionNumber(const nlohmann::json& v, const std::string& field) {
+  if (!v.is_number()) SessionFail(field, "expected a number, got " + JsonForMessage(v));
+  const double d = v.get<double>();
+  if (!std::isfinite(d)) SessionFail(field, "must be finite");
+  return d;
+}
+
+std::string SessionString(const nlohmann::json& v, const std::string& field) {
+  if (!v.is_string()) SessionFail(field, "expected a string, got " + JsonForMessage(v));
+  return v.get<std::string>();
+}
+
+// The scheduler's options as saved: every key the options serialise, each of its default's
+// JSON type (integers as integers, within int), nothing else.
+CaptureSchedulerOptions SessionOptions(const nlohmann::json& v) {
+  if (!v.is_object()) SessionFail("options", "expected an object, got " + JsonForMessage(v));
+  const nlohmann::json defaults = CaptureSchedulerOptions();
+  for (const auto& [key, value] : v.items()) {
+    if (!defaults.contains(key)) SessionFail("options." + EscapeForMessage(key), "unknown key");
+  }
+  nlohmann::json merged = defaults;
+  for (const auto& [key, d] : defaults.items()) {
+    const std::string field = "options." + key;
+    if (!v.contains(key)) SessionFail(field, "missing");
+    const nlohmann::json& value = v[key];
+    if (d.is_boolean()) {
+      if (!value.is_boolean())
+        SessionFail(field, "expected true or false, got " + JsonForMessage(value));
+    } else if (d.is_number_integer()) {
+      SessionInteger(value, field, std::numeric_limits<int>::min(),
+                     std::numeric_limits<int>::max());
+    } else if (d.is_number()) {
+      SessionNumber(value, field);
+    } else if (value.type() != d.type()) {
+      SessionFail(field,
+                  std::string("expected a ") + d.type_name() + ", got " + JsonForMessage(value));
+    }
+    merged[key] = value;
+  }
+  return merged.get<CaptureSchedulerOptions>();
+}
+
+}  // namespace
+
 std::optional<CaptureScheduler> CaptureScheduler::FromSessionJson(const nlohmann::json& j,
                                                                   std::string* error) {
   auto fail = [&](const std::string& what) -> std::optional<CaptureScheduler> {
     if (error) *error = "capture session: " + what;
     return std::nullopt;
   };
-  if (!j.is_object()) return fail("not a JSON object");
-  if (!j.contains("schema") || j["schema"] != kSessionSchema) {
-    return fail(std::string("schema: must be \"") + kSessionSchema + "\"");
-  }
-  BoardSpec board;
-  ImageSize size;
-  CaptureSchedulerOptions options;
   try {
-    board = j.at("board").get<BoardSpec>();
-  } catch (const std::exception& e) {
-    return fail(std::string("board: ") + e.what());
-  }
-  try {
-    size = j.at("image_size").get<ImageSize>();
-  } catch (const std::exception& e) {
-    return fail(std::string("image_size: ") + e.what());
-  }
-  try {
-    options = j.at("options").get<CaptureSchedulerOptions>();
-  } catch (const std::exception& e) {
-    return fail(std::string("options: ") + e.what());
-  }
-  const auto board_errors = board.Validate();
-  if (!board_errors.empty()) return fail("board: " + board_errors.front());
-  if (size.width <= 0 || size.height <= 0) return fail("image_size: must be > 0 x > 0");
-  const auto option_errors = options.Validate();
-  if (!option_errors.empty()) return fail("options: " + option_errors.front());
-  CaptureScheduler s(board, size, options);
-  if (!j.contains("views") || !j["views"].is_array()) return fail("views: must be an array");
-  for (size_t i = 0; i < j["views"].size(); ++i) {
-    const auto& jv = j["views"][i];
-    const std::string where = "views[" + std::to_string(i) + "]";
-    CapturedView v;
-    try {
-      v.frame_id = jv.at("frame_id").get<std::uint64_t>();
-      v.timestamp_s = jv.at("timestamp_s").get<double>();
-      v.image = jv.at("image").get<std::string>();
-      v.sharpness_per_px = jv.at("sharpness_per_px").get<double>();
-      v.num_frames_averaged = jv.value("num_frames_averaged", 1);
-      v.averaged_frame_ids = jv.contains("averaged_frame_ids")
-                                 ? jv["averaged_frame_ids"].get<std::vector<std::uint64_t>>()
-                                 : std::vector<std::uint64_t>{v.frame_id};
-      if (jv.contains("averaged_frame_ids") &&
-          static_cast<int>(v.averaged_frame_ids.size()) != v.num_frames_averaged) {
-        return fail(where + ".averaged_frame_ids: " + std::to_string(v.averaged_frame_ids.size()) +
-                    " ids, num_frames_averaged is " + std::to_string(v.num_frames_averaged));
-      }
-      v.motion_px_per_frame = jv.at("motion_px_per_frame").get<double>();
-      v.reason = jv.at("reason").get<std::string>();
-      for (const auto& c : jv.at("corners_px")) {
-        if (!c.is_array() || c.size() != 2)
-          return fail(where + ".corners_px: entries must be [u, v]");
-        v.corners_px.emplace_back(c[0].get<double>(), c[1].get<double>());
-      }
-    } catch (const std::exception& e) {
-      return fail(where + ": " + e.what());
+    if (!j.is_object()) return fail("expected a JSON object, got " + JsonForMessage(j));
+    const nlohmann::json& schema = SessionRequire(j, "", "schema");
+    if (schema != kSessionSchema) {
+      return fail(std::string("schema: must be \"") + kSessionSchema + "\", got " +
+                  JsonForMessage(schema));
     }
-    if (static_cast<int>(v.corners_px.size()) != board.NumCorners()) {
-      return fail(where + ".corners_px: " + std::to_string(v.corners_px.size()) +
-                  " corners, the board has " + std::to_string(board.NumCorners()));
+    const nlohmann::json& jb = SessionRequire(j, "", "board");
+    BoardSpec board;
+    board.cols = static_cast<int>(
+        SessionInteger(SessionRequire(jb, "board", "cols"), "board.cols", 3, kMaxSessionBoardSide));
+    board.rows = static_cast<int>(
+        SessionInteger(SessionRequire(jb, "board", "rows"), "board.rows", 3, kMaxSessionBoardSide));
+    board.square_mm = SessionNumber(SessionRequire(jb, "board", "square_mm"), "board.square_mm");
+    const auto board_errors = board.Validate();
+    if (!board_errors.empty()) return fail("board: " + board_errors.front());
+    const nlohmann::json& js = SessionRequire(j, "", "image_size");
+    ImageSize size;
+    size.width = static_cast<int>(SessionInteger(SessionRequire(js, "image_size", "width"),
+                                                 "image_size.width", 1, kMaxSessionImageSide));
+    size.height = static_cast<int>(SessionInteger(SessionRequire(js, "image_size", "height"),
+                                                  "image_size.height", 1, kMaxSessionImageSide));
+    const CaptureSchedulerOptions options = SessionOptions(SessionRequire(j, "", "options"));
+    const auto option_errors = options.Validate();
+    if (!option_errors.empty()) return fail("options: " + option_errors.front());
+    CaptureScheduler s(board, size, options);
+    const nlohmann::json& views = SessionRequire(j, "", "views");
+    if (!views.is_array()) return fail("views: expected an array, got " + JsonForMessage(views));
+    for (size_t i = 0; i < views.size(); ++i) {
+      const nlohmann::json& jv = views[i];
+      const std::string where = "views[" + std::to_string(i) + "]";
+      if (!jv.is_object()) return fail(where + ": expected an object, got " + JsonForMessage(jv));
+      CapturedView v;
+      v.frame_id = SessionFrameId(SessionRequire(jv, where, "frame_id"), where + ".frame_id");
+      v.timestamp_s =
+          SessionNumber(SessionRequire(jv, where, "timestamp_s"), where + ".timestamp_s");
+      v.image = SessionString(SessionRequire(jv, where, "image"), where + ".image");
+      v.sharpness_per_px =
+          SessionNumber(SessionRequire(jv, where, "sharpness_per_px"), where + ".sharpness_per_px");
+      v.motion_px_per_frame = SessionNumber(SessionRequire(jv, where, "motion_px_per_frame"),
+                                            where + ".motion_px_per_frame");
+      v.reason = SessionString(SessionRequire(jv, where, "reason"), where + ".reason");
+      v.num_frames_averaged =
+          jv.contains("num_frames_averaged")
+              ? static_cast<int>(SessionInteger(jv["num_frames_averaged"],
+                                                where + ".num_frames_averaged", 1, 1000000))
+              : 1;
+      if (jv.contains("averaged_frame_ids")) {
+        const nlohmann::json& ids = jv["averaged_frame_ids"];
+        const std::string field = where + ".averaged_frame_ids";
+        if (!ids.is_array()) return fail(field + ": expected an array, got " + JsonForMessage(ids));
+        if (ids.size() != static_cast<size_t>(v.num_frames_averaged)) {
+          return fail(field + ": " + std::to_string(ids.size()) + " ids, num_frames_averaged is " +
+                      std::to_string(v.num_frames_averaged));
+        }
+        for (size_t k = 0; k < ids.size(); ++k) {
+          v.averaged_frame_ids.push_back(
+              SessionFrameId(ids[k], field + "[" + std::to_string(k) + "]"));
+        }
+      } else {
+        v.averaged_frame_ids = {v.frame_id};
+      }
+      const nlohmann::json& corners = SessionRequire(jv, where, "corners_px");
+      const std::string field = where + ".corners_px";
+      if (!corners.is_array()) {
+        return fail(field + ": expected an array, got " + JsonForMessage(corners));
+      }
+      if (corners.size() != static_cast<size_t>(board.NumCorners())) {
+        return fail(field + ": " + std::to_string(corners.size()) + " corners, the board has " +
+                    std::to_string(board.NumCorners()));
+      }
+      for (size_t k = 0; k < corners.size(); ++k) {
+        const nlohmann::json& c = corners[k];
+        const std::string item = field + "[" + std::to_string(k) + "]";
+        if (!c.is_array() || c.size() != 2) return fail(item + ": expected [u, v]");
+        const Eigen::Vector2d p(SessionNumber(c[0], item + "[0]"),
+                                SessionNumber(c[1], item + "[1]"));
+        // A kept corner lies in the image (pixel centres at integers: [-0.5, size - 0.5]).
+        if (p.x() < -0.5 || p.x() > size.width - 0.5 || p.y() < -0.5 || p.y() > size.height - 0.5) {
+          return fail(item + ": outside the " + std::to_string(size.width) + "x" +
+                      std::to_string(size.height) + " image");
+        }
+        v.corners_px.push_back(p);
+      }
+      v.descriptor = s.Describe(v.corners_px);  // recomputed, so it always matches the corners
+      s.AddKept(v);
     }
-    v.descriptor = s.Describe(v.corners_px);  // recomputed, so it always matches the corners
-    s.AddKept(v);
-  }
-  try {
-    s.frames_seen_ = j.at("frames_seen").get<int>();
+    s.frames_seen_ = static_cast<int>(SessionInteger(
+        SessionRequire(j, "", "frames_seen"), "frames_seen", 0, std::numeric_limits<int>::max()));
+    const nlohmann::json& rejected = SessionRequire(j, "", "rejected");
     for (RejectReason r : kAllReasons) {
-      s.rejected_[r] = j.at("rejected").at(RejectReasonName(r)).get<int>();
+      const std::string name = RejectReasonName(r);
+      s.rejected_[r] =
+          static_cast<int>(SessionInteger(SessionRequire(rejected, "rejected", name.c_str()),
+                                          "rejected." + name, 0, std::numeric_limits<int>::max()));
     }
+    return s;
+  } catch (const SessionFieldError& e) {
+    return fail(e.message);
   } catch (const std::exception& e) {
-    return fail(std::string("frames_seen/rejected: ") + e.what());
+    // Not expected (every read checks its type first); a session must never throw out of
+    // here (e.g. OpenCV refusing a degenerate homography, or memory).
+    return fail("malformed session: " + EscapeForMessage(e.what(), 200));
   }
-  return s;
 }
 
 std::vector<std::string> MotionPrefilterOptions::Validate() const {

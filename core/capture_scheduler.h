@@ -342,8 +342,11 @@ class CaptureScheduler {
   // views (CapturedView fields; corners as [[u, v], ...]), frames_seen, rejected counts.
   nlohmann::json SessionToJson() const;
   // Restores a session saved by SessionToJson (kept views, coverage and counts); the still
-  // window starts empty. Returns nullopt and sets *error (naming the field) on a malformed
-  // document (bad schema, board, image size, options or views).
+  // window starts empty. Returns nullopt and sets *error (naming the field, e.g. "capture
+  // session: views[3].corners_px[7][0]: expected a number, got \"x\"") on a malformed
+  // document: bad schema, board (sides in [3, kMaxBoardSideCorners]), image size (sides in
+  // [1, 100000]), options (every key, of its type, valid), views (every field of its type;
+  // corners inside the image) or counts. Never throws, whatever the JSON holds.
   static std::optional<CaptureScheduler> FromSessionJson(const nlohmann::json& j,
                                                          std::string* error);
 
