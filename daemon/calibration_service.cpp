@@ -84,25 +84,50 @@ std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& con
   s->source_ = std::move(source);
   s->sink_ = std::move(sink);
   std::string err;
-  auto store = StateStore::Open(config.state_dir, &err);
+  StateStoreOptions store_options;
+  store_options.history_keep = config.state.history_keep;
+  auto store = StateStore::Open(config.state_dir, store_options, &err);
   if (!store) {
     *error = err;
     return nullptr;
   }
   s->store_ = std::make_unique<StateStore>(std::move(*store));
-  // What a crash left behind and Open() cleaned up or finished.
-  for (const auto& removed : s->store_->recovery().removed) {
+  // What a crash or damage left behind and Open() cleaned up, finished or set aside.
+  const StateStore::Recovery& recovery = s->store_->recovery();
+  for (const auto& removed : recovery.removed) {
     spdlog::warn("state: removed the leftover {} of an interrupted write", removed);
   }
-  if (!s->store_->recovery().rolled_forward.empty()) {
-    spdlog::warn("state: finished the interrupted activation of {}",
-                 s->store_->recovery().rolled_forward);
+  if (!recovery.rolled_forward.empty()) {
+    spdlog::warn("state: finished the interrupted activation of {}", recovery.rolled_forward);
   }
+  for (const auto& line : recovery.set_aside) spdlog::error("state: damaged calibration: {}", line);
+  if (!recovery.damaged_active.empty()) {
+    if (recovery.active_now.empty()) {
+      spdlog::error(
+          "state: the active calibration {} is damaged and history holds no intact "
+          "one: no calibration is active",
+          recovery.damaged_active);
+    } else {
+      spdlog::error(
+          "state: the active calibration {} is damaged; the newest intact one in "
+          "history, {}, is active instead",
+          recovery.damaged_active, recovery.active_now);
+    }
+  }
+  if (!recovery.index_rebuilt.empty()) {
+    spdlog::warn("state: rebuilt the history index from the folders: {}", recovery.index_rebuilt);
+  }
+  if (!recovery.pruned.empty()) {
+    spdlog::info("state: removed {} calibrations beyond state.history_keep = {} (oldest {})",
+                 recovery.pruned.size(), config.state.history_keep, recovery.pruned.back());
+  }
+  if (!recovery.problem.empty()) spdlog::warn("state: {}", recovery.problem);
   s->pool_ = std::make_unique<ThreadPool>(0);
   s->state_since_ = UtcNow();
 
-  // Restore what a previous run left. A damaged file was moved aside by the store (nothing
-  // is deleted); the daemon starts without it and says so.
+  // Restore what a previous run left. The store checked each file through its codec, and
+  // moved a damaged or wrong-typed one aside (nothing is deleted); the daemon starts without
+  // it and says so, naming the file and the field.
   err.clear();
   if (auto session = s->store_->LoadSession(&err)) {
     std::string why;
@@ -111,44 +136,31 @@ std::unique_ptr<CalibrationService> CalibrationService::Create(const Config& con
       s->session_size_ = s->scheduler_->ToCalibrationData().image_size;
       spdlog::info("resumed the capture session: {} kept views from {}",
                    s->scheduler_->kept().size(), config.state_dir);
-    } else {
-      spdlog::error("the saved capture session in {} cannot be resumed ({}); starting empty",
-                    config.state_dir, why);
+    } else {  // not expected: LoadSession checked it with FromSessionJson
+      spdlog::error("state: the capture session cannot be resumed ({}); starting empty", why);
     }
   } else if (!err.empty()) {
-    spdlog::error("{}", err);
+    spdlog::error("state: {}; starting without a capture session", err);
   }
   err.clear();
   if (auto candidate = s->store_->LoadCandidate(&err)) {
     s->candidate_ = std::move(*candidate);
   } else if (!err.empty()) {
-    spdlog::error("{}", err);
+    spdlog::error("state: {}; starting without a candidate", err);
   }
-  err.clear();
-  if (auto active = s->store_->LoadActive(&err)) {
-    s->active_ = std::move(*active);
+  if (const std::shared_ptr<const json> active = s->store_->Active()) {
+    s->active_ = *active;
     spdlog::info("active calibration {} (RMS {} px)", s->active_.value("id", "?"),
                  s->active_.value("rms_px", 0.0));
-  } else if (!err.empty()) {
-    spdlog::error("{}", err);
-  }
-  {
-    // The verification trend of earlier runs (a damaged file is left in place and restarted).
-    std::ifstream in(config.state_dir + "/verification_trend.json");
-    if (in) {
-      try {
-        json trend;
-        in >> trend;
-        for (const auto& v : trend.at("verifications")) s->verification_trend_.push_back(v);
-        if (!s->verification_trend_.empty()) s->verification_ = s->verification_trend_.back();
-      } catch (const std::exception& e) {
-        spdlog::error("{}/verification_trend.json is damaged ({}); a new trend starts",
-                      config.state_dir, e.what());
-      }
-    }
   }
   err.clear();
-  s->history_size_ = static_cast<int>(s->store_->HistorySize(&err));
+  if (auto trend = s->store_->LoadVerificationTrend(&err)) {
+    s->verification_trend_ = std::move(*trend);
+    if (!s->verification_trend_.empty()) s->verification_ = s->verification_trend_.back();
+  } else if (!err.empty()) {
+    spdlog::error("state: {}; a new verification trend starts", err);
+  }
+  s->history_size_ = static_cast<int>(s->store_->HistorySize());
   return s;
 }
 
@@ -793,14 +805,15 @@ json CalibrationService::Reply(const ControlRequest& request) {
     }
 
     case ControlCommand::kGetActive: {
-      std::lock_guard lock(mu_);
-      if (active_.is_null()) {
+      // Not under mu_ (the frame path's lock), and no file is read: the store keeps the
+      // active document and the history index in memory, under a lock of its own.
+      const std::shared_ptr<const json> active = store_->Active();
+      if (!active) {
         return Error(request, ControlErrorCode::kInvalidState,
                      "no active calibration: calibrate, then save");
       }
-      std::string error;
       json history = json::array();
-      for (const auto& h : store_->History(&error)) {
+      for (const auto& h : store_->History()) {
         history.push_back({{"id", h.id},
                            {"activated_at", h.activated_at},
                            {"rms_px", h.rms_px ? json(*h.rms_px) : json(nullptr)},
@@ -809,10 +822,8 @@ json CalibrationService::Reply(const ControlRequest& request) {
       }
       // The folder holds calibration.{json,yaml} and, when saved with them, the views' images
       // (session_images/): what `calibctl report` reads when it can.
-      return OkReply(request.id,
-                     {{"result", active_},
-                      {"history", history},
-                      {"folder", store_->CalibrationFolder(active_.value("id", std::string()))}});
+      const std::string folder = store_->CalibrationFolder(active->value("id", std::string()));
+      return OkReply(request.id, {{"result", *active}, {"history", history}, {"folder", folder}});
     }
 
     case ControlCommand::kVerify: {
@@ -965,10 +976,11 @@ json CalibrationService::Reply(const ControlRequest& request) {
         }
       }
       const auto id = store_->Activate(doc, yaml, &error, images);
+      // The store's active document is what `active` names, even after a failed fsync.
+      if (const std::shared_ptr<const json> active = store_->Active()) active_ = *active;
+      history_size_ = static_cast<int>(store_->HistorySize());
       if (!id) return Error(request, ControlErrorCode::kInternal, error);
-      std::string load_error;
-      if (auto active = store_->LoadActive(&load_error)) active_ = std::move(*active);
-      history_size_ = static_cast<int>(store_->HistorySize(&load_error));
+      if (!error.empty()) spdlog::warn("state: {}", error);  // the activation stands
       spdlog::info("activated calibration {} (RMS {} px)", *id, candidate_.value("rms_px", 0.0));
       QueueEventLocked("result", {{"activated", *id}, {"result", ResultSummaryLocked()}});
       return OkReply(request.id, {{"active", {{"id", *id},

@@ -8,6 +8,8 @@
 #include <set>
 #include <sstream>
 
+#include "daemon/state_store.h"
+
 namespace calibd {
 namespace {
 
@@ -574,8 +576,8 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
     return result;
   }
   const Section top(root, "", &errors);
-  top.CheckKeys(
-      {"camera", "board", "capture", "calibration", "control", "state_dir", "log", "verify"});
+  top.CheckKeys({"camera", "board", "capture", "calibration", "control", "state_dir", "state",
+                 "log", "verify"});
 
   top.Required("camera");
   if (const json* camera = top.Object("camera")) {
@@ -644,6 +646,18 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   if (top.String("state_dir", &c.state_dir)) {
     if (c.state_dir.empty()) top.Check(false, "state_dir", "must name a folder");
     c.state_dir = Resolve(c.state_dir, base_dir);
+  }
+
+  static_assert(StateConfig{}.history_keep == kDefaultHistoryKeep);
+  if (const json* state = top.Object("state")) {
+    const Section s(*state, "state", &errors);
+    s.CheckKeys({"history_keep"});
+    if (s.Int("history_keep", &c.state.history_keep)) {
+      s.Check(c.state.history_keep >= kMinHistoryKeep && c.state.history_keep <= kMaxHistoryKeep,
+              "history_keep",
+              "must be in [" + std::to_string(kMinHistoryKeep) + ", " +
+                  std::to_string(kMaxHistoryKeep) + "] (calibrations kept in history)");
+    }
   }
 
   if (const json* log = top.Object("log")) {
@@ -768,6 +782,7 @@ json ConfigToJson(const Config& c) {
             {"allow_uids", c.control.allow_uids},
             {"allow_gids", c.control.allow_gids}}},
           {"state_dir", c.state_dir},
+          {"state", {{"history_keep", c.state.history_keep}}},
           {"log", {{"level", c.log.level}}},
           {"verify", {{"every_s", c.verify.every_s}, {"views", c.verify.views}}}};
 }

@@ -77,6 +77,12 @@ struct VerifyConfig {
   int views = 5;
 };
 
+// The state directory's retention (daemon/state_store.h): how many intact calibrations
+// history/ keeps, the active one included (never removed). In [1, 10000], default 100.
+struct StateConfig {
+  int history_keep = 100;
+};
+
 struct Config {
   CameraConfig camera;
   BoardSpec board;
@@ -90,6 +96,7 @@ struct Config {
   // Folder for the capture session, candidates, the active calibration and its history
   // (absolute after resolution).
   std::string state_dir;
+  StateConfig state;
   LogConfig log;
   VerifyConfig verify;
 };

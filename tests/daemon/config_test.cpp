@@ -131,6 +131,26 @@ TEST(ConfigTest, VerifySection) {
                           HasSubstr("verify.views = 0: must be in [1, 50]")));
 }
 
+TEST(ConfigTest, StateSectionBoundsTheRetention) {
+  const ConfigLoadResult ok = ParseConfig(
+      ReplayConfig(R"({"source": "replay", "path": "frames"})", R"(, "state": {"history_keep": 7})"),
+      "t.json", "");
+  ASSERT_THAT(ok.errors, IsEmpty());
+  EXPECT_EQ(ok.config.state.history_keep, 7);
+  EXPECT_EQ(ConfigToJson(ok.config)["state"]["history_keep"], 7);
+  EXPECT_EQ(ParseConfig(ReplayConfig(), "t.json", "").config.state.history_keep, 100);
+  for (const char* bad : {"0", "10001", "-3"}) {
+    EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                    std::string(R"(, "state": {"history_keep": )") + bad + "}")),
+                ElementsAre("state.history_keep = " + std::string(bad) +
+                            ": must be in [1, 10000] (calibrations kept in history)"));
+  }
+  EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                  R"(, "state": {"history_keep": 2.5, "keep": 1})")),
+              ElementsAre(HasSubstr("state.keep: unknown key"),
+                          HasSubstr("state.history_keep: expected an integer")));
+}
+
 TEST(ConfigTest, AllowLists) {
   const ConfigLoadResult r = ParseConfig(
       R"({"camera": {"source": "replay", "path": "p"}, "state_dir": "/s",
@@ -192,7 +212,7 @@ TEST(ConfigTest, UnknownKeysListTheAllowedOnes) {
                           "bayer_output)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})", R"(, "stat_dir": 1)")),
               ElementsAre("stat_dir: unknown key (allowed: camera, board, capture, calibration, "
-                          "control, state_dir, log, verify)"));
+                          "control, state_dir, state, log, verify)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})",
                                   R"(, "calibration": {"paper_box": {"skew": 1}})")),
               ElementsAre("calibration.paper_box.skew: unknown key (allowed: focal_fraction, "

@@ -5,7 +5,9 @@
 // steps, SIGKILLs it after a further random delay, then opens the store itself and checks: the
 // active calibration loads, its JSON is exactly one the child wrote completely (the last finished
 // one, or the one in flight), its YAML is complete and carries the same id, the session likewise,
-// history grew by the finished activations, and nothing is left over. The child reports each
+// history grew by the finished activations (up to the retention, which runs after every
+// activation and so is killed too), the history index lists exactly the intact folders, and
+// nothing is left over. The child reports each
 // write's begin and end on a pipe, so the test counts how many kills landed inside a write and
 // asserts some did.
 //
@@ -37,6 +39,8 @@
 
 #include <gtest/gtest.h>
 
+#include "core/capture_scheduler.h"
+
 namespace calibd {
 namespace {
 
@@ -47,6 +51,8 @@ constexpr int kRounds = 40;
 constexpr uint32_t kSeed = 20261213;
 constexpr int64_t kMinKillWindowUs = 30000;
 constexpr int kMaxStepsBeforeDelay = 5;
+// Small, so that the retention removes folders in most rounds and kills land inside it.
+constexpr int kHistoryKeep = 4;
 
 // Deterministic content for a sequence number, so the parent can tell a complete write from
 // anything else by regenerating it.
@@ -59,6 +65,8 @@ json CalibrationFor(uint32_t seq) {
     json residuals = json::array();
     for (int i = 0; i < 44; ++i) residuals.push_back(residual(rng));
     views.push_back({{"image", "frame_" + std::to_string(v) + ".png"},
+                     {"used", true},
+                     {"num_corners", 44},
                      {"rms_px", 0.1 + residual(rng) * 0.1},
                      {"rvec", {residual(rng), residual(rng), residual(rng)}},
                      {"tvec_mm", {residual(rng) * 100, residual(rng) * 100, 600 + residual(rng)}},
@@ -68,6 +76,10 @@ json CalibrationFor(uint32_t seq) {
           {"seq", seq},
           {"rms_px", 0.2 + residual(rng) * 0.1},
           {"verdict", seq % 3 == 0 ? "fail" : "pass"},
+          {"image_size", {1624, 1234}},
+          {"board", {{"cols", 11}, {"rows", 4}, {"square_mm", 30.0}}},
+          {"intrinsics", {{"fx", 1200.0}, {"fy", 1200.0}, {"cx", 812.0}, {"cy", 617.0}}},
+          {"free_parameters", {"fx", "fy", "cx", "cy"}},
           {"camera_matrix", {{1200 + residual(rng), 0, 812}, {0, 1200, 617}, {0, 0, 1}}},
           {"views", views}};
 }
@@ -84,15 +96,26 @@ std::string YamlFor(uint32_t seq) {
   return yaml + " ]\n";
 }
 
+// A capture session as CaptureScheduler::SessionToJson writes it (what LoadSession accepts).
 json SessionFor(uint32_t seq) {
   std::mt19937 rng(seq + 7);
-  json views = json::array();
+  json session = CaptureScheduler(BoardSpec{}, ImageSize{1624, 1234}, CaptureSchedulerOptions{})
+                     .SessionToJson();
   for (uint32_t v = 0; v < 5 + seq % 40; ++v) {
     json corners = json::array();
     for (int i = 0; i < 88; ++i) corners.push_back({rng() % 1624, rng() % 1234});
-    views.push_back({{"image", "frame_" + std::to_string(v) + ".png"}, {"corners", corners}});
+    session["views"].push_back({{"frame_id", v},
+                                {"timestamp_s", 0.1 * v},
+                                {"image", "frame_" + std::to_string(v) + ".png"},
+                                {"corners_px", corners},
+                                {"num_frames_averaged", 1},
+                                {"averaged_frame_ids", {v}},
+                                {"sharpness_per_px", 0.5},
+                                {"motion_px_per_frame", 0.1},
+                                {"reason", "first view"}});
   }
-  return {{"seq", seq}, {"views", views}};
+  session["frames_seen"] = seq;  // the sequence number, for the parent to regenerate it
+  return session;
 }
 
 // One progress record from the child, written atomically to a pipe (8 bytes < PIPE_BUF).
@@ -119,7 +142,9 @@ void Report(int fd, Kind kind, uint32_t seq) {
 // The child: store calls and _exit only.
 [[noreturn]] void Child(const std::string& dir, uint32_t first_seq, int fd) {
   std::string error;
-  std::optional<StateStore> store = StateStore::Open(dir, &error);
+  StateStoreOptions options;
+  options.history_keep = kHistoryKeep;
+  std::optional<StateStore> store = StateStore::Open(dir, options, &error);
   if (!store) {
     std::fprintf(stderr, "child: %s\n", error.c_str());
     ::_exit(2);
@@ -133,7 +158,8 @@ void Report(int fd, Kind kind, uint32_t seq) {
     if (!store->SaveSession(session, &error)) ::_exit(3);
     Report(fd, kSessionEnd, seq);
     Report(fd, kActivateBegin, seq);
-    if (!store->Activate(calibration, yaml, &error)) ::_exit(4);
+    // A warning (retention or index not written) would be a failure here too.
+    if (!store->Activate(calibration, yaml, &error) || !error.empty()) ::_exit(4);
     Report(fd, kActivateEnd, seq);
   }
 }
@@ -161,10 +187,17 @@ struct Leftovers {
   int total() const { return temporaries + unfinished_folders + unswitched_folders; }
 };
 
+bool IsId(const std::string& name) {
+  return name.size() >= 20 && name[8] == 'T' && name[15] == '.' && name[19] == 'Z' &&
+         name.find(".damaged-") == std::string::npos;
+}
+
 Leftovers FindLeftovers(const std::string& dir) {
   Leftovers n;
-  for (const auto& e : fs::directory_iterator(dir)) {
-    if (e.path().filename().string().find(".tmp-") != std::string::npos) ++n.temporaries;
+  for (const std::string& folder : {dir, dir + "/history"}) {
+    for (const auto& e : fs::directory_iterator(folder)) {
+      if (e.path().filename().string().find(".tmp-") != std::string::npos) ++n.temporaries;
+    }
   }
   std::error_code ec;
   const fs::path link = fs::read_symlink(dir + "/active", ec);
@@ -172,6 +205,7 @@ Leftovers FindLeftovers(const std::string& dir) {
       ec ? std::nullopt : std::optional(IdKey(link.filename().string()));
   for (const auto& e : fs::directory_iterator(dir + "/history")) {
     const std::string id = e.path().filename().string();
+    if (!e.is_directory() || !IsId(id)) continue;
     if (!fs::exists(e.path() / "complete")) {
       ++n.unfinished_folders;
     } else if (!active || *active < IdKey(id)) {
@@ -179,6 +213,18 @@ Leftovers FindLeftovers(const std::string& dir) {
     }
   }
   return n;
+}
+
+// The complete folders in history/, newest first.
+std::vector<std::string> CompleteFolders(const std::string& dir) {
+  std::vector<std::string> ids;
+  for (const auto& e : fs::directory_iterator(dir + "/history")) {
+    const std::string id = e.path().filename().string();
+    if (e.is_directory() && IsId(id) && fs::exists(e.path() / "complete")) ids.push_back(id);
+  }
+  std::sort(ids.begin(), ids.end(),
+            [](const std::string& a, const std::string& b) { return IdKey(b) < IdKey(a); });
+  return ids;
 }
 
 // The state a writer is at when killed: the last write of this kind that finished, and the
@@ -301,9 +347,13 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
     seen.unswitched_folders += leftovers.unswitched_folders;
 
     std::string error;
-    std::optional<StateStore> store = StateStore::Open(dir, &error);
+    StateStoreOptions options;
+    options.history_keep = kHistoryKeep;
+    std::optional<StateStore> store = StateStore::Open(dir, options, &error);
     ASSERT_TRUE(store) << error;
     if (!store->recovery().rolled_forward.empty()) ++rolled_forward;
+    ASSERT_TRUE(store->recovery().set_aside.empty()) << store->recovery().set_aside[0];
+    ASSERT_EQ(store->recovery().damaged_active, "");
 
     // The active calibration: the last finished activation or the one in flight.
     std::optional<json> active = store->LoadActive(&error);
@@ -338,20 +388,29 @@ TEST_F(StateStoreCrashTest, KillNineAtRandomInstantsLeavesOldOrNewState) {
     if (!loaded) {
       ASSERT_FALSE(session.done);
     } else {
-      const uint32_t seq = (*loaded)["seq"].get<uint32_t>();
+      const uint32_t seq = (*loaded)["frames_seen"].get<uint32_t>();
       ASSERT_TRUE(seq == session.done || seq == session.in_flight) << "session seq " << seq;
       ASSERT_EQ(*loaded, SessionFor(seq));
       session.done = seq;
     }
 
-    const std::vector<ActivationRecord> history = store->History(&error);
-    ASSERT_EQ(error, "");
-    ASSERT_EQ(history.size(), history_size);
-    ASSERT_EQ(store->HistorySize(&error), history_size);
+    const std::vector<ActivationRecord> history = store->History();
+    const size_t kept = std::min<size_t>(history_size, kHistoryKeep);
+    ASSERT_EQ(history.size(), kept);
+    ASSERT_EQ(store->HistorySize(), kept);
     if (!history.empty()) {
       ASSERT_TRUE(history[0].active);
     }
     ASSERT_EQ(FindLeftovers(dir).total(), 0) << "Open left something behind";
+    // The index on disk lists exactly the intact folders, newest first, as History() does.
+    std::vector<std::string> indexed, listed;
+    const json index = json::parse(ReadAll(dir + "/history/index.json"));
+    for (const json& e : index["entries"]) {
+      indexed.push_back(e["id"].get<std::string>());
+    }
+    for (const ActivationRecord& r : history) listed.push_back(r.id);
+    ASSERT_EQ(indexed, listed);
+    ASSERT_EQ(CompleteFolders(dir), listed);
   }
   const double elapsed_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

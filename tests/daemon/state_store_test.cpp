@@ -1,9 +1,11 @@
-// StateStore: round trips, resume, corrupt files set aside, activation history, crash
+// StateStore: round trips, resume, corrupt, wrong-typed and too-large files set aside, damaged
+// calibrations replaced at Open, activation history served from its index, retention, crash
 // leftovers cleaned at Open, locking, and write failures that really happen as root
 // (a directory in the way, RLIMIT_FSIZE as a full disk). The kill -9 test is
 // state_store_crash_test.cpp.
 #include "daemon/state_store.h"
 
+#include <fcntl.h>
 #include <signal.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
@@ -19,6 +21,8 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <opencv2/core.hpp>
+
+#include "core/capture_scheduler.h"
 
 namespace calibd {
 namespace {
@@ -81,6 +85,22 @@ std::vector<std::string> Names(const std::string& dir) {
   return names;
 }
 
+// Names in history/ without the index.
+std::vector<std::string> Folders(const std::string& history) {
+  std::vector<std::string> names = Names(history);
+  std::erase(names, "index.json");
+  return names;
+}
+
+// Names in `dir` that start with `prefix`.
+std::vector<std::string> NamesStartingWith(const std::string& dir, const std::string& prefix) {
+  std::vector<std::string> names;
+  for (const std::string& n : Names(dir)) {
+    if (n.rfind(prefix, 0) == 0) names.push_back(n);
+  }
+  return names;
+}
+
 // Every path under `dir` whose name looks like a temporary ("*.tmp-*").
 std::vector<std::string> Temporaries(const std::string& dir) {
   std::vector<std::string> found;
@@ -92,12 +112,40 @@ std::vector<std::string> Temporaries(const std::string& dir) {
   return found;
 }
 
+// A calibration document the codec (CalibrationDocumentFromJson) accepts.
 json Calibration(double rms_px, const std::string& verdict) {
   return {{"schema", "calibd.calibration/1"},
           {"rms_px", rms_px},
           {"verdict", verdict},
+          {"image_size", {1624, 1234}},
+          {"board", {{"cols", 11}, {"rows", 8}, {"square_mm", 30.0}}},
+          {"intrinsics", {{"fx", 1200.5}, {"fy", 1201.25}, {"cx", 812.0}, {"cy", 617.0}}},
+          {"free_parameters", {"fx", "fy", "cx", "cy"}},
           {"camera_matrix", {{1200.5, 0, 812.0}, {0, 1201.25, 617.0}, {0, 0, 1}}},
           {"distortion", {-0.21, 0.05, 0.001, -0.0005, 0.0}}};
+}
+
+// A capture session (CaptureScheduler::SessionToJson's format) with `num_views` views.
+json Session(int num_views) {
+  json session = CaptureScheduler(BoardSpec{}, ImageSize{1624, 1234}, CaptureSchedulerOptions{})
+                     .SessionToJson();
+  for (int v = 0; v < num_views; ++v) {
+    json corners = json::array();
+    for (int r = 0; r < 8; ++r) {
+      for (int c = 0; c < 11; ++c) corners.push_back({300.0 + 45 * c + 7 * v, 250.0 + 45 * r});
+    }
+    session["views"].push_back({{"frame_id", 10 + v},
+                                {"timestamp_s", 0.5 * v},
+                                {"image", "session_images/frame" + std::to_string(10 + v) + ".png"},
+                                {"corners_px", corners},
+                                {"num_frames_averaged", 1},
+                                {"averaged_frame_ids", {10 + v}},
+                                {"sharpness_per_px", 0.9},
+                                {"motion_px_per_frame", 0.1},
+                                {"reason", "first view"}});
+  }
+  session["frames_seen"] = 100 + num_views;
+  return session;
 }
 
 std::string Yaml(double fx) {
@@ -155,8 +203,7 @@ TEST_F(StateStoreTest, SessionRoundTripAndClear) {
   EXPECT_EQ(store.LoadSession(&error), std::nullopt);
   EXPECT_EQ(error, "");  // none yet is not an error
 
-  const json session = {{"views", {{{"image", "f1.png"}, {"corners", {{1.5, 2.25}, {3, 4}}}}}},
-                        {"num_views", 1}};
+  const json session = Session(1);
   ASSERT_TRUE(store.SaveSession(session, &error)) << error;
   std::optional<json> loaded = store.LoadSession(&error);
   ASSERT_TRUE(loaded) << error;
@@ -220,11 +267,11 @@ TEST_F(StateStoreTest, ActivationKeepsTheViewsImagesAfterTheSessionIsCleared) {
             "Activate: session image 'frame9.png': no such file in " + dir_ + "/session_images");
   EXPECT_FALSE(store.Activate(Calibration(0.2, "pass"), "%YAML:1.0\n", &error, {"../x"}));
   EXPECT_EQ(store.ActiveId(&error), id);
-  EXPECT_EQ(store.History(&error).size(), 1u);
+  EXPECT_EQ(store.History().size(), 1u);
 }
 
 TEST_F(StateStoreTest, SessionResumesAfterReopen) {
-  json session = {{"views", json::array()}};
+  json session = Session(0);
   for (int round = 0; round < 3; ++round) {
     StateStore store = OpenOrDie();
     std::string error;
@@ -237,7 +284,7 @@ TEST_F(StateStoreTest, SessionResumesAfterReopen) {
       EXPECT_EQ(*loaded, session);
       EXPECT_EQ((*loaded)["views"].size(), static_cast<size_t>(round));
     }
-    session["views"].push_back({{"image", "f" + std::to_string(round) + ".png"}});
+    session["views"].push_back(Session(round + 1)["views"][round]);
     ASSERT_TRUE(store.SaveSession(session, &error)) << error;
   }
 }
@@ -315,7 +362,7 @@ TEST_F(StateStoreTest, NothingActiveYet) {
   EXPECT_EQ(error, "");
   EXPECT_EQ(store.LoadActiveYaml(&error), std::nullopt);
   EXPECT_EQ(error, "");
-  EXPECT_THAT(store.History(&error), IsEmpty());
+  EXPECT_THAT(store.History(), IsEmpty());
   EXPECT_EQ(error, "");
 }
 
@@ -338,10 +385,10 @@ TEST_F(StateStoreTest, ActivationKeepsHistoryNewestFirst) {
   EXPECT_EQ(ids[1], "20261213T181601.123Z");
   EXPECT_EQ(ids[2], "20261213T181702.123Z");
 
-  const std::vector<ActivationRecord> history = store.History(&error);
+  const std::vector<ActivationRecord> history = store.History();
   EXPECT_EQ(error, "");
   ASSERT_EQ(history.size(), 3u);
-  EXPECT_EQ(store.HistorySize(&error), 3u);
+  EXPECT_EQ(store.HistorySize(), 3u);
   for (int i = 0; i < 3; ++i) {
     const ActivationRecord& e = history[i];
     const int k = 2 - i;  // newest first
@@ -411,7 +458,7 @@ TEST_F(StateStoreTest, IdsStayUniqueAndOrderedWhenTheClockStallsOrStepsBack) {
   ASSERT_TRUE(active) << error;
   EXPECT_EQ((*active)["activated_at"], "2026-12-13T17:15:00.123Z");  // the real clock
 
-  const std::vector<ActivationRecord> history = store.History(&error);
+  const std::vector<ActivationRecord> history = store.History();
   ASSERT_EQ(history.size(), 13u);
   EXPECT_EQ(history[0].id, *after_step);
   EXPECT_TRUE(history[0].active);
@@ -433,7 +480,7 @@ TEST_F(StateStoreTest, ActivateReplacesAStaleIdAndRejectsBadInput) {
   EXPECT_THAT(error, HasSubstr("must be a JSON object, got array"));
   EXPECT_EQ(store.Activate(Calibration(0.1, "pass"), "", &error), std::nullopt);
   EXPECT_THAT(error, HasSubstr("YAML text is empty"));
-  EXPECT_EQ(store.History(&error).size(), 1u);
+  EXPECT_EQ(store.History().size(), 1u);
   EXPECT_EQ(*store.ActiveId(&error), *id);
 }
 
@@ -457,7 +504,7 @@ TEST_F(StateStoreTest, LoadActiveAfterReopening) {
   ASSERT_TRUE(active) << error;
   EXPECT_EQ(*active, expected);
   EXPECT_EQ((*active)["id"], id);
-  EXPECT_EQ(store.History(&error).size(), 2u);
+  EXPECT_EQ(store.History().size(), 2u);
 }
 
 TEST_F(StateStoreTest, LoadCalibrationByIdAndBadIds) {
@@ -474,23 +521,35 @@ TEST_F(StateStoreTest, LoadCalibrationByIdAndBadIds) {
   EXPECT_THAT(error, HasSubstr(dir_ + "/history/20001213T181500.123Z"));
 }
 
-TEST_F(StateStoreTest, HistoryNamesAnUnreadableEntryAndKeepsTheOthers) {
+TEST_F(StateStoreTest, AnEntryDamagedWhileOpenIsSetAsideAtTheNextOpen) {
   FakeClock clock{Utc(2026, 12, 13, 18, 15, 0, 0)};
-  StateStore store = OpenOrDie(clock.Options());
+  std::optional<StateStore> store(OpenOrDie(clock.Options()));
   std::string error;
   std::vector<std::string> ids;
   for (int i = 0; i < 3; ++i) {
-    ids.push_back(*store.Activate(Calibration(0.1 * (i + 1), "pass"), Yaml(i + 1), &error));
+    ids.push_back(*store->Activate(Calibration(0.1 * (i + 1), "pass"), Yaml(i + 1), &error));
     clock.t += std::chrono::seconds(1);
   }
-  const std::string broken = store.CalibrationJsonPath(ids[1]);  // a disk fault, say
+  const std::string broken = store->CalibrationJsonPath(ids[1]);  // a disk fault, say
   WriteRaw(broken, "{\"id\": ");
-  const std::vector<ActivationRecord> history = store.History(&error);
-  EXPECT_THAT(error, HasSubstr("'" + broken + "' is not valid JSON"));
+  // History() reads no file: it still lists the entry, from the index.
+  EXPECT_EQ(store->History().size(), 3u);
+  store.reset();
+  store.emplace(OpenOrDie(clock.Options()));
+  ASSERT_EQ(store->recovery().set_aside.size(), 1u);
+  EXPECT_THAT(store->recovery().set_aside[0], HasSubstr("'" + broken + "' is not valid JSON"));
+  EXPECT_THAT(store->recovery().set_aside[0],
+              HasSubstr("set aside to '" + dir_ + "/history/" + ids[1] + ".damaged-"));
+  EXPECT_EQ(store->recovery().damaged_active, "");  // not the active one
+  const std::vector<ActivationRecord> history = store->History();
   ASSERT_EQ(history.size(), 2u);
   EXPECT_EQ(history[0].id, ids[2]);
   EXPECT_EQ(history[1].id, ids[0]);
-  EXPECT_TRUE(fs::exists(broken));  // history is never modified
+  EXPECT_EQ(store->HistorySize(), 2u);
+  // Never deleted.
+  const std::vector<std::string> aside = NamesStartingWith(dir_ + "/history", ids[1] + ".damaged-");
+  ASSERT_EQ(aside.size(), 1u);
+  EXPECT_EQ(ReadAll(dir_ + "/history/" + aside[0] + "/calibration.json"), "{\"id\": ");
 }
 
 TEST_F(StateStoreTest, OpenOnAFileNamesIt) {
@@ -582,7 +641,7 @@ TEST_F(StateStoreTest, SwitchFailureRemovesTheNewFolderAndKeepsTheActive) {
   EXPECT_EQ(store.Activate(Calibration(0.2, "pass"), Yaml(2), &error), std::nullopt);
   EXPECT_THAT(error, HasSubstr("cannot rename the new symlink over '" + dir_ + "/active'"));
   EXPECT_THAT(error, HasSubstr(std::strerror(EISDIR)));
-  EXPECT_EQ(Names(dir_ + "/history"), std::vector<std::string>{*first});
+  EXPECT_EQ(Folders(dir_ + "/history"), std::vector<std::string>{*first});
   EXPECT_THAT(Temporaries(dir_), IsEmpty());
 }
 
@@ -614,13 +673,15 @@ TEST_F(StateStoreTest, DiskFullDuringActivateKeepsTheOldStateAndNoPartialFiles) 
   std::string error;
   std::optional<std::string> first = store.Activate(Calibration(0.3, "pass"), Yaml(1), &error);
   ASSERT_TRUE(first) << error;
-  const json old_session = {{"views", {1, 2, 3}}};
+  const json old_session = Session(3);
   ASSERT_TRUE(store.SaveSession(old_session, &error)) << error;
 
   json big = Calibration(0.2, "pass");
   big["views"] = json::array();
-  for (int i = 0; i < 2000; ++i)
-    big["views"].push_back({{"image", "f.png"}, {"rms_px", i * 0.001}});
+  for (int i = 0; i < 2000; ++i) {
+    big["views"].push_back(
+        {{"image", "f.png"}, {"used", false}, {"reason", "no board"}, {"rms_px", i * 0.001}});
+  }
   {
     FileSizeLimit limit(16 * 1024);
     ASSERT_TRUE(limit.ok()) << std::strerror(errno);
@@ -632,7 +693,7 @@ TEST_F(StateStoreTest, DiskFullDuringActivateKeepsTheOldStateAndNoPartialFiles) 
     EXPECT_THAT(error, HasSubstr("cannot write '" + dir_ + "/.session.json.tmp-"));
     EXPECT_THAT(error, HasSubstr(std::strerror(EFBIG)));
   }
-  EXPECT_EQ(Names(dir_ + "/history"), std::vector<std::string>{*first});
+  EXPECT_EQ(Folders(dir_ + "/history"), std::vector<std::string>{*first});
   EXPECT_THAT(Temporaries(dir_), IsEmpty());
   EXPECT_EQ(*store.ActiveId(&error), *first);
   EXPECT_EQ(*store.LoadSession(&error), old_session);
@@ -650,7 +711,7 @@ TEST_F(StateStoreTest, NonUtf8StringIsAnErrorNotAThrow) {
   calibration["note"] = std::string("\xc3");
   EXPECT_EQ(store.Activate(calibration, Yaml(1), &error), std::nullopt);
   EXPECT_THAT(error, HasSubstr("cannot serialize"));
-  EXPECT_THAT(Names(dir_ + "/history"), IsEmpty());
+  EXPECT_THAT(Folders(dir_ + "/history"), IsEmpty());
 }
 
 TEST_F(StateStoreTest, CrashLeftoversAreCleanedAtOpenAndTheActiveStays) {
@@ -661,7 +722,7 @@ TEST_F(StateStoreTest, CrashLeftoversAreCleanedAtOpenAndTheActiveStays) {
     std::string error;
     active_id = *store.Activate(Calibration(0.3, "pass"), Yaml(1), &error);
     active_json = *store.LoadActive(&error);
-    ASSERT_TRUE(store.SaveSession({{"views", 3}}, &error)) << error;
+    ASSERT_TRUE(store.SaveSession(Session(3), &error)) << error;
   }
   // What a kill -9 at various instants leaves behind:
   const std::string h = dir_ + "/history/";
@@ -678,22 +739,20 @@ TEST_F(StateStoreTest, CrashLeftoversAreCleanedAtOpenAndTheActiveStays) {
   WriteRaw(h + "notes/readme.txt", "keep me");
 
   StateStore store = OpenOrDie();
-  std::string count_error;
-  EXPECT_EQ(store.HistorySize(&count_error), 1u);  // neither unfinished folder, nor "notes"
+  EXPECT_EQ(store.HistorySize(), 1u);  // neither unfinished folder, nor "notes"
   EXPECT_THAT(store.recovery().removed,
               UnorderedElementsAre(dir_ + "/.session.json.tmp-4242.json", dir_ + "/active.tmp-4243",
                                    h + "29991213T181500.123Z", h + "20001213T181500.123Z"));
   EXPECT_EQ(store.recovery().rolled_forward, "");
-  EXPECT_EQ(Names(dir_ + "/history"), (std::vector<std::string>{active_id, "notes"}));
+  EXPECT_EQ(Folders(dir_ + "/history"), (std::vector<std::string>{active_id, "notes"}));
   EXPECT_EQ(ReadAll(h + "notes/readme.txt"), "keep me");
   EXPECT_THAT(Temporaries(dir_), IsEmpty());
   std::string error;
   std::optional<json> active = store.LoadActive(&error);
   ASSERT_TRUE(active) << error;
   EXPECT_EQ(*active, active_json);
-  EXPECT_EQ(*store.LoadSession(&error), (json{{"views", 3}}));
-  const std::vector<ActivationRecord> history = store.History(&error);
-  EXPECT_EQ(error, "");
+  EXPECT_EQ(*store.LoadSession(&error), Session(3));
+  const std::vector<ActivationRecord> history = store.History();
   ASSERT_EQ(history.size(), 1u);
   EXPECT_TRUE(history[0].active);
 }
@@ -714,7 +773,7 @@ TEST_F(StateStoreTest, ActivationKilledAfterItsMarkerIsFinishedAtOpen) {
   j["id"] = id;
   j["activated_at"] = "2026-12-13T18:15:01.000Z";
   WriteRaw(folder + "/calibration.json", j.dump(2));
-  WriteRaw(folder + "/calibration.yaml", Yaml(2));
+  WriteRaw(folder + "/calibration.yaml", Yaml(2) + "# calibd calibration id: " + id + "\n");
   WriteRaw(folder + "/complete", id + "\n");
 
   std::optional<StateStore> store(OpenOrDie(clock.Options()));
@@ -722,7 +781,7 @@ TEST_F(StateStoreTest, ActivationKilledAfterItsMarkerIsFinishedAtOpen) {
   std::string error;
   EXPECT_EQ(*store->ActiveId(&error), id);
   EXPECT_EQ(*store->LoadActive(&error), j);
-  const std::vector<ActivationRecord> history = store->History(&error);
+  const std::vector<ActivationRecord> history = store->History();
   ASSERT_EQ(history.size(), 2u);
   EXPECT_EQ(history[0].id, id);
   EXPECT_TRUE(history[0].active);
@@ -751,6 +810,431 @@ TEST_F(StateStoreTest, ASecondOpenIsRefusedWhileTheFirstLives) {
   { StateStore gone = std::move(moved); }
   std::optional<StateStore> again = StateStore::Open(dir_, &error);
   EXPECT_TRUE(again) << error;
+}
+
+// ---------------------------------------------------------------------------------------
+// Every file is input: wrong types, wrong shapes, sizes, kinds of file.
+
+TEST_F(StateStoreTest, WrongTypedFilesAreSetAsideNamingTheFileAndTheField) {
+  FakeClock clock{Utc(2026, 12, 13, 18, 15, 0, 123)};
+  StateStore store = OpenOrDie(clock.Options());
+  json bad_rms = Calibration(0.2, "pass");
+  bad_rms["rms_px"] = "bad";
+  json bad_board = Calibration(0.2, "pass");
+  bad_board["board"]["cols"] = 1e300;
+  json bad_corner = Session(2);
+  bad_corner["views"][1]["corners_px"][5] = {1.0};
+  json outside = Session(1);
+  outside["views"][0]["corners_px"][0] = {1e300, 5.0};
+  json negative_id = Session(1);
+  negative_id["views"][0]["frame_id"] = -4;
+  struct Case {
+    std::string path;
+    std::string content;
+    std::string field;
+    std::function<bool(std::string*)> load;
+  };
+  auto candidate = [&](std::string* e) { return store.LoadCandidate(e).has_value(); };
+  auto session = [&](std::string* e) { return store.LoadSession(e).has_value(); };
+  auto trend = [&](std::string* e) { return store.LoadVerificationTrend(e).has_value(); };
+  const std::string c = store.CandidatePath(), s = store.SessionPath(),
+                    t = store.VerificationTrendPath();
+  const std::vector<Case> cases = {
+      {c, R"({"rms_px":"bad"})", "is not a calibration: schema: missing", candidate},
+      {c, bad_rms.dump(), "is not a calibration: rms_px: expected a number, got \"bad\"",
+       candidate},
+      {c, "[1,2,3]", "is not a calibration: document: expected a JSON object", candidate},
+      {c, bad_board.dump(), "board.cols: expected an integer, got 1e+300", candidate},
+      {s, "[1,2,3]", "is not a capture session: expected a JSON object, got an array of 3",
+       session},
+      {s, "5", "is not a capture session: expected a JSON object, got 5", session},
+      {s, bad_corner.dump(), "views[1].corners_px[5]: expected [u, v]", session},
+      {s, outside.dump(), "views[0].corners_px[0]: outside the 1624x1234 image", session},
+      {s, negative_id.dump(), "views[0].frame_id: expected an integer >= 0, got -4", session},
+      {t, R"({"verifications":[5]})", "is not a verification trend: schema: must be", trend},
+      {t, R"({"schema":"calibd.verification_trend/1","verifications":[5]})",
+       "verifications[0]: expected an object, got 5", trend},
+      {t, R"({"schema":"calibd.verification_trend/1","verifications":{}})",
+       "verifications: expected an array, got an object of 0 keys", trend},
+      {t, R"({"schema":"calibd.verification_trend/1","verifications":[{"residual_ratio":"x"}]})",
+       "verifications[0].residual_ratio: expected a number, got \"x\"", trend},
+  };
+  for (const Case& k : cases) {
+    SCOPED_TRACE(k.content.substr(0, 100));
+    WriteRaw(k.path, k.content);
+    std::string error;
+    EXPECT_FALSE(k.load(&error));
+    EXPECT_THAT(error, HasSubstr("'" + k.path + "' "));
+    EXPECT_THAT(error, HasSubstr(k.field));
+    const std::string aside = k.path + ".corrupt-20261213T181500.123Z";
+    EXPECT_THAT(error, HasSubstr("moved aside to '" + aside));
+    EXPECT_FALSE(fs::exists(k.path));
+    // Set aside, never deleted; the next load finds none and says nothing.
+    const std::vector<std::string> kept =
+        NamesStartingWith(dir_, fs::path(k.path).filename().string() + ".corrupt-");
+    ASSERT_EQ(kept.size(), 1u);
+    EXPECT_EQ(ReadAll(dir_ + "/" + kept[0]), k.content);
+    fs::remove(dir_ + "/" + kept[0]);
+    EXPECT_FALSE(k.load(&error));
+    EXPECT_EQ(error, "");
+  }
+}
+
+TEST_F(StateStoreTest, ValidTrendIsReadWithItsKnownFieldsOnly) {
+  StateStore store = OpenOrDie();
+  WriteRaw(store.VerificationTrendPath(),
+           R"({"schema":"calibd.verification_trend/1","verifications":[)"
+           R"({"verdict":"ok","verified_at":"2026-12-13T18:15:00.000Z","views":5,)"
+           R"("residual_rms_px":0.2,"residuals":{"rms_px":"not read"}},{"verdict":null}]})");
+  std::string error;
+  const std::optional<std::vector<json>> trend = store.LoadVerificationTrend(&error);
+  ASSERT_TRUE(trend) << error;
+  ASSERT_EQ(trend->size(), 2u);
+  EXPECT_EQ((*trend)[0], (json{{"verdict", "ok"},
+                               {"verified_at", "2026-12-13T18:15:00.000Z"},
+                               {"views", 5},
+                               {"residual_rms_px", 0.2}}));
+  EXPECT_EQ((*trend)[1], (json{{"verdict", nullptr}}));
+}
+
+TEST_F(StateStoreTest, FilesOverTheirLimitAreSetAsideNamingSizeAndLimit) {
+  FakeClock clock{Utc(2026, 1, 2, 3, 4, 5, 6)};
+  StateStore store = OpenOrDie(clock.Options());
+  // Sparse: the size is what counts, and the store must not read it all to find out.
+  struct Case {
+    std::string path;
+    size_t limit;
+    std::function<bool(std::string*)> load;
+  };
+  const std::vector<Case> cases = {
+      {store.CandidatePath(), kMaxCandidateBytes,
+       [&](std::string* e) { return store.LoadCandidate(e).has_value(); }},
+      {store.SessionPath(), kMaxSessionBytes,
+       [&](std::string* e) { return store.LoadSession(e).has_value(); }},
+      {store.VerificationTrendPath(), kMaxVerificationTrendBytes,
+       [&](std::string* e) { return store.LoadVerificationTrend(e).has_value(); }},
+  };
+  for (const Case& k : cases) {
+    SCOPED_TRACE(k.path);
+    WriteRaw(k.path, "{");
+    fs::resize_file(k.path, k.limit + 1);
+    std::string error;
+    EXPECT_FALSE(k.load(&error));
+    EXPECT_THAT(error,
+                HasSubstr("'" + k.path + "' is " + std::to_string(k.limit + 1) +
+                          " bytes, over the limit of " + std::to_string(k.limit) + " bytes"));
+    EXPECT_THAT(error, HasSubstr("moved aside to '" + k.path + ".corrupt-20260102T030405.006Z'"));
+    EXPECT_EQ(fs::file_size(k.path + ".corrupt-20260102T030405.006Z"), k.limit + 1);
+  }
+  // The writers refuse what the readers would set aside.
+  std::string error;
+  EXPECT_FALSE(store.SaveSession({{"note", std::string(kMaxSessionBytes, 'x')}}, &error));
+  EXPECT_THAT(error, HasSubstr("over the limit of " + std::to_string(kMaxSessionBytes)));
+  EXPECT_FALSE(fs::exists(store.SessionPath()));
+}
+
+TEST_F(StateStoreTest, AFifoOrDirectoryInPlaceOfAFileIsAnErrorNotAHang) {
+  StateStore store = OpenOrDie();
+  ASSERT_EQ(::mkfifo(store.CandidatePath().c_str(), 0600), 0) << std::strerror(errno);
+  std::string error;
+  EXPECT_EQ(store.LoadCandidate(&error), std::nullopt);  // O_NONBLOCK: returns at once
+  EXPECT_EQ(error, "cannot read '" + store.CandidatePath() + "': not a regular file");
+  EXPECT_TRUE(fs::is_fifo(store.CandidatePath()));  // not ours to move
+}
+
+TEST_F(StateStoreTest, ErrorsEscapeAndCutTheFilesBytes) {
+  StateStore store = OpenOrDie();
+  const std::string garbage = "\x01\x02\xff\xfe{\"a\": \"" + std::string(10000, 'z');
+  WriteRaw(store.CandidatePath(), garbage);
+  std::string error;
+  EXPECT_EQ(store.LoadCandidate(&error), std::nullopt);
+  EXPECT_LT(error.size(), 700u) << error;
+  for (char ch : error) EXPECT_TRUE(ch >= 0x20 && ch < 0x7f) << "byte " << int(ch) << ": " << error;
+  // A wrong-typed value is quoted, cut, never copied whole.
+  json big = Calibration(0.2, "pass");
+  big["method"] = std::string(5000, 'm') + "\xc3\xa9";
+  WriteRaw(store.CandidatePath(), big.dump());
+  big["method"] = 5;
+  big["verdict"] = std::string(3000, 'v');
+  big["rms_px"] = big["verdict"];
+  WriteRaw(store.CandidatePath(), big.dump());
+  EXPECT_EQ(store.LoadCandidate(&error), std::nullopt);
+  EXPECT_THAT(error, HasSubstr("method: expected a string, got 5"));
+  WriteRaw(store.CandidatePath(), json({{"schema", std::string(3000, 's')}}).dump());
+  EXPECT_EQ(store.LoadCandidate(&error), std::nullopt);
+  EXPECT_THAT(error, HasSubstr("... (3000 bytes)"));
+  EXPECT_LT(error.size(), 400u) << error;
+}
+
+TEST_F(StateStoreTest, WritersRefuseDocumentsTheReadersWouldSetAside) {
+  StateStore store = OpenOrDie();
+  std::string error;
+  EXPECT_FALSE(store.SaveCandidate({{"rms_px", 0.1}}, &error));
+  EXPECT_THAT(error, HasSubstr("not a calibration: schema: missing"));
+  EXPECT_FALSE(fs::exists(store.CandidatePath()));
+  json bad = Calibration(0.1, "pass");
+  bad["intrinsics"]["fx"] = "1200";
+  EXPECT_EQ(store.Activate(bad, Yaml(1), &error), std::nullopt);
+  EXPECT_EQ(error, "Activate: not a calibration: intrinsics.fx: expected a number, got \"1200\"");
+  EXPECT_THAT(Folders(dir_ + "/history"), IsEmpty());
+}
+
+// ---------------------------------------------------------------------------------------
+// A damaged active calibration is replaced by the newest intact one.
+
+TEST_F(StateStoreTest, DamagedActiveIsReplacedByTheNewestIntactOneAtOpen) {
+  struct Damage {
+    std::string name;
+    std::function<void(const std::string& folder)> apply;
+  };
+  const std::vector<Damage> damages = {
+      {"truncated JSON",
+       [](const std::string& f) { fs::resize_file(f + "/calibration.json", 64); }},
+      {"garbage JSON", [](const std::string& f) { WriteRaw(f + "/calibration.json", "\x7f\x80"); }},
+      {"string rms_px",
+       [](const std::string& f) {
+         json j = json::parse(ReadAll(f + "/calibration.json"));
+         j["rms_px"] = "0.2";
+         WriteRaw(f + "/calibration.json", j.dump());
+       }},
+      {"marker removed", [](const std::string& f) { fs::remove(f + "/complete"); }},
+      {"JSON removed", [](const std::string& f) { fs::remove(f + "/calibration.json"); }},
+      {"YAML removed", [](const std::string& f) { fs::remove(f + "/calibration.yaml"); }},
+      {"YAML truncated",
+       [](const std::string& f) { fs::resize_file(f + "/calibration.yaml", 20); }},
+      {"folder removed", [](const std::string& f) { fs::remove_all(f); }},
+  };
+  for (const Damage& d : damages) {
+    SCOPED_TRACE(d.name);
+    fs::remove_all(dir_);
+    FakeClock clock{Utc(2026, 12, 13, 18, 15, 0, 0)};
+    std::vector<std::string> ids;
+    json second;
+    {
+      StateStore store = OpenOrDie(clock.Options());
+      std::string error;
+      for (int i = 0; i < 3; ++i) {
+        ids.push_back(*store.Activate(Calibration(0.1 * (i + 1), "pass"), Yaml(i + 1), &error));
+        if (i == 1) second = *store.Active();
+        clock.t += std::chrono::seconds(1);
+      }
+    }
+    d.apply(dir_ + "/history/" + ids[2]);
+    StateStore store = OpenOrDie(clock.Options());
+    EXPECT_EQ(store.recovery().damaged_active, ids[2]);
+    EXPECT_EQ(store.recovery().active_now, ids[1]);
+    EXPECT_EQ(store.recovery().rolled_forward, "");
+    std::string error;
+    EXPECT_EQ(store.ActiveId(&error), ids[1]);  // by the same atomic switch as Activate
+    ASSERT_TRUE(store.Active());
+    EXPECT_EQ(*store.Active(), second);
+    EXPECT_EQ(*store.LoadActive(&error), second) << error;
+    EXPECT_EQ(ReadAll(store.ActiveYamlPath()),
+              Yaml(2) + "# calibd calibration id: " + ids[1] + "\n");
+    const std::vector<ActivationRecord> history = store.History();
+    ASSERT_EQ(history.size(), 2u);  // intact entries only
+    EXPECT_EQ(history[0].id, ids[1]);
+    EXPECT_TRUE(history[0].active);
+    const bool folder_left = d.name != "folder removed";
+    EXPECT_EQ(store.recovery().set_aside.size(), folder_left ? 1u : 0u);
+    EXPECT_EQ(NamesStartingWith(dir_ + "/history", ids[2] + ".damaged-").size(),
+              folder_left ? 1u : 0u);
+    for (const std::string& line : store.recovery().set_aside) {
+      EXPECT_THAT(line, HasSubstr(dir_ + "/history/" + ids[2]));
+      for (char ch : line) EXPECT_TRUE(ch >= 0x20 && ch < 0x7f) << line;
+    }
+    // A new activation after the damage is newer than everything, set-aside folders included.
+    std::optional<std::string> next = store.Activate(Calibration(0.4, "pass"), Yaml(4), &error);
+    ASSERT_TRUE(next) << error;
+    EXPECT_EQ(store.History().front().id, *next);
+  }
+}
+
+TEST_F(StateStoreTest, WithNoIntactCalibrationLeftNothingIsActive) {
+  std::string id;
+  {
+    StateStore store = OpenOrDie();
+    std::string error;
+    id = *store.Activate(Calibration(0.1, "pass"), Yaml(1), &error);
+  }
+  WriteRaw(dir_ + "/history/" + id + "/calibration.json", R"({"rms_px": "bad"})");
+  StateStore store = OpenOrDie();
+  EXPECT_EQ(store.recovery().damaged_active, id);
+  EXPECT_EQ(store.recovery().active_now, "");
+  std::string error = "stale";
+  EXPECT_EQ(store.ActiveId(&error), std::nullopt);
+  EXPECT_EQ(error, "");
+  EXPECT_FALSE(fs::is_symlink(dir_ + "/active"));
+  EXPECT_EQ(store.Active(), nullptr);
+  EXPECT_THAT(store.History(), IsEmpty());
+  ASSERT_EQ(store.recovery().set_aside.size(), 1u);
+  EXPECT_THAT(store.recovery().set_aside[0], HasSubstr("is not a calibration: schema: missing"));
+  EXPECT_EQ(NamesStartingWith(dir_ + "/history", id + ".damaged-").size(), 1u);
+}
+
+// ---------------------------------------------------------------------------------------
+// The history index and the retention.
+
+std::vector<std::string> IndexIds(const std::string& dir) {
+  std::vector<std::string> ids;
+  const json index = json::parse(ReadAll(dir + "/history/index.json"));
+  for (const json& e : index["entries"]) {
+    ids.push_back(e["id"].get<std::string>());
+  }
+  return ids;
+}
+
+std::vector<std::string> HistoryIds(const StateStore& store) {
+  std::vector<std::string> ids;
+  for (const ActivationRecord& r : store.History()) ids.push_back(r.id);
+  return ids;
+}
+
+TEST_F(StateStoreTest, TheIndexListsTheIntactFoldersAndIsRebuiltWhenMissingOrBad) {
+  FakeClock clock{Utc(2026, 12, 13, 18, 15, 0, 0)};
+  std::vector<std::string> ids;
+  {
+    StateStore store = OpenOrDie(clock.Options());
+    std::string error;
+    for (int i = 0; i < 4; ++i) {
+      ids.insert(ids.begin(), *store.Activate(Calibration(0.1, "pass"), Yaml(i + 1), &error));
+      clock.t += std::chrono::seconds(1);
+    }
+    EXPECT_EQ(IndexIds(dir_), ids);
+    EXPECT_EQ(HistoryIds(store), ids);
+  }
+  const std::string index = dir_ + "/history/index.json";
+  const std::vector<std::string> bad = {
+      "", "{\"entries\": [", "[1]", R"({"schema":"calibd.history_index/1","entries":[{"id":5}]})",
+      R"({"schema":"calibd.history_index/1","entries":{}})"};
+  for (const std::string& content : bad) {
+    SCOPED_TRACE(content);
+    WriteRaw(index, content);
+    StateStore store = OpenOrDie(clock.Options());
+    EXPECT_THAT(store.recovery().index_rebuilt, HasSubstr("'" + index + "'"));
+    EXPECT_THAT(store.recovery().index_rebuilt,
+                HasSubstr("moved aside to '" + index + ".corrupt-"));
+    EXPECT_EQ(HistoryIds(store), ids);
+    EXPECT_EQ(IndexIds(dir_), ids);
+    for (const std::string& n : NamesStartingWith(dir_ + "/history", "index.json.corrupt-")) {
+      fs::remove(dir_ + "/history/" + n);
+    }
+  }
+  fs::remove(index);
+  {
+    StateStore store = OpenOrDie(clock.Options());
+    EXPECT_EQ(store.recovery().index_rebuilt, "'" + index + "' is missing");
+    EXPECT_EQ(IndexIds(dir_), ids);
+  }
+  // An operator removed an old folder: the index follows, nothing is set aside.
+  fs::remove_all(dir_ + "/history/" + ids[3]);
+  StateStore store = OpenOrDie(clock.Options());
+  EXPECT_EQ(store.recovery().index_rebuilt, "");
+  EXPECT_THAT(store.recovery().set_aside, IsEmpty());
+  ids.pop_back();
+  EXPECT_EQ(HistoryIds(store), ids);
+  EXPECT_EQ(IndexIds(dir_), ids);
+}
+
+TEST_F(StateStoreTest, OpenReadsOnlyTheFoldersTheIndexDoesNotVouchFor) {
+  FakeClock clock{Utc(2026, 12, 13, 18, 15, 0, 0)};
+  std::vector<std::string> ids;
+  {
+    StateStore store = OpenOrDie(clock.Options());
+    std::string error;
+    for (int i = 0; i < 3; ++i) {
+      ids.push_back(*store.Activate(Calibration(0.1, "pass"), Yaml(i + 1), &error));
+      clock.t += std::chrono::seconds(1);
+    }
+  }
+  // Same size, same mtime, other bytes: only a read would notice, and Open does not read it.
+  const std::string path = dir_ + "/history/" + ids[0] + "/calibration.json";
+  struct stat st;
+  ASSERT_EQ(::stat(path.c_str(), &st), 0);
+  WriteRaw(path, std::string(static_cast<size_t>(st.st_size), ' '));
+  const timespec times[2] = {st.st_atim, st.st_mtim};
+  ASSERT_EQ(::utimensat(AT_FDCWD, path.c_str(), times, 0), 0);
+  {
+    StateStore store = OpenOrDie(clock.Options());
+    EXPECT_THAT(store.recovery().set_aside, IsEmpty());
+    EXPECT_EQ(store.HistorySize(), 3u);
+  }
+  // A changed stamp makes Open check the folder again.
+  WriteRaw(path, " ");
+  StateStore store = OpenOrDie(clock.Options());
+  ASSERT_EQ(store.recovery().set_aside.size(), 1u);
+  EXPECT_THAT(store.recovery().set_aside[0], HasSubstr("'" + path + "' is not valid JSON"));
+  EXPECT_EQ(store.HistorySize(), 2u);
+}
+
+TEST_F(StateStoreTest, RetentionKeepsTheNewestAndNeverTheActiveAway) {
+  FakeClock clock{Utc(2026, 12, 13, 18, 15, 0, 0)};
+  StateStoreOptions options = clock.Options();
+  options.history_keep = 3;
+  std::vector<std::string> ids;
+  fs::create_directories(dir_ + "/history/notes");  // not ours: never touched
+  {
+    StateStore store = OpenOrDie(options);
+    std::string error;
+    for (int i = 0; i < 6; ++i) {
+      std::optional<std::string> id = store.Activate(Calibration(0.1, "pass"), Yaml(i + 1), &error);
+      ASSERT_TRUE(id) << error;
+      EXPECT_EQ(error, "");
+      ids.push_back(*id);
+      clock.t += std::chrono::seconds(1);
+      EXPECT_EQ(store.HistorySize(), std::min<size_t>(i + 1, 3));
+      EXPECT_EQ(HistoryIds(store).front(), *id);
+      EXPECT_TRUE(store.History().front().active);
+    }
+    EXPECT_EQ(Folders(dir_ + "/history"),
+              (std::vector<std::string>{ids[3], ids[4], ids[5], "notes"}));
+    EXPECT_EQ(IndexIds(dir_), (std::vector<std::string>{ids[5], ids[4], ids[3]}));
+  }
+  // Keeping one keeps the active one only; applied at Open too.
+  options.history_keep = 1;
+  StateStore store = OpenOrDie(options);
+  EXPECT_EQ(store.recovery().pruned, (std::vector<std::string>{ids[4], ids[3]}));
+  EXPECT_EQ(Folders(dir_ + "/history"), (std::vector<std::string>{ids[5], "notes"}));
+  std::string error;
+  EXPECT_EQ(store.ActiveId(&error), ids[5]);
+  EXPECT_EQ(IndexIds(dir_), std::vector<std::string>{ids[5]});
+}
+
+TEST_F(StateStoreTest, RetentionNeverRemovesDamagedFolders) {
+  FakeClock clock{Utc(2026, 12, 13, 18, 15, 0, 0)};
+  StateStoreOptions options = clock.Options();
+  options.history_keep = 1;
+  std::string first;
+  {
+    StateStore store = OpenOrDie(options);
+    std::string error;
+    first = *store.Activate(Calibration(0.1, "pass"), Yaml(1), &error);
+  }
+  WriteRaw(dir_ + "/history/" + first + "/calibration.yaml", "truncated");
+  StateStore store = OpenOrDie(options);
+  std::string error;
+  clock.t += std::chrono::seconds(1);
+  ASSERT_TRUE(store.Activate(Calibration(0.2, "pass"), Yaml(2), &error)) << error;
+  clock.t += std::chrono::seconds(1);
+  ASSERT_TRUE(store.Activate(Calibration(0.3, "pass"), Yaml(3), &error)) << error;
+  EXPECT_EQ(store.HistorySize(), 1u);
+  EXPECT_EQ(NamesStartingWith(dir_ + "/history", first + ".damaged-").size(), 1u);
+}
+
+TEST_F(StateStoreTest, InvalidOptionsAreRefusedAtOpen) {
+  for (int keep : {0, -1, kMaxHistoryKeep + 1}) {
+    StateStoreOptions options;
+    options.history_keep = keep;
+    EXPECT_EQ(options.Validate(),
+              std::vector<std::string>{"history_keep = " + std::to_string(keep) +
+                                       ": must be in [1, 10000]"});
+    std::string error;
+    EXPECT_EQ(StateStore::Open(dir_, options, &error), std::nullopt);
+    EXPECT_EQ(error, "state store options: history_keep = " + std::to_string(keep) +
+                         ": must be in [1, 10000]");
+  }
+  EXPECT_THAT(StateStoreOptions{}.Validate(), IsEmpty());
+  EXPECT_EQ(StateStoreOptions{}.history_keep, 100);
 }
 
 }  // namespace
