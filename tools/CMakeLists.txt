@@ -29,4 +29,16 @@ if(CALIBD_BUILD_FUZZ)
                          -fno-omit-frame-pointer)
   target_link_options(control_protocol_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
   target_link_libraries(control_protocol_fuzz PRIVATE nlohmann_json::nlohmann_json)
+  # The state directory's readers: the store and the codecs it checks files with are compiled
+  # into the target (instrumented); the rest of core comes from calibd_core.
+  add_executable(state_file_fuzz fuzz/state_file_fuzz.cpp
+                 ${PROJECT_SOURCE_DIR}/daemon/state_store.cpp
+                 ${PROJECT_SOURCE_DIR}/daemon/atomic_file.cpp
+                 ${PROJECT_SOURCE_DIR}/core/calibration_document.cpp
+                 ${PROJECT_SOURCE_DIR}/core/capture_scheduler.cpp)
+  target_include_directories(state_file_fuzz PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_options(state_file_fuzz PRIVATE -fsanitize=fuzzer,address,undefined -g -O1
+                         -fno-omit-frame-pointer)
+  target_link_options(state_file_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
+  target_link_libraries(state_file_fuzz PRIVATE calibd_core nlohmann_json::nlohmann_json)
 endif()
