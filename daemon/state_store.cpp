@@ -629,8 +629,8 @@ std::optional<StateStore> StateStore::Open(const std::string& dir_in,
     ::close(fd);
     if (err == EWOULDBLOCK) {
       *error = "state directory '" + dir + "' is in use by another calibd (pid " +
-               (holder.empty() ? std::string("unknown") : holder) + ", lock '" + lock_path +
-               "'); two daemons must not share a state directory";
+               (holder.empty() ? std::string("unknown") : EscapeForMessage(holder)) + ", lock '" +
+               lock_path + "'); two daemons must not share a state directory";
     } else {
       *error = SysError("cannot lock", lock_path, err);
     }
@@ -724,7 +724,7 @@ bool StateStore::RemoveLeftovers(const std::string& folder, bool active_links, b
       *error = SysError("cannot remove the leftover", path);
       return false;
     }
-    recovery_.removed.push_back(path);
+    recovery_.removed.push_back(EscapeForMessage(path, 4096));
     *removed = true;
   }
   return true;

@@ -17,7 +17,8 @@
 //   history/<id>/complete           a last comment line "# calibd calibration id: <id>";
 //   history/<id>/session_images/    (the views' images, when Activate was given them)
 //                                   `complete` (holding the id) is written last. A folder with
-//                                   its marker is never modified again.
+//                                   its marker is never modified again (the retention removes
+//                                   it whole, Open sets it aside whole when it is damaged).
 //   history/index.json            the history index (below): what History() serves
 //   history/<id>.damaged-<stamp>  a damaged calibration folder Open set aside, never deleted
 //   active -> history/<id>        a relative symlink naming the active calibration
@@ -155,8 +156,9 @@ class StateStore {
  public:
   // What Open() found and repaired, for the caller to log (one line per entry).
   struct Recovery {
-    std::vector<std::string> removed;  // paths of leftover temporaries / unfinished folders
-    std::string rolled_forward;        // id of an interrupted activation Open finished, or ""
+    // Paths of leftover temporaries / unfinished folders (escaped: names come from the disk).
+    std::vector<std::string> removed;
+    std::string rolled_forward;  // id of an interrupted activation Open finished, or ""
     // Damaged calibrations set aside: per folder, its path, what is wrong (file and field)
     // and where it went.
     std::vector<std::string> set_aside;
