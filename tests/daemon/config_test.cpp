@@ -132,9 +132,9 @@ TEST(ConfigTest, VerifySection) {
 }
 
 TEST(ConfigTest, StateSectionBoundsTheRetention) {
-  const ConfigLoadResult ok = ParseConfig(
-      ReplayConfig(R"({"source": "replay", "path": "frames"})", R"(, "state": {"history_keep": 7})"),
-      "t.json", "");
+  const ConfigLoadResult ok = ParseConfig(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                                       R"(, "state": {"history_keep": 7})"),
+                                          "t.json", "");
   ASSERT_THAT(ok.errors, IsEmpty());
   EXPECT_EQ(ok.config.state.history_keep, 7);
   EXPECT_EQ(ConfigToJson(ok.config)["state"]["history_keep"], 7);
