@@ -76,8 +76,11 @@ struct SourceStatistics {
   // in the hand-over queue, or received while the consumer held every delivery slot.
   // num_completed = num_delivered + num_skipped + (frames still queued).
   uint64_t num_skipped = 0;
-  // Replay: files that could not be read as images (skipped).
+  // Replay: files that could not be read as images (skipped), and the latest of them with
+  // its reason ("b.png: not a regular file (a FIFO)"; the name escaped and at most 64 bytes),
+  // empty while there is none.
   uint64_t num_unreadable = 0;
+  std::string last_unreadable;
   // Times the device was declared lost, and times it was brought back and streaming again.
   uint64_t num_disconnects = 0;
   uint64_t num_reconnects = 0;
@@ -89,8 +92,8 @@ struct SourceStatistics {
 };
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SourceStatistics, num_completed, num_incomplete, num_underruns,
                                    num_resent_packets, num_missing_packets, num_delivered,
-                                   num_skipped, num_unreadable, num_disconnects, num_reconnects,
-                                   frame_rate_hz)
+                                   num_skipped, num_unreadable, last_unreadable, num_disconnects,
+                                   num_reconnects, frame_rate_hz)
 
 class FrameSource {
  public:

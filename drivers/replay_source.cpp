@@ -1,10 +1,17 @@
 #include "drivers/replay_source.h"
 
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <system_error>
 #include <thread>
 
 #include <opencv2/imgcodecs.hpp>
@@ -16,6 +23,7 @@ namespace fs = std::filesystem;
 
 struct Entry {
   std::string path;
+  std::string name;  // as the folder or the manifest names it, for messages
   uint64_t frame_id = 0;
   uint64_t camera_timestamp_ns = 0;
   int64_t host_timestamp_ns = 0;
@@ -42,6 +50,103 @@ PixelFormat InferPixelFormat(const cv::Mat& image) {
   return PixelFormat::kUnknown;
 }
 
+// A file name fit for a status line or a log: bytes outside printable ASCII (and the
+// backslash) escaped as \xNN, at most 64 bytes, "..." when shortened.
+std::string PrintableName(const std::string& name) {
+  constexpr size_t kMaxBytes = 64;
+  std::string out;
+  for (const unsigned char c : name) {
+    char piece[8] = {static_cast<char>(c), '\0'};
+    if (c < 0x20 || c >= 0x7f || c == '\\') std::snprintf(piece, sizeof(piece), "\\x%02x", c);
+    if (out.size() + std::char_traits<char>::length(piece) > kMaxBytes) return out + "...";
+    out += piece;
+  }
+  return out;
+}
+
+std::string ErrnoText(int error) {
+  return std::error_code(error, std::generic_category()).message();
+}
+
+const char* FileKind(mode_t mode) {
+  if (S_ISFIFO(mode)) return "a FIFO";
+  if (S_ISDIR(mode)) return "a directory";
+  if (S_ISCHR(mode)) return "a character device";
+  if (S_ISBLK(mode)) return "a block device";
+  if (S_ISSOCK(mode)) return "a socket";
+  return "not a plain file";
+}
+
+// Why a file of this kind and size is not read, or "" when it may be.
+std::string RefusalOf(const struct stat& st, int64_t max_bytes) {
+  if (!S_ISREG(st.st_mode)) return std::string("not a regular file (") + FileKind(st.st_mode) + ")";
+  if (st.st_size > max_bytes) {
+    return "is " + std::to_string(st.st_size) +
+           " bytes, more than replay max_file_bytes = " + std::to_string(max_bytes);
+  }
+  return "";
+}
+
+// Reads a whole frame file without ever blocking on it: a FIFO or a device put where a frame
+// was would block a plain read (cv::imread) forever, and with it the acquisition thread and
+// shutdown. The path (symbolic links followed) must name a regular file of at most max_bytes;
+// it is opened non-blocking (a FIFO opens at once) and checked again on the descriptor, since
+// the path may have been replaced in between. On failure *why says what was wrong.
+bool ReadFrameFile(const std::string& path, int64_t max_bytes, std::vector<uchar>* bytes,
+                   std::string* why) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0) {
+    *why = "cannot be read: " + ErrnoText(errno);
+    return false;
+  }
+  if (*why = RefusalOf(st, max_bytes); !why->empty()) return false;
+  const int fd = ::open(path.c_str(), O_RDONLY | O_NONBLOCK | O_CLOEXEC | O_NOCTTY);
+  if (fd < 0) {
+    *why = "cannot be read: " + ErrnoText(errno);
+    return false;
+  }
+  bool ok = ::fstat(fd, &st) == 0;
+  if (!ok) {
+    *why = "cannot be read: " + ErrnoText(errno);
+  } else if (*why = RefusalOf(st, max_bytes); !why->empty()) {
+    ok = false;
+  }
+  if (ok) {
+    bytes->resize(static_cast<size_t>(st.st_size));
+    size_t got = 0;
+    while (got < bytes->size()) {
+      const ssize_t n = ::read(fd, bytes->data() + got, bytes->size() - got);
+      if (n < 0 && errno == EINTR) continue;
+      if (n < 0) {
+        *why = "cannot be read: " + ErrnoText(errno);
+        ok = false;
+        break;
+      }
+      if (n == 0) break;  // it shrank meanwhile: decode what there is
+      got += static_cast<size_t>(n);
+    }
+    bytes->resize(got);
+    if (ok && got == 0) {
+      *why = "is empty";
+      ok = false;
+    }
+  }
+  ::close(fd);
+  return ok;
+}
+
+// Decodes a frame file's bytes as cv::IMREAD_UNCHANGED does; empty with *why when it cannot.
+cv::Mat DecodeFrame(const std::vector<uchar>& bytes, std::string* why) {
+  cv::Mat image;
+  try {
+    image = cv::imdecode(bytes, cv::IMREAD_UNCHANGED);
+  } catch (const cv::Exception&) {
+    image.release();  // OpenCV's message quotes internals, not the file: the reason below says it
+  }
+  if (image.empty()) *why = "not an image OpenCV can decode";
+  return image;
+}
+
 }  // namespace
 
 std::vector<std::string> ReplaySourceOptions::Validate() const {
@@ -50,6 +155,9 @@ std::vector<std::string> ReplaySourceOptions::Validate() const {
     errors.push_back("replay.path = '': must name a folder of images or a manifest");
   if ((pacing != Pacing::kAsFastAsPossible) && !(fps > 0.0 && std::isfinite(fps))) {
     errors.push_back("replay.fps = " + std::to_string(fps) + ": must be > 0 when paced");
+  }
+  if (max_file_bytes <= 0) {
+    errors.push_back("replay.max_file_bytes = " + std::to_string(max_file_bytes) + ": must be > 0");
   }
   return errors;
 }
@@ -97,7 +205,8 @@ Status ReplaySource::Impl::ReadManifest(const fs::path& manifest_path) {
                            std::to_string(index) + "] has no string \"file\"");
     }
     Entry entry;
-    entry.path = (folder / item["file"].get<std::string>()).string();
+    entry.name = item["file"].get<std::string>();
+    entry.path = (folder / entry.name).string();
     entry.frame_id = item.value("frame_id", static_cast<uint64_t>(index));
     entry.camera_timestamp_ns = item.value("camera_timestamp_ns", uint64_t{0});
     entry.host_timestamp_ns = item.value("host_timestamp_ns", int64_t{0});
@@ -171,6 +280,7 @@ Status ReplaySource::Open() {
       for (size_t i = 0; i < names.size(); ++i) {
         Entry entry;
         entry.path = (path / names[i]).string();
+        entry.name = names[i];
         entry.frame_id = i;
         m.entries.push_back(std::move(entry));
       }
@@ -236,7 +346,13 @@ WaitStatus ReplaySource::WaitForFrame(std::chrono::milliseconds timeout, Frame* 
       std::this_thread::sleep_until(m.next_due);
     }
     const Entry& entry = m.entries[m.next];
-    cv::Mat image = cv::imread(entry.path, cv::IMREAD_UNCHANGED);
+    std::string why;
+    std::vector<uchar> bytes;
+    cv::Mat image;
+    if (ReadFrameFile(entry.path, m.options.max_file_bytes, &bytes, &why)) {
+      image = DecodeFrame(bytes, &why);
+    }
+    bytes = {};
     ++m.next;
     if (paced) {
       const size_t following = m.next < m.entries.size() ? m.next : 0;
@@ -249,10 +365,15 @@ WaitStatus ReplaySource::WaitForFrame(std::chrono::milliseconds timeout, Frame* 
         (format == PixelFormat::kUnknown || PixelFormatCvType(format) != image.type())) {
       format = InferPixelFormat(image);
     }
+    if (!image.empty() && format == PixelFormat::kUnknown) {
+      why = "an image of type " + cv::typeToString(image.type()) +
+            ", not 8-bit grey, 16-bit grey or 8-bit BGR";
+    }
     if (image.empty() || format == PixelFormat::kUnknown) {
       ++m.unreadable_in_a_row;
       std::lock_guard lock(m.mutex);
       ++m.stats.num_unreadable;
+      m.stats.last_unreadable = PrintableName(entry.name) + ": " + why;
       continue;
     }
     m.unreadable_in_a_row = 0;

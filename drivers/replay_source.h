@@ -4,8 +4,12 @@
 //
 // Pacing: as fast as the consumer takes frames, at a fixed rate, or at the recorded intervals
 // of the manifest's camera (or host) timestamps. Files that cannot be read as images are
-// skipped and counted (SourceStatistics::num_unreadable), never fatal. Images are read with
-// cv::IMREAD_UNCHANGED, so 16-bit recordings stay 16-bit.
+// skipped and counted (SourceStatistics::num_unreadable, last_unreadable names the latest and
+// why), never fatal. A frame is read only when its path (symbolic links followed) names a
+// regular file of at most max_file_bytes, checked again on the descriptor it was opened with
+// (non-blocking): a FIFO, a device or a folder put in a frame's place, even after Open(), is
+// an unreadable frame and never blocks the reader. The bytes are decoded with cv::imdecode
+// (cv::IMREAD_UNCHANGED), so 16-bit recordings stay 16-bit.
 #pragma once
 
 #include <chrono>
@@ -36,6 +40,9 @@ struct ReplaySourceOptions {
   bool loop = false;
   // What to do with Bayer recordings (the manifest's pixel_format says which files are Bayer).
   BayerOutput bayer_output = BayerOutput::kRaw;
+  // A file larger than this is not read (counted unreadable), bytes; > 0. The default holds
+  // any uncompressed frame of a 64-megapixel 16-bit camera.
+  int64_t max_file_bytes = int64_t{256} << 20;
 
   // All violations, each naming the field, the value and the rule; empty when valid.
   std::vector<std::string> Validate() const;

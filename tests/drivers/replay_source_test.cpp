@@ -1,9 +1,15 @@
 #include "drivers/replay_source.h"
 
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <fstream>
+#include <future>
+#include <thread>
 
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -181,6 +187,139 @@ TEST(ReplaySourceTest, BadPathsAndOptionsGiveErrorsNamingTheSetting) {
   const std::vector<std::string> errors = options.Validate();
   ASSERT_EQ(errors.size(), 1u);
   EXPECT_NE(errors[0].find("replay.fps = 0"), std::string::npos) << errors[0];
+}
+
+// Reads every frame until the source ends, on a thread of its own, and returns the frames'
+// values. A read that blocks (what a FIFO did to cv::imread) fails the test instead of hanging
+// it: after a generous deadline that only bounds the failure, each of `fifos` is opened for
+// writing and closed, which releases a reader blocked on it, and *hung is set.
+std::vector<int> ReadAllWithoutHanging(ReplaySource& source, const std::vector<fs::path>& fifos,
+                                       bool* hung) {
+  auto values = std::make_shared<std::vector<int>>();
+  std::packaged_task<void()> task([&source, values] {
+    Frame frame;
+    WaitStatus w;
+    while ((w = source.WaitForFrame(milliseconds(100), &frame)) != WaitStatus::kEnded) {
+      if (w == WaitStatus::kFrame) values->push_back(ValueOf(frame));
+    }
+  });
+  std::future<void> done = task.get_future();
+  std::thread reader(std::move(task));
+  *hung = done.wait_for(std::chrono::seconds(60)) != std::future_status::ready;
+  while (done.wait_for(milliseconds(50)) != std::future_status::ready) {
+    for (const fs::path& fifo : fifos) {
+      const int fd = ::open(fifo.c_str(), O_WRONLY | O_NONBLOCK);
+      if (fd >= 0) ::close(fd);
+    }
+  }
+  reader.join();
+  return *values;
+}
+
+TEST(ReplaySourceTest, AFrameReplacedByAFifoAfterStartIsCountedUnreadableNotWaitedFor) {
+  const fs::path dir = FreshDir("calibd_replay_fifo");
+  cv::imwrite((dir / "a.png").string(), Flat(10));
+  cv::imwrite((dir / "b.png").string(), Flat(20));
+  cv::imwrite((dir / "c.png").string(), Flat(30));
+  ReplaySource source(OptionsFor(dir));
+  ASSERT_TRUE(source.Open().ok());
+  ASSERT_TRUE(source.Start().ok());
+  // After Open() listed b.png as a regular file, it becomes a FIFO nobody writes to.
+  fs::remove(dir / "b.png");
+  ASSERT_EQ(::mkfifo((dir / "b.png").c_str(), 0600), 0);
+  bool hung = false;
+  const std::vector<int> values = ReadAllWithoutHanging(source, {dir / "b.png"}, &hung);
+  EXPECT_FALSE(hung) << "reading the FIFO blocked the source";
+  EXPECT_EQ(values, (std::vector<int>{10, 30}));
+  const SourceStatistics stats = source.Statistics();
+  EXPECT_EQ(stats.num_unreadable, 1u);
+  EXPECT_NE(stats.last_unreadable.find("b.png: not a regular file (a FIFO)"), std::string::npos)
+      << stats.last_unreadable;
+}
+
+TEST(ReplaySourceTest, NonRegularAndOversizedFilesAreUnreadableWithTheirReason) {
+  const fs::path dir = FreshDir("calibd_replay_non_regular");
+  cv::imwrite((dir / "good.png").string(), Flat(10));
+  ASSERT_EQ(::mkfifo((dir / "fifo").c_str(), 0600), 0);
+  fs::create_directory(dir / "folder.png");
+  fs::create_symlink(dir / "fifo", dir / "link_to_fifo.png");
+  fs::create_symlink("/dev/zero", dir / "device.png");
+  fs::create_symlink(dir / "nowhere.png", dir / "dangling.png");
+  cv::Mat big(200, 200, CV_8UC1);
+  cv::randu(big, 0, 255);  // noise: the PNG stays large
+  cv::imwrite((dir / "big.png").string(), big);
+  std::ofstream(dir / "empty.png");
+  nlohmann::json frames = nlohmann::json::array();
+  for (const char* name : {"folder.png", "link_to_fifo.png", "device.png", "dangling.png",
+                           "big.png", "empty.png", "good.png"}) {
+    frames.push_back({{"file", name}});
+  }
+  std::ofstream(dir / "manifest.json") << nlohmann::json({{"frames", frames}}).dump();
+  ReplaySourceOptions options = OptionsFor(dir);
+  options.max_file_bytes = 4096;
+  ReplaySource source(options);
+  ASSERT_TRUE(source.Open().ok());
+  ASSERT_TRUE(source.Start().ok());
+  bool hung = false;
+  const std::vector<int> values = ReadAllWithoutHanging(source, {dir / "fifo"}, &hung);
+  EXPECT_FALSE(hung) << "a non-regular file blocked the source";
+  EXPECT_EQ(values, (std::vector<int>{10}));
+  const SourceStatistics stats = source.Statistics();
+  EXPECT_EQ(stats.num_unreadable, 6u);
+  EXPECT_EQ(stats.num_delivered, 1u);
+}
+
+TEST(ReplaySourceTest, EachUnreadableFileNamesItsReason) {
+  const fs::path dir = FreshDir("calibd_replay_reasons");
+  cv::imwrite((dir / "good.png").string(), Flat(10));
+  cv::Mat big(200, 200, CV_8UC1);
+  cv::randu(big, 0, 255);
+  cv::imwrite((dir / "big.png").string(), big);
+  std::ofstream(dir / "garbage.png") << "not a png";
+  fs::create_directory(dir / "folder.png");
+  fs::create_symlink("/dev/zero", dir / "device.png");
+  cv::imwrite((dir / "colour16.png").string(), cv::Mat(6, 8, CV_16UC3, cv::Scalar(1, 2, 3)));
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {"big.png", "big.png: is "},
+      {"garbage.png", "garbage.png: not an image OpenCV can decode"},
+      {"folder.png", "folder.png: not a regular file (a directory)"},
+      {"device.png", "device.png: not a regular file (a character device)"},
+      {"missing.png", "missing.png: cannot be read: No such file or directory"},
+      {"colour16.png", "colour16.png: an image of type CV_16UC3"},
+  };
+  for (const auto& [name, reason] : cases) {
+    std::ofstream(dir / "manifest.json")
+        << nlohmann::json({{"frames", {{{"file", name}}, {{"file", "good.png"}}}}}).dump();
+    ReplaySourceOptions options = OptionsFor(dir);
+    options.max_file_bytes = 4096;
+    ReplaySource source(options);
+    ASSERT_TRUE(source.Open().ok());
+    ASSERT_TRUE(source.Start().ok());
+    bool hung = false;
+    EXPECT_EQ(ReadAllWithoutHanging(source, {}, &hung), (std::vector<int>{10})) << name;
+    EXPECT_FALSE(hung) << name;
+    const SourceStatistics stats = source.Statistics();
+    EXPECT_EQ(stats.num_unreadable, 1u) << name;
+    EXPECT_EQ(stats.last_unreadable.rfind(reason, 0), 0u) << stats.last_unreadable;
+  }
+}
+
+TEST(ReplaySourceTest, GarbageFileNamesAreEscapedAndShortenedInTheReason) {
+  const fs::path dir = FreshDir("calibd_replay_garbage_name");
+  cv::imwrite((dir / "good.png").string(), Flat(10));
+  const std::string weird = std::string(1, '\x1b') + "[31m\n" + std::string(200, 'x') + ".png";
+  std::ofstream(dir / "manifest.json")
+      << nlohmann::json({{"frames", {{{"file", weird}}, {{"file", "good.png"}}}}}).dump();
+  ReplaySource source(OptionsFor(dir));
+  ASSERT_TRUE(source.Open().ok());
+  ASSERT_TRUE(source.Start().ok());
+  bool hung = false;
+  EXPECT_EQ(ReadAllWithoutHanging(source, {}, &hung), (std::vector<int>{10}));
+  const std::string reason = source.Statistics().last_unreadable;
+  EXPECT_EQ(reason.find('\x1b'), std::string::npos) << reason;
+  EXPECT_EQ(reason.find('\n'), std::string::npos) << reason;
+  EXPECT_NE(reason.find("\\x1b[31m\\x0a"), std::string::npos) << reason;
+  EXPECT_LT(reason.size(), 160u) << reason;
 }
 
 }  // namespace
