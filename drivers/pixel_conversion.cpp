@@ -62,8 +62,28 @@ PixelFormat ConvertCameraImage(const cv::Mat& camera_image, PixelFormat camera_f
   return out_format;
 }
 
+std::string CheckFrameImage(const cv::Mat& image, PixelFormat format) {
+  const std::string what = "image is " + std::to_string(image.cols) + "x" +
+                           std::to_string(image.rows) + " " + cv::typeToString(image.type());
+  if (image.empty()) return what + ": empty";
+  if (image.dims != 2) return "image has " + std::to_string(image.dims) + " dimensions, not 2";
+  if (static_cast<int64_t>(image.total()) > kMaxFramePixels) {
+    return what + ": more than " + std::to_string(kMaxFramePixels) + " pixels";
+  }
+  const int expected = PixelFormatCvType(format);
+  if (expected < 0) {
+    if (image.type() == CV_8UC1 || image.type() == CV_16UC1) return "";
+    return what + ", pixel format Unknown: only 8- or 16-bit grey is taken without a format";
+  }
+  if (image.type() != expected) {
+    return what + ", but " + PixelFormatName(format) + " frames are " + cv::typeToString(expected);
+  }
+  return "";
+}
+
 cv::Mat ToGray8(const cv::Mat& image, PixelFormat format) {
   cv::Mat gray;
+  if (!CheckFrameImage(image, format).empty()) return gray;
   switch (format) {
     case PixelFormat::kMono8:
       return image;

@@ -7,6 +7,7 @@
 // against a mosaic made from a known colour pattern.
 #pragma once
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -41,8 +42,21 @@ PixelFormat ConvertCameraImage(const cv::Mat& camera_image, PixelFormat camera_f
 // The format ConvertCameraImage produces for `camera_format`.
 PixelFormat ConvertedPixelFormat(PixelFormat camera_format, BayerOutput bayer_output);
 
+// The most pixels a frame may have: 2^27 (e.g. 16384 x 8192), far beyond the GigE Vision
+// sensors calibd is for, and a bound on what one frame may cost in memory and detection time.
+inline constexpr int64_t kMaxFramePixels = int64_t{1} << 27;
+
+// Why `image` cannot be the picture of a frame in `format`, or "" when it can: it must be a
+// 2-D, non-empty image of at most kMaxFramePixels pixels, of the OpenCV type `format` implies
+// (PixelFormatCvType; kUnknown: 8- or 16-bit single-channel grey). Names the size, the type
+// and the format, e.g. "image is 40x30 CV_8UC1, but BGR8 frames are CV_8UC3". Frames come
+// from cameras and files: the daemon checks each before anything that would throw or abort on
+// a mismatch (cv::cvtColor, the capture scheduler).
+std::string CheckFrameImage(const cv::Mat& image, PixelFormat format);
+
 // Converts any frame image to 8-bit grey for detection: mono 8-bit as is (no copy), 16-bit
-// scaled to 8 bits (Mono12 by 1/16, Mono16 by 1/256), Bayer demosaiced, BGR converted.
+// scaled to 8 bits (Mono12 by 1/16, Mono16 by 1/256), Bayer demosaiced, BGR converted. An
+// empty image when CheckFrameImage refuses the image (never throws).
 cv::Mat ToGray8(const cv::Mat& image, PixelFormat format);
 
 }  // namespace calibd

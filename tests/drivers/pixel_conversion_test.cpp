@@ -91,6 +91,47 @@ TEST(ToGray8Test, ScalesDeepFormatsAndKeepsMono8WithoutACopy) {
   EXPECT_EQ(ToGray8(mono16, PixelFormat::kMono16).at<uint8_t>(1, 1), 128);
 }
 
+// Frames come from cameras and files: an image whose type contradicts its pixel format is
+// refused with a reason, and converting it gives an empty image instead of OpenCV's exception.
+TEST(CheckFrameImageTest, RefusesWhatContradictsTheFormatAndToGray8NeverThrows) {
+  const int types[] = {CV_8UC1, CV_16UC1, CV_8UC3, CV_8UC4, CV_32FC1, CV_16UC3};
+  const PixelFormat formats[] = {
+      PixelFormat::kUnknown,  PixelFormat::kMono8,    PixelFormat::kMono12,
+      PixelFormat::kMono16,   PixelFormat::kBayerRG8, PixelFormat::kBayerGB8,
+      PixelFormat::kBayerGR8, PixelFormat::kBayerBG8, PixelFormat::kBgr8};
+  for (const int type : types) {
+    for (const PixelFormat format : formats) {
+      for (const cv::Size size : {cv::Size(0, 0), cv::Size(1, 1), cv::Size(3, 1), cv::Size(7, 5)}) {
+        const cv::Mat image(size, type, cv::Scalar::all(100));
+        const std::string why = CheckFrameImage(image, format);
+        const bool matches = format == PixelFormat::kUnknown ? (type == CV_8UC1 || type == CV_16UC1)
+                                                             : type == PixelFormatCvType(format);
+        EXPECT_EQ(why.empty(), matches && !image.empty())
+            << PixelFormatName(format) << " " << cv::typeToString(type) << ": " << why;
+        cv::Mat gray;
+        ASSERT_NO_THROW(gray = ToGray8(image, format))
+            << PixelFormatName(format) << " " << cv::typeToString(type);
+        if (!why.empty()) EXPECT_TRUE(gray.empty());
+      }
+    }
+  }
+  EXPECT_EQ(CheckFrameImage(cv::Mat(30, 40, CV_8UC1), PixelFormat::kBgr8),
+            "image is 40x30 CV_8UC1, but BGR8 frames are CV_8UC3");
+  EXPECT_EQ(CheckFrameImage(cv::Mat(), PixelFormat::kMono8), "image is 0x0 CV_8UC1: empty");
+  const int sizes[] = {2, 3, 4};
+  EXPECT_EQ(CheckFrameImage(cv::Mat(3, sizes, CV_8UC1), PixelFormat::kMono8),
+            "image has 3 dimensions, not 2");
+}
+
+TEST(CheckFrameImageTest, RefusesFramesOverThePixelLimitWithoutTouchingThem) {
+  // A header over one byte, claiming more pixels than allowed: only its size is read.
+  uint8_t pixel = 0;
+  const cv::Mat huge(1 << 14, (1 << 13) + 1, CV_8UC1, &pixel, 0);
+  EXPECT_NE(CheckFrameImage(huge, PixelFormat::kMono8).find("more than 134217728 pixels"),
+            std::string::npos);
+  EXPECT_TRUE(ToGray8(huge, PixelFormat::kMono8).empty());
+}
+
 TEST(PixelFormatTest, NamesRoundTrip) {
   for (const auto& name : CameraPixelFormatNames()) {
     const auto format = ParsePixelFormat(name);
