@@ -147,13 +147,12 @@ std::vector<std::string> CornerRefinerOptions::Validate() const {
 CornerFit RefineCorner(const cv::Mat& image, const Eigen::Vector2d& start_px,
                        double edge_angle1_rad, double edge_angle2_rad,
                        const CornerRefinerOptions& options) {
-  if (image.type() != CV_8UC1 && image.type() != CV_32FC1) {
-    std::fprintf(stderr, "%s:%d: RefineCorner: image type %d, expected CV_8UC1 or CV_32FC1\n",
-                 __FILE__, __LINE__, image.type());
-    std::abort();
-  }
   CornerFit fit;
   fit.corner_px = start_px;
+  if (image.type() != CV_8UC1 && image.type() != CV_32FC1) {
+    fit.status = CornerFitStatus::kInvalidInput;
+    return fit;
+  }
   const int h = options.half_window_px;
   if (!start_px.allFinite()) {
     fit.status = CornerFitStatus::kOutsideImage;
@@ -295,12 +294,15 @@ CornerFit RefineCorner(const cv::Mat& image, const Eigen::Vector2d& start_px,
 std::vector<CornerFit> RefineBoardCorners(const cv::Mat& image,
                                           const std::vector<Eigen::Vector2d>& corners, int cols,
                                           int rows, const CornerRefinerOptions& options) {
-  if (cols < 2 || rows < 2 || static_cast<int>(corners.size()) != cols * rows) {
-    std::fprintf(stderr, "%s:%d: RefineBoardCorners: %zu corners for a %dx%d grid\n", __FILE__,
-                 __LINE__, corners.size(), cols, rows);
-    std::abort();
-  }
   std::vector<CornerFit> fits(corners.size());
+  if (cols < 2 || rows < 2 || static_cast<int>(corners.size()) != cols * rows ||
+      !options.Validate().empty()) {
+    for (size_t i = 0; i < corners.size(); ++i) {
+      fits[i].status = CornerFitStatus::kInvalidInput;
+      fits[i].corner_px = corners[i];
+    }
+    return fits;
+  }
   auto at = [&](int c, int r) -> const Eigen::Vector2d& { return corners[r * cols + c]; };
   for (int r = 0; r < rows; ++r) {
     for (int c = 0; c < cols; ++c) {

@@ -80,6 +80,7 @@ enum class CornerFitStatus {
   kMovedTooFar,    // the fitted corner is more than max_shift_px from the start
   kLowContrast,    // the fitted step is below min_contrast
   kBadFit,         // residual too large, sigma out of range, or the edge lines nearly parallel
+  kInvalidInput,   // nothing fitted: the image type, the grid or the options are not usable
 };
 NLOHMANN_JSON_SERIALIZE_ENUM(CornerFitStatus, {{CornerFitStatus::kNotRun, "not_run"},
                                                {CornerFitStatus::kConverged, "converged"},
@@ -87,7 +88,8 @@ NLOHMANN_JSON_SERIALIZE_ENUM(CornerFitStatus, {{CornerFitStatus::kNotRun, "not_r
                                                {CornerFitStatus::kNoConvergence, "no_convergence"},
                                                {CornerFitStatus::kMovedTooFar, "moved_too_far"},
                                                {CornerFitStatus::kLowContrast, "low_contrast"},
-                                               {CornerFitStatus::kBadFit, "bad_fit"}})
+                                               {CornerFitStatus::kBadFit, "bad_fit"},
+                                               {CornerFitStatus::kInvalidInput, "invalid_input"}})
 
 struct CornerFit {
   CornerFitStatus status = CornerFitStatus::kNotRun;
@@ -102,17 +104,19 @@ struct CornerFit {
   bool ok() const { return status == CornerFitStatus::kConverged; }
 };
 
-// Fits the model around `start_px` in `image` (CV_8UC1 or CV_32FC1; aborts on other types,
-// a programmer error). edge_angle*_rad: approximate directions of the two edge lines through
-// the corner (any two non-parallel directions within ~20 deg of the true ones; the grid
-// directions towards neighbouring corners are ideal).
+// Fits the model around `start_px` in `image` (CV_8UC1 or CV_32FC1; any other type gives
+// kInvalidInput, as images come from outside). edge_angle*_rad: approximate directions of the two
+// edge lines through the corner (any two non-parallel directions within ~20 deg of the true ones;
+// the grid directions towards neighbouring corners are ideal).
 CornerFit RefineCorner(const cv::Mat& image, const Eigen::Vector2d& start_px,
                        double edge_angle1_rad, double edge_angle2_rad,
                        const CornerRefinerOptions& options);
 
 // Refines every corner of a detected cols x rows grid given in canonical row-major order (any
 // consistent grid order works), taking the edge directions and the local corner spacing from
-// the grid neighbours. Returns one CornerFit per corner; failed fits keep their start.
+// the grid neighbours. Returns one CornerFit per corner; failed fits keep their start. A grid
+// that is not cols x rows (cols, rows >= 2) or invalid options give kInvalidInput for every
+// corner.
 std::vector<CornerFit> RefineBoardCorners(const cv::Mat& image,
                                           const std::vector<Eigen::Vector2d>& corners_px, int cols,
                                           int rows, const CornerRefinerOptions& options);

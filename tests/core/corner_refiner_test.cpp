@@ -45,6 +45,31 @@ TEST(CornerRefiner, RecoversTheModelsOwnCornerFromAFarStart) {
   EXPECT_NEAR(fit.contrast, 160.0, 3.0);
 }
 
+// Images and grids come from outside: what the fit cannot use is an error value, never an abort.
+TEST(CornerRefiner, UnusableInputIsAnErrorValue) {
+  const CornerRefinerOptions options;
+  for (const int type : {CV_16UC1, CV_8UC3, CV_64FC1}) {
+    const cv::Mat image(41, 41, type, cv::Scalar::all(100));
+    const CornerFit fit = RefineCorner(image, Eigen::Vector2d(20, 20), 0.0, 1.57, options);
+    EXPECT_EQ(fit.status, CornerFitStatus::kInvalidInput) << type;
+    EXPECT_EQ(fit.corner_px, Eigen::Vector2d(20, 20));
+  }
+  const cv::Mat flat(41, 41, CV_8UC1, cv::Scalar(100));
+  const std::vector<Eigen::Vector2d> five(5, Eigen::Vector2d(20, 20));
+  for (const auto& [cols, rows] : {std::pair{2, 2}, std::pair{5, 1}, std::pair{1, 5}}) {
+    const std::vector<CornerFit> fits = RefineBoardCorners(flat, five, cols, rows, options);
+    ASSERT_EQ(fits.size(), five.size());
+    for (const CornerFit& fit : fits) EXPECT_EQ(fit.status, CornerFitStatus::kInvalidInput);
+  }
+  CornerRefinerOptions bad;
+  bad.half_window_px = 0;
+  const std::vector<Eigen::Vector2d> four(4, Eigen::Vector2d(20, 20));
+  for (const CornerFit& fit : RefineBoardCorners(flat, four, 2, 2, bad)) {
+    EXPECT_EQ(fit.status, CornerFitStatus::kInvalidInput);
+  }
+  EXPECT_EQ(nlohmann::json(CornerFitStatus::kInvalidInput), "invalid_input");
+}
+
 TEST(CornerRefiner, RejectsWhatIsNotACorner) {
   CornerRefinerOptions options;
   // A flat patch: no contrast.
