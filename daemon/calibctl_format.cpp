@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <optional>
 
 #include "daemon/control_protocol.h"
 
@@ -44,6 +45,14 @@ std::string Text(const json* value) {
   return "-";
 }
 std::string Text(const json& object, const char* key) { return Text(Get(object, key)); }
+
+// Why the last calibration failed, from a status: its "failure" {"message": ...} ("error" from
+// a daemon before it was renamed: "error" is reserved in a reply). nullopt when there is none.
+std::optional<std::string> FailureText(const json& status) {
+  if (const json* failure = Get(status, "failure")) return Text(*failure, "message");
+  if (const json* error = Get(status, "error")) return Text(error);
+  return std::nullopt;
+}
 
 // A number with `format` (printf), "-" when it is not a finite number.
 std::string Number(const json* value, const char* format) {
@@ -429,7 +438,7 @@ std::string FormatStatus(const json& status) {
   std::string state = Text(status, "state");
   if (Get(status, "state_since") != nullptr) state += " since " + Text(status, "state_since");
   out += Line("state", state);
-  if (Get(status, "error") != nullptr) out += Line("error", Text(status, "error"));
+  if (const auto failure = FailureText(status)) out += Line("error", *failure);
 
   const json& camera = Member(status, "camera");
   if (!camera.is_object()) {
@@ -444,16 +453,32 @@ std::string FormatStatus(const json& status) {
     text += "; " + Count(camera, "frames") + " frames, " + Count(camera, "incomplete") +
             " incomplete";
     if (Get(camera, "skipped") != nullptr) text += ", " + Count(camera, "skipped") + " skipped";
+    // Frames that never became images are shown only when there are some.
+    for (const char* kind : {"unreadable", "invalid"}) {
+      const json* n = Get(camera, kind);
+      if (n != nullptr && n->is_number() && n->get<double>() > 0) {
+        text += ", " + Count(camera, kind) + " " + kind;
+      }
+    }
     text += ", " + Number(camera, "fps", "%.2f") + " fps";
     out += Line("camera", text);
+    if (Get(camera, "last_unreadable") != nullptr) {
+      out += Line("  last", "unreadable " + Text(camera, "last_unreadable"));
+    }
+    if (Get(camera, "last_invalid") != nullptr) {
+      out += Line("  last", "invalid " + Text(camera, "last_invalid"));
+    }
   }
 
   const json& capture = Member(status, "capture");
   if (!capture.is_object()) {
     out += Line("capture", "-");
   } else {
-    std::string text = Count(capture, "kept") + "/" + Count(capture, "target") +
-                       " views kept, coverage " + ProgressBar(Member(capture, "coverage"));
+    // "11 views kept, 10 wanted": the target is not a limit, so never "11/10".
+    const std::string kept = Count(capture, "kept");
+    std::string text = kept + (kept == "1" ? " view" : " views") + " kept, " +
+                       Count(capture, "target") + " wanted, coverage " +
+                       ProgressBar(Member(capture, "coverage"));
     if (Get(capture, "border_coverage") != nullptr) {
       text += ", border " + Percent(capture, "border_coverage");
     }
@@ -480,6 +505,10 @@ std::string FormatStatus(const json& status) {
                     " frames seen";
     }
     if (!rejections.empty()) out += Line("  rejected", rejections);
+    if (Get(capture, "error") != nullptr) out += Line("  problem", Text(capture, "error"));
+    if (Get(capture, "session_save_error") != nullptr) {
+      out += Line("  problem", "session not saved: " + Text(capture, "session_save_error"));
+    }
   }
 
   const json& optimizer = Member(status, "optimizer");
@@ -647,7 +676,7 @@ std::string FormatErrorReply(const json& reply) {
 void WatchRenderer::TakeStatus(const json& status) {
   if (!status.is_object()) return;
   if (Get(status, "state") != nullptr) state_ = Text(status, "state");
-  error_ = Get(status, "error") != nullptr ? Text(status, "error") : "";
+  error_ = FailureText(status).value_or("");
   const json& capture = Member(status, "capture");
   if (capture.is_object()) {
     kept_ = Member(capture, "kept");

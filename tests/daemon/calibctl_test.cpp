@@ -144,7 +144,7 @@ TEST(CalibctlFormatTest, StatusShowsEverySection) {
   EXPECT_TRUE(Contains(camera, "replay, connected (streaming)")) << camera;
   EXPECT_TRUE(Contains(camera, "1234 frames, 0 incomplete, 3 skipped, 29.97 fps")) << camera;
   const std::string capture = LineOf(text, "capture");
-  EXPECT_TRUE(Contains(capture, "12/20 views kept")) << capture;
+  EXPECT_TRUE(Contains(capture, "12 views kept, 20 wanted, coverage")) << capture;
   EXPECT_TRUE(Contains(capture, ProgressBar(0.63))) << capture;
   EXPECT_TRUE(Contains(capture, "border 50%")) << capture;
   EXPECT_TRUE(Contains(capture, "ready: no")) << capture;
@@ -171,9 +171,48 @@ TEST(CalibctlFormatTest, StatusShowsEverySection) {
 TEST(CalibctlFormatTest, FailedStatusShowsTheError) {
   json status = CannedStatus();
   status["state"] = "failed";
-  status["error"] = "no board in any view";
+  // The daemon names the failure under "failure" ("error" is reserved in a reply).
+  status["failure"] = {{"message", "no board in any view"}};
   const std::string text = FormatStatus(status);
   EXPECT_EQ(LineOf(text, "error"), "error      no board in any view");
+  // Damaged: a failure that is not an object, or whose message is not text, prints a dash.
+  status["failure"] = "no board";
+  EXPECT_EQ(LineOf(FormatStatus(status), "error"), "error      -");
+  status["failure"] = {{"message", 5}};
+  EXPECT_EQ(LineOf(FormatStatus(status), "error"), "error      5");
+}
+
+// The target is not a limit: more views than wanted read as such, never as "11/10".
+TEST(CalibctlFormatTest, StatusSaysHowManyViewsAreKeptAndWanted) {
+  json status = CannedStatus();
+  status["capture"]["kept"] = 11;
+  status["capture"]["target"] = 10;
+  EXPECT_TRUE(Contains(LineOf(FormatStatus(status), "capture"), "11 views kept, 10 wanted"));
+  status["capture"]["kept"] = 1;
+  EXPECT_TRUE(Contains(LineOf(FormatStatus(status), "capture"), "1 view kept, 10 wanted"));
+}
+
+// What keeps frames from the capture is shown: unreadable and invalid frames (with the last
+// reason), a size mismatch, a session that could not be saved. Nothing when all is well.
+TEST(CalibctlFormatTest, StatusShowsFramesThatNeverBecameViewsAndAnUnsavedSession) {
+  EXPECT_FALSE(Contains(FormatStatus(CannedStatus()), "unreadable"));
+  EXPECT_FALSE(Contains(FormatStatus(CannedStatus()), "problem"));
+  json status = CannedStatus();
+  status["camera"]["unreadable"] = 4;
+  status["camera"]["last_unreadable"] = "frame1.png: not a regular file (a FIFO)";
+  status["camera"]["invalid"] = 0;
+  status["capture"]["error"] = "frames are 64x48 but the session was captured at 320x240";
+  status["capture"]["session_save_error"] = "cannot rename: Is a directory";
+  const std::string text = FormatStatus(status);
+  EXPECT_TRUE(Contains(LineOf(text, "camera"), "3 skipped, 4 unreadable, 29.97 fps"))
+      << LineOf(text, "camera");
+  EXPECT_FALSE(Contains(text, "invalid")) << text;
+  EXPECT_TRUE(Contains(text, "\n  last     unreadable frame1.png: not a regular file (a FIFO)\n"))
+      << text;
+  EXPECT_TRUE(Contains(text, "\n  problem  frames are 64x48 but the session was captured at "))
+      << text;
+  EXPECT_TRUE(Contains(text, "\n  problem  session not saved: cannot rename: Is a directory\n"))
+      << text;
 }
 
 TEST(CalibctlFormatTest, StatusWithNullSectionsShowsDashesAndNone) {
@@ -192,7 +231,7 @@ TEST(CalibctlFormatTest, PartialStatusShowsDashesForWhatIsMissing) {
   const std::string text = FormatStatus(status);
   EXPECT_EQ(LineOf(text, "state"), "state      -");
   EXPECT_TRUE(Contains(LineOf(text, "camera"), "NOT CONNECTED")) << text;
-  EXPECT_TRUE(Contains(LineOf(text, "capture"), "3/- views kept")) << text;
+  EXPECT_TRUE(Contains(LineOf(text, "capture"), "3 views kept, - wanted")) << text;
   EXPECT_TRUE(Contains(LineOf(text, "capture"), "]   -")) << text;
   EXPECT_TRUE(Contains(LineOf(text, "capture"), "ready: -")) << text;
 }
@@ -338,7 +377,7 @@ TEST(CalibctlWatchTest, RedrawsInPlaceOnATerminal) {
   const std::string failed = watch.OnEvent(
       {{"event", "state"},
        {"state", "failed"},
-       {"status", {{"state", "failed"}, {"error", "optimizer diverged"}}}});
+       {"status", {{"state", "failed"}, {"failure", {{"message", "optimizer diverged"}}}}}});
   EXPECT_EQ(failed, "\r\033[Kstate capturing -> failed: optimizer diverged\n\r\033[K" +
                         watch.BarLine());
   EXPECT_EQ(watch.error(), "optimizer diverged");
@@ -737,7 +776,7 @@ FakeServer::Handler Calibration(const std::string& final_state) {
     status["state"] = "calibrating";
     json final_status = status;
     final_status["state"] = final_state;
-    if (final_state == "failed") final_status["error"] = "no convergence";
+    if (final_state == "failed") final_status["failure"] = {{"message", "no convergence"}};
     return {{OkReply(0, status),
              EventMessage("progress", {{"phase", "qpso"},
                                        {"iteration", 300},
