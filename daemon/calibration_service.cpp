@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <set>
+#include <type_traits>
 
 #include <spdlog/spdlog.h>
 #include <opencv2/imgcodecs.hpp>
@@ -46,6 +47,35 @@ json Error(const ControlRequest& request, ControlErrorCode code, std::string mes
 
 const char* const kParamNames[CameraIntrinsics::kNumParams] = {"fx", "fy", "skew", "cx", "cy",
                                                                 "k1", "k2", "p1",   "p2", "k3"};
+
+// A member of a document that came from a file (or a peer), or `fallback` when it is missing
+// or of another type: status and the replies built from documents are answered whatever a
+// file held (json::value throws on a type mismatch).
+template <typename T>
+T FieldOr(const json& doc, const char* key, T fallback) {
+  if (!doc.is_object()) return fallback;
+  const auto it = doc.find(key);
+  if (it == doc.end()) return fallback;
+  if constexpr (std::is_same_v<T, std::string>) {
+    if (!it->is_string()) return fallback;
+  } else if constexpr (std::is_same_v<T, bool>) {
+    if (!it->is_boolean()) return fallback;
+  } else {
+    static_assert(std::is_arithmetic_v<T>);
+    if (!it->is_number()) return fallback;
+  }
+  return it->get<T>();
+}
+std::string FieldOr(const json& doc, const char* key, const char* fallback) {
+  return FieldOr<std::string>(doc, key, std::string(fallback));
+}
+
+// The text of an exception for a log line or a reply: at most 200 bytes.
+std::string WhatOf(const std::exception& e) {
+  std::string what = e.what();
+  if (what.size() > 200) what = what.substr(0, 200) + "...";
+  return what;
+}
 
 }  // namespace
 
@@ -254,7 +284,22 @@ void CalibrationService::SaveSessionLocked() {
   if (!scheduler_) return;
   std::string error;
   if (!store_->SaveSession(scheduler_->SessionToJson(), &error)) {
-    spdlog::error("cannot save the capture session: {}", error);
+    // Retried once a second: logged when it first fails (or fails otherwise), not each time.
+    if (error != session_save_error_) spdlog::error("cannot save the capture session: {}", error);
+    session_save_error_ = error.empty() ? "cannot save the capture session" : error;
+    return;
+  }
+  if (!session_save_error_.empty()) spdlog::info("the capture session is saved again");
+  session_save_error_.clear();
+}
+
+void CalibrationService::CountInvalidFrameLocked(uint64_t frame_id, const std::string& why) {
+  ++frames_invalid_;
+  last_invalid_ = "frame " + std::to_string(frame_id) + ": " + why;
+  if (why != logged_invalid_) {
+    spdlog::error("camera: refused {} (frames like it are counted in status, camera.invalid)",
+                  last_invalid_);
+    logged_invalid_ = why;
   }
 }
 
@@ -263,11 +308,13 @@ void CalibrationService::SaveSessionLocked() {
 
 json CalibrationService::ResultSummaryLocked() const {
   if (candidate_.is_null()) return nullptr;
-  json s = {{"rms_px", candidate_.value("rms_px", 0.0)},
-            {"method", candidate_.value("method", "")},
-            {"termination", candidate_.value("termination", "")},
-            {"finished_at", candidate_.value("finished_at", "")},
-            {"views", candidate_.contains("views") ? candidate_["views"].size() : 0}};
+  if (!candidate_.is_object()) return nullptr;
+  const auto views = candidate_.find("views");
+  json s = {{"rms_px", FieldOr(candidate_, "rms_px", 0.0)},
+            {"method", FieldOr(candidate_, "method", "")},
+            {"termination", FieldOr(candidate_, "termination", "")},
+            {"finished_at", FieldOr(candidate_, "finished_at", "")},
+            {"views", views != candidate_.end() && views->is_array() ? views->size() : 0}};
   if (candidate_.contains("verdict")) s["verdict"] = candidate_["verdict"];
   if (candidate_.contains("verdict_reasons")) s["verdict_reasons"] = candidate_["verdict_reasons"];
   if (candidate_.contains("validation") && candidate_["validation"].is_object()) {
@@ -286,8 +333,14 @@ json CalibrationService::StatusLocked() const {
                  {"incomplete", camera_stats_.num_incomplete},
                  {"skipped", camera_stats_.num_skipped},
                  {"underruns", camera_stats_.num_underruns},
+                 {"unreadable", camera_stats_.num_unreadable},
+                 {"invalid", frames_invalid_},
                  {"fps", std::round(fps_ * 100.0) / 100.0}};
   if (!camera_error_.empty()) camera["error"] = camera_error_;
+  if (!camera_stats_.last_unreadable.empty()) {
+    camera["last_unreadable"] = camera_stats_.last_unreadable;
+  }
+  if (!last_invalid_.empty()) camera["last_invalid"] = last_invalid_;
 
   json capture = {{"kept", 0},
                   {"target", config_.capture_options.min_views},
@@ -315,7 +368,9 @@ json CalibrationService::StatusLocked() const {
   } else {
     capture["missing"] = json::array({"no frame seen yet"});
   }
+  capture["frames_wrong_size"] = frames_wrong_size_;
   if (!capture_error_.empty()) capture["error"] = capture_error_;
+  if (!session_save_error_.empty()) capture["session_save_error"] = session_save_error_;
 
   json optimizer = {{"method", CalibrationMethodName(config_.calibration.method)},
                     {"running", optimizer_running_},
@@ -326,10 +381,10 @@ json CalibrationService::StatusLocked() const {
                     {"evaluations", progress_.num_evaluations}};
 
   json active = nullptr;
-  if (!active_.is_null()) {
-    active = {{"id", active_.value("id", "")},
-              {"activated_at", active_.value("activated_at", "")},
-              {"rms_px", active_.value("rms_px", 0.0)}};
+  if (active_.is_object()) {
+    active = {{"id", FieldOr(active_, "id", "")},
+              {"activated_at", FieldOr(active_, "activated_at", "")},
+              {"rms_px", FieldOr(active_, "rms_px", 0.0)}};
     if (active_.contains("verdict")) active["verdict"] = active_["verdict"];
   }
   json status = {{"state", ServiceStateName(state_)},
@@ -345,7 +400,8 @@ json CalibrationService::StatusLocked() const {
     status["verification_progress"] = {{"kept", verify_scheduler_->kept().size()},
                                        {"target", config_.verify.views}};
   }
-  if (state_ == ServiceState::kFailed && !error_.empty()) status["error"] = error_;
+  // Not "error": a reply reserves it for failures, and status is an ok reply.
+  if (state_ == ServiceState::kFailed && !error_.empty()) status["failure"] = {{"message", error_}};
   return status;
 }
 
@@ -426,10 +482,20 @@ void CalibrationService::AcquisitionLoop(std::stop_token stop) {
       std::lock_guard lock(mu_);
       if (now - last_status_event_ >= std::chrono::seconds(1)) {
         last_status_event_ = now;
+        if (!session_save_error_.empty()) SaveSessionLocked();  // the retry of a failed save
         QueueEventLocked("status", StatusLocked());
       }
     }
-    if (w == WaitStatus::kFrame) ProcessFrame(frame);
+    if (w == WaitStatus::kFrame) {
+      try {
+        ProcessFrame(frame);
+      } catch (const std::exception& e) {
+        // Not expected (CheckFrameImage refuses what OpenCV would throw on), but a frame
+        // must never end the daemon: it is counted as invalid, and the next one comes.
+        std::lock_guard lock(mu_);
+        CountInvalidFrameLocked(frame.frame_id, "processing it failed: " + WhatOf(e));
+      }
+    }
     FlushEvents();
   }
   if (started) source_->Stop();
@@ -438,9 +504,17 @@ void CalibrationService::AcquisitionLoop(std::stop_token stop) {
 void CalibrationService::ProcessFrame(const Frame& frame) {
   bool capturing;
   bool periodic = false;
+  // What no camera should deliver (empty, huge, a type its pixel format contradicts) is
+  // refused here, before anything that would abort or throw on it.
+  const std::string invalid = CheckFrameImage(frame.image, frame.pixel_format);
   {
     std::lock_guard lock(mu_);
     ++frames_;
+    if (!invalid.empty()) {
+      CountInvalidFrameLocked(frame.frame_id, invalid);
+      changed_.notify_all();
+      return;
+    }
     if (last_frame_ns_ > 0 && frame.host_timestamp_ns > last_frame_ns_) {
       const double instant = 1e9 / static_cast<double>(frame.host_timestamp_ns - last_frame_ns_);
       fps_ = fps_ == 0.0 ? instant : 0.9 * fps_ + 0.1 * instant;
@@ -484,10 +558,15 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
                           std::to_string(size.height) + " but the session was captured at " +
                           std::to_string(expected.width) + "x" + std::to_string(expected.height) +
                           ": `reset` starts a new session";
-    if (capture_error_ != e) spdlog::error("{}", e);
+    // Logged once per kind: a stream that alternates sizes must not flood the log.
+    if (logged_capture_error_ != e) spdlog::error("{}", e);
+    logged_capture_error_ = e;
     capture_error_ = e;
+    ++frames_wrong_size_;
+    changed_.notify_all();
     return;
   }
+  capture_error_.clear();  // a frame of the session's size: the mismatch is over
   const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
   ++frames_since_kept_;
   // The images of frames the scheduler may still keep (at most MaxPendingFrames()), until it
@@ -527,7 +606,9 @@ void CalibrationService::ProcessFrame(const Frame& frame) {
   if (d.kept) {
     const CaptureGuidance g = scheduler_->Guidance();
     frames_since_kept_ = 0;
-    spdlog::info("kept view {} of {} (frame {}): {}", g.num_kept, config_.capture_options.min_views,
+    // The target is not a limit: more views are kept while they add something.
+    spdlog::info("{} {} kept, {} wanted (frame {}): {}", g.num_kept,
+                 g.num_kept == 1 ? "view" : "views", config_.capture_options.min_views,
                  d.kept->frame_id, d.kept->reason);
     QueueEventLocked("view", {{"frame", d.kept->frame_id},
                               {"kept", true},
@@ -582,8 +663,13 @@ void CalibrationService::MaybeAssessLocked() {
 
 void CalibrationService::AssessWorker(std::stop_token stop, CalibrationData data, uint64_t serial,
                                       int views) {
-  const CalibrationResult r =
-      Calibrate(data, CaptureScheduler::IntermediateCalibrationOptions(), nullptr, {}, stop);
+  CalibrationResult r;
+  try {
+    r = Calibrate(data, CaptureScheduler::IntermediateCalibrationOptions(), nullptr, {}, stop);
+  } catch (const std::exception& e) {
+    r = CalibrationResult{};  // not usable: no uncertainty this time
+    r.error = "the intermediate calibration failed unexpectedly: " + WhatOf(e);
+  }
   std::lock_guard lock(mu_);
   assessing_ = false;
   if (stop.stop_requested() || serial != session_serial_ || !scheduler_) return;
@@ -692,21 +778,21 @@ void CalibrationService::FinishVerificationLocked(const json& result, const std:
 }
 
 json CalibrationService::VerificationSummary(const json& v) {
-  if (v.is_null()) return nullptr;
+  if (!v.is_object()) return nullptr;
   json s = {{"verdict", v.value("verdict", json(nullptr))},
-            {"verified_at", v.value("verified_at", "")},
-            {"calibration_id", v.value("calibration_id", "")}};
+            {"verified_at", FieldOr(v, "verified_at", "")},
+            {"calibration_id", FieldOr(v, "calibration_id", "")}};
   if (v.contains("error") && !v["error"].is_null() && v["error"] != "") s["error"] = v["error"];
   if (v.contains("reasons")) s["reasons"] = v["reasons"];
   if (v.contains("views")) s["views"] = v["views"];
   if (v.contains("trigger")) s["trigger"] = v["trigger"];
   if (v.contains("residuals") && v["residuals"].is_object()) {
-    s["residual_rms_px"] = v["residuals"].value("rms_px", 0.0);
-    s["residual_ratio"] = v["residuals"].value("residual_ratio", 0.0);
+    s["residual_rms_px"] = FieldOr(v["residuals"], "rms_px", 0.0);
+    s["residual_ratio"] = FieldOr(v["residuals"], "residual_ratio", 0.0);
   }
-  if (v.contains("refit") && v["refit"].is_object() && v["refit"].value("run", false)) {
-    s["significance_sigma"] = v["refit"].value("significance_sigma", 0.0);
-    s["projection_rms_px"] = v["refit"].value("projection_rms_px", 0.0);
+  if (v.contains("refit") && FieldOr(v["refit"], "run", false)) {
+    s["significance_sigma"] = FieldOr(v["refit"], "significance_sigma", 0.0);
+    s["projection_rms_px"] = FieldOr(v["refit"], "projection_rms_px", 0.0);
   }
   return s;
 }
@@ -738,7 +824,15 @@ void CalibrationService::CalibrationWorker(std::stop_token stop, CalibrationData
     }
     if (publish) FlushEvents();
   };
-  CalibrationResult result = Calibrate(data, config_.calibration, pool_.get(), callback, stop);
+  CalibrationResult result;
+  try {
+    result = Calibrate(data, config_.calibration, pool_.get(), callback, stop);
+  } catch (const std::exception& e) {
+    // A bug in core, but the daemon goes on: the calibration failed, and says so.
+    result = CalibrationResult{};
+    result.termination = CalibrationTermination::kFailed;
+    result.error = "the calibration failed unexpectedly: " + WhatOf(e);
+  }
   json doc = result;
   doc["finished_at"] = UtcNow();
   {
@@ -768,7 +862,17 @@ void CalibrationService::CalibrationWorker(std::stop_token stop, CalibrationData
 
 json CalibrationService::HandleRequest(const ControlRequest& request) {
   std::lock_guard request_lock(request_mu_);
-  json reply = Reply(request);
+  json reply;
+  try {
+    reply = Reply(request);
+  } catch (const std::exception& e) {
+    // A bug, but one request's: the daemon answers it and goes on. "unexpected" marks it for
+    // the fuzz target (tools/fuzz/daemon_request_fuzz.h), which treats it as a finding.
+    spdlog::error("{}: unexpected exception: {}", ControlCommandName(request.command), WhatOf(e));
+    reply = Error(request, ControlErrorCode::kInternal,
+                  std::string("unexpected exception while handling ") +
+                      ControlCommandName(request.command) + ": " + WhatOf(e));
+  }
   FlushEvents();
   return reply;
 }
@@ -930,9 +1034,9 @@ json CalibrationService::Reply(const ControlRequest& request) {
         return Error(request, ControlErrorCode::kInvalidState,
                      "no candidate calibration to save: calibrate first");
       }
-      if (candidate_.value("verdict", "pass") != "pass" && !request.force) {
+      if (FieldOr(candidate_, "verdict", "pass") != "pass" && !request.force) {
         std::string reasons;
-        if (candidate_.contains("verdict_reasons")) {
+        if (candidate_.contains("verdict_reasons") && candidate_["verdict_reasons"].is_array()) {
           for (const auto& r : candidate_["verdict_reasons"]) {
             reasons += (reasons.empty() ? "" : "; ") + VerdictReasonText(r);
           }
@@ -949,7 +1053,7 @@ json CalibrationService::Reply(const ControlRequest& request) {
       }
       const std::string yaml = ToOpenCvYaml(ExportCalibrationFromDocument(candidate));
       json doc = candidate_;
-      if (request.force && candidate_.value("verdict", "pass") != "pass") doc["forced"] = true;
+      if (request.force && FieldOr(candidate_, "verdict", "pass") != "pass") doc["forced"] = true;
       // The views' pictures go into the history folder with it (for later reports).
       std::vector<std::string> images;
       const std::string prefix = std::string(StateStore::kSessionImagesFolder) + "/";
@@ -992,6 +1096,7 @@ json CalibrationService::Reply(const ControlRequest& request) {
       assessed_views_ = 0;
       candidate_ = nullptr;
       capture_error_.clear();
+      session_save_error_.clear();  // the session is gone: nothing left unsaved
       error_.clear();
       progress_ = CalibrationProgress{};
       SetStateLocked(ServiceState::kIdle, "reset");

@@ -31,6 +31,21 @@
 // only take short locks and never wait for the camera or the optimizer. The one exception is
 // `save`, which writes and fsyncs the active calibration before it replies.
 //
+// Status (Status(), the `status` reply; no key the protocol reserves, so never "error"):
+// state, camera, capture, optimizer, result, active, history, verification, and
+//   - failure.message: why the last calibration failed, in state failed;
+//   - camera.unreadable, camera.last_unreadable: replay files that could not be read as images
+//     (a FIFO, a device, a folder, too large, not decodable), the latest with its reason;
+//   - camera.invalid, camera.last_invalid: frames refused before detection (empty, more than
+//     kMaxFramePixels, an image type its pixel format contradicts: CheckFrameImage), counted,
+//     never fatal;
+//   - capture.error while frames of another size than the session's arrive (cleared by the
+//     next frame of the session's size), capture.frames_wrong_size counting them;
+//   - capture.session_save_error while the session cannot be saved; the acquisition thread
+//     retries once a second and clears it on the first save that succeeds.
+// A request whose handling throws (a bug) is answered with an `internal` error naming the
+// exception; a frame whose processing throws is counted as invalid: neither ends the daemon.
+//
 // Persistence (daemon/state_store.h, under config.state_dir): the session (kept views) is
 // saved after every kept view and restored by Create(), so a restarted daemon resumes its
 // capture; a finished calibration is saved as the candidate; `save` activates it, keeping the
@@ -128,7 +143,12 @@ class CalibrationService {
   // Sends the events queued under mu_ (call without holding mu_).
   void FlushEvents();
   void QueueEventLocked(const std::string& kind, nlohmann::json data);
+  // Saves the session; a failure is shown in status (capture.session_save_error) and the
+  // acquisition thread retries once a second until a save succeeds.
   void SaveSessionLocked();
+  // Counts a frame the per-frame path refused (camera.invalid, camera.last_invalid) and logs
+  // the first of each kind.
+  void CountInvalidFrameLocked(uint64_t frame_id, const std::string& why);
 
   nlohmann::json Reply(const ControlRequest& request);
   void FeedVerificationLocked(const CaptureFrame& frame, const ImageSize& size, bool moving,
@@ -161,7 +181,11 @@ class CalibrationService {
   MotionPrefilter prefilter_;
   bool source_ended_ = false;
   ImageSize session_size_;          // the scheduler's image size, once it exists
-  std::string capture_error_;       // e.g. frames of another size than the session's
+  std::string capture_error_;       // frames of another size than the session's, until a
+                                    // frame of the session's size arrives
+  std::string logged_capture_error_;  // the last one logged (each is logged once)
+  uint64_t frames_wrong_size_ = 0;    // frames refused for their size, since the start
+  std::string session_save_error_;    // why the last session save failed; "" after a success
   int64_t recording_frames_ = 0;    // a replay's length in frames, 0 for a live camera
   int64_t frames_since_kept_ = 0;   // frames fed since the last kept view
   uint64_t session_serial_ = 0;     // bumped when the session is discarded (`reset`)
@@ -174,6 +198,9 @@ class CalibrationService {
   SourceStatistics camera_stats_;
   SourceState camera_state_ = SourceState::kClosed;
   uint64_t frames_ = 0;
+  uint64_t frames_invalid_ = 0;  // frames refused before detection (CheckFrameImage, an error)
+  std::string last_invalid_;     // "frame 12: ..." of the latest of them
+  std::string logged_invalid_;   // the last reason logged (each kind is logged once)
   double fps_ = 0.0;
   int64_t last_frame_ns_ = 0;
   // Optimizer progress of the running (or last) calibration.

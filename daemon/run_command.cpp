@@ -274,8 +274,9 @@ int RunRunCommand(const std::vector<std::string>& args) {
             std::printf("not activated: %s\n", reply["error"].value("message", "").c_str());
           }
         } else if (s == ServiceState::kFailed) {
+          const json failure = service->Status().value("failure", json::object());
           std::printf("calibration failed: %s\n",
-                      service->Status().value("error", std::string("?")).c_str());
+                      failure.value("message", std::string("?")).c_str());
         } else if (!stopped) {
           spdlog::error("--once: calibration did not finish within {} s", run.timeout_s);
         }

@@ -2,7 +2,9 @@
 // control socket: capture, calibrate with progress events, save, restart, and the active
 // calibration, its history and the session are still there. Plus SIGTERM during a
 // calibration, bad requests on a live daemon, and a configuration it refuses.
+#include <fcntl.h>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <chrono>
 #include <cstdio>
@@ -544,6 +546,142 @@ TEST(DaemonE2E, OnceRunsAWholeCycleAndExitsZero) {
   EXPECT_THAT(daemon.Log(), ::testing::HasSubstr("activated"));
   EXPECT_THAT(daemon.Log(), ::testing::HasSubstr("held-out (leave one view out) RMS"));
   EXPECT_TRUE(fs::exists(dir / "state/active/calibration.json"));
+}
+
+// Issue 12, item 1: `status` in the failed state aborted the daemon (its status carried the
+// reply's reserved key "error"). The issue's repro: the paper method on a view that does not
+// exist fails; status, calibctl status and the event stream must then be answered.
+TEST(DaemonE2E, StatusInTheFailedStateIsAnsweredAndTheDaemonGoesOn) {
+  TempDir dir("e2e-failed");
+  json config = testing::ReplayConfig(dir.path());
+  config["calibration"] = {{"method", "paper"}, {"paper_views", {50}}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  const std::string socket = config["control"]["socket"];
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client) << error << "\n" << daemon.Log();
+  auto events = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(events) << error;
+  ASSERT_TRUE(Call(*events, "subscribe", {{"events", {"state"}}})["ok"]);
+  ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+  const json capturing = WaitForStatus(
+      *client, [](const json& s) { return s["capture"]["kept"].get<int>() >= 4; }, 60s);
+  ASSERT_GE(capturing["capture"]["kept"].get<int>(), 4) << daemon.Log();
+  ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
+  // Waits on the event stream, not by polling status (which is what used to kill it).
+  std::vector<json> seen;
+  const json failed = WaitForEvent(
+      *events,
+      [](const json& e) { return e["event"] == "state" && e["previous"] == "calibrating"; }, 60s,
+      &seen);
+  ASSERT_EQ(failed.value("state", ""), "failed") << failed.dump() << daemon.Log();
+  const json event_failure = failed["status"].value("failure", json::object());
+  EXPECT_THAT(event_failure.value("message", std::string()), ::testing::HasSubstr("50"))
+      << failed.dump();
+
+  const json status = Call(*client, "status");
+  ASSERT_EQ(status.value("ok", false), true) << status.dump() << daemon.Log();
+  EXPECT_EQ(status["state"], "failed");
+  EXPECT_FALSE(status.contains("error")) << status.dump();
+  const std::string message =
+      status.value("failure", json::object()).value("message", std::string());
+  EXPECT_THAT(message, ::testing::HasSubstr("50"));
+  // calibctl prints it as before, as the status's error line.
+  const testing::CommandOutput ctl = testing::RunShell(
+      std::string(CALIBD_BINARY_DIR) + "/daemon/calibctl --socket " + socket + " status");
+  EXPECT_EQ(ctl.exit_code, 0) << ctl.output;
+  EXPECT_THAT(ctl.output, ::testing::HasSubstr("\nerror      " + message + "\n"));
+  // Still serving: another client, another status.
+  auto other = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(other) << error << "\n" << daemon.Log();
+  EXPECT_TRUE(Call(*other, "status")["ok"]);
+  EXPECT_FALSE(daemon.HasExited()) << daemon.Log();
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(30s)), 0) << daemon.Log();
+}
+
+// Issue 12, item 8: a replay frame replaced by a FIFO after the start hung acquisition in
+// cv::imread, and SIGTERM waited for it forever. It is now an unreadable frame (counted in
+// status with its reason), the stream goes on, and SIGTERM stops the daemon.
+TEST(DaemonE2E, AFrameReplacedByAFifoNeitherStallsTheStreamNorShutdown) {
+  TempDir dir("e2e-fifo");
+  fs::create_directories(dir / "frames");
+  for (int i = 0; i < 3; ++i) {
+    cv::imwrite(dir / ("frames/frame" + std::to_string(i) + ".png"),
+                cv::Mat(48, 64, CV_8UC1, cv::Scalar(40 * (i + 1))));
+  }
+  json config = testing::ReplayConfig(dir.path());
+  config["camera"]["path"] = dir / "frames";
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  const std::string socket = config["control"]["socket"];
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client) << error << "\n" << daemon.Log();
+  json status = WaitForStatus(
+      *client, [](const json& s) { return s["camera"]["frames"].get<int>() >= 3; }, 60s);
+  ASSERT_GE(status["camera"]["frames"].get<int>(), 3) << daemon.Log();
+  const std::string fifo = dir / "frames/frame1.png";
+  fs::remove(fifo);
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0);
+  // The FIFO is met on the next pass; after it, frames keep coming.
+  status = WaitForStatus(
+      *client, [](const json& s) { return s["camera"].value("unreadable", 0) >= 2; }, 60s);
+  ASSERT_GE(status["camera"].value("unreadable", 0), 2) << status.dump() << daemon.Log();
+  EXPECT_THAT(status["camera"].value("last_unreadable", std::string()),
+              ::testing::HasSubstr("frame1.png: not a regular file (a FIFO)"));
+  EXPECT_EQ(status["camera"]["state"], "streaming");
+  const int frames = status["camera"]["frames"];
+  status = WaitForStatus(
+      *client, [&](const json& s) { return s["camera"]["frames"].get<int>() > frames + 2; }, 60s);
+  EXPECT_GT(status["camera"]["frames"].get<int>(), frames + 2) << "the stream stalled";
+  daemon.Signal(SIGTERM);
+  const auto exit_status = daemon.Wait(60s);
+  // On failure, release a reader blocked on the FIFO so that the test ends.
+  if (!exit_status) {
+    const int fd = ::open(fifo.c_str(), O_WRONLY | O_NONBLOCK);
+    if (fd >= 0) ::close(fd);
+  }
+  ASSERT_TRUE(exit_status.has_value()) << "SIGTERM did not stop the daemon\n" << daemon.Log();
+  EXPECT_EQ(ExitCode(exit_status), 0) << daemon.Log();
+}
+
+// Issue 12, item 11: a session that could not be saved was only logged. Status shows it
+// (capture.session_save_error) until a save succeeds: the daemon retries once a second.
+// Also item 13: the kept-view log line does not call the target a limit.
+TEST(DaemonE2E, ASessionThatCannotBeSavedIsShownInStatusUntilASaveSucceeds) {
+  TempDir dir("e2e-unsaved");
+  const json config = testing::ReplayConfig(dir.path());
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  const std::string socket = config["control"]["socket"];
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(socket, 10s, &error);
+  ASSERT_TRUE(client) << error << "\n" << daemon.Log();
+  // A folder where session.json belongs: renaming the new session over it fails.
+  fs::create_directories(dir / "state/session.json/in_the_way");
+  ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
+  json status = WaitForStatus(
+      *client, [](const json& s) { return s["capture"].contains("session_save_error"); }, 60s);
+  ASSERT_TRUE(status["capture"].contains("session_save_error")) << status.dump() << daemon.Log();
+  EXPECT_THAT(status["capture"]["session_save_error"].get<std::string>(),
+              ::testing::HasSubstr("session.json"));
+  EXPECT_TRUE(status.value("ok", false));
+  fs::remove_all(dir / "state/session.json");
+  status = WaitForStatus(
+      *client, [](const json& s) { return !s["capture"].contains("session_save_error"); }, 60s);
+  EXPECT_FALSE(status["capture"].contains("session_save_error")) << status.dump();
+  ASSERT_TRUE(fs::is_regular_file(dir / "state/session.json"));
+  std::ifstream in(dir / "state/session.json");
+  const json session = json::parse(in, nullptr, false);
+  ASSERT_FALSE(session.is_discarded());
+  EXPECT_GE(session["views"].size(), 1u);
+  const std::string log = daemon.Log();
+  EXPECT_THAT(log, ::testing::HasSubstr("1 view kept, 10 wanted"));
+  EXPECT_THAT(log, ::testing::Not(::testing::HasSubstr(" of 10 (frame")));
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(30s)), 0) << daemon.Log();
 }
 
 }  // namespace
