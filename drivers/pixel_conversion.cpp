@@ -51,6 +51,10 @@ PixelFormat ConvertedPixelFormat(PixelFormat camera_format, BayerOutput bayer_ou
 PixelFormat ConvertCameraImage(const cv::Mat& camera_image, PixelFormat camera_format,
                                BayerOutput bayer_output, cv::Mat* out) {
   const PixelFormat out_format = ConvertedPixelFormat(camera_format, bayer_output);
+  if (!CheckFrameImage(camera_image, camera_format).empty()) {
+    out->release();  // the consumer's CheckFrameImage says why
+    return out_format;
+  }
   // create() keeps the existing allocation when size and type already match.
   out->create(camera_image.size(), PixelFormatCvType(out_format));
   if (out_format == camera_format) {

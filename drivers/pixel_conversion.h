@@ -35,7 +35,8 @@ int BayerToOpenCvCode(PixelFormat bayer, bool to_gray);
 // writing each output pixel once: a copy for mono and raw Bayer, a demosaic otherwise. *out's
 // memory is reused (written in place) when it already has the right size and type, which is
 // how the live sources avoid allocating per frame; the caller makes sure nobody else is reading
-// it. Returns the pixel format of *out.
+// it. Returns the pixel format of *out. When CheckFrameImage refuses `camera_image`, *out is
+// left empty (never an exception).
 PixelFormat ConvertCameraImage(const cv::Mat& camera_image, PixelFormat camera_format,
                                BayerOutput bayer_output, cv::Mat* out);
 

@@ -112,6 +112,13 @@ TEST(CheckFrameImageTest, RefusesWhatContradictsTheFormatAndToGray8NeverThrows) 
         ASSERT_NO_THROW(gray = ToGray8(image, format))
             << PixelFormatName(format) << " " << cv::typeToString(type);
         if (!why.empty()) EXPECT_TRUE(gray.empty());
+        for (const BayerOutput output :
+             {BayerOutput::kRaw, BayerOutput::kGray, BayerOutput::kBgr}) {
+          cv::Mat converted(2, 2, CV_8UC1);
+          ASSERT_NO_THROW(ConvertCameraImage(image, format, output, &converted))
+              << PixelFormatName(format) << " " << cv::typeToString(type);
+          if (!why.empty()) EXPECT_TRUE(converted.empty());
+        }
       }
     }
   }
