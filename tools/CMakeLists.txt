@@ -30,3 +30,20 @@ if(CALIBD_BUILD_FUZZ)
   target_link_options(control_protocol_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
   target_link_libraries(control_protocol_fuzz PRIVATE nlohmann_json::nlohmann_json)
 endif()
+
+# The daemon's request handling in every state (tools/fuzz/daemon_request_fuzz.cpp):
+#   ... && cmake --build build-fuzz --target daemon_request_fuzz
+# The daemon's sources are compiled into the target (instrumented, like the protocol above);
+# core and drivers are linked as built.
+if(CALIBD_BUILD_FUZZ)
+  file(GLOB CALIBD_FUZZ_DAEMON_SOURCES CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/daemon/*.cpp)
+  list(FILTER CALIBD_FUZZ_DAEMON_SOURCES EXCLUDE REGEX ".*_main\\.cpp$")
+  add_executable(daemon_request_fuzz fuzz/daemon_request_fuzz.cpp ${CALIBD_FUZZ_DAEMON_SOURCES})
+  target_include_directories(daemon_request_fuzz PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(daemon_request_fuzz PRIVATE CALIBD_VERSION="${PROJECT_VERSION}")
+  target_compile_options(daemon_request_fuzz PRIVATE -fsanitize=fuzzer,address,undefined -g -O1
+                         -fno-omit-frame-pointer)
+  target_link_options(daemon_request_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
+  target_link_libraries(daemon_request_fuzz PRIVATE calibd_core calibd_drivers spdlog::spdlog
+                        PkgConfig::SYSTEMD Threads::Threads)
+endif()
