@@ -5,7 +5,7 @@
 // tests/daemon/daemon_request_corpus_test.cpp runs over the seed corpus in the normal build.
 // Build with CXX=clang++ -DCALIBD_BUILD_FUZZ=ON and run, e.g.:
 //   build-fuzz/tools/daemon_request_fuzz -max_total_time=300 -max_len=2048 -timeout=60
-//       -dict=tools/fuzz/control_protocol.dict /tmp/corpus tests/fuzz_corpus/daemon_request
+//       -dict=tools/fuzz/daemon_request.dict /tmp/corpus tests/fuzz_corpus/daemon_request
 // (one command line). Each input builds six services (a few calibrations): expect tens of
 // inputs per second, not thousands.
 #include <cstdio>
