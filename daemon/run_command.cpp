@@ -511,8 +511,9 @@ int RunRunCommand(const std::vector<std::string>& args) {
             if (candidate.value("verdict", "") == "fail") status = kExitVerdictFail;
           }
         } else if (s == ServiceState::kFailed) {
+          const json failure = service->Status().value("failure", json::object());
           std::printf("calibration failed: %s\n",
-                      service->Status().value("error", std::string("?")).c_str());
+                      failure.value("message", std::string("?")).c_str());
         } else if (!stopped) {
           spdlog::error("--once: calibration did not finish within {} s", run.timeout_s);
         }
