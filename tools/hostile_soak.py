@@ -176,12 +176,17 @@ def protocol_details_round(sock_path):
     if kept_after < kept_before:
         fail(f"duplicate-key request reset the session ({kept_before} -> {kept_after})")
     for id_text in (b"18446744073709551615", b"-9223372036854775808",
-                    b"123456789012345678901234567890", b"1e400", b"0.1"):
+                    b"123456789012345678901234567890", b"0.1", b"-0.0", b"1E+2"):
         c.send_raw(b'{"id":' + id_text + b',"cmd":"status"}\n')
         _, raw = c.read_reply()
         if not raw.startswith(b'{"id":' + id_text + b","):
             fail(f"id {id_text!r} not echoed exactly: {raw[:60]!r}")
         count("big_ids")
+    # A number no double can hold is not JSON a parser can represent: a clear error.
+    c.send_raw(b'{"id":1e400,"cmd":"status"}\n')
+    reply, _ = c.read_reply()
+    if reply.get("error", {}).get("code") != "invalid_json":
+        fail(f"id 1e400: {reply!r:.200}")
     c.close()
 
 

@@ -459,7 +459,7 @@ TEST_F(CaptureSchedulerTest, SessionRoundTripsThroughJson) {
   nlohmann::json bad = nlohmann::json::parse(text);
   bad["schema"] = "x";
   EXPECT_FALSE(CaptureScheduler::FromSessionJson(bad, &error));
-  EXPECT_EQ(error, "capture session: schema: must be \"calibd.capture_session/1\"");
+  EXPECT_EQ(error, "capture session: schema: must be \"calibd.capture_session/1\", got \"x\"");
   bad = nlohmann::json::parse(text);
   bad["views"][1]["corners_px"].erase(0);
   EXPECT_FALSE(CaptureScheduler::FromSessionJson(bad, &error));

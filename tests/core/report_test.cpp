@@ -408,10 +408,10 @@ TEST(ReportInputTest, GateReasonsAreChecksWithAMessage) {
     EXPECT_EQ(error, "verdict_reasons[1]: must be a string or a check with a \"message\" string, "
                      "got " + bad.dump());
   }
+  // Not an array at all: the document codec refuses it already.
   j["verdict_reasons"] = "views";
-  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
-  EXPECT_FALSE(ReportInputFromDocument(doc, &in, &error));
-  EXPECT_EQ(error, "verdict_reasons: must be an array of strings or of checks with a \"message\"");
+  EXPECT_FALSE(CalibrationDocumentFromJson(j, &doc, &error));
+  EXPECT_EQ(error, "verdict_reasons: expected an array, got \"views\"");
 }
 
 TEST(ReportInputTest, ObservedCornersGiveResiduals) {

@@ -106,14 +106,17 @@ TEST(ReplaySourceTest, FixedRateHoldsTheNextFrameUntilItIsDue) {
   cv::imwrite((dir / "1.png").string(), Flat(2));
   ReplaySourceOptions options = OptionsFor(dir);
   options.pacing = ReplaySourceOptions::Pacing::kFixedRate;
-  options.fps = 2.0;  // one frame every 500 ms
+  // One frame every 2 s: the first comes at once, the second is not there 10 ms later (only a
+  // test thread stalled for 2 s could see it early), and it comes later. The long waits only
+  // bound a failure.
+  options.fps = 0.5;
   ReplaySource source(options);
   ASSERT_TRUE(source.Open().ok());
   ASSERT_TRUE(source.Start().ok());
   Frame frame;
-  ASSERT_EQ(source.WaitForFrame(milliseconds(100), &frame), WaitStatus::kFrame);
+  ASSERT_EQ(source.WaitForFrame(milliseconds(10000), &frame), WaitStatus::kFrame);
   EXPECT_EQ(source.WaitForFrame(milliseconds(10), &frame), WaitStatus::kTimeout);
-  ASSERT_EQ(source.WaitForFrame(milliseconds(2000), &frame), WaitStatus::kFrame);
+  ASSERT_EQ(source.WaitForFrame(milliseconds(10000), &frame), WaitStatus::kFrame);
   EXPECT_EQ(ValueOf(frame), 2);
 }
 
