@@ -392,7 +392,7 @@ TEST(DaemonE2E, PeriodicVerificationPublishesDriftEventsAndKeepsTheTrend) {
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
 }
 
-TEST(DaemonE2E, SigtermDuringCalibrationStopsWithinTwoSecondsAndKeepsTheSession) {
+TEST(DaemonE2E, SigtermDuringCalibrationStopsAndKeepsTheSession) {
   TempDir dir("e2e-term");
   json config = testing::ReplayConfig(dir.path());
   // A long optimisation, so SIGTERM surely lands while it runs.
