@@ -328,22 +328,31 @@ bool OptionalIs(const json& parent, const char* key, bool (json::*is)() const no
   return false;
 }
 
+// The body of a versioned list file: j must be an object whose "schema" is `schema` and whose
+// `list_key` is an array; that array, or nullptr with *error naming what was wrong.
+const json* SchemaList(const json& j, const char* schema, const char* list_key,
+                       std::string* error) {
+  if (!j.is_object()) {
+    *error = "expected a JSON object, got " + JsonForMessage(j);
+    return nullptr;
+  }
+  if (!j.contains("schema") || j["schema"] != schema) {
+    *error = std::string("schema: must be \"") + schema + "\", got " + Found(j, "schema");
+    return nullptr;
+  }
+  const auto list = j.find(list_key);
+  if (list == j.end() || !list->is_array()) {
+    *error = std::string(list_key) + ": expected an array, got " + Found(j, list_key);
+    return nullptr;
+  }
+  return &*list;
+}
+
 // The trend's summaries, with their known fields only (see LoadVerificationTrend).
 bool ParseVerificationTrend(const json& j, std::vector<json>* out, std::string* error) {
   out->clear();
-  if (!j.is_object()) {
-    *error = "expected a JSON object, got " + JsonForMessage(j);
-    return false;
-  }
-  if (!j.contains("schema") || j["schema"] != kTrendSchema) {
-    *error = std::string("schema: must be \"") + kTrendSchema + "\", got " + Found(j, "schema");
-    return false;
-  }
-  const auto list = j.find("verifications");
-  if (list == j.end() || !list->is_array()) {
-    *error = "verifications: expected an array, got " + Found(j, "verifications");
-    return false;
-  }
+  const json* list = SchemaList(j, kTrendSchema, "verifications", error);
+  if (list == nullptr) return false;
   for (size_t i = 0; i < list->size(); ++i) {
     const json& v = (*list)[i];
     const std::string path = "verifications[" + std::to_string(i) + "]";
@@ -423,19 +432,8 @@ bool ReadStamp(const json& e, const std::string& path, const char* bytes_key, co
 // The index file's entries; false with *error naming the field. Every id is an id, once.
 bool ParseHistoryIndex(const json& j, std::vector<IndexEntry>* out, std::string* error) {
   out->clear();
-  if (!j.is_object()) {
-    *error = "expected a JSON object, got " + JsonForMessage(j);
-    return false;
-  }
-  if (!j.contains("schema") || j["schema"] != kIndexSchema) {
-    *error = std::string("schema: must be \"") + kIndexSchema + "\", got " + Found(j, "schema");
-    return false;
-  }
-  const auto list = j.find("entries");
-  if (list == j.end() || !list->is_array()) {
-    *error = "entries: expected an array, got " + Found(j, "entries");
-    return false;
-  }
+  const json* list = SchemaList(j, kIndexSchema, "entries", error);
+  if (list == nullptr) return false;
   std::set<std::string> seen;
   for (size_t i = 0; i < list->size(); ++i) {
     const json& e = (*list)[i];
