@@ -1,8 +1,9 @@
 cmake_minimum_required(VERSION 3.25)
 project(calibd VERSION 0.1.0 LANGUAGES CXX)
 
-# One library per layer: core -> drivers -> daemon. A layer links only the layers
-# below it, so an include that breaks the dependency rule fails to build.
+# One library per layer: core -> drivers -> daemon, beside them the protocol (shared by the
+# daemon and calibctl) and the runtime pieces the programs share. A target links only what
+# it names, so an include that breaks the dependency rule fails to build.
 # See ARCHITECTURE.md for the "may use / may not use" table.
 
 set(CMAKE_CXX_STANDARD 20)
@@ -12,7 +13,10 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "" FORCE)
 endif()
-add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+include(GNUInstallDirs)
+# Warnings for calibd's own targets (target_compile_options(... PRIVATE ${CALIBD_WARNINGS})),
+# not for every target a parent project might add.
+set(CALIBD_WARNINGS -Wall -Wextra -Wno-unused-parameter)
 
 option(CALIBD_BUILD_TESTS "Build the test suite" ON)
 option(CALIBD_BUILD_BENCH "Build the benchmarks" ON)
@@ -28,9 +32,26 @@ find_package(Threads REQUIRED)
 
 add_subdirectory(core)
 add_subdirectory(drivers)
-add_subdirectory(tools)
+add_subdirectory(protocol)
+add_subdirectory(runtime)
 add_subdirectory(daemon)
+add_subdirectory(commands)
+add_subdirectory(ctl)
+add_subdirectory(tools)
 add_subdirectory(systemd)
+
+# The installed CMake package: find_package(calibd) gives calibd::core (headers under
+# include/calibd). tests/package builds a consumer against it.
+include(CMakePackageConfigHelpers)
+install(EXPORT calibdTargets NAMESPACE calibd:: FILE calibdTargets.cmake
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/calibd)
+configure_package_config_file(cmake/calibdConfig.cmake.in
+                              ${PROJECT_BINARY_DIR}/calibdConfig.cmake
+                              INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/calibd)
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/calibdConfigVersion.cmake
+                                 COMPATIBILITY SameMinorVersion)
+install(FILES ${PROJECT_BINARY_DIR}/calibdConfig.cmake ${PROJECT_BINARY_DIR}/calibdConfigVersion.cmake
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/calibd)
 
 if(CALIBD_BUILD_TESTS)
   enable_testing()

@@ -14,7 +14,7 @@
 #include "core/calibration.h"
 #include "core/reprojection_evaluator.h"
 #include "core/zhang.h"
-#include "daemon/thread_pool.h"
+#include "runtime/thread_pool.h"
 #include "tests/core/synthetic_views.h"
 
 namespace calibd {

@@ -5,7 +5,7 @@
 
 #include <benchmark/benchmark.h>
 
-#include "daemon/control_protocol.h"
+#include "protocol/control_protocol.h"
 
 namespace calibd {
 namespace {

@@ -20,7 +20,7 @@
 
 #include "core/internal/test_functions.h"
 #include "core/qpso.h"
-#include "daemon/thread_pool.h"
+#include "runtime/thread_pool.h"
 
 namespace calibd {
 namespace {

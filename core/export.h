@@ -1,6 +1,6 @@
 // Export of a calibration to the file formats other tools read: OpenCV FileStorage YAML, a
 // ROS camera_info YAML, and an mrcal .cameramodel. Pure: every function returns the file's
-// text; the daemon writes it (atomically, daemon/atomic_file.h).
+// text; the daemon writes it (atomically, runtime/atomic_file.h).
 //
 // What each format holds (K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]], d = k1 k2 p1 p2 k3):
 //  - opencv: what `calibd calibrate` writes next to result.json: image_width, image_height,

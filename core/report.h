@@ -1,6 +1,6 @@
 // Pictures and a one-page HTML report of a calibration, for an operator to read rather than
 // numbers. Pure: pictures are drawn with OpenCV into cv::Mat (BGR, 8 bit), the page is a
-// string; the daemon encodes and writes them (daemon/report_command.cpp).
+// string; the daemon encodes and writes them (commands/report_command.cpp).
 //
 // The pictures (file names in kReport*File):
 //  - coverage: every view's corners as dots over the image frame, one saturated colour per

@@ -15,9 +15,9 @@
 #include "core/calibration_document.h"
 #include "core/export.h"
 #include "core/verification.h"
-#include "daemon/atomic_file.h"
+#include "runtime/atomic_file.h"
 #include "daemon/state_store.h"
-#include "daemon/thread_pool.h"
+#include "runtime/thread_pool.h"
 #include "drivers/pixel_conversion.h"
 #include "drivers/replay_source.h"
 

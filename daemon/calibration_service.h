@@ -68,7 +68,7 @@
 #include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
 #include "daemon/config.h"
-#include "daemon/control_protocol.h"
+#include "protocol/control_protocol.h"
 #include "drivers/frame_source.h"
 
 namespace calibd {

@@ -1,5 +1,5 @@
 // The control server: calibd's Unix stream socket, speaking the line protocol of
-// daemon/control_protocol.h to many clients at once from ONE thread (an epoll loop over
+// protocol/control_protocol.h to many clients at once from ONE thread (an epoll loop over
 // non-blocking sockets, woken by an eventfd).
 //
 // Per connection: SO_PEERCRED and SO_PEERGROUPS are read on accept, the connection limits
@@ -56,7 +56,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "daemon/control_protocol.h"
+#include "protocol/control_protocol.h"
 
 namespace calibd {
 

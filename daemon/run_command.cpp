@@ -49,12 +49,13 @@
 
 #include "core/quality_gate.h"
 #include "daemon/calibration_service.h"
-#include "daemon/commands.h"
 #include "daemon/config.h"
 #include "daemon/control_server.h"
+#include "daemon/run_command.h"
 #include "daemon/systemd_integration.h"
 #include "drivers/aravis_source.h"
 #include "drivers/replay_source.h"
+#include "runtime/exit_codes.h"
 
 namespace calibd {
 namespace {

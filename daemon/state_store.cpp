@@ -21,7 +21,7 @@
 
 #include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
-#include "daemon/atomic_file.h"
+#include "runtime/atomic_file.h"
 
 namespace calibd {
 namespace {

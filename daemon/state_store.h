@@ -44,7 +44,7 @@
 // How each write is made atomic:
 //   - session.json, candidate.json, each session image, the index and each file in a history
 //     folder: WriteFileAtomically
-//     (daemon/atomic_file.h: a temporary ".<name>.tmp-<pid>.<ext>", fsync, rename, fsync of
+//     (runtime/atomic_file.h: a temporary ".<name>.tmp-<pid>.<ext>", fsync, rename, fsync of
 //     the folder).
 //   - Activate(): mkdir history/<id>; write calibration.json, calibration.yaml, then the
 //     `complete` marker, each atomically; fsync history/; symlink "active.tmp-<pid>" ->

@@ -1,29 +1,41 @@
 include(GoogleTest)
 
-# calibd_add_tests(DIR <dir> LIBS <libs...> [PROPERTIES <ctest properties...>])
-# Every <dir>/*_test.cpp becomes one test executable; its cases are discovered by CTest.
+# calibd_add_tests(LABEL <unit|integration|slow> TIMEOUT <s> LIBS <libs...>
+#                  TESTS <name...> [DIR <folder>] [PROPERTIES <ctest properties...>])
+# Each <name>.cpp in DIR (default: the calling folder) becomes one test executable, <layer>_<name>, whose
+# cases CTest discovers as <layer>.<Suite>.<Case>. Every case carries the LABEL (`ctest -L
+# unit` is the quick loop: the pure tests, well under two minutes on two cores; integration
+# starts programs, sockets or the fake camera; slow renders or calibrates at length) and the
+# TIMEOUT in seconds, which bounds a hang, never a measurement.
 function(calibd_add_tests)
-  cmake_parse_arguments(ARG "" "DIR" "LIBS;PROPERTIES" ${ARGN})
-  file(GLOB sources CONFIGURE_DEPENDS ${ARG_DIR}/*_test.cpp)
-  foreach(src ${sources})
-    get_filename_component(name ${src} NAME_WE)
-    get_filename_component(layer ${ARG_DIR} NAME)
+  cmake_parse_arguments(ARG "" "LABEL;TIMEOUT;DIR" "LIBS;TESTS;PROPERTIES" ${ARGN})
+  if(NOT ARG_LABEL MATCHES "^(unit|integration|slow)$" OR NOT ARG_TIMEOUT)
+    message(FATAL_ERROR "calibd_add_tests: LABEL (unit, integration or slow) and TIMEOUT are required")
+  endif()
+  if(NOT ARG_DIR)
+    set(ARG_DIR ${CMAKE_CURRENT_SOURCE_DIR})
+  endif()
+  get_filename_component(layer ${ARG_DIR} NAME)
+  foreach(name ${ARG_TESTS})
     set(target ${layer}_${name})
-    add_executable(${target} ${src})
+    add_executable(${target} ${ARG_DIR}/${name}.cpp)
+    target_compile_options(${target} PRIVATE ${CALIBD_WARNINGS})
+    target_include_directories(${target} PRIVATE ${PROJECT_SOURCE_DIR})
     target_link_libraries(${target} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gtest_main GTest::gmock)
     target_compile_definitions(${target} PRIVATE CALIBD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                CALIBD_BINARY_DIR="${PROJECT_BINARY_DIR}")
-    if(ARG_PROPERTIES)
-      gtest_discover_tests(${target} TEST_PREFIX "${layer}." DISCOVERY_TIMEOUT 60
-                           PROPERTIES ${ARG_PROPERTIES})
-    else()
-      gtest_discover_tests(${target} TEST_PREFIX "${layer}." DISCOVERY_TIMEOUT 60)
-    endif()
+    gtest_discover_tests(${target} TEST_PREFIX "${layer}." DISCOVERY_TIMEOUT 60
+                         PROPERTIES LABELS ${ARG_LABEL} TIMEOUT ${ARG_TIMEOUT} ${ARG_PROPERTIES})
   endforeach()
 endfunction()
 
 add_subdirectory(core)
 add_subdirectory(tools)
 add_subdirectory(drivers)
+add_subdirectory(protocol)
+add_subdirectory(runtime)
 add_subdirectory(daemon)
+add_subdirectory(commands)
+add_subdirectory(ctl)
 add_subdirectory(systemd)
+add_subdirectory(package)

@@ -23,7 +23,7 @@ if(CALIBD_BUILD_FUZZ)
     message(FATAL_ERROR "CALIBD_BUILD_FUZZ needs clang (CXX=clang++), not ${CMAKE_CXX_COMPILER_ID}")
   endif()
   add_executable(control_protocol_fuzz fuzz/control_protocol_fuzz.cpp
-                 ${PROJECT_SOURCE_DIR}/daemon/control_protocol.cpp)
+                 ${PROJECT_SOURCE_DIR}/protocol/control_protocol.cpp)
   target_include_directories(control_protocol_fuzz PRIVATE ${PROJECT_SOURCE_DIR})
   target_compile_options(control_protocol_fuzz PRIVATE -fsanitize=fuzzer,address,undefined -g -O1
                          -fno-omit-frame-pointer)
@@ -33,7 +33,7 @@ if(CALIBD_BUILD_FUZZ)
   # into the target (instrumented); the rest of core comes from calibd_core.
   add_executable(state_file_fuzz fuzz/state_file_fuzz.cpp
                  ${PROJECT_SOURCE_DIR}/daemon/state_store.cpp
-                 ${PROJECT_SOURCE_DIR}/daemon/atomic_file.cpp
+                 ${PROJECT_SOURCE_DIR}/runtime/atomic_file.cpp
                  ${PROJECT_SOURCE_DIR}/core/calibration_document.cpp
                  ${PROJECT_SOURCE_DIR}/core/capture_scheduler.cpp)
   target_include_directories(state_file_fuzz PRIVATE ${PROJECT_SOURCE_DIR})

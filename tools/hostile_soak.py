@@ -19,7 +19,7 @@ the daemon must still answer `status`, exit 0 on SIGTERM and remove its socket.
 
 Prints one JSON summary line; exits 0 when every check held, 1 otherwise (the failures are
 listed). Usage:
-  tools/hostile_soak.py --calibd build/daemon/calibd [--duration 600] [--keep DIR]
+  tools/hostile_soak.py --calibd build/bin/calibd [--duration 600] [--keep DIR]
 """
 import argparse
 import json
@@ -277,7 +277,7 @@ def get_active_loop(sock_path, stop):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--calibd", default=os.path.join(REPO, "build/daemon/calibd"))
+    ap.add_argument("--calibd", default=os.path.join(REPO, "build/bin/calibd"))
     ap.add_argument("--duration", type=float, default=600)
     ap.add_argument("--keep", help="work folder to use and keep (default: a temporary one)")
     args = ap.parse_args()

@@ -1,7 +1,26 @@
-# Core tests may use the renderer (tools/) for ground truth and the daemon's thread pool
-# as a multi-threaded executor; core itself links neither.
-set(libs calibd_core)
-if(TARGET calibd_render)
-  list(APPEND libs calibd_render)
-endif()
-calibd_add_tests(DIR ${CMAKE_CURRENT_SOURCE_DIR} LIBS ${libs} calibd_daemon)
+# Core tests may use the renderer (tools/) for ground truth and the runtime's thread pool as a
+# multi-threaded executor; core itself links neither.
+set(libs calibd_core calibd_runtime calibd_render)
+calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
+  board_detector_test
+  calibration_document_test
+  camera_model_test
+  corner_refiner_test
+  export_test
+  levenberg_marquardt_test
+  model_comparison_test
+  outlier_rejection_test
+  quality_gate_test
+  reprojection_evaluator_test
+  uncertainty_test
+)
+calibd_add_tests(LABEL slow TIMEOUT 900 LIBS ${libs} TESTS
+  calibration_test
+  capture_scheduler_test
+  ground_truth_accuracy_test
+  qpso_test
+  real_photographs_test
+  report_test
+  validation_test
+  verification_test
+)

@@ -2,7 +2,7 @@
 
 #include <gtest/gtest.h>
 
-#include "daemon/thread_pool.h"
+#include "runtime/thread_pool.h"
 #include "tests/core/synthetic_views.h"
 
 namespace calibd {

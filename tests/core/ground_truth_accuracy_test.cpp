@@ -11,7 +11,7 @@
 #include "core/board_detector.h"
 #include "core/calibration.h"
 #include "core/model_comparison.h"
-#include "daemon/thread_pool.h"
+#include "runtime/thread_pool.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {

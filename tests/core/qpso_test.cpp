@@ -18,7 +18,7 @@
 #include <gtest/gtest.h>
 
 #include "core/internal/test_functions.h"
-#include "daemon/thread_pool.h"
+#include "runtime/thread_pool.h"
 
 // Counts heap allocations, for the test that the iterations allocate nothing. GCC 12 cannot
 // see that the replaced operator new and delete match malloc and free and warns at every

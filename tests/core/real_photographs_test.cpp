@@ -14,7 +14,7 @@
 
 #include "core/board_detector.h"
 #include "core/calibration.h"
-#include "daemon/thread_pool.h"
+#include "runtime/thread_pool.h"
 
 namespace calibd {
 namespace {

@@ -1,9 +1,20 @@
-set(libs calibd_daemon)
-if(TARGET calibd_render)
-  list(APPEND libs calibd_render)
-endif()
-calibd_add_tests(DIR ${CMAKE_CURRENT_SOURCE_DIR} LIBS ${libs})
+set(libs calibd_daemon calibd_render spdlog::spdlog)
+calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
+  config_test
+  daemon_request_corpus_test
+  state_file_corpus_test
+  state_store_test
+)
+calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD TESTS
+  calibration_service_input_test
+  calibration_service_state_test
+  control_server_test
+  daemon_e2e_test
+  run_command_test
+  state_store_crash_test
+  systemd_integration_test
+)
 
 # `calibd run` against Aravis's fake GigE Vision camera on 127.0.0.1 (one fake at a time).
-calibd_add_tests(DIR ${CMAKE_CURRENT_SOURCE_DIR}/fakecam LIBS ${libs}
-                 PROPERTIES RESOURCE_LOCK fakecam)
+calibd_add_tests(LABEL integration TIMEOUT 900 DIR ${CMAKE_CURRENT_SOURCE_DIR}/fakecam
+                 LIBS ${libs} TESTS daemon_fakecam_e2e_test PROPERTIES RESOURCE_LOCK fakecam)

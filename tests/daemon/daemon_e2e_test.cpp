@@ -180,7 +180,7 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
 
     // calibctl writes the active calibration in the field's formats.
     const std::string calibctl =
-        std::string(CALIBD_BINARY_DIR) + "/daemon/calibctl --socket " + socket;
+        std::string(CALIBD_BINARY_DIR) + "/bin/calibctl --socket " + socket;
     const auto exported =
         testing::RunShell(calibctl + " export --format ros --out " + (dir / "ros.yaml"));
     EXPECT_EQ(exported.exit_code, 0) << exported.output;
@@ -535,7 +535,7 @@ TEST(DaemonE2E, BadRequestsGetErrorsAndTheDaemonGoesOn) {
   EXPECT_TRUE(Call(*client, "status")["ok"]);
 
   // calibctl against the live daemon: --json prints the reply, an error reply exits 1.
-  const std::string calibctl = std::string(CALIBD_BINARY_DIR) + "/daemon/calibctl --socket " +
+  const std::string calibctl = std::string(CALIBD_BINARY_DIR) + "/bin/calibctl --socket " +
                                config["control"]["socket"].get<std::string>();
   const testing::CommandOutput status = testing::RunShell(calibctl + " --json status");
   EXPECT_EQ(status.exit_code, 0) << status.output;
@@ -615,7 +615,7 @@ TEST(DaemonE2E, StatusInTheFailedStateIsAnsweredAndTheDaemonGoesOn) {
   EXPECT_THAT(message, ::testing::HasSubstr("50"));
   // calibctl prints it as before, as the status's error line.
   const testing::CommandOutput ctl = testing::RunShell(
-      std::string(CALIBD_BINARY_DIR) + "/daemon/calibctl --socket " + socket + " status");
+      std::string(CALIBD_BINARY_DIR) + "/bin/calibctl --socket " + socket + " status");
   EXPECT_EQ(ctl.exit_code, 0) << ctl.output;
   EXPECT_THAT(ctl.output, ::testing::HasSubstr("\nerror      " + message + "\n"));
   // Still serving: another client, another status.

@@ -21,7 +21,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "daemon/control_client.h"
+#include "protocol/control_client.h"
 
 namespace calibd::testing {
 
@@ -82,7 +82,7 @@ class DaemonProcess {
         ::dup2(fd, 1);
         ::dup2(fd, 2);
       }
-      const std::string binary = std::string(CALIBD_BINARY_DIR) + "/daemon/calibd";
+      const std::string binary = std::string(CALIBD_BINARY_DIR) + "/bin/calibd";
       std::vector<std::string> args = {binary, "run", "--config", config_path};
       args.insert(args.end(), extra_args.begin(), extra_args.end());
       std::vector<char*> argv;

@@ -1,9 +1,14 @@
 # Driver tests that need no network: pixel conversion, replay, option validation.
-calibd_add_tests(DIR ${CMAKE_CURRENT_SOURCE_DIR} LIBS calibd_drivers calibd_daemon)
+calibd_add_tests(LABEL unit TIMEOUT 300 LIBS calibd_drivers TESTS
+  aravis_options_test
+  pixel_conversion_test
+  replay_source_test
+)
 
 # Tests against Aravis's in-process fake GigE Vision camera on 127.0.0.1. Only one fake camera
 # can listen on an address at a time, so these never run in parallel with each other.
-calibd_add_tests(DIR ${CMAKE_CURRENT_SOURCE_DIR}/fakecam LIBS calibd_drivers calibd_daemon
+calibd_add_tests(LABEL integration TIMEOUT 900 DIR ${CMAKE_CURRENT_SOURCE_DIR}/fakecam
+                 LIBS calibd_drivers calibd_commands TESTS aravis_source_test record_command_test
                  PROPERTIES RESOURCE_LOCK fakecam)
 
 # The service runs unprivileged, where Aravis cannot open a packet socket and every frame goes
@@ -15,5 +20,5 @@ if(CALIBD_SETPRIV AND TARGET fakecam_aravis_source_test)
            COMMAND sh -c "if [ \"$(id -u)\" != 0 ]; then echo 'not root: the other fakecam tests run unprivileged already'; exit 77; fi; exec ${CALIBD_SETPRIV} --reuid=65534 --regid=65534 --clear-groups \"$0\" '--gtest_filter=PacketSocket/*:*SlowConsumer*:*Loss/*'"
                    $<TARGET_FILE:fakecam_aravis_source_test>)
   set_tests_properties(fakecam.UnprivilegedStreaming PROPERTIES RESOURCE_LOCK fakecam
-                       SKIP_RETURN_CODE 77)
+                       SKIP_RETURN_CODE 77 LABELS integration TIMEOUT 900)
 endif()

@@ -1,1 +1,2 @@
-calibd_add_tests(DIR ${CMAKE_CURRENT_SOURCE_DIR} LIBS calibd_daemon)
+# The shipped units: systemd-analyze verify/security, and the daemon's sd_notify protocol.
+calibd_add_tests(LABEL integration TIMEOUT 600 LIBS calibd_daemon TESTS units_test)

@@ -59,7 +59,7 @@ using ::testing::HasSubstr;
 using ::testing::IsEmpty;
 
 const std::string kSourceDir = CALIBD_SOURCE_DIR;
-const std::string kCalibdBinary = std::string(CALIBD_BINARY_DIR) + "/daemon/calibd";
+const std::string kCalibdBinary = std::string(CALIBD_BINARY_DIR) + "/bin/calibd";
 
 std::string ReadFile(const std::string& path) {
   std::ifstream in(path, std::ios::binary);

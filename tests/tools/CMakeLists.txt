@@ -1,3 +1,3 @@
-if(TARGET calibd_render)
-  calibd_add_tests(DIR ${CMAKE_CURRENT_SOURCE_DIR} LIBS calibd_render)
-endif()
+calibd_add_tests(LABEL unit TIMEOUT 300 LIBS calibd_render TESTS
+  board_renderer_test
+)

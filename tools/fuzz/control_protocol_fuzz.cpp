@@ -1,4 +1,4 @@
-// libFuzzer target for the control protocol (daemon/control_protocol.h). Build with
+// libFuzzer target for the control protocol (protocol/control_protocol.h). Build with
 // CXX=clang++ -DCALIBD_BUILD_FUZZ=ON and run, e.g.:
 //   build-fuzz/tools/control_protocol_fuzz -max_total_time=300 -max_len=4096
 //       -dict=tools/fuzz/control_protocol.dict /tmp/corpus tests/fuzz_corpus/control_protocol
@@ -11,7 +11,7 @@
 // request with a duplicate key (checked by an independent SAX pass), the id echoed exactly
 // (its text is the client's own, whitespace aside), and replies and events built from any
 // object data (the request's id, when it is one) well-formed, never an abort.
-// tests/daemon/control_protocol_corpus_test.cpp runs the seed corpus through the same checks.
+// tests/protocol/control_protocol_corpus_test.cpp runs the seed corpus through the same checks.
 #include <cstddef>
 #include <cstdint>
 #include <cstdio>
@@ -21,7 +21,7 @@
 #include <string_view>
 #include <vector>
 
-#include "daemon/control_protocol.h"
+#include "protocol/control_protocol.h"
 
 namespace calibd {
 namespace fuzz {

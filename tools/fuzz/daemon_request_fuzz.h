@@ -41,7 +41,7 @@
 #include "core/camera_model.h"
 #include "daemon/calibration_service.h"
 #include "daemon/config.h"
-#include "daemon/control_protocol.h"
+#include "protocol/control_protocol.h"
 #include "drivers/frame_source.h"
 
 namespace calibd::fuzz {

@@ -11,7 +11,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
-#include "daemon/commands.h"
+#include "commands/commands.h"
 #include "drivers/fake_gige_camera.h"
 #include "drivers/replay_source.h"
 

@@ -1,0 +1,450 @@
+// `calibd calibrate`: the offline batch entry point.
+//
+//   calibd calibrate --images DIR --board 11x8 --square-mm 30 --out result.json
+//                    [--method hybrid|qpso|paper|lm] [--particles 50] [--iterations 600]
+//                    [--seed N] [--threads N] [--quiet]
+//
+//   calibd calibrate --replay DIR --board 11x8 --square-mm 30 --out result.json [--fps 30] ...
+//
+// Reads every PNG/JPEG/PGM/TIFF in DIR in name order, detects the board, calibrates, prints a
+// Table-1-style progress table, and writes result.json and result.yaml (OpenCV FileStorage)
+// atomically, then the held-out error, the outliers rejected, the parameters fixed and the
+// quality gate's verdict with its reasons. Exit status (commands/commands.h): 0 written and
+// the verdict is "pass", 12 (kExitVerdictFail) written but the verdict is "fail" (a failing
+// calibration is still written, as a candidate an operator can `report` on, so a script on
+// the line tells it from a good one by the status alone), 1 runtime failure (nothing
+// written), 2 usage error.
+//
+// --replay treats DIR as a recorded stream (frame i at i / fps seconds) and runs the capture
+// scheduler over it the way the daemon does live (core/capture_scheduler.h: motion prefilter,
+// detection, stillness window, sharpness gate, novelty): only the kept frames are calibrated
+// and listed in "views" (each with the reason it was kept), and the document gains
+// "capture": {frames_seen, kept, rejected: {moving, blurred, duplicate, no_board, border,
+// detection_failed}, coverage, border_coverage, ready, missing: [...], next_pose}.
+#include <algorithm>
+#include <cctype>
+#include <charconv>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "core/board_detector.h"
+#include "core/calibration.h"
+#include "core/capture_scheduler.h"
+#include "core/export.h"
+#include "runtime/atomic_file.h"
+#include "commands/commands.h"
+#include "commands/image_folder.h"
+#include "runtime/thread_pool.h"
+
+namespace calibd {
+namespace {
+
+namespace fs = std::filesystem;
+
+constexpr const char* kUsage =
+    "usage: calibd calibrate --images DIR --board COLSxROWS --square-mm MM --out FILE.json\n"
+    "       calibd calibrate --replay DIR --board COLSxROWS --square-mm MM --out FILE.json\n"
+    "                        [--fps 30]\n"
+    "                        [--method hybrid|qpso|paper|lm] [--particles N] [--iterations N]\n"
+    "                        [--seed N] [--threads N] [--paper-view N] [--quiet]\n"
+    "  --paper-view N   paper method: run QPSO on the N-th usable view only (0-based), as\n"
+    "                   the seed paper did; the start still uses every view\n"
+    "  --replay DIR     DIR is a recorded stream (frame i at i / fps s): the capture scheduler\n"
+    "                   keeps the sharp, still, novel views, and only those are calibrated\n"
+    "  --fps N          frame rate of the --replay recording, in [0.01, 10000] (default 30)\n"
+    "exit status: 0 written, verdict pass; 12 written, verdict fail (the quality gate's\n"
+    "reasons are printed); 1 runtime failure, nothing written; 2 usage error\n";
+
+struct Args {
+  std::string images;
+  bool replay = false;
+  double fps = 30.0;
+  std::string out;
+  BoardSpec board;
+  CalibrationOptions calibration;
+  int threads = 0;
+  bool quiet = false;
+};
+
+int UsageError(const std::string& message) {
+  std::fprintf(stderr, "calibd calibrate: %s\n%s", message.c_str(), kUsage);
+  return kExitUsage;
+}
+
+int Failure(const std::string& message) {
+  std::fprintf(stderr, "calibd calibrate: %s\n", message.c_str());
+  return kExitFailure;
+}
+
+template <typename T>
+bool ParseNumber(const std::string& text, T* out) {
+  const char* end = text.data() + text.size();
+  const auto [ptr, ec] = std::from_chars(text.data(), end, *out);
+  return ec == std::errc() && ptr == end;
+}
+
+// Returns an error message, or nothing when the arguments parsed.
+std::optional<std::string> ParseArgs(const std::vector<std::string>& argv, Args* args) {
+  std::map<std::string, std::string> values;
+  for (size_t i = 0; i < argv.size(); ++i) {
+    const std::string& a = argv[i];
+    if (a == "--quiet") {
+      args->quiet = true;
+      continue;
+    }
+    static const char* kWithValue[] = {"--images",  "--board",      "--square-mm",  "--out",
+                                       "--method",  "--particles",  "--iterations", "--seed",
+                                       "--threads", "--paper-view", "--replay",     "--fps"};
+    if (std::find(std::begin(kWithValue), std::end(kWithValue), a) == std::end(kWithValue)) {
+      return "unknown option '" + a + "'";
+    }
+    if (i + 1 >= argv.size()) return "option " + a + " needs a value";
+    values[a] = argv[++i];
+  }
+  if (values.count("--images") && values.count("--replay")) {
+    return std::string("--images and --replay exclude each other");
+  }
+  if (values.count("--replay")) {
+    args->replay = true;
+    values["--images"] = values["--replay"];
+  }
+  for (const char* required : {"--images", "--board", "--square-mm", "--out"}) {
+    if (!values.count(required)) return std::string("missing ") + required;
+  }
+  args->images = values["--images"];
+  if (values.count("--fps")) {
+    if (!args->replay) return std::string("--fps goes with --replay");
+    double fps = 0;
+    // The bound of the config's camera.fps: frame i is at i / fps s, which must stay finite.
+    if (!ParseNumber(values["--fps"], &fps) || !(fps >= 0.01 && fps <= 10000)) {
+      return "--fps '" + values["--fps"] + "': must be a number in [0.01, 10000]";
+    }
+    args->fps = fps;
+  }
+  args->out = values["--out"];
+  std::string error;
+  if (!BoardSpec::ParseSize(values["--board"], &args->board.cols, &args->board.rows, &error)) {
+    return "--board: " + error;
+  }
+  double square = 0;
+  if (!ParseNumber(values["--square-mm"], &square) || !(square > 0) || !std::isfinite(square)) {
+    return "--square-mm '" + values["--square-mm"] + "': must be a number > 0";
+  }
+  args->board.square_mm = square;
+  if (values.count("--method") &&
+      !ParseCalibrationMethod(values["--method"], &args->calibration.method)) {
+    return "--method '" + values["--method"] + "': must be one of hybrid, qpso, paper, lm";
+  }
+  auto int_option = [&](const char* name, auto* out, long long lo,
+                        long long hi) -> std::optional<std::string> {
+    if (!values.count(name)) return std::nullopt;
+    long long v = 0;
+    if (!ParseNumber(values[name], &v) || v < lo || v > hi) {
+      return std::string(name) + " '" + values[name] + "': must be an integer in [" +
+             std::to_string(lo) + ", " + std::to_string(hi) + "]";
+    }
+    *out = static_cast<std::remove_pointer_t<decltype(out)>>(v);
+    return std::nullopt;
+  };
+  if (auto e = int_option("--particles", &args->calibration.particles, 1, 100000)) return e;
+  if (auto e = int_option("--iterations", &args->calibration.iterations, 1, 100000)) return e;
+  if (auto e = int_option("--seed", &args->calibration.seed, 0, (1LL << 62))) return e;
+  if (auto e = int_option("--threads", &args->threads, 0, 256)) return e;
+  if (values.count("--paper-view")) {
+    int view = 0;
+    if (auto e = int_option("--paper-view", &view, 0, 1000000)) return e;
+    if (args->calibration.method != CalibrationMethod::kPaper) {
+      return "--paper-view goes with --method paper";
+    }
+    args->calibration.paper_views = {view};
+  }
+  return std::nullopt;
+}
+
+// The seed's Table 1: parameters as rows, snapshots as columns.
+void PrintTable1(const CalibrationResult& r) {
+  static const char* kRows[] = {"alpha", "beta", "gamma", "u0", "v0", "k1", "k2", "p1", "p2"};
+  static const int kIndex[] = {
+      CameraIntrinsics::kFx, CameraIntrinsics::kFy, CameraIntrinsics::kSkew,
+      CameraIntrinsics::kCx, CameraIntrinsics::kCy, CameraIntrinsics::kK1,
+      CameraIntrinsics::kK2, CameraIntrinsics::kP1, CameraIntrinsics::kP2};
+  std::vector<const HistoryEntry*> cols;
+  for (const auto& h : r.history) {
+    if (h.phase == "qpso") cols.push_back(&h);
+  }
+  if (cols.empty()) return;
+  std::printf("\nTable 1 (%s): parameters every %s iterations\n%-10s",
+              CalibrationMethodName(r.method), "100", "iteration");
+  for (const auto* c : cols) std::printf(" %13d", c->iteration);
+  std::printf("\n");
+  for (int row = 0; row < 9; ++row) {
+    std::printf("%-10s", kRows[row]);
+    for (const auto* c : cols) std::printf(" %13.6g", c->params[kIndex[row]]);
+    std::printf("\n");
+  }
+  std::printf("%-10s", "f [px^2]");
+  for (const auto* c : cols) std::printf(" %13.6g", c->fitness_px2);
+  int training_points = 0;
+  for (int v : r.training_views) training_points += r.views[v].num_points;
+  std::printf(
+      "\n(f: sum of squared reprojection errors over the %zu training view(s), %d corners)\n",
+      r.training_views.size(), training_points);
+}
+
+// What a line needs to act on: held-out error, outliers, fixed parameters, the verdict.
+void PrintAssessment(const CalibrationResult& r) {
+  if (r.validation.ok) {
+    std::printf("held-out RMS %.4f px (leave-one-view-out) vs training %.4f px (x%.3f)\n",
+                r.validation.held_out_rms_px, r.validation.training_rms_px,
+                r.validation.training_rms_px > 0
+                    ? r.validation.held_out_rms_px / r.validation.training_rms_px
+                    : 0.0);
+  }
+  const OutlierResult& o = r.outliers;
+  if (o.run && o.ok) {
+    std::printf("outliers: %zu of %d corners (%.2f%%) and %zu of %zu views rejected; noise sigma "
+                "%.4f px, corner threshold %.4f px; RMS %.4f px before, %.4f px after\n",
+                o.corners.size(), o.num_corners_considered, 100.0 * o.CornerFraction(),
+                o.views.size(), o.view_used.size(), o.sigma_px, o.threshold_px, o.rms_before_px,
+                o.rms_after_px);
+    for (const auto& v : o.views) {
+      std::printf("  view %s rejected: %s\n", v.image.c_str(), v.reason.c_str());
+    }
+    constexpr size_t kListed = 10;
+    for (size_t i = 0; i < o.corners.size() && i < kListed; ++i) {
+      const auto& c = o.corners[i];
+      std::printf("  corner %d of %s rejected: residual %.3f px\n", c.corner, c.image.c_str(),
+                  c.residual_px);
+    }
+    if (o.corners.size() > kListed) {
+      std::printf("  ... and %zu more (all listed in the JSON's \"outliers\")\n",
+                  o.corners.size() - kListed);
+    }
+    for (const auto& w : o.warnings) std::printf("  warning: %s\n", w.c_str());
+  } else if (!o.error.empty()) {
+    std::printf("outliers: %s\n", o.error.c_str());
+  }
+  for (const auto& f : r.fixed_parameters) {
+    std::printf("fixed %s = %g: %s\n", f.name.c_str(), f.value, f.reason.c_str());
+  }
+  const auto reasons = r.verdict.Reasons();
+  std::printf("verdict: %s\n", r.verdict.Name());
+  for (const auto& c : reasons) std::printf("  %s\n", c.message.c_str());
+}
+
+}  // namespace
+
+int RunCalibrateCommand(const std::vector<std::string>& argv) {
+  if (argv.size() == 1 && (argv[0] == "--help" || argv[0] == "-h")) {
+    std::printf("%s", kUsage);
+    return 0;
+  }
+  Args args;
+  if (auto error = ParseArgs(argv, &args)) return UsageError(*error);
+
+  const std::string dir_option = args.replay ? "--replay" : "--images";
+  std::error_code ec;
+  if (!fs::is_directory(args.images, ec)) {
+    return Failure(dir_option + " '" + args.images + "': no such directory");
+  }
+  std::vector<fs::path> files;
+  for (const auto& entry : fs::directory_iterator(args.images, ec)) {
+    if (entry.is_regular_file() && IsImageFile(entry.path())) files.push_back(entry.path());
+  }
+  if (ec) return Failure(dir_option + " '" + args.images + "': " + ec.message());
+  std::sort(files.begin(), files.end());
+  if (files.empty()) {
+    return Failure("no images (PNG, JPEG, PGM, TIFF) in '" + args.images + "'");
+  }
+  const fs::path out_json(args.out);
+  if (out_json.extension() != ".json") {
+    return UsageError("--out '" + args.out + "': must name a .json file");
+  }
+  const fs::path out_dir = out_json.parent_path().empty() ? fs::path(".") : out_json.parent_path();
+  if (!fs::is_directory(out_dir, ec)) {
+    return Failure("--out '" + args.out + "': directory '" + out_dir.string() + "' does not exist");
+  }
+
+  // Detection, in name order. Unreadable images are listed, never fatal.
+  CalibrationData data;
+  data.board = args.board;
+  struct Entry {
+    std::string name;
+    bool used = false;
+    std::string reason;
+  };
+  std::vector<Entry> entries;
+  std::string first_sized;
+  // --replay: the capture scheduler decides which frames are used.
+  std::optional<CaptureScheduler> scheduler;
+  MotionPrefilter prefilter;
+  int frame_index = -1;
+  // Unreadable frames before the first readable one (the scheduler needs the image size).
+  std::vector<CaptureFrame> unreadable_before;
+  BoardDetection unreadable;
+  unreadable.failure = DetectionFailure::kInvalidInput;
+  for (const auto& file : files) {
+    ++frame_index;
+    Entry e{file.filename().string(), false, ""};
+    const cv::Mat image = ReadGray(file.string());
+    const CaptureFrame frame{static_cast<uint64_t>(frame_index), frame_index / args.fps, e.name};
+    if (image.empty()) {
+      e.reason = "unreadable image";
+      if (scheduler) {
+        scheduler->Feed(frame, unreadable);
+      } else if (args.replay) {
+        unreadable_before.push_back(frame);
+      }
+    } else {
+      const ImageSize size{image.cols, image.rows};
+      if (first_sized.empty()) {
+        data.image_size = size;
+        first_sized = e.name;
+      } else if (!(size == data.image_size)) {
+        return Failure("images of different sizes: '" + first_sized + "' is " +
+                       std::to_string(data.image_size.width) + "x" +
+                       std::to_string(data.image_size.height) + ", '" + e.name + "' is " +
+                       std::to_string(size.width) + "x" + std::to_string(size.height));
+      }
+      if (args.replay) {
+        if (!scheduler) {
+          scheduler.emplace(args.board, data.image_size);
+          for (const auto& f : unreadable_before) scheduler->Feed(f, unreadable);
+        }
+        FrameDecision decision;
+        if (prefilter.Changed(image)) {
+          decision = scheduler->FeedMoving(frame);
+        } else {
+          decision = scheduler->Feed(frame, DetectBoard(image, args.board, DetectorOptions{}));
+        }
+        if (decision.kept) {
+          e.reason = "kept " + decision.kept->image + ": " + decision.kept->reason;
+        } else if (!decision.pending) {
+          e.reason = std::string("rejected: ") + RejectReasonName(decision.rejected);
+        } else {
+          e.reason = "still, pending";
+        }
+        if (!args.quiet) std::printf("%-28s %s\n", e.name.c_str(), e.reason.c_str());
+        entries.push_back(e);
+        continue;
+      }
+      const BoardDetection d = DetectBoard(image, args.board, DetectorOptions{});
+      if (d.found) {
+        e.used = true;
+        data.views.push_back(CalibrationData::FullBoardView(args.board, e.name, d.corners_px));
+      } else {
+        e.reason = DetectionReason(d);
+      }
+    }
+    if (!args.quiet) {
+      std::printf("%-28s %s\n", e.name.c_str(), e.used ? "board found" : e.reason.c_str());
+    }
+    entries.push_back(e);
+  }
+  if (args.replay) {
+    if (!scheduler) return Failure("no readable image in '" + args.images + "'");
+    scheduler->Flush();
+    data = scheduler->ToCalibrationData();
+    if (data.views.empty()) {
+      return Failure("the capture scheduler kept no view of " + std::to_string(files.size()) +
+                     " frames (" + nlohmann::json(scheduler->Guidance())["rejected"].dump() + ")");
+    }
+  }
+  if (data.views.empty()) {
+    return Failure("no board found in any of " + std::to_string(files.size()) + " images");
+  }
+
+  ThreadPool pool(args.threads);
+  if (!args.quiet) {
+    std::printf("\ncalibrating from %zu views (%d corners), method %s\n", data.views.size(),
+                data.NumPoints(), CalibrationMethodName(args.calibration.method));
+    std::printf("%-6s %9s %10s %10s %9s %9s %9s %10s %10s %10s %10s %13s\n", "phase", "iter",
+                "alpha", "beta", "gamma", "u0", "v0", "k1", "k2", "p1", "p2", "f [px^2]");
+  }
+  const CalibrationResult result =
+      Calibrate(data, args.calibration, &pool, [&](const CalibrationProgress& p) {
+        if (args.quiet) return;
+        const bool row = p.phase == "zhang" || p.phase == "lm" ||
+                         (p.phase == "qpso" && (p.iteration % args.calibration.history_every == 0 ||
+                                                p.iteration == p.iterations));
+        if (!row) return;
+        const auto& x = p.params;
+        std::printf("%-6s %9d %10.4f %10.4f %9.5f %9.4f %9.4f %10.6f %10.6f %10.3e %10.3e %13.6f\n",
+                    p.phase.c_str(), p.iteration, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7],
+                    x[8], p.best_sse_px2);
+        std::fflush(stdout);
+      });
+  if (!result.usable) return Failure("calibration failed: " + result.error);
+
+  // The document: the core result plus every image, used or not, in name order.
+  nlohmann::json doc = result;
+  nlohmann::json views = nlohmann::json::array();
+  size_t next_used = 0;
+  if (scheduler) {
+    // Replay: only the kept frames, each with the reason it was kept.
+    const auto& kept = scheduler->kept();
+    for (size_t i = 0; i < kept.size() && i < doc["views"].size(); ++i) {
+      nlohmann::json v = doc["views"][i];
+      v["reason"] = kept[i].reason;
+      v["frame"] = kept[i].frame_id;
+      v["timestamp_s"] = kept[i].timestamp_s;
+      v["sharpness_per_px"] = kept[i].sharpness_per_px;
+      v["num_frames_averaged"] = kept[i].num_frames_averaged;
+      views.push_back(v);
+    }
+    const nlohmann::json g = scheduler->Guidance();
+    doc["capture"] = {{"frames_seen", g["frames_seen"]},
+                      {"kept", g["kept"]},
+                      {"rejected", g["rejected"]},
+                      {"coverage", g["coverage"]},
+                      {"border_coverage", g["border_coverage"]},
+                      {"ready", g["ready"]},
+                      {"missing", g["missing"]},
+                      {"next_pose", g["next_pose"]},
+                      {"fps", args.fps}};
+  }
+  for (const auto& e : entries) {
+    if (scheduler) break;
+    if (e.used) {
+      views.push_back(doc["views"][next_used++]);
+    } else {
+      views.push_back({{"image", e.name}, {"used", false}, {"reason", e.reason}});
+    }
+  }
+  doc["views"] = views;
+
+  const fs::path out_yaml = fs::path(out_json).replace_extension(".yaml");
+  std::string error;
+  ExportCalibration yaml;
+  yaml.image_size = result.image_size;
+  yaml.intrinsics = result.intrinsics;
+  yaml.rms_px = result.rms_px;
+  yaml.method = CalibrationMethodName(result.method);
+  const bool yaml_ok = WriteFileAtomically(out_yaml.string(), ToOpenCvYaml(yaml), &error);
+  if (!yaml_ok) return Failure(error);
+  if (!WriteFileAtomically(out_json.string(), doc.dump(2) + "\n", &error)) {
+    fs::remove(out_yaml, ec);  // never leave half the output behind
+    return Failure(error);
+  }
+
+  if (!args.quiet) PrintTable1(result);
+  const auto& k = result.intrinsics;
+  std::printf("\n%s\n", result.BriefReport().c_str());
+  std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.fx_px, k.fy_px, k.skew_px,
+              k.cx_px, k.cy_px);
+  std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
+  PrintAssessment(result);
+  std::printf("wrote %s and %s\n", out_json.string().c_str(), out_yaml.string().c_str());
+  return result.verdict.pass ? kExitOk : kExitVerdictFail;
+}
+
+}  // namespace calibd

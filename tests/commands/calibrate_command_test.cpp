@@ -1,0 +1,209 @@
+// `calibd calibrate` as a user runs it: the real binary, its exit status, its one-line errors,
+// and what it leaves on disk.
+#include <gtest/gtest.h>
+
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "tests/commands/calibd_process.h"
+#include "tools/render/board_renderer.h"
+
+namespace calibd {
+namespace {
+
+namespace fs = std::filesystem;
+
+using testing::CommandRun;
+
+CommandRun Calibd(const std::string& args) { return testing::RunCalibd("calibrate " + args); }
+
+class CalibrateCommandTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    // Five rendered views of the seed camera, shared by the tests.
+    views_dir_ = new fs::path(fs::temp_directory_path() / ("calibd_cli_views_" + std::to_string(::getpid())));
+    fs::create_directories(*views_dir_);
+    const BoardSpec board;
+    ViewGeneratorOptions vo;
+    vo.num_views = 5;
+    vo.seed = 7;
+    RenderOptions ro;
+    std::string error;
+    const auto poses = GenerateViews(MantaG201Camera(), MantaG201ImageSize(), board, vo,
+                                     ro.margin_squares, &error);
+    for (size_t i = 0; i < poses.size(); ++i) {
+      ro.seed = ViewRenderSeed(vo.seed, static_cast<int>(i));
+      cv::imwrite((*views_dir_ / ("view0" + std::to_string(i) + ".png")).string(),
+                  RenderBoardView(MantaG201Camera(), MantaG201ImageSize(), board, poses[i], ro));
+    }
+  }
+  static void TearDownTestSuite() {
+    fs::remove_all(*views_dir_);
+    delete views_dir_;
+  }
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("calibd_cli_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_ / "in");
+    fs::create_directories(dir_ / "out");
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  void CopyViews(int n) {
+    for (int i = 0; i < n; ++i) {
+      const std::string name = "view0" + std::to_string(i) + ".png";
+      fs::copy_file(*views_dir_ / name, dir_ / "in" / name);
+    }
+  }
+  std::string Args(const std::string& extra = "") const {
+    return "--images " + (dir_ / "in").string() + " --board 11x8 --square-mm 30 --out " +
+           (dir_ / "out" / "result.json").string() + " " + extra;
+  }
+  // Everything in out/, so a test can assert nothing (not even a temporary) was left.
+  std::vector<std::string> OutFiles() const {
+    std::vector<std::string> names;
+    for (const auto& e : fs::directory_iterator(dir_ / "out")) names.push_back(e.path().filename());
+    std::sort(names.begin(), names.end());
+    return names;
+  }
+
+  static fs::path* views_dir_;
+  fs::path dir_;
+};
+fs::path* CalibrateCommandTest::views_dir_ = nullptr;
+
+TEST_F(CalibrateCommandTest, WritesJsonAndYamlAndListsUnreadableImages) {
+  CopyViews(5);
+  std::ofstream(dir_ / "in" / "bad.png") << "this is not a PNG";
+  const CommandRun r = Calibd(Args("--method lm --quiet"));
+  ASSERT_EQ(r.status, 12) << r.output;  // written; 5 views fail the quality gate
+  EXPECT_EQ(OutFiles(), (std::vector<std::string>{"result.json", "result.yaml"}));
+  const auto j = nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"));
+  EXPECT_EQ(j["schema"], "calibd.calibration/1");
+  EXPECT_EQ(j["method"], "lm");
+  ASSERT_EQ(j["views"].size(), 6u);
+  // Name order: bad.png first, not used, with its reason.
+  EXPECT_EQ(j["views"][0]["image"], "bad.png");
+  EXPECT_EQ(j["views"][0]["used"], false);
+  EXPECT_EQ(j["views"][0]["reason"], "unreadable image");
+  EXPECT_EQ(j["views"][1]["image"], "view00.png");
+  EXPECT_EQ(j["views"][1]["used"], true);
+  EXPECT_LT(j["rms_px"].get<double>(), 0.05);
+  cv::FileStorage fs_yaml((dir_ / "out" / "result.yaml").string(), cv::FileStorage::READ);
+  ASSERT_TRUE(fs_yaml.isOpened());
+  cv::Mat k, d;
+  fs_yaml["camera_matrix"] >> k;
+  fs_yaml["distortion_coefficients"] >> d;
+  EXPECT_EQ(static_cast<int>(fs_yaml["image_width"]), 1624);
+  EXPECT_EQ(static_cast<int>(fs_yaml["image_height"]), 1234);
+  EXPECT_NEAR(k.at<double>(0, 0), j["camera_matrix"][0][0].get<double>(), 1e-9);
+  EXPECT_EQ(d.total(), 5u);
+  EXPECT_NEAR(static_cast<double>(fs_yaml["avg_reprojection_error"]), j["rms_px"].get<double>(), 1e-12);
+}
+
+TEST_F(CalibrateCommandTest, PrintsTheTableOneProgress) {
+  CopyViews(4);
+  const CommandRun r = Calibd(Args("--method paper --iterations 200"));
+  ASSERT_EQ(r.status, 12) << r.output;  // written; 4 views fail the quality gate
+  EXPECT_NE(r.output.find("Table 1 (paper)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("alpha"), std::string::npos);
+  EXPECT_NE(r.output.find("f [px^2]"), std::string::npos);
+}
+
+// The exit status tells a script on the line whether the calibration can be used: 0 when
+// the quality gate passed, 12 when it failed. Either way both files are written (a failing
+// calibration is what an operator needs the report for) and the reasons are printed.
+TEST_F(CalibrateCommandTest, ExitStatusSaysWhetherTheQualityGatePassed) {
+  const std::string bundled = std::string(CALIBD_SOURCE_DIR) + "/replay_data/manta_seed15";
+  const CommandRun pass = Calibd("--images " + bundled + " --board 11x8 --square-mm 30 --out " +
+                                 (dir_ / "out" / "result.json").string() + " --method lm --quiet");
+  ASSERT_EQ(pass.status, 0) << pass.output;
+  EXPECT_NE(pass.output.find("verdict: pass"), std::string::npos) << pass.output;
+  EXPECT_EQ(nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"))["verdict"], "pass");
+
+  CopyViews(5);
+  const CommandRun fail = Calibd(Args("--method lm --quiet"));
+  ASSERT_EQ(fail.status, 12) << fail.output;
+  EXPECT_NE(fail.output.find("verdict: fail\n  views = 5: must be >= 10"), std::string::npos)
+      << fail.output;
+  EXPECT_EQ(OutFiles(), (std::vector<std::string>{"result.json", "result.yaml"}));
+  EXPECT_EQ(nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"))["verdict"], "fail");
+
+  const CommandRun help = Calibd("--help");
+  EXPECT_EQ(help.status, 0);
+  EXPECT_NE(help.output.find("exit status: 0 written, verdict pass; 12 written, verdict fail"),
+            std::string::npos)
+      << help.output;
+}
+
+TEST_F(CalibrateCommandTest, MissingFolder) {
+  const CommandRun r = Calibd("--images /nonexistent/dir --board 11x8 --square-mm 30 --out " +
+                       (dir_ / "out" / "r.json").string());
+  EXPECT_EQ(r.status, 1);
+  EXPECT_EQ(r.output, "calibd calibrate: --images '/nonexistent/dir': no such directory\n");
+  EXPECT_TRUE(OutFiles().empty());
+}
+
+TEST_F(CalibrateCommandTest, FolderWithoutImages) {
+  std::ofstream(dir_ / "in" / "notes.txt") << "hello";
+  const CommandRun r = Calibd(Args());
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("no images (PNG, JPEG, PGM, TIFF) in"), std::string::npos) << r.output;
+  EXPECT_TRUE(OutFiles().empty());
+}
+
+TEST_F(CalibrateCommandTest, NoBoardInAnyImage) {
+  cv::Mat blank(1234, 1624, CV_8UC1, cv::Scalar(128));
+  cv::imwrite((dir_ / "in" / "a.png").string(), blank);
+  cv::imwrite((dir_ / "in" / "b.png").string(), blank);
+  const CommandRun r = Calibd(Args("--quiet"));
+  EXPECT_EQ(r.status, 1);
+  EXPECT_EQ(r.output, "calibd calibrate: no board found in any of 2 images\n");
+  EXPECT_TRUE(OutFiles().empty());
+}
+
+TEST_F(CalibrateCommandTest, MalformedBoard) {
+  CopyViews(1);
+  const CommandRun r = Calibd("--images " + (dir_ / "in").string() + " --board 11by8 --square-mm 30 --out " +
+                       (dir_ / "out" / "r.json").string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_EQ(r.output.substr(0, r.output.find('\n')),
+            "calibd calibrate: --board: board size '11by8' is malformed: expected COLSxROWS "
+            "inner corners, each >= 3, e.g. 11x8");
+  EXPECT_TRUE(OutFiles().empty());
+}
+
+TEST_F(CalibrateCommandTest, BadNumbersAndMethod) {
+  EXPECT_EQ(Calibd(Args("--method newton")).status, 2);
+  EXPECT_EQ(Calibd(Args("--particles 0")).status, 2);
+  EXPECT_EQ(Calibd(Args("--iterations x")).status, 2);
+  const CommandRun r = Calibd("--images " + (dir_ / "in").string() + " --board 11x8 --square-mm -3 --out " +
+                       (dir_ / "out" / "r.json").string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.output.find("--square-mm '-3': must be a number > 0"), std::string::npos);
+  EXPECT_TRUE(OutFiles().empty());
+}
+
+TEST_F(CalibrateCommandTest, ImagesOfDifferentSizesAreAnError) {
+  CopyViews(2);
+  cv::imwrite((dir_ / "in" / "z_small.png").string(), cv::Mat(480, 640, CV_8UC1, cv::Scalar(0)));
+  const CommandRun r = Calibd(Args("--quiet"));
+  EXPECT_EQ(r.status, 1);
+  EXPECT_EQ(r.output,
+            "calibd calibrate: images of different sizes: 'view00.png' is 1624x1234, "
+            "'z_small.png' is 640x480\n");
+  EXPECT_TRUE(OutFiles().empty());
+}
+
+}  // namespace
+}  // namespace calibd
