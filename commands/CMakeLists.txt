@@ -1,5 +1,6 @@
 # commands: calibd's offline subcommands (calibrate, verify, report, export, probe, record)
-# and the `calibd` program, whose `run` is the daemon (daemon/run_command.h).
+# and the `calibd` program, whose `run` is the daemon (daemon/run_command.h). probe and record
+# log through spdlog (PRIVATE).
 add_library(calibd_commands STATIC
   calibrate_command.cpp
   export_command.cpp
@@ -10,7 +11,8 @@ add_library(calibd_commands STATIC
   verify_command.cpp
 )
 target_compile_options(calibd_commands PRIVATE ${CALIBD_WARNINGS})
-target_link_libraries(calibd_commands PUBLIC calibd_core calibd_drivers calibd_runtime)
+target_link_libraries(calibd_commands PUBLIC calibd_core calibd_drivers calibd_runtime
+                      PRIVATE spdlog::spdlog)
 
 add_executable(calibd calibd_main.cpp)
 target_compile_options(calibd PRIVATE ${CALIBD_WARNINGS})

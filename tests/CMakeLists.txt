@@ -39,3 +39,7 @@ add_subdirectory(commands)
 add_subdirectory(ctl)
 add_subdirectory(systemd)
 add_subdirectory(package)
+
+# Every C++ source is formatted as .clang-format says.
+add_test(NAME style.ClangFormatClean COMMAND ${PROJECT_SOURCE_DIR}/tools/check_format.sh)
+set_tests_properties(style.ClangFormatClean PROPERTIES LABELS unit TIMEOUT 300)

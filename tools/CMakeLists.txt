@@ -1,17 +1,17 @@
 # tools: the synthetic-data renderer (library used by tests and benchmarks) and its CLI.
-file(GLOB CALIBD_RENDER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/render/*.cpp)
-if(CALIBD_RENDER_SOURCES)
-  add_library(calibd_render STATIC ${CALIBD_RENDER_SOURCES})
-  target_link_libraries(calibd_render PUBLIC calibd_core)
-endif()
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/render_views_main.cpp)
-  add_executable(calibd_render_views render_views_main.cpp)
-  target_link_libraries(calibd_render_views PRIVATE calibd_render)
-endif()
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/render_sequence_main.cpp)
-  add_executable(calibd_render_sequence render_sequence_main.cpp)
-  target_link_libraries(calibd_render_sequence PRIVATE calibd_render)
-endif()
+add_library(calibd_render STATIC
+  render/board_renderer.cpp
+  render/capture_experiment.cpp
+  render/handheld_sequence.cpp
+)
+target_compile_options(calibd_render PRIVATE ${CALIBD_WARNINGS})
+target_link_libraries(calibd_render PUBLIC calibd_core)
+add_executable(calibd_render_views render_views_main.cpp)
+target_compile_options(calibd_render_views PRIVATE ${CALIBD_WARNINGS})
+target_link_libraries(calibd_render_views PRIVATE calibd_render)
+add_executable(calibd_render_sequence render_sequence_main.cpp)
+target_compile_options(calibd_render_sequence PRIVATE ${CALIBD_WARNINGS})
+target_link_libraries(calibd_render_sequence PRIVATE calibd_render)
 
 # Fuzz targets (libFuzzer + AddressSanitizer). Off by default; needs clang:
 #   CXX=clang++ cmake -S . -B build-fuzz -DCALIBD_BUILD_FUZZ=ON -DCALIBD_BUILD_TESTS=OFF \
@@ -48,9 +48,12 @@ endif()
 # The daemon's sources are compiled into the target (instrumented, like the protocol above);
 # core and drivers are linked as built.
 if(CALIBD_BUILD_FUZZ)
-  file(GLOB CALIBD_FUZZ_DAEMON_SOURCES CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/daemon/*.cpp)
-  list(FILTER CALIBD_FUZZ_DAEMON_SOURCES EXCLUDE REGEX ".*_main\\.cpp$")
-  add_executable(daemon_request_fuzz fuzz/daemon_request_fuzz.cpp ${CALIBD_FUZZ_DAEMON_SOURCES})
+  get_target_property(CALIBD_FUZZ_DAEMON_SOURCES calibd_daemon SOURCES)
+  list(TRANSFORM CALIBD_FUZZ_DAEMON_SOURCES PREPEND ${PROJECT_SOURCE_DIR}/daemon/)
+  add_executable(daemon_request_fuzz fuzz/daemon_request_fuzz.cpp ${CALIBD_FUZZ_DAEMON_SOURCES}
+                 ${PROJECT_SOURCE_DIR}/protocol/control_protocol.cpp
+                 ${PROJECT_SOURCE_DIR}/runtime/atomic_file.cpp
+                 ${PROJECT_SOURCE_DIR}/runtime/thread_pool.cpp)
   target_include_directories(daemon_request_fuzz PRIVATE ${PROJECT_SOURCE_DIR})
   target_compile_definitions(daemon_request_fuzz PRIVATE CALIBD_VERSION="${PROJECT_VERSION}")
   target_compile_options(daemon_request_fuzz PRIVATE -fsanitize=fuzzer,address,undefined -g -O1

@@ -10,6 +10,7 @@ packages=(
   opencv-doc                        # OpenCV's sample views left01..14.jpg, real-photo tests
   python3-yaml python3-mrcal        # tests parse the exported ROS YAML and load the mrcal model
   chromium                          # tests open the HTML report headless
+  clang-format                      # tests check every source against .clang-format
   python3
 )
 if [ "$(id -u)" -eq 0 ]; then sudo=(); else sudo=(sudo); fi

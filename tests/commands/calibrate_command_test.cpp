@@ -14,6 +14,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "tests/commands/calibd_process.h"
+#include "tests/support/test_data_cache.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -29,8 +30,11 @@ class CalibrateCommandTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     // Five rendered views of the seed camera, shared by the tests.
-    views_dir_ = new fs::path(fs::temp_directory_path() / ("calibd_cli_views_" + std::to_string(::getpid())));
-    fs::create_directories(*views_dir_);
+    // Made once for every case (tests/support/test_data_cache.h), read only.
+    views_dir_ = new fs::path(calibd::testing::CachedTestData("calibrate_cli_views", RenderViews));
+    ASSERT_FALSE(views_dir_->empty());
+  }
+  static void RenderViews(const fs::path& dir) {
     const BoardSpec board;
     ViewGeneratorOptions vo;
     vo.num_views = 5;
@@ -41,14 +45,11 @@ class CalibrateCommandTest : public ::testing::Test {
                                      ro.margin_squares, &error);
     for (size_t i = 0; i < poses.size(); ++i) {
       ro.seed = ViewRenderSeed(vo.seed, static_cast<int>(i));
-      cv::imwrite((*views_dir_ / ("view0" + std::to_string(i) + ".png")).string(),
+      cv::imwrite((dir / ("view0" + std::to_string(i) + ".png")).string(),
                   RenderBoardView(MantaG201Camera(), MantaG201ImageSize(), board, poses[i], ro));
     }
   }
-  static void TearDownTestSuite() {
-    fs::remove_all(*views_dir_);
-    delete views_dir_;
-  }
+  static void TearDownTestSuite() { delete views_dir_; }
   void SetUp() override {
     dir_ = fs::temp_directory_path() /
            ("calibd_cli_" + std::to_string(::getpid()) + "_" +

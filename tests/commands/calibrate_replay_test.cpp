@@ -17,6 +17,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "tests/commands/calibd_process.h"
+#include "tests/support/test_data_cache.h"
 #include "tools/render/handheld_sequence.h"
 
 namespace calibd {
@@ -33,7 +34,7 @@ class CalibrateReplayTest : public ::testing::Test {
   static void SetUpTestSuite() {
     dir_ =
         new fs::path(fs::temp_directory_path() / ("calibd_replay_" + std::to_string(::getpid())));
-    fs::create_directories(*dir_ / "in");
+    fs::create_directories(*dir_);
     CameraIntrinsics camera = MantaG201Camera();
     camera.fx_px /= 2;
     camera.fy_px /= 2;
@@ -52,27 +53,35 @@ class CalibrateReplayTest : public ::testing::Test {
     HandheldSequence seq(camera, {812, 617}, BoardSpec(), o);
     ASSERT_TRUE(seq.error().empty()) << seq.error();
     truth_ = new std::vector<HandheldFrameTruth>(seq.frames());
-    for (int i = 0; i < seq.NumFrames(); ++i) {
-      char name[32];
-      std::snprintf(name, sizeof(name), "frame%04d.png", i);
-      cv::imwrite((*dir_ / "in" / name).string(), seq.Render(i));
-    }
+    // The frames are rendered once for every case (tests/support/test_data_cache.h), read only.
+    in_ = new fs::path(calibd::testing::CachedTestData("calibrate_replay_frames",
+                                                        [&seq](const fs::path& in) {
+      for (int i = 0; i < seq.NumFrames(); ++i) {
+        char name[32];
+        std::snprintf(name, sizeof(name), "frame%04d.png", i);
+        cv::imwrite((in / name).string(), seq.Render(i));
+      }
+    }));
+    ASSERT_FALSE(in_->empty());
   }
   static void TearDownTestSuite() {
     fs::remove_all(*dir_);
     delete dir_;
+    delete in_;
     delete truth_;
   }
-  static fs::path* dir_;
+  static fs::path* dir_;  // this process's outputs
+  static fs::path* in_;   // the rendered frames, shared
   static std::vector<HandheldFrameTruth>* truth_;
 };
 fs::path* CalibrateReplayTest::dir_ = nullptr;
+fs::path* CalibrateReplayTest::in_ = nullptr;
 std::vector<HandheldFrameTruth>* CalibrateReplayTest::truth_ = nullptr;
 
 TEST_F(CalibrateReplayTest, KeepsOnlyStillViewsAndReportsTheCapture) {
   const fs::path out = *dir_ / "result.json";
   const CommandRun r =
-      Calibd("--replay " + (*dir_ / "in").string() +
+      Calibd("--replay " + in_->string() +
              " --board 11x8 --square-mm 30 --method lm --quiet --out " + out.string());
   // 12: written, but 4 or 5 views fail the quality gate (it wants 10).
   ASSERT_EQ(r.status, 12) << r.output;
@@ -168,7 +177,7 @@ TEST(CalibrateReplayBundled, KeepsOneViewPerInFocusHoldAndSaysWhatIsMissing) {
 }
 
 TEST_F(CalibrateReplayTest, BadReplayArgumentsAreUsageErrors) {
-  const std::string in = (*dir_ / "in").string();
+  const std::string in = in_->string();
   const std::string out = (*dir_ / "bad.json").string();
   CommandRun r =
       Calibd("--replay " + in + " --images " + in + " --board 11x8 --square-mm 30 --out " + out);

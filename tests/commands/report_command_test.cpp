@@ -27,6 +27,7 @@
 #include "core/calibration.h"
 #include "core/report.h"
 #include "tests/commands/calibd_process.h"
+#include "tests/support/test_data_cache.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -43,7 +44,13 @@ class ReportCommandTest : public ::testing::Test {
     root_ = new fs::path(fs::temp_directory_path() /
                          ("calibd_report_cli_" + std::to_string(::getpid())));
     fs::remove_all(*root_);
-    fs::create_directories(*root_ / "images");
+    fs::create_directories(*root_);
+    // The rendered views and their document, made once for every case (tests/support).
+    data_ = new fs::path(calibd::testing::CachedTestData("report_cli_views", RenderData));
+    ASSERT_FALSE(data_->empty());
+  }
+  static void RenderData(const fs::path& dir) {
+    fs::create_directories(dir / "images");
     const BoardSpec board;
     ViewGeneratorOptions vo;
     vo.num_views = 3;
@@ -67,7 +74,7 @@ class ReportCommandTest : public ::testing::Test {
     for (size_t i = 0; i < poses.size(); ++i) {
       ro.seed = ViewRenderSeed(vo.seed, static_cast<int>(i));
       const std::string name = "view0" + std::to_string(i) + ".png";
-      cv::imwrite((*root_ / "images" / name).string(),
+      cv::imwrite((dir / "images" / name).string(),
                   RenderBoardView(MantaG201Camera(), MantaG201ImageSize(), board, poses[i], ro));
       ViewResult v;
       v.name = name;
@@ -83,26 +90,29 @@ class ReportCommandTest : public ::testing::Test {
     r.uncertainty.grid_rows = 2;
     r.uncertainty.projection_std_px = {0.3, 0.1, 0.35, 0.32, 0.12, 0.4};
     r.uncertainty.projection_std_max_px = 0.4;
-    std::ofstream(*root_ / "result.json") << nlohmann::json(r).dump(2);
+    std::ofstream(dir / "result.json") << nlohmann::json(r).dump(2);
   }
   static void TearDownTestSuite() {
     fs::remove_all(*root_);
     delete root_;
+    delete data_;
   }
   void SetUp() override {
     out_ = *root_ / ("out_" + std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()));
     fs::remove_all(out_);
   }
-  static std::string Calibration() { return (*root_ / "result.json").string(); }
-  static std::string Images() { return (*root_ / "images").string(); }
+  static std::string Calibration() { return (*data_ / "result.json").string(); }
+  static std::string Images() { return (*data_ / "images").string(); }
   CommandRun Report(const std::string& extra = "") const {
     return testing::RunCalibd("report --calibration " + Calibration() + " --out " +
                               out_.string() + " " + extra);
   }
-  static fs::path* root_;
+  static fs::path* root_;  // this process's outputs
+  static fs::path* data_;  // the shared rendered input, read only
   fs::path out_;
 };
 fs::path* ReportCommandTest::root_ = nullptr;
+fs::path* ReportCommandTest::data_ = nullptr;
 
 // The expected pictures and their sizes for the default options.
 std::vector<std::pair<std::string, cv::Size>> ExpectedPictures(int num_views) {

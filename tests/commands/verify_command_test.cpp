@@ -13,6 +13,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "tests/commands/calibd_process.h"
+#include "tests/support/test_data_cache.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -71,13 +72,20 @@ class VerifyCommandTest : public ::testing::Test {
     root_ = new fs::path(fs::temp_directory_path() /
                          ("calibd_verify_cli_" + std::to_string(::getpid())));
     fs::remove_all(*root_);
-    RenderViews(HalfManta(), 6, 7, *root_ / "calibration_images");
-    RenderViews(HalfManta(), 5, 21, *root_ / "same");
-    RenderViews(Drifted(), 5, 21, *root_ / "drifted");
+    fs::create_directories(*root_);
+    // Made once for every case (tests/support/test_data_cache.h), read only.
+    data_ = new fs::path(calibd::testing::CachedTestData(
+        "verify_cli_views", MakeData, {fs::path(CALIBD_BINARY_DIR) / "bin" / "calibd"}));
+    ASSERT_FALSE(data_->empty());
+  }
+  static void MakeData(const fs::path& dir) {
+    RenderViews(HalfManta(), 6, 7, dir / "calibration_images");
+    RenderViews(HalfManta(), 5, 21, dir / "same");
+    RenderViews(Drifted(), 5, 21, dir / "drifted");
     const CommandRun r =
-        RunCalibd("calibrate --images " + (*root_ / "calibration_images").string() +
+        RunCalibd("calibrate --images " + (dir / "calibration_images").string() +
                   " --board 11x8 --square-mm 30 --method lm --quiet --out " +
-                  (*root_ / "calibration.json").string());
+                  (dir / "calibration.json").string());
     // 12: written, with the verdict "fail" (6 views, the gate wants 10): verify reads it all
     // the same.
     ASSERT_EQ(r.status, 12) << r.output;
@@ -85,13 +93,14 @@ class VerifyCommandTest : public ::testing::Test {
   static void TearDownTestSuite() {
     fs::remove_all(*root_);
     delete root_;
+    delete data_;
   }
   void SetUp() override {
     dir_ = *root_ / ::testing::UnitTest::GetInstance()->current_test_info()->name();
     fs::create_directories(dir_);
   }
-  static std::string Calibration() { return (*root_ / "calibration.json").string(); }
-  static std::string Images(const char* set) { return (*root_ / set).string(); }
+  static std::string Calibration() { return (*data_ / "calibration.json").string(); }
+  static std::string Images(const char* set) { return (*data_ / set).string(); }
   static CommandRun Verify(const std::string& args) { return RunCalibd("verify " + args); }
   std::vector<std::string> Files() const {
     std::vector<std::string> names;
@@ -99,10 +108,12 @@ class VerifyCommandTest : public ::testing::Test {
     return names;
   }
 
-  static fs::path* root_;
+  static fs::path* root_;  // this process's outputs
+  static fs::path* data_;  // the shared rendered views and their calibration, read only
   fs::path dir_;
 };
 fs::path* VerifyCommandTest::root_ = nullptr;
+fs::path* VerifyCommandTest::data_ = nullptr;
 
 TEST_F(VerifyCommandTest, SameCameraIsOkAndWritesTheDocument) {
   const std::string out = (dir_ / "verification.json").string();

@@ -7,7 +7,7 @@
 //       [](const std::filesystem::path& dir) { ...write the images into dir... });
 //
 // The data lives in <build>/test_data/<key>-<stamp>/, where <stamp> is the size and
-// modification time of the running test executable: a rebuilt executable (its renderer or its
+// modification time of the running test executable (and of any `inputs`): a rebuilt executable (its renderer or its
 // parameters changed) never reads data an older build made. The first caller makes it in a
 // temporary folder under an exclusive lock (flock) and renames it into place, so a concurrent
 // caller waits and then reads complete data, and an interrupted make leaves nothing that looks
@@ -26,6 +26,7 @@
 #include <functional>
 #include <string>
 #include <system_error>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -37,19 +38,27 @@ namespace calibd::testing {
   std::abort();
 }
 
+// `inputs`: other programs the data is made with (e.g. the calibd binary, when `make` runs
+// `calibd calibrate`); their size and modification time enter the stamp too.
 inline std::filesystem::path CachedTestData(
-    const std::string& key, const std::function<void(const std::filesystem::path& dir)>& make) {
+    const std::string& key, const std::function<void(const std::filesystem::path& dir)>& make,
+    const std::vector<std::filesystem::path>& inputs = {}) {
   namespace fs = std::filesystem;
   std::error_code ec;
   const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
   if (ec) TestDataCacheFail("cannot resolve /proc/self/exe: " + ec.message());
-  const auto size = fs::file_size(exe, ec);
-  const auto mtime = fs::last_write_time(exe, ec).time_since_epoch().count();
-  if (ec) TestDataCacheFail("cannot stat " + exe.string() + ": " + ec.message());
+  std::string name = key;
+  std::vector<fs::path> stamped = {exe};
+  stamped.insert(stamped.end(), inputs.begin(), inputs.end());
+  for (const fs::path& file : stamped) {
+    const auto size = fs::file_size(file, ec);
+    if (ec) TestDataCacheFail("cannot stat " + file.string() + ": " + ec.message());
+    const auto mtime = fs::last_write_time(file, ec).time_since_epoch().count();
+    name += "-" + std::to_string(size) + "-" + std::to_string(mtime);
+  }
   const fs::path root = fs::path(CALIBD_BINARY_DIR) / "test_data";
   fs::create_directories(root, ec);
   if (ec) TestDataCacheFail("cannot create " + root.string() + ": " + ec.message());
-  const std::string name = key + "-" + std::to_string(size) + "-" + std::to_string(mtime);
   const fs::path dir = root / name;
 
   const std::string lock_path = (root / (key + ".lock")).string();

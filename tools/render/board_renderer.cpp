@@ -5,6 +5,9 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <limits>
+#include <memory>
+#include <mutex>
 #include <numbers>
 
 #include <Eigen/Geometry>
@@ -123,6 +126,129 @@ struct Texture {
   }
 };
 
+// The pixel rays of one camera: at each pixel centre, the exact inverse of the camera model
+// (by Newton's method, warm-started from the previous pixel of the row) and the inverse of the
+// projection's Jacobian there. They depend only on the camera and the image size, so a
+// sequence of frames (or views) of one camera computes them once: the most recent camera's
+// rays are kept, and a frame rendered from them is bit-identical to one that solved them anew.
+struct PixelRays {
+  std::array<double, CameraIntrinsics::kNumParams> camera;
+  ImageSize size;
+  std::vector<unsigned char> converged;  // row-major, width * height
+  std::vector<Eigen::Vector2d> xy;       // normalized, distorted-free ray coordinates
+  std::vector<Eigen::Matrix2d> jinv;     // d(x, y)/d(u, v)
+};
+
+std::shared_ptr<const PixelRays> SolvePixelRays(const CameraIntrinsics& camera,
+                                                const ImageSize& size) {
+  auto rays = std::make_shared<PixelRays>();
+  rays->camera = camera.ToArray();
+  rays->size = size;
+  const int width = size.width, height = size.height;
+  const size_t n = static_cast<size_t>(width) * height;
+  rays->converged.assign(n, 0);
+  rays->xy.resize(n);
+  rays->jinv.resize(n);
+  cv::parallel_for_(cv::Range(0, height), [&](const cv::Range& range) {
+    for (int v = range.start; v < range.end; ++v) {
+      Eigen::Vector2d xy;
+      if (!Unproject(camera, Eigen::Vector2d(0.0, v), &xy)) {
+        xy =
+            Eigen::Vector2d((0.0 - camera.cx_px) / camera.fx_px, (v - camera.cy_px) / camera.fy_px);
+      }
+      for (int u = 0; u < width; ++u) {
+        const size_t at = static_cast<size_t>(v) * width + u;
+        double uv[2];
+        Eigen::Matrix2d jac;
+        bool converged = false;
+        for (int it = 0; it < 20; ++it) {
+          ProjectWithJacobian(camera, xy.x(), xy.y(), uv, &jac);
+          const Eigen::Vector2d r(uv[0] - u, uv[1] - v);
+          if (r.squaredNorm() < 1e-18) {
+            converged = true;
+            break;
+          }
+          xy -= jac.inverse() * r;
+        }
+        if (!converged || !xy.allFinite()) {
+          // Outside the model's valid region: nothing of the board can be seen there.
+          xy = Eigen::Vector2d((u + 1.0 - camera.cx_px) / camera.fx_px,
+                               (v - camera.cy_px) / camera.fy_px);
+          continue;
+        }
+        rays->converged[at] = 1;
+        rays->xy[at] = xy;
+        rays->jinv[at] = jac.inverse();
+      }
+    }
+  });
+  return rays;
+}
+
+// The background texture at every pixel centre, for one texture and image size (kept like the
+// rays: the frames of a sequence share their texture).
+struct TextureImage {
+  std::array<double, 3 * Texture::kNumWaves + 2> key;
+  ImageSize size;
+  std::vector<double> value;  // row-major
+};
+
+std::array<double, 3 * Texture::kNumWaves + 2> TextureKey(const Texture& t) {
+  std::array<double, 3 * Texture::kNumWaves + 2> key;
+  for (int i = 0; i < Texture::kNumWaves; ++i) {
+    key[3 * i] = t.kx[i];
+    key[3 * i + 1] = t.ky[i];
+    key[3 * i + 2] = t.phase[i];
+  }
+  key[3 * Texture::kNumWaves] = t.amplitude;
+  key[3 * Texture::kNumWaves + 1] = t.level;
+  return key;
+}
+
+std::shared_ptr<const TextureImage> DrawTexture(const Texture& texture, const ImageSize& size) {
+  auto image = std::make_shared<TextureImage>();
+  image->key = TextureKey(texture);
+  image->size = size;
+  image->value.resize(static_cast<size_t>(size.width) * size.height);
+  cv::parallel_for_(cv::Range(0, size.height), [&](const cv::Range& range) {
+    for (int v = range.start; v < range.end; ++v) {
+      for (int u = 0; u < size.width; ++u) {
+        image->value[static_cast<size_t>(v) * size.width + u] = texture.At(u, v);
+      }
+    }
+  });
+  return image;
+}
+
+// The most recent rays and texture, shared by every thread that renders.
+std::mutex g_cache_mu;
+std::shared_ptr<const PixelRays> g_rays;
+std::shared_ptr<const TextureImage> g_texture;
+
+std::shared_ptr<const PixelRays> RaysFor(const CameraIntrinsics& camera, const ImageSize& size) {
+  {
+    std::lock_guard<std::mutex> lock(g_cache_mu);
+    if (g_rays && g_rays->camera == camera.ToArray() && g_rays->size == size) return g_rays;
+  }
+  auto rays = SolvePixelRays(camera, size);
+  std::lock_guard<std::mutex> lock(g_cache_mu);
+  g_rays = rays;
+  return rays;
+}
+
+std::shared_ptr<const TextureImage> TextureFor(const Texture& texture, const ImageSize& size) {
+  {
+    std::lock_guard<std::mutex> lock(g_cache_mu);
+    if (g_texture && g_texture->key == TextureKey(texture) && g_texture->size == size) {
+      return g_texture;
+    }
+  }
+  auto image = DrawTexture(texture, size);
+  std::lock_guard<std::mutex> lock(g_cache_mu);
+  g_texture = image;
+  return image;
+}
+
 }  // namespace
 
 std::vector<std::string> RenderOptions::Validate() const {
@@ -190,6 +316,27 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
   const Texture texture(options);
   const double black = options.black_level, white = options.white_level;
 
+  // Where the board can be seen: the bounding box, in normalized ray coordinates, of the board's
+  // outline (margin included) over every time sample. When the outline is wholly in front of
+  // the camera, the rays that meet the board lie inside its projected (convex) quadrilateral,
+  // so a pixel whose footprint stays outside the box sees only background in every sample: it
+  // gets exactly the sum the sample loop would add, without classifying a point.
+  bool board_box_valid = true;
+  double box_x0 = std::numeric_limits<double>::infinity(), box_x1 = -box_x0;
+  double box_y0 = box_x0, box_y1 = -box_x0;
+  for (const Eigen::Matrix3d& h : board_from_ray) {
+    const Eigen::Matrix3d cam_from_plane = h.inverse();
+    for (const auto& [bx, by] : {std::pair{b_x0, b_y0}, std::pair{b_x1, b_y0},
+                                 std::pair{b_x1, b_y1}, std::pair{b_x0, b_y1}}) {
+      const Eigen::Vector3d p = cam_from_plane * Eigen::Vector3d(bx, by, 1.0);
+      if (!(p.z() > 1e-9) || !p.allFinite()) board_box_valid = false;
+      box_x0 = std::min(box_x0, p.x() / p.z());
+      box_x1 = std::max(box_x1, p.x() / p.z());
+      box_y0 = std::min(box_y0, p.y() / p.z());
+      box_y1 = std::max(box_y1, p.y() / p.z());
+    }
+  }
+
   // Uniformity probe: a (ss + 1)^2 grid spanning the pixel including its borders.
   std::vector<double> probe(ss + 1);
   for (int i = 0; i <= ss; ++i) probe[i] = -0.5 + static_cast<double>(i) / ss;
@@ -219,50 +366,39 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
     return ((ix + iy) & 1) == 0 ? 0 : 1;
   };
 
+  const std::shared_ptr<const PixelRays> rays = RaysFor(camera, image_size);
+  const std::shared_ptr<const TextureImage> background = TextureFor(texture, image_size);
   cv::Mat radiance(height, width, CV_32F);
   cv::parallel_for_(cv::Range(0, height), [&](const cv::Range& range) {
     for (int v = range.start; v < range.end; ++v) {
       float* out = radiance.ptr<float>(v);
-      // Exact inverse of the camera model at each pixel centre by Newton's method, warm-started
-      // from the previous pixel; sub-samples use the local linearization (error < 1e-6 px for
-      // any realistic distortion over half a pixel).
-      Eigen::Vector2d xy;
-      if (!Unproject(camera, Eigen::Vector2d(0.0, v), &xy)) {
-        xy =
-            Eigen::Vector2d((0.0 - camera.cx_px) / camera.fx_px, (v - camera.cy_px) / camera.fy_px);
-      }
+      // The exact inverse of the camera model at each pixel centre (PixelRays); sub-samples use
+      // the local linearization (error < 1e-6 px for any realistic distortion over half a pixel).
       for (int u = 0; u < width; ++u) {
-        double uv[2];
-        Eigen::Matrix2d jac;
-        bool converged = false;
-        for (int it = 0; it < 20; ++it) {
-          ProjectWithJacobian(camera, xy.x(), xy.y(), uv, &jac);
-          const Eigen::Vector2d r(uv[0] - u, uv[1] - v);
-          if (r.squaredNorm() < 1e-18) {
-            converged = true;
-            break;
-          }
-          xy -= jac.inverse() * r;
-        }
-        if (!converged || !xy.allFinite()) {
-          const double bg = texture.At(u, v);
+        const size_t at = static_cast<size_t>(v) * width + u;
+        const double bg = background->value[at];
+        if (!rays->converged[at]) {
           // Outside the model's valid region: nothing of the board can be seen there.
           out[u] = static_cast<float>(bg);
-          xy = Eigen::Vector2d((u + 1.0 - camera.cx_px) / camera.fx_px,
-                               (v - camera.cy_px) / camera.fy_px);
           continue;
         }
-        const Eigen::Matrix2d jinv = jac.inverse();
-        // The background texture costs four sines: evaluate it only for pixels that see it.
-        double level[3] = {black, white, 0.0};
-        bool have_bg = false;
-        auto value = [&](int cls) {
-          if (cls == 2 && !have_bg) {
-            level[2] = texture.At(u, v);
-            have_bg = true;
+        const Eigen::Vector2d& xy = rays->xy[at];
+        const Eigen::Matrix2d& jinv = rays->jinv[at];
+        if (board_box_valid) {
+          // Twice the pixel's half-footprint (probes and lattice stay within +-0.5 px), and
+          // some slack for rounding.
+          const double fx = std::abs(jinv(0, 0)) + std::abs(jinv(0, 1)) + 1e-9;
+          const double fy = std::abs(jinv(1, 0)) + std::abs(jinv(1, 1)) + 1e-9;
+          if (xy.x() + fx < box_x0 || xy.x() - fx > box_x1 || xy.y() + fy < box_y0 ||
+              xy.y() - fy > box_y1) {
+            double sum = 0.0;
+            for (int k = 0; k < num_t; ++k) sum += bg;
+            out[u] = static_cast<float>(sum / num_t);
+            continue;
           }
-          return level[cls];
-        };
+        }
+        const double level[3] = {black, white, bg};
+        auto value = [&](int cls) { return level[cls]; };
         double sum = 0.0;
         for (int k = 0; k < num_t; ++k) {
           const Eigen::Matrix3d& h = board_from_ray[k];
