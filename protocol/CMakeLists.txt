@@ -4,6 +4,8 @@
 add_library(calibd_protocol STATIC
   control_client.cpp
   control_protocol.cpp
+  replies.cpp
+  status.cpp
 )
 target_compile_options(calibd_protocol PRIVATE ${CALIBD_WARNINGS})
 target_include_directories(calibd_protocol PUBLIC ${PROJECT_SOURCE_DIR})

@@ -1,0 +1,280 @@
+// The daemon's status and the payloads of its events, as typed structs with one JSON codec:
+// what `status` answers, what every event carries, and what calibctl reads. The daemon fills
+// these structs and sends to_json of them; calibctl reads them with from_json. Nothing else
+// reads a field of the status by its key.
+//
+// How the structs map to the wire:
+//   - Every member is a std::optional named as its key. Set: the key is written with the
+//     member's value. Unset: the key is absent, except for the members marked "nullable",
+//     which are always written, as null when unset.
+//   - "always" below says the daemon sets the member in every status; "when ..." says when
+//     it is set (otherwise the key is absent).
+//   - Number types are the wire's: integers are written as JSON integers, doubles as JSON
+//     floats (0.0, never 0), so to_json of what the daemon filled is the daemon's JSON, key for
+//     key and type for type (tests/protocol/status_test.cpp checks it on statuses captured
+//     from calibd run, in tests/protocol/data/). A non-finite double is written as null (JSON
+//     has no NaN) and read back unset: the daemon never sends one.
+//   - Units are in the names (_px, _s, _fraction) or given below.
+//
+// Reading (from_json) is lenient, because the peer may be a daemon of another version, or
+// anything that can connect: a member that is missing, null, or of another type leaves the
+// member unset, and nothing throws or aborts. The rules per type are in protocol/json_fields.h
+// (in short: an integer member takes only a JSON integer in range, a double member any number,
+// a list or map member drops the elements of another type). Unknown keys are ignored. The one
+// exception is Failure (below), which keeps what a peer said went wrong in whatever form.
+//
+// Events are sent as {"event": "<kind>", ...payload} (protocol/control_protocol.h
+// EventMessage); the structs here are the payloads, without the "event" key.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+namespace calibd::protocol {
+
+// The ten parameters of the camera model, in pixels (fx, fy, skew, cx, cy) and dimensionless
+// (the Brown-Conrady distortion k1, k2, p1, p2, k3). The daemon sets all ten.
+struct Intrinsics {
+  std::optional<double> fx, fy, skew, cx, cy, k1, k2, p1, p2, k3;
+};
+
+// One reason of a verdict: a quality-gate check (core/quality_gate.h GateCheck: the object
+// form), or, from documents of other versions, a plain string (`text`). to_json writes the
+// string when `text` is set, else the object of the members set.
+struct VerdictReason {
+  std::optional<std::string> text;    // the reason was a string
+  std::optional<std::string> figure;  // the figure checked: "rms_px", "num_views", ...
+  std::optional<double> value;        // its value, in the figure's unit
+  std::optional<double> limit;        // the limit it is checked against
+  std::optional<std::string> rule;    // "<=", ">=", ...
+  std::optional<bool> passed;
+  std::optional<std::string> message;  // "coverage = 0.42: must be >= 0.6"
+};
+
+// status.camera: the frame source.
+struct CameraStatus {
+  std::optional<std::string> source;           // always: "replay", "aravis", ... (camera.source)
+  std::optional<bool> connected;               // always: streaming now
+  std::optional<std::string> state;            // always: the source's state ("streaming", ...)
+  std::optional<uint64_t> frames;              // always: frames received since the start
+  std::optional<uint64_t> incomplete;          // always: frames the camera delivered incomplete
+  std::optional<uint64_t> skipped;             // always: frames dropped because processing lagged
+  std::optional<uint64_t> underruns;           // always: buffer underruns
+  std::optional<uint64_t> unreadable;          // always: frames that could not be read (replay)
+  std::optional<uint64_t> invalid;             // always: frames refused before detection
+  std::optional<double> fps;                   // always: frames per second, rounded to 0.01
+  std::optional<std::string> error;            // when the camera cannot be opened or started
+  std::optional<std::string> last_unreadable;  // when a frame was unreadable: the last one
+  std::optional<std::string> last_invalid;     // when a frame was invalid: "frame N: why"
+};
+
+// status.capture.uncertainty: the intermediate calibration's parameter uncertainty, when the
+// capture's readiness depends on it (capture.max_focal_std_fraction, max_principal_std_px)
+// and one has been computed.
+struct CaptureUncertainty {
+  std::optional<int> views;                  // kept views it was computed on
+  std::optional<double> focal_std_fraction;  // std of fx, fy over their value
+  std::optional<double> principal_std_px;    // std of cx, cy
+};
+
+// status.capture: the capture session's guidance (core/capture_scheduler.h CaptureGuidance).
+struct CaptureStatus {
+  std::optional<int> kept;                          // always: views kept (0 before the first frame)
+  std::optional<int> target;                        // always: views wanted (capture.min_views)
+  std::optional<double> coverage;                   // always: fraction of the image's cells covered
+  std::optional<double> border_coverage;            // always: the same for the outer ring of cells
+  std::optional<bool> ready;                        // always: enough views to calibrate well
+  std::optional<std::vector<std::string>> missing;  // always: what is missing, one line each
+                                                    // (["no frame seen yet"] before a frame)
+  std::optional<std::map<std::string, int>> rejected;  // always: frames rejected, by reason
+                                                       // ({} before the first frame)
+  std::optional<int> frames_seen;                      // always: frames the session's scheduler saw
+  std::optional<std::string> next_pose;  // when there is a suggestion: where to hold the board
+  std::optional<CaptureUncertainty> uncertainty;  // when computed (see above)
+  std::optional<uint64_t> frames_wrong_size;      // always: frames refused for their size
+  std::optional<std::string> error;               // while frames are not of the session's size
+  std::optional<std::string> session_save_error;  // while the session cannot be saved
+};
+
+// status.optimizer: the calibration running, or the last one.
+struct OptimizerStatus {
+  std::optional<std::string> method;   // always: calibration.method ("hybrid", "lm", ...)
+  std::optional<bool> running;         // always
+  std::optional<std::string> phase;    // always: "zhang", "qpso", "lm" ("" before a run)
+  std::optional<int> iteration;        // always: within the phase
+  std::optional<int> iterations;       // always: the phase's budget
+  std::optional<double> best_fitness;  // always: the phase's objective, px^2
+  std::optional<int64_t> evaluations;  // always: objective evaluations so far
+};
+
+// The candidate calibration in brief: status.result and the result event's "result".
+struct ResultSummary {
+  std::optional<double> rms_px;            // always: reprojection RMS
+  std::optional<std::string> method;       // always ("" when the document has none)
+  std::optional<std::string> termination;  // always: "converged", ... ("" when none)
+  std::optional<std::string> finished_at;  // always: UTC, ISO 8601 ("" when none)
+  std::optional<uint64_t> views;           // always: views in the calibration
+  std::optional<std::string> verdict;      // when the document has one: "pass" or "fail"
+  std::optional<std::vector<VerdictReason>> verdict_reasons;  // when the document has them
+  std::optional<double> held_out_rms_px;  // when validated: leave-one-view-out RMS
+  std::optional<Intrinsics> intrinsics;   // when the document has them
+};
+
+// status.active: the active calibration in brief.
+struct ActiveSummary {
+  std::optional<std::string> id;            // always: its history id ("" when none)
+  std::optional<std::string> activated_at;  // always: UTC, ISO 8601 ("" when none)
+  std::optional<double> rms_px;             // always (0.0 when the document has none)
+  std::optional<std::string> verdict;       // when the document has one
+};
+
+// The last verification in brief: status.verification, each entry of the verification
+// trend, and the payload of the drift event.
+struct VerificationSummary {
+  std::optional<std::string> verdict;         // nullable, always: "ok", "degraded", "drifted";
+                                              // null when the verification could not decide
+  std::optional<std::string> verified_at;     // always: UTC, ISO 8601 ("" when unknown)
+  std::optional<std::string> calibration_id;  // always: the calibration verified ("" unknown)
+  std::optional<std::string> error;           // when it could not decide: why
+  std::optional<std::vector<std::string>> reasons;  // when decided: every rule that fired
+  std::optional<int> views;                         // when decided: fresh views used
+  std::optional<std::string> trigger;               // when decided: "request" or "periodic"
+  std::optional<double> residual_rms_px;     // when decided (not after a restart): residual RMS
+  std::optional<double> residual_ratio;      // with it: residuals over their prediction
+  std::optional<double> significance_sigma;  // when a refit ran: how far the intrinsics moved
+  std::optional<double> projection_rms_px;   // with it: what the move means in pixels
+};
+
+// status.verification_progress: while verifying.
+struct VerificationProgress {
+  std::optional<uint64_t> kept;  // fresh views kept so far
+  std::optional<int> target;     // fresh views wanted (verify.views)
+};
+
+// status.failure: why the last calibration failed. Lenient in its own way: a "failure" that is
+// present but not an object still reads as a Failure (without message), and a number sent as
+// the message is kept as its JSON text ("5"), so the operator sees that something failed.
+struct Failure {
+  std::optional<std::string> message;
+};
+
+// The status object: the `status` reply's data, the status event, a state event's "status".
+struct Status {
+  std::optional<std::string> state;          // always: "idle", "capturing", "calibrating",
+                                             // "done", "failed", "verifying"
+  std::optional<std::string> state_since;    // always: when the state was entered, UTC ISO 8601
+  std::optional<CameraStatus> camera;        // always
+  std::optional<CaptureStatus> capture;      // always
+  std::optional<OptimizerStatus> optimizer;  // always
+  std::optional<ResultSummary> result;       // nullable, always: the candidate; null when none
+  std::optional<ActiveSummary> active;       // nullable, always: null when none is active
+  std::optional<int> history;                // always: calibrations in the history
+  std::optional<VerificationSummary> verification;  // nullable, always: null before the first
+  std::optional<VerificationProgress> verification_progress;  // in state verifying
+  std::optional<Failure> failure;  // in state failed, when the failure has a message
+  // Read from a daemon before "failure" existed (a reply reserves "error" for errors, so the
+  // daemon never sets it today). Written when set.
+  std::optional<std::string> error;
+};
+
+// ---- Event payloads ----
+
+// "state": the state changed.
+struct StateEvent {
+  std::optional<std::string> state;     // always: the new state
+  std::optional<std::string> previous;  // always: the state left
+  std::optional<std::string> reason;    // always: why ("start_capture", the failure, ...)
+  std::optional<Status> status;         // always: the status after the change
+};
+
+// "view": a frame was kept or rejected as a view. Three forms:
+//   rejected:      frame, kept (false), reason (RejectReasonName), kept_count, coverage
+//   kept:          frame, kept (true), reason (why it was kept), kept_count, coverage, ready,
+//                  missing
+//   verification:  frame, kept (true), verification (true), reason, kept_count (fresh views)
+struct ViewEvent {
+  std::optional<uint64_t> frame;  // the frame's id
+  std::optional<bool> kept;
+  std::optional<bool> verification;  // a fresh view of a verification
+  std::optional<std::string> reason;
+  std::optional<int> kept_count;                    // views kept now
+  std::optional<double> coverage;                   // as status.capture.coverage
+  std::optional<bool> ready;                        // when kept: as status.capture.ready
+  std::optional<std::vector<std::string>> missing;  // when kept: as status.capture.missing
+};
+
+// "progress": the optimizer's progress, at most every 100 ms while calibrating.
+struct ProgressEvent {
+  std::optional<std::string> phase;      // always: "zhang", "qpso", "lm"
+  std::optional<int> iteration;          // always
+  std::optional<int> iterations;         // always
+  std::optional<double> best_fitness;    // always: px^2
+  std::optional<int64_t> evaluations;    // always
+  std::optional<Intrinsics> parameters;  // always: the best parameters so far
+};
+
+// "result": a calibration finished (result), or a candidate was activated (activated and
+// result).
+struct ResultEvent {
+  std::optional<std::string> activated;  // when saved: the new active calibration's id
+  std::optional<ResultSummary> result;   // nullable, always: the candidate
+};
+
+// "drift": a verification finished; the payload is its VerificationSummary.
+using DriftEvent = VerificationSummary;
+// "status": the status once a second; the payload is the Status.
+using StatusEvent = Status;
+
+// ---- Codec ----
+// to_json writes what is set (see the top); from_json never throws and resets `out` first.
+
+void to_json(nlohmann::json& j, const Intrinsics& v);
+void from_json(const nlohmann::json& j, Intrinsics& v);
+void to_json(nlohmann::json& j, const VerdictReason& v);
+void from_json(const nlohmann::json& j, VerdictReason& v);
+void to_json(nlohmann::json& j, const CameraStatus& v);
+void from_json(const nlohmann::json& j, CameraStatus& v);
+void to_json(nlohmann::json& j, const CaptureUncertainty& v);
+void from_json(const nlohmann::json& j, CaptureUncertainty& v);
+void to_json(nlohmann::json& j, const CaptureStatus& v);
+void from_json(const nlohmann::json& j, CaptureStatus& v);
+void to_json(nlohmann::json& j, const OptimizerStatus& v);
+void from_json(const nlohmann::json& j, OptimizerStatus& v);
+void to_json(nlohmann::json& j, const ResultSummary& v);
+void from_json(const nlohmann::json& j, ResultSummary& v);
+void to_json(nlohmann::json& j, const ActiveSummary& v);
+void from_json(const nlohmann::json& j, ActiveSummary& v);
+void to_json(nlohmann::json& j, const VerificationSummary& v);
+void from_json(const nlohmann::json& j, VerificationSummary& v);
+void to_json(nlohmann::json& j, const VerificationProgress& v);
+void from_json(const nlohmann::json& j, VerificationProgress& v);
+void to_json(nlohmann::json& j, const Failure& v);
+void from_json(const nlohmann::json& j, Failure& v);
+void to_json(nlohmann::json& j, const Status& v);
+void from_json(const nlohmann::json& j, Status& v);
+void to_json(nlohmann::json& j, const StateEvent& v);
+void from_json(const nlohmann::json& j, StateEvent& v);
+void to_json(nlohmann::json& j, const ViewEvent& v);
+void from_json(const nlohmann::json& j, ViewEvent& v);
+void to_json(nlohmann::json& j, const ProgressEvent& v);
+void from_json(const nlohmann::json& j, ProgressEvent& v);
+void to_json(nlohmann::json& j, const ResultEvent& v);
+void from_json(const nlohmann::json& j, ResultEvent& v);
+
+// The kind of an event message ({"event": "<kind>", ...}); nullopt when `message` is not an
+// object or its "event" is not a string.
+std::optional<std::string> EventKindOf(const nlohmann::json& message);
+// An event message without its "event" key (an empty object when `message` is not an
+// object): what a reader shows of an event it has no struct for.
+nlohmann::json EventPayloadOf(const nlohmann::json& message);
+// The status object in a reply: the reply's "status" member when it is an object and the
+// reply has no "state" of its own, else the reply itself (the status reply carries the status
+// as its data).
+const nlohmann::json& StatusObjectOf(const nlohmann::json& reply);
+
+}  // namespace calibd::protocol
