@@ -7,27 +7,18 @@
 #include <optional>
 
 #include "protocol/control_protocol.h"
+#include "protocol/replies.h"
+#include "protocol/status.h"
 
 namespace calibd::ctl {
 namespace {
 
 using json = nlohmann::json;
 
-// ---- Defensive access: a daemon of another version may send anything. ----
-
-// The member `key` of `object` when `object` is an object and the member is not null.
-const json* Get(const json& object, const char* key) {
-  if (!object.is_object()) return nullptr;
-  const auto it = object.find(key);
-  if (it == object.end() || it->is_null()) return nullptr;
-  return &*it;
-}
-
-const json& Member(const json& object, const char* key) {
-  static const json kNull;
-  const json* value = Get(object, key);
-  return value == nullptr ? kNull : *value;
-}
+// ---- What a daemon of another version may send: every field is optional. ----
+// The status, events and replies are read through their codecs (protocol/status.h,
+// protocol/replies.h), which leave a missing, null or wrongly typed field unset; here an
+// unset field prints as "-".
 
 std::string Printf(const char* format, double value) {
   char buffer[64];
@@ -35,76 +26,55 @@ std::string Printf(const char* format, double value) {
   return buffer;
 }
 
-// Any scalar as text: strings as they are, numbers and booleans as JSON writes them; "-" for
-// missing, null, arrays and objects.
-std::string Text(const json* value) {
-  if (value == nullptr) return "-";
-  if (value->is_string()) return value->get<std::string>();
-  if (value->is_boolean()) return value->get<bool>() ? "yes" : "no";
-  if (value->is_number()) return value->dump();
-  return "-";
-}
-std::string Text(const json& object, const char* key) { return Text(Get(object, key)); }
+std::string Text(const std::optional<std::string>& value) { return value ? *value : "-"; }
 
-// Why the last calibration failed, from a status: its "failure" {"message": ...} ("error" from
-// a daemon before it was renamed: "error" is reserved in a reply). nullopt when there is none.
-std::optional<std::string> FailureText(const json& status) {
-  if (const json* failure = Get(status, "failure")) return Text(*failure, "message");
-  if (const json* error = Get(status, "error")) return Text(error);
+// An integer count.
+template <typename T>
+std::string Count(const std::optional<T>& value) {
+  return value ? std::to_string(*value) : "-";
+}
+
+// A number with `format` (printf), "-" when unset or not finite.
+std::string Number(const std::optional<double>& value, const char* format) {
+  if (!value || !std::isfinite(*value)) return "-";
+  return Printf(format, *value);
+}
+
+// A ratio as a percentage, "-" when unset or not finite.
+std::string Percent(const std::optional<double>& value) {
+  if (!value || !std::isfinite(*value)) return "-";
+  return Printf("%.0f%%", std::floor(*value * 100.0 + 1e-9));
+}
+
+template <typename T>
+double Fraction(const std::optional<T>& numerator, const std::optional<T>& denominator) {
+  if (!numerator || !denominator) return NAN;
+  const double d = static_cast<double>(*denominator);
+  if (d <= 0) return NAN;
+  return static_cast<double>(*numerator) / d;
+}
+
+double OrNan(const std::optional<double>& value) { return value ? *value : NAN; }
+
+// Why the last calibration failed, from a status: its "failure" ("error" from a daemon before
+// it was renamed: "error" is reserved in a reply). nullopt when there is none.
+std::optional<std::string> FailureText(const protocol::Status& status) {
+  if (status.failure) return Text(status.failure->message);
+  if (status.error) return *status.error;
   return std::nullopt;
 }
 
-// A number with `format` (printf), "-" when it is not a finite number.
-std::string Number(const json* value, const char* format) {
-  if (value == nullptr || !value->is_number()) return "-";
-  const double x = value->get<double>();
-  if (!std::isfinite(x)) return "-";
-  return Printf(format, x);
-}
-std::string Number(const json& object, const char* key, const char* format) {
-  return Number(Get(object, key), format);
-}
-
-// An integer count; a float that is whole prints without decimals.
-std::string Count(const json& object, const char* key) {
-  const json* value = Get(object, key);
-  if (value == nullptr || !value->is_number()) return "-";
-  if (value->is_number_integer()) return value->dump();
-  return Number(value, "%.0f");
-}
-
-bool IsTrue(const json& object, const char* key) {
-  const json* value = Get(object, key);
-  return value != nullptr && value->is_boolean() && value->get<bool>();
-}
-
-// A ratio as a percentage, "-" when not a number.
-std::string Percent(const json& object, const char* key) {
-  const json* value = Get(object, key);
-  if (value == nullptr || !value->is_number()) return "-";
-  const double x = value->get<double>();
-  if (!std::isfinite(x)) return "-";
-  return Printf("%.0f%%", std::floor(x * 100.0 + 1e-9));
-}
-
-double Fraction(const json& numerator, const json& denominator) {
-  if (!numerator.is_number() || !denominator.is_number()) return NAN;
-  const double d = denominator.get<double>();
-  if (d <= 0) return NAN;
-  return numerator.get<double>() / d;
-}
-
-// The strings of an array. An object element is a check (core/quality_gate.h GateCheck:
-// verdict_reasons in a result document) and shows as its "message", else its "figure";
-// anything else that is not a scalar shows as "-".
-std::vector<std::string> Strings(const json& value) {
+// A verdict's reasons as text: a check (core/quality_gate.h GateCheck) shows as its message,
+// else its figure.
+std::vector<std::string> ReasonTexts(
+    const std::optional<std::vector<protocol::VerdictReason>>& reasons) {
   std::vector<std::string> out;
-  if (!value.is_array()) return out;
-  for (const auto& item : value) {
-    if (item.is_object()) {
-      out.push_back(Get(item, "message") != nullptr ? Text(item, "message") : Text(item, "figure"));
+  if (!reasons) return out;
+  for (const auto& r : *reasons) {
+    if (r.text) {
+      out.push_back(*r.text);
     } else {
-      out.push_back(Text(&item));
+      out.push_back(r.message ? *r.message : Text(r.figure));
     }
   }
   return out;
@@ -123,42 +93,47 @@ std::string Line(const std::string& label, const std::string& value) {
   return out + value + "\n";
 }
 
-std::string RmsText(const json& object, const char* key) {
-  const std::string rms = Number(object, key, "%.4f");
+std::string RmsText(const std::optional<double>& rms_px) {
+  const std::string rms = Number(rms_px, "%.4f");
   return rms == "-" ? "-" : rms + " px";
 }
 
 // "RMS 0.0120 px, 15 views, verdict pass, converged, finished T" for a result summary.
-std::string ResultSummary(const json& result) {
-  std::string out = "RMS " + RmsText(result, "rms_px");
-  if (Get(result, "views") != nullptr) {
-    const json& views = Member(result, "views");
-    // A summary counts views; a full document lists them.
-    out += ", " + (views.is_array() ? std::to_string(views.size()) : Count(result, "views")) +
-           " views";
-  }
-  out += ", verdict " + Text(result, "verdict");
-  const auto reasons = Strings(Member(result, "verdict_reasons"));
+std::string ResultSummaryText(const protocol::ResultSummary& result) {
+  std::string out = "RMS " + RmsText(result.rms_px);
+  if (result.views) out += ", " + Count(result.views) + " views";
+  out += ", verdict " + Text(result.verdict);
+  const auto reasons = ReasonTexts(result.verdict_reasons);
   if (!reasons.empty()) out += " (" + Join(reasons, "; ") + ")";
-  if (Get(result, "termination") != nullptr) out += ", " + Text(result, "termination");
-  if (Get(result, "finished_at") != nullptr) out += ", finished " + Text(result, "finished_at");
+  if (result.termination) out += ", " + *result.termination;
+  if (result.finished_at) out += ", finished " + *result.finished_at;
   return out;
 }
 
-std::string CaptureBarText(const json& kept, const json& target, const json& coverage,
-                           int width) {
-  return ProgressBar(coverage, width) + " " + Text(kept.is_null() ? nullptr : &kept) + "/" +
-         Text(target.is_null() ? nullptr : &target) + " views";
+std::string CaptureBarText(const std::optional<int>& kept, const std::optional<int>& target,
+                           const std::optional<double>& coverage, int width) {
+  return ProgressBar(OrNan(coverage), width) + " " + Count(kept) + "/" + Count(target) + " views";
 }
 
-std::string OptimizerBarText(const json& phase, const json& iteration, const json& iterations,
-                             int width) {
-  std::string out = phase.is_string() ? phase.get<std::string>() + " " : "";
-  const double fraction = Fraction(iteration, iterations);
-  out += ProgressBar(fraction, width);
-  out += " " + Text(iteration.is_null() ? nullptr : &iteration) + "/" +
-         Text(iterations.is_null() ? nullptr : &iterations);
+std::string OptimizerBarText(const std::optional<std::string>& phase,
+                             const std::optional<int>& iteration,
+                             const std::optional<int>& iterations, int width) {
+  std::string out = phase ? *phase + " " : "";
+  out += ProgressBar(Fraction(iteration, iterations), width);
+  out += " " + Count(iteration) + "/" + Count(iterations);
   return out;
+}
+
+// The parameter `name` ("fx", ..., "k3") of `k`.
+const std::optional<double>& Param(const protocol::Intrinsics& k, const std::string& name) {
+  static const std::optional<double> kUnset;
+  const std::pair<const char*, const std::optional<double>*> params[] = {
+      {"fx", &k.fx}, {"fy", &k.fy}, {"skew", &k.skew}, {"cx", &k.cx}, {"cy", &k.cy},
+      {"k1", &k.k1}, {"k2", &k.k2}, {"p1", &k.p1},     {"p2", &k.p2}, {"k3", &k.k3}};
+  for (const auto& [n, value] : params) {
+    if (name == n) return *value;
+  }
+  return kUnset;
 }
 
 // Reads a number for --timeout; false unless the whole text is a finite number.
@@ -314,8 +289,9 @@ ParseOutcome ParseArgs(const std::vector<std::string>& args, const char* env_soc
     } else if (arg == "--format" || arg == "--out" || arg == "--camera-name") {
       std::string v;
       if (!take_value(&v)) return ParseOutcome::kUsageError;
-      (arg == "--format" ? options->format : arg == "--out" ? options->out : options->camera_name) =
-          v;
+      (arg == "--format" ? options->format
+       : arg == "--out"  ? options->out
+                         : options->camera_name) = v;
     } else if (arg.size() > 1 && arg[0] == '-') {
       *error = "unknown option " + arg;
       return ParseOutcome::kUsageError;
@@ -333,8 +309,8 @@ ParseOutcome ParseArgs(const std::vector<std::string>& args, const char* env_soc
     return ParseOutcome::kUsageError;
   }
   if (positional.size() > 1) {
-    *error = "one command at a time: got \"" + positional[0] + "\" and then \"" + positional[1] +
-             "\"";
+    *error =
+        "one command at a time: got \"" + positional[0] + "\" and then \"" + positional[1] + "\"";
     return ParseOutcome::kUsageError;
   }
   options->command = positional[0];
@@ -353,8 +329,8 @@ ParseOutcome ParseArgs(const std::vector<std::string>& args, const char* env_soc
     return ParseOutcome::kUsageError;
   }
   const bool writes = options->command == "export" || options->command == "report";
-  if (!writes && (!options->format.empty() || !options->out.empty() ||
-                  !options->camera_name.empty())) {
+  if (!writes &&
+      (!options->format.empty() || !options->out.empty() || !options->camera_name.empty())) {
     *error = "--format, --out and --camera-name only apply to export and report";
     return ParseOutcome::kUsageError;
   }
@@ -418,209 +394,171 @@ std::string ProgressBar(const json& fraction, int width) {
 
 // ---- Replies ----
 
-const json& StatusOf(const json& reply) {
-  const json* status = Get(reply, "status");
-  if (status != nullptr && status->is_object() && Get(reply, "state") == nullptr) return *status;
-  return reply;
-}
+const json& StatusOf(const json& reply) { return protocol::StatusObjectOf(reply); }
 
-json ResultOf(const json& reply) {
-  if (!reply.is_object()) return nullptr;
-  if (reply.contains("result")) return reply["result"];
-  json result = reply;
-  result.erase("id");
-  result.erase("ok");
-  return result;
-}
+json ResultOf(const json& reply) { return protocol::ResultDocumentOf(reply); }
 
-std::string FormatStatus(const json& status) {
+std::string FormatStatus(const json& status_json) {
+  const auto status = status_json.get<protocol::Status>();
   std::string out;
-  std::string state = Text(status, "state");
-  if (Get(status, "state_since") != nullptr) state += " since " + Text(status, "state_since");
+  std::string state = Text(status.state);
+  if (status.state_since) state += " since " + *status.state_since;
   out += Line("state", state);
   if (const auto failure = FailureText(status)) out += Line("error", *failure);
 
-  const json& camera = Member(status, "camera");
-  if (!camera.is_object()) {
+  if (!status.camera) {
     out += Line("camera", "-");
   } else {
-    std::string text = Text(camera, "source");
-    const json* connected = Get(camera, "connected");
-    text += connected == nullptr || !connected->is_boolean()
-                ? ", connected -"
-                : (connected->get<bool>() ? ", connected" : ", NOT CONNECTED");
-    if (Get(camera, "state") != nullptr) text += " (" + Text(camera, "state") + ")";
-    text += "; " + Count(camera, "frames") + " frames, " + Count(camera, "incomplete") +
-            " incomplete";
-    if (Get(camera, "skipped") != nullptr) text += ", " + Count(camera, "skipped") + " skipped";
+    const protocol::CameraStatus& camera = *status.camera;
+    std::string text = Text(camera.source);
+    text += !camera.connected ? ", connected -"
+                              : (*camera.connected ? ", connected" : ", NOT CONNECTED");
+    if (camera.state) text += " (" + *camera.state + ")";
+    text += "; " + Count(camera.frames) + " frames, " + Count(camera.incomplete) + " incomplete";
+    if (camera.skipped) text += ", " + Count(camera.skipped) + " skipped";
     // Frames that never became images are shown only when there are some.
-    for (const char* kind : {"unreadable", "invalid"}) {
-      const json* n = Get(camera, kind);
-      if (n != nullptr && n->is_number() && n->get<double>() > 0) {
-        text += ", " + Count(camera, kind) + " " + kind;
-      }
+    if (camera.unreadable && *camera.unreadable > 0) {
+      text += ", " + Count(camera.unreadable) + " unreadable";
     }
-    text += ", " + Number(camera, "fps", "%.2f") + " fps";
+    if (camera.invalid && *camera.invalid > 0) text += ", " + Count(camera.invalid) + " invalid";
+    text += ", " + Number(camera.fps, "%.2f") + " fps";
     out += Line("camera", text);
-    if (Get(camera, "last_unreadable") != nullptr) {
-      out += Line("  last", "unreadable " + Text(camera, "last_unreadable"));
-    }
-    if (Get(camera, "last_invalid") != nullptr) {
-      out += Line("  last", "invalid " + Text(camera, "last_invalid"));
-    }
+    if (camera.last_unreadable) out += Line("  last", "unreadable " + *camera.last_unreadable);
+    if (camera.last_invalid) out += Line("  last", "invalid " + *camera.last_invalid);
   }
 
-  const json& capture = Member(status, "capture");
-  if (!capture.is_object()) {
+  if (!status.capture) {
     out += Line("capture", "-");
   } else {
+    const protocol::CaptureStatus& capture = *status.capture;
     // "11 views kept, 10 wanted": the target is not a limit, so never "11/10".
-    const std::string kept = Count(capture, "kept");
+    const std::string kept = Count(capture.kept);
     std::string text = kept + (kept == "1" ? " view" : " views") + " kept, " +
-                       Count(capture, "target") + " wanted, coverage " +
-                       ProgressBar(Member(capture, "coverage"));
-    if (Get(capture, "border_coverage") != nullptr) {
-      text += ", border " + Percent(capture, "border_coverage");
-    }
-    const json* ready = Get(capture, "ready");
-    text += ", ready: " + (ready != nullptr && ready->is_boolean()
-                               ? std::string(ready->get<bool>() ? "yes" : "no")
-                               : std::string("-"));
+                       Count(capture.target) + " wanted, coverage " +
+                       ProgressBar(OrNan(capture.coverage));
+    if (capture.border_coverage) text += ", border " + Percent(capture.border_coverage);
+    text += ", ready: " +
+            (capture.ready ? std::string(*capture.ready ? "yes" : "no") : std::string("-"));
     out += Line("capture", text);
-    const auto missing = Strings(Member(capture, "missing"));
-    for (size_t i = 0; i < missing.size(); ++i) {
-      out += Line(i == 0 ? "  missing" : "", missing[i]);
+    if (capture.missing) {
+      for (size_t i = 0; i < capture.missing->size(); ++i) {
+        out += Line(i == 0 ? "  missing" : "", (*capture.missing)[i]);
+      }
     }
-    const json& rejected = Member(capture, "rejected");
     std::string rejections;
-    if (rejected.is_object()) {
+    if (capture.rejected) {
       std::vector<std::string> parts;
-      for (const auto& [reason, count] : rejected.items()) {
-        parts.push_back(reason + " " + Text(&count));
+      for (const auto& [reason, count] : *capture.rejected) {
+        parts.push_back(reason + " " + std::to_string(count));
       }
       rejections = parts.empty() ? "none" : Join(parts, ", ");
     }
-    if (Get(capture, "frames_seen") != nullptr) {
-      rejections += (rejections.empty() ? "" : "; ") + Count(capture, "frames_seen") +
-                    " frames seen";
+    if (capture.frames_seen) {
+      rejections += (rejections.empty() ? "" : "; ") + Count(capture.frames_seen) + " frames seen";
     }
     if (!rejections.empty()) out += Line("  rejected", rejections);
-    if (Get(capture, "error") != nullptr) out += Line("  problem", Text(capture, "error"));
-    if (Get(capture, "session_save_error") != nullptr) {
-      out += Line("  problem", "session not saved: " + Text(capture, "session_save_error"));
+    if (capture.error) out += Line("  problem", *capture.error);
+    if (capture.session_save_error) {
+      out += Line("  problem", "session not saved: " + *capture.session_save_error);
     }
   }
 
-  const json& optimizer = Member(status, "optimizer");
-  if (!optimizer.is_object()) {
+  if (!status.optimizer) {
     out += Line("optimizer", "-");
   } else {
-    std::string text = Text(optimizer, "method") + ", phase " + Text(optimizer, "phase") + " " +
-                       OptimizerBarText(nullptr, Member(optimizer, "iteration"),
-                                        Member(optimizer, "iterations"), 20) +
-                       ", best fitness " + Number(optimizer, "best_fitness", "%.6g");
-    if (Get(optimizer, "running") != nullptr) {
-      text += IsTrue(optimizer, "running") ? " (running)" : " (not running)";
-    }
+    const protocol::OptimizerStatus& optimizer = *status.optimizer;
+    std::string text =
+        Text(optimizer.method) + ", phase " + Text(optimizer.phase) + " " +
+        OptimizerBarText(std::nullopt, optimizer.iteration, optimizer.iterations, 20) +
+        ", best fitness " + Number(optimizer.best_fitness, "%.6g");
+    if (optimizer.running) text += *optimizer.running ? " (running)" : " (not running)";
     out += Line("optimizer", text);
   }
 
-  const json& result = Member(status, "result");
-  out += Line("result", result.is_object() ? ResultSummary(result) : "none yet");
+  out += Line("result", status.result ? ResultSummaryText(*status.result) : "none yet");
 
-  const json& active = Member(status, "active");
-  if (!active.is_object()) {
+  if (!status.active) {
     out += Line("active", "none");
   } else {
-    std::string text = Text(active, "id");
-    if (Get(active, "activated_at") != nullptr) {
-      text += ", activated " + Text(active, "activated_at");
-    }
-    text += ", RMS " + RmsText(active, "rms_px");
-    if (Get(active, "verdict") != nullptr) text += ", verdict " + Text(active, "verdict");
+    const protocol::ActiveSummary& active = *status.active;
+    std::string text = Text(active.id);
+    if (active.activated_at) text += ", activated " + *active.activated_at;
+    text += ", RMS " + RmsText(active.rms_px);
+    if (active.verdict) text += ", verdict " + *active.verdict;
     out += Line("active", text);
   }
-  if (Get(status, "history") != nullptr) {
-    const json& history = Member(status, "history");
-    out += Line("history", (history.is_array() ? std::to_string(history.size())
-                                               : Count(status, "history")) +
-                               " calibrations activated (the active one included)");
+  if (status.history) {
+    out += Line("history",
+                Count(status.history) + " calibrations activated (the active one included)");
   }
   return out;
 }
 
-std::string FormatResult(const json& result) {
-  if (!result.is_object()) return "no calibration result yet\n";
+std::string FormatResult(const json& result_json) {
+  if (!result_json.is_object()) return "no calibration result yet\n";
+  const auto result = result_json.get<protocol::CalibrationView>();
   std::string out;
-  out += Line("method", Text(result, "method"));
-  std::string rms = RmsText(result, "rms_px");
-  if (Get(result, "num_corners") != nullptr) {
-    rms += " over " + Count(result, "num_corners") + " corners";
-  }
-  const json& views = Member(result, "views");
-  if (views.is_array()) {
+  out += Line("method", Text(result.method));
+  std::string rms = RmsText(result.rms_px);
+  if (result.num_corners) rms += " over " + Count(result.num_corners) + " corners";
+  if (result.views) {
     int used = 0;
-    for (const auto& v : views) used += IsTrue(v, "used") ? 1 : 0;
-    rms += ", " + std::to_string(used) + "/" + std::to_string(views.size()) + " views used";
-  } else if (views.is_number()) {
-    rms += ", " + Count(result, "views") + " views";
+    for (const auto& v : *result.views) used += v.used.value_or(false) ? 1 : 0;
+    rms += ", " + std::to_string(used) + "/" + std::to_string(result.views->size()) + " views used";
+  } else if (result.view_count) {
+    rms += ", " + Count(result.view_count) + " views";
   }
   out += Line("RMS", rms);
-  if (Get(result, "validation") != nullptr) {
-    const std::string held_out = RmsText(Member(result, "validation"), "held_out_rms_px");
-    if (held_out != "-") out += Line("held-out", held_out + " (leave one view out)");
+  const std::string held_out = RmsText(result.held_out_rms_px);
+  if (held_out != "-") out += Line("held-out", held_out + " (leave one view out)");
+  const bool unusable = result.usable && !*result.usable;
+  if (result.termination || unusable) {
+    out += Line("end", Text(result.termination) + (unusable ? ", NOT usable" : ""));
   }
-  const json* usable = Get(result, "usable");
-  const bool unusable = usable != nullptr && usable->is_boolean() && !usable->get<bool>();
-  if (Get(result, "termination") != nullptr || unusable) {
-    out += Line("end", Text(result, "termination") + (unusable ? ", NOT usable" : ""));
-  }
-  std::string verdict = Text(result, "verdict");
-  const auto reasons = Strings(Member(result, "verdict_reasons"));
+  std::string verdict = Text(result.verdict);
+  const auto reasons = ReasonTexts(result.verdict_reasons);
   if (!reasons.empty()) verdict += ": " + Join(reasons, "; ");
   out += Line("verdict", verdict);
-  if (Get(result, "error") != nullptr) out += Line("error", Text(result, "error"));
+  if (result.error) out += Line("error", *result.error);
 
   // The parameters: "intrinsics" by name, else the camera matrix and distortion arrays.
-  json params = Member(result, "intrinsics");
-  if (!params.is_object()) {
-    params = json::object();
-    const json& k = Member(result, "camera_matrix");
-    auto at = [](const json& m, size_t r, size_t c) -> json {
-      if (!m.is_array() || m.size() <= r || !m[r].is_array() || m[r].size() <= c) return nullptr;
-      return m[r][c];
+  protocol::Intrinsics params;
+  if (result.intrinsics) {
+    params = *result.intrinsics;
+  } else {
+    auto at = [&](size_t r, size_t c) -> std::optional<double> {
+      if (result.camera_matrix.size() <= r || result.camera_matrix[r].size() <= c) return {};
+      return result.camera_matrix[r][c];
     };
-    params["fx"] = at(k, 0, 0);
-    params["skew"] = at(k, 0, 1);
-    params["cx"] = at(k, 0, 2);
-    params["fy"] = at(k, 1, 1);
-    params["cy"] = at(k, 1, 2);
-    const json& d = Member(result, "distortion");
-    const char* names[] = {"k1", "k2", "p1", "p2", "k3"};
-    for (size_t i = 0; i < 5; ++i) {
-      params[names[i]] = d.is_array() && d.size() > i ? d[i] : json(nullptr);
+    params.fx = at(0, 0);
+    params.skew = at(0, 1);
+    params.cx = at(0, 2);
+    params.fy = at(1, 1);
+    params.cy = at(1, 2);
+    std::optional<double>* distortion[] = {&params.k1, &params.k2, &params.p1, &params.p2,
+                                           &params.k3};
+    for (size_t i = 0; i < 5 && i < result.distortion.size(); ++i) {
+      *distortion[i] = result.distortion[i];
     }
   }
-  const json& uncertainty = Member(result, "uncertainty");
-  const json& stds = Member(uncertainty, "std");
-  const json& estimated = Member(uncertainty, "estimated");
+  const protocol::Intrinsics stds = result.uncertainty && result.uncertainty->std
+                                        ? *result.uncertainty->std
+                                        : protocol::Intrinsics{};
+  const std::optional<std::vector<std::string>> estimated =
+      result.uncertainty ? result.uncertainty->estimated : std::nullopt;
   auto is_estimated = [&](const std::string& name) {
-    if (!estimated.is_array()) return true;
-    for (const auto& e : estimated) {
-      if (e == name) return true;
-    }
-    return false;
+    return !estimated || std::find(estimated->begin(), estimated->end(), name) != estimated->end();
   };
   for (const char* name : {"fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"}) {
     const bool pixels = name[0] == 'f' || name[0] == 'c' || std::string(name) == "skew";
     const char* format = pixels ? "%.3f" : "%.6f";
-    std::string text = Number(params, name, format);
+    std::string text = Number(Param(params, name), format);
     if (text.size() < 12) text.insert(0, 12 - text.size(), ' ');
     const bool known = text.back() != '-';
     const std::string unit = pixels ? " px" : "";
-    if (Get(stds, name) != nullptr && is_estimated(name)) {
-      text += " +- " + Number(stds, name, format) + unit;
-    } else if (uncertainty.is_object() && !is_estimated(name)) {
+    if (Param(stds, name) && is_estimated(name)) {
+      text += " +- " + Number(Param(stds, name), format) + unit;
+    } else if (result.uncertainty && !is_estimated(name)) {
       text += " (fixed)";
     } else if (pixels && known) {
       text += unit;
@@ -630,7 +568,8 @@ std::string FormatResult(const json& result) {
   return out;
 }
 
-std::string FormatOkReply(const std::string& command, const json& reply) {
+std::string FormatOkReply(const std::string& command, const json& reply_json) {
+  const auto reply = reply_json.get<protocol::CommandReply>();
   std::string text;
   if (command == "start") {
     text = "capture started";
@@ -641,13 +580,12 @@ std::string FormatOkReply(const std::string& command, const json& reply) {
   } else if (command == "cancel") {
     text = "cancelled";
   } else if (command == "save") {
-    const json& active = Member(reply, "active");
-    const json* id = Get(reply, "id_saved");
-    if (id == nullptr) id = Get(active, "id");
-    if (id == nullptr) id = Get(reply, "active_id");
+    std::optional<std::string> id = reply.id_saved;
+    if (!id && reply.active) id = reply.active->id;
+    if (!id) id = reply.active_id;
     text = "saved";
-    if (id != nullptr) text += ": active calibration " + Text(id);
-    if (Get(reply, "path") != nullptr) text += " (" + Text(reply, "path") + ")";
+    if (id) text += ": active calibration " + *id;
+    if (reply.path) text += " (" + *reply.path + ")";
   } else if (command == "reset") {
     text = "session reset";
   } else if (command == "watch") {
@@ -655,17 +593,15 @@ std::string FormatOkReply(const std::string& command, const json& reply) {
   } else {
     text = "ok";
   }
-  if (Get(reply, "state") != nullptr) text += " (state: " + Text(reply, "state") + ")";
-  if (Get(reply, "message") != nullptr) text += ": " + Text(reply, "message");
+  if (reply.state) text += " (state: " + *reply.state + ")";
+  if (reply.message) text += ": " + *reply.message;
   return text;
 }
 
 std::string FormatErrorReply(const json& reply) {
-  const json& error = Member(reply, "error");
-  if (error.is_object()) {
-    return "calibctl: " + Text(error, "code") + ": " + Text(error, "message");
-  }
-  if (error.is_string()) return "calibctl: error: " + error.get<std::string>();
+  const auto view = reply.get<protocol::ErrorReplyView>();
+  if (view.error) return "calibctl: " + Text(view.error->code) + ": " + Text(view.error->message);
+  if (view.error_text) return "calibctl: error: " + *view.error_text;
   std::string dump = reply.dump(-1, ' ', false, json::error_handler_t::replace);
   if (dump.size() > 200) dump = dump.substr(0, 200) + "...";
   return "calibctl: the daemon replied an error without a code: " + dump;
@@ -673,29 +609,26 @@ std::string FormatErrorReply(const json& reply) {
 
 // ---- watch ----
 
-void WatchRenderer::TakeStatus(const json& status) {
-  if (!status.is_object()) return;
-  if (Get(status, "state") != nullptr) state_ = Text(status, "state");
+void WatchRenderer::TakeStatus(const protocol::Status& status) {
+  if (status.state) state_ = *status.state;
   error_ = FailureText(status).value_or("");
-  const json& capture = Member(status, "capture");
-  if (capture.is_object()) {
-    kept_ = Member(capture, "kept");
-    target_ = Member(capture, "target");
-    coverage_ = Member(capture, "coverage");
+  if (status.capture) {
+    kept_ = status.capture->kept;
+    target_ = status.capture->target;
+    coverage_ = status.capture->coverage;
   }
-  const json& optimizer = Member(status, "optimizer");
-  if (optimizer.is_object()) {
-    phase_ = Member(optimizer, "phase");
-    iteration_ = Member(optimizer, "iteration");
-    iterations_ = Member(optimizer, "iterations");
-    best_fitness_ = Member(optimizer, "best_fitness");
+  if (status.optimizer) {
+    phase_ = status.optimizer->phase;
+    iteration_ = status.optimizer->iteration;
+    iterations_ = status.optimizer->iterations;
+    best_fitness_ = status.optimizer->best_fitness;
   }
 }
 
 std::string WatchRenderer::BarLine() const {
-  std::string out = "capture " + CaptureBarText(kept_, target_, coverage_, 12) +
-                    " | optimizer " + OptimizerBarText(phase_, iteration_, iterations_, 12);
-  if (best_fitness_.is_number()) out += " best " + Number(&best_fitness_, "%.6g");
+  std::string out = "capture " + CaptureBarText(kept_, target_, coverage_, 12) + " | optimizer " +
+                    OptimizerBarText(phase_, iteration_, iterations_, 12);
+  if (best_fitness_) out += " best " + Number(best_fitness_, "%.6g");
   return out;
 }
 
@@ -721,50 +654,54 @@ std::string WatchRenderer::Redraw() {
   return "\r\033[K" + bar;
 }
 
-std::string WatchRenderer::Begin(const json& status) {
-  TakeStatus(status);
+std::string WatchRenderer::Begin(const json& status_json) {
+  const auto status = status_json.get<protocol::Status>();
+  // Nothing is taken from a status that is not an object (not even the absence of an error).
+  if (status_json.is_object()) TakeStatus(status);
   std::string text = "state " + state_;
-  if (Get(status, "state_since") != nullptr) text += " since " + Text(status, "state_since");
+  if (status.state_since) text += " since " + *status.state_since;
   if (!error_.empty()) text += ": " + error_;
   std::string out = Message(text);  // before Redraw(): it changes what Message() wipes
   return out + Redraw();
 }
 
 std::string WatchRenderer::OnEvent(const json& event) {
-  const std::string kind = Text(event, "event");
+  const std::string kind = protocol::EventKindOf(event).value_or("-");
   std::string out;
   if (kind == "state") {
-    const std::string previous =
-        Get(event, "previous") != nullptr ? Text(event, "previous") : state_;
-    TakeStatus(Member(event, "status"));
-    if (Get(event, "state") != nullptr) state_ = Text(event, "state");
+    const auto e = event.get<protocol::StateEvent>();
+    const std::string previous = e.previous ? *e.previous : state_;
+    if (e.status) TakeStatus(*e.status);
+    if (e.state) state_ = *e.state;
     std::string text = "state " + previous + " -> " + state_;
     if (state_ == "failed" && !error_.empty()) text += ": " + error_;
     out += Message(text);
   } else if (kind == "view") {
-    if (Get(event, "kept_count") != nullptr) kept_ = Member(event, "kept_count");
-    if (Get(event, "coverage") != nullptr) coverage_ = Member(event, "coverage");
-    const json* kept = Get(event, "kept");
-    std::string text = "view frame " + Text(event, "frame");
-    if (kept != nullptr && kept->is_boolean() && kept->get<bool>()) {
-      text += " kept (" + Text(event, "kept_count") + " kept, coverage " +
-              Percent(event, "coverage") + ")";
+    const auto e = event.get<protocol::ViewEvent>();
+    if (e.kept_count) kept_ = e.kept_count;
+    if (e.coverage) coverage_ = e.coverage;
+    std::string text = "view frame " + Count(e.frame);
+    if (e.kept.value_or(false)) {
+      text += " kept (" + Count(e.kept_count) + " kept, coverage " + Percent(e.coverage) + ")";
     } else {
-      text += " rejected: " + Text(event, "reason");
+      text += " rejected: " + Text(e.reason);
     }
     out += Message(text);
   } else if (kind == "progress") {
-    if (Get(event, "phase") != nullptr) phase_ = Member(event, "phase");
-    if (Get(event, "iteration") != nullptr) iteration_ = Member(event, "iteration");
-    if (Get(event, "iterations") != nullptr) iterations_ = Member(event, "iterations");
-    if (Get(event, "best_fitness") != nullptr) best_fitness_ = Member(event, "best_fitness");
+    const auto e = event.get<protocol::ProgressEvent>();
+    if (e.phase) phase_ = e.phase;
+    if (e.iteration) iteration_ = e.iteration;
+    if (e.iterations) iterations_ = e.iterations;
+    if (e.best_fitness) best_fitness_ = e.best_fitness;
   } else if (kind == "result") {
-    out += Message("result " + ResultSummary(Member(event, "result")));
+    const auto e = event.get<protocol::ResultEvent>();
+    out += Message("result " + ResultSummaryText(e.result.value_or(protocol::ResultSummary{})));
   } else {
-    json rest = event.is_object() ? event : json::object();
-    rest.erase("event");
-    out += Message((kind == "-" ? std::string("event") : kind) + " " +
-                   rest.dump(-1, ' ', false, json::error_handler_t::replace));
+    // No struct is shown field by field here (drift, status, kinds of later versions): the
+    // payload as JSON.
+    out += Message(
+        (kind == "-" ? std::string("event") : kind) + " " +
+        protocol::EventPayloadOf(event).dump(-1, ' ', false, json::error_handler_t::replace));
   }
   return out + Redraw();
 }

@@ -3,14 +3,19 @@
 // (tests/ctl/calibctl_test.cpp); ctl/calibctl_main.cpp does the talking.
 //
 // Everything here formats JSON that comes from a daemon, possibly of another version:
-// any field may be missing, null or of the wrong type. Such a field prints as "-" and never
-// throws or aborts.
+// any field may be missing, null or of the wrong type. The JSON is read once, through the
+// protocol's typed codecs (protocol/status.h for the status and the events, protocol/
+// replies.h for the replies and the calibration document's fields shown), which leave such a
+// field unset; an unset field prints as "-", and nothing throws or aborts.
 #pragma once
 
+#include <optional>
 #include <string>
 #include <vector>
 
 #include <nlohmann/json.hpp>
+
+#include "protocol/status.h"
 
 namespace calibd::ctl {
 
@@ -29,12 +34,12 @@ inline constexpr const char* kDefaultSocket = "/run/calibd/cam0.sock";
 inline constexpr double kDefaultTimeoutS = 5.0;
 
 struct CtlOptions {
-  std::string socket_path;  // resolved (flag, camera, environment or default)
-  bool json = false;        // --json: raw replies/events, one JSON object per line
+  std::string socket_path;              // resolved (flag, camera, environment or default)
+  bool json = false;                    // --json: raw replies/events, one JSON object per line
   double timeout_s = kDefaultTimeoutS;  // --timeout S: connect and each reply, > 0
-  std::string command;      // the operator's word: status, start, ..., watch
-  bool until_done = false;  // watch --until-done
-  nlohmann::json request;   // what is sent (for watch: the subscribe request)
+  std::string command;                  // the operator's word: status, start, ..., watch
+  bool until_done = false;              // watch --until-done
+  nlohmann::json request;               // what is sent (for watch: the subscribe request)
   // export / report: written on the client's side from the active calibration.
   std::string format, out, camera_name;
 };
@@ -105,7 +110,7 @@ class WatchRenderer {
   std::string BarLine() const;
 
  private:
-  void TakeStatus(const nlohmann::json& status);
+  void TakeStatus(const protocol::Status& status);
   std::string Message(const std::string& line);
   std::string Redraw();
 
@@ -114,8 +119,12 @@ class WatchRenderer {
   std::string last_bar_;
   std::string state_ = "-";
   std::string error_;
-  nlohmann::json kept_, target_, coverage_;
-  nlohmann::json phase_, iteration_, iterations_, best_fitness_;
+  // The bar's figures as last seen (unset: shown as "-").
+  std::optional<int> kept_, target_;
+  std::optional<double> coverage_;
+  std::optional<std::string> phase_;
+  std::optional<int> iteration_, iterations_;
+  std::optional<double> best_fitness_;
 };
 
 }  // namespace calibd::ctl

@@ -23,6 +23,8 @@
 
 #include "ctl/calibctl_format.h"
 #include "protocol/control_client.h"
+#include "protocol/replies.h"
+#include "protocol/status.h"
 
 namespace {
 
@@ -43,11 +45,6 @@ std::string Dump(const json& value) {
   return value.dump(-1, ' ', false, json::error_handler_t::replace) + "\n";
 }
 
-bool IsOk(const json& reply) {
-  const auto ok = reply.find("ok");
-  return ok != reply.end() && ok->is_boolean() && ok->get<bool>();
-}
-
 // Sends one request; prints the error and returns the exit status when it did not succeed,
 // or kExitOk with the reply in *reply.
 int CallOrReport(ControlClient* client, const json& request, std::chrono::milliseconds timeout,
@@ -60,7 +57,7 @@ int CallOrReport(ControlClient* client, const json& request, std::chrono::millis
   }
   *reply = std::move(*answer);
   if (print_json) Write(stdout, Dump(*reply));
-  if (!IsOk(*reply)) {
+  if (!calibd::protocol::IsOkReply(*reply)) {
     Write(stderr, ctl::FormatErrorReply(*reply) + "\n");
     return ctl::kExitDaemonError;
   }
@@ -118,13 +115,14 @@ int Watch(ControlClient* client, const ctl::CtlOptions& options,
 int Verify(ControlClient* client, const ctl::CtlOptions& options,
            std::chrono::milliseconds timeout) {
   json reply;
-  int status = CallOrReport(client, {{"cmd", "subscribe"}, {"events", {"drift"}}}, timeout,
-                            false, &reply);
+  int status =
+      CallOrReport(client, {{"cmd", "subscribe"}, {"events", {"drift"}}}, timeout, false, &reply);
   if (status != ctl::kExitOk) return status;
   status = CallOrReport(client, options.request, timeout, options.json, &reply);
   if (status != ctl::kExitOk) return status;
   if (!options.json) {
-    Write(stdout, "verifying: show the board in " + std::to_string(reply.value("views", 0)) +
+    const auto started = reply.get<calibd::protocol::CommandReply>();
+    Write(stdout, "verifying: show the board in " + std::to_string(started.views.value_or(0)) +
                       " still poses...\n");
   }
   struct sigaction action {};
@@ -139,36 +137,32 @@ int Verify(ControlClient* client, const ctl::CtlOptions& options,
       Write(stderr, "calibctl: " + error + "\n");
       return ctl::kExitConnection;
     }
-    if (event.value("event", "") != "drift") continue;
+    if (calibd::protocol::EventKindOf(event) != "drift") continue;
+    const auto drift = event.get<calibd::protocol::DriftEvent>();
     if (options.json) {
       Write(stdout, Dump(event));
     } else {
-      std::string text = "verdict    " + (event["verdict"].is_string()
-                                             ? event["verdict"].get<std::string>()
-                                             : std::string("none"));
-      if (event.contains("residual_ratio")) {
+      std::string text = "verdict    " + drift.verdict.value_or("none");
+      if (drift.residual_ratio) {
         char buf[160];
         std::snprintf(buf, sizeof(buf),
                       "\nresiduals  %.4f px RMS, %.2f x what the calibration predicts",
-                      event.value("residual_rms_px", 0.0), event.value("residual_ratio", 0.0));
+                      drift.residual_rms_px.value_or(0.0), *drift.residual_ratio);
         text += buf;
       }
-      if (event.contains("significance_sigma")) {
+      if (drift.significance_sigma) {
         char buf[160];
         std::snprintf(buf, sizeof(buf), "\nrefit      %.1f sigma, projection %.3f px RMS",
-                      event.value("significance_sigma", 0.0),
-                      event.value("projection_rms_px", 0.0));
+                      *drift.significance_sigma, drift.projection_rms_px.value_or(0.0));
         text += buf;
       }
-      if (event.contains("reasons")) {
-        for (const auto& r : event["reasons"]) {
-          if (r.is_string()) text += "\n  - " + r.get<std::string>();
-        }
+      for (const auto& r : drift.reasons.value_or(std::vector<std::string>{})) {
+        text += "\n  - " + r;
       }
-      if (event.contains("error")) text += "\nerror      " + event["error"].dump();
+      if (drift.error) text += "\nerror      " + json(*drift.error).dump();
       Write(stdout, text + "\n");
     }
-    const std::string verdict = event["verdict"].is_string() ? event["verdict"].get<std::string>() : "";
+    const std::string verdict = drift.verdict.value_or("");
     if (verdict == "ok") return ctl::kExitOk;
     if (verdict == "degraded") return 10;
     if (verdict == "drifted") return 11;
@@ -223,6 +217,7 @@ int WriteActive(ControlClient* client, const ctl::CtlOptions& options,
   json reply;
   const int status = CallOrReport(client, options.request, timeout, false, &reply);
   if (status != ctl::kExitOk) return status;
+  const auto active = reply.get<calibd::protocol::ActiveReply>();
   char dir_template[] = "/tmp/calibctl-XXXXXX";
   const char* dir = ::mkdtemp(dir_template);
   if (dir == nullptr) {
@@ -235,15 +230,15 @@ int WriteActive(ControlClient* client, const ctl::CtlOptions& options,
   int result = ctl::kExitDaemonError;
   {
     std::ofstream out(path, std::ios::binary | std::ios::trunc);
-    out << reply["result"].dump(1) << "\n";
+    out << active.document.dump(1) << "\n";
     out.flush();
     if (!out) error = "cannot write '" + path + "': " + std::strerror(errno);
   }
   if (!error.empty()) {
     Write(stderr, "calibctl: " + error + "\n");
   } else if (options.command == "export") {
-    std::vector<std::string> args = {"export", "--calibration", path, "--format", options.format, "--out",
-                                     options.out};
+    std::vector<std::string> args = {"export",       "--calibration", path,       "--format",
+                                     options.format, "--out",         options.out};
     if (!options.camera_name.empty()) {
       args.push_back("--camera-name");
       args.push_back(options.camera_name);
@@ -253,7 +248,7 @@ int WriteActive(ControlClient* client, const ctl::CtlOptions& options,
     std::vector<std::string> args = {"report", "--calibration", path, "--out", options.out};
     // The views' images, when the daemon kept them with the calibration and this user may
     // read them: residuals per corner and an undistorted sample. Without, the report says so.
-    const std::string folder = reply.value("folder", std::string());
+    const std::string folder = active.folder.value_or("");
     if (!folder.empty() && ::access((folder + "/session_images").c_str(), R_OK | X_OK) == 0) {
       args.push_back("--images");
       args.push_back(folder);
@@ -300,21 +295,18 @@ int Run(int argc, char** argv) {
   } else if (options.command == "result") {
     Write(stdout, ctl::FormatResult(ctl::ResultOf(reply)));
   } else if (options.command == "active") {
-    const json& doc = reply["result"];
-    Write(stdout, "active     " + (doc.is_object() ? doc.value("id", std::string("?")) : "?") +
-                      ", activated " +
-                      (doc.is_object() ? doc.value("activated_at", std::string("?")) : "?") + "\n");
+    const auto active = reply.get<calibd::protocol::ActiveReply>();
+    Write(stdout, "active     " + active.id.value_or("?") + ", activated " +
+                      active.activated_at.value_or("?") + "\n");
     Write(stdout, ctl::FormatResult(ctl::ResultOf(reply)));
-    if (reply.contains("history") && reply["history"].is_array()) {
+    if (active.history) {
       Write(stdout, "history\n");
-      for (const auto& h : reply["history"]) {
-        if (!h.is_object()) continue;
+      for (const auto& h : *active.history) {
         char line[200];
         std::snprintf(line, sizeof(line), "  %s %-26s %s  RMS %s px\n",
-                      h.value("active", false) ? "*" : " ", h.value("id", std::string("?")).c_str(),
-                      h.value("activated_at", std::string("?")).c_str(),
-                      h["rms_px"].is_number() ? std::to_string(h["rms_px"].get<double>()).c_str()
-                                              : "-");
+                      h.active.value_or(false) ? "*" : " ", h.id.value_or("?").c_str(),
+                      h.activated_at.value_or("?").c_str(),
+                      h.rms_px ? std::to_string(*h.rms_px).c_str() : "-");
         Write(stdout, line);
       }
     }
