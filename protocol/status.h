@@ -25,6 +25,16 @@
 //
 // Events are sent as {"event": "<kind>", ...payload} (protocol/control_protocol.h
 // EventMessage); the structs here are the payloads, without the "event" key.
+//
+// Filling (the daemon): plain assignments, every "always" member and the others when their
+// condition holds; the JSON is to_json's:
+//   protocol::Status s;
+//   s.state = ServiceStateName(state_);
+//   s.capture.emplace();
+//   s.capture->kept = guidance.num_kept;
+//   if (guidance.next_pose.valid) s.capture->next_pose = guidance.next_pose.text;
+//   ...
+//   const nlohmann::json wire = s;
 #pragma once
 
 #include <cstdint>
@@ -118,7 +128,7 @@ struct ResultSummary {
   std::optional<std::string> method;       // always ("" when the document has none)
   std::optional<std::string> termination;  // always: "converged", ... ("" when none)
   std::optional<std::string> finished_at;  // always: UTC, ISO 8601 ("" when none)
-  std::optional<uint64_t> views;           // always: views in the calibration
+  std::optional<uint64_t> views;           // always: the document's views, used or not
   std::optional<std::string> verdict;      // when the document has one: "pass" or "fail"
   std::optional<std::vector<VerdictReason>> verdict_reasons;  // when the document has them
   std::optional<double> held_out_rms_px;  // when validated: leave-one-view-out RMS
