@@ -2,12 +2,20 @@
 # threads, sockets, the state directory, logging and systemd notification. spdlog and
 # libsystemd are used by .cpp files only (PRIVATE).
 add_library(calibd_daemon STATIC
+  acquisition.cpp
+  assess_worker.cpp
   calibration_service.cpp
+  calibration_worker.cpp
+  capture_pipeline.cpp
   config.cpp
   control_server.cpp
+  request_thread.cpp
   run_command.cpp
+  service_events.cpp
+  service_status.cpp
   state_store.cpp
   systemd_integration.cpp
+  verification_runner.cpp
 )
 target_compile_options(calibd_daemon PRIVATE ${CALIBD_WARNINGS})
 target_link_libraries(calibd_daemon PUBLIC calibd_core calibd_drivers calibd_protocol calibd_runtime

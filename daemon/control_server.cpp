@@ -125,6 +125,30 @@ std::vector<std::string> ControlServerOptions::Validate() const {
   return errors;
 }
 
+// What a Responder reaches the server through: cleared by Stop(), so a reply given after the
+// server is gone does nothing. `mu` is taken before the server's own lock, never after.
+struct ControlServer::Channel {
+  std::mutex mu;
+  ControlServer::Impl* impl = nullptr;
+};
+
+struct ControlServer::Responder::State {
+  std::shared_ptr<Channel> channel;
+  uint64_t client_id = 0;
+  json request_id;
+  std::string id_text;
+  std::string command;
+  std::atomic<bool> done{false};
+
+  void Deliver(json reply);
+  ~State() {
+    if (!done.load()) {
+      Deliver(ErrorReply(request_id, ControlError{ControlErrorCode::kInternal,
+                                                  "the daemon gave no answer to " + command}));
+    }
+  }
+};
+
 class ControlServer::Impl {
  public:
   struct Client {
@@ -141,6 +165,7 @@ class ControlServer::Impl {
     bool reading_paused = false;  // too much unsent output: requests wait
     bool input_closed = false;    // the peer shut its side; close once the output is out
     bool registered = false;      // in the epoll set
+    bool awaiting = false;        // a deferred reply is outstanding: no further request read
     uint32_t epoll_mask = 0;      // as registered
 
     // Guarded by mu_.
@@ -152,7 +177,7 @@ class ControlServer::Impl {
     bool dropped = false;            // too slow: to be closed by the server thread
   };
 
-  Impl(const ControlServerOptions& options, Handler handler)
+  Impl(const ControlServerOptions& options, AsyncHandler handler)
       : options_(options),
         handler_(std::move(handler)),
         // Out of range (NaN included) is refused by Validate() in Open(); never converted.
@@ -166,9 +191,20 @@ class ControlServer::Impl {
 
   bool Open(std::string* error);
   void StartThread() {
-    thread_ = std::thread([this] { Loop(); });
+    {
+      std::lock_guard lock(channel_->mu);
+      channel_->impl = this;
+    }
+    thread_ = std::thread([this] {
+      server_thread_id_ = std::this_thread::get_id();
+      Loop();
+    });
     pthread_setname_np(thread_.native_handle(), "calibd-control");
   }
+  // A reply line for client `client_id` (Responder::State::Deliver, under channel_->mu): taken
+  // at once when it is the handler's own inline answer, else queued for the server thread.
+  void Complete(uint64_t client_id, std::string line);
+  const std::shared_ptr<Channel>& channel() const { return channel_; }
   void Stop();
   void Publish(const std::string& kind, const json& data);
 
@@ -199,7 +235,9 @@ class ControlServer::Impl {
   bool ProcessLines(Client* c);
   bool Flush(Client* c);
   void HandleLine(Client* c, const LineReader::Item& item);
-  json Answer(Client* c, const ControlRequest& request);
+  void Answer(Client* c, const ControlRequest& request, const std::string& id_text);
+  // Queues the reply to c's outstanding request and counts it.
+  void QueueReply(Client* c, const std::string& line);
   void Queue(Client* c, const std::string& line);
   // False (logged) when epoll_ctl failed: the caller closes the client.
   bool UpdateEpoll(Client* c);
@@ -216,7 +254,12 @@ class ControlServer::Impl {
   }
 
   const ControlServerOptions options_;
-  const Handler handler_;
+  const AsyncHandler handler_;
+  const std::shared_ptr<Channel> channel_ = std::make_shared<Channel>();
+  std::atomic<std::thread::id> server_thread_id_{};
+  // Server thread only: the client whose handler call is running, and its inline answer.
+  uint64_t inline_client_ = 0;
+  std::optional<std::string> inline_line_;
   const Clock::duration idle_timeout_;  // zero: never
   std::string socket_path_;
   int listen_fd_ = -1;
@@ -247,6 +290,8 @@ class ControlServer::Impl {
   mutable std::mutex mu_;
   std::vector<Client*> subscribers_;  // clients stay alive while listed (Close() unlists)
   std::vector<uint64_t> dirty_;       // clients with new output or dropped
+  // Deferred replies completed on other threads: (client id, reply line), in completion order.
+  std::vector<std::pair<uint64_t, std::string>> completed_;
   bool wake_pending_ = false;
   Stats stats_;
 };
@@ -432,8 +477,10 @@ void ControlServer::Impl::Loop() {
       auto it = clients_.find(id);
       if (it == clients_.end()) continue;  // closed earlier in this batch
       Client* c = it->second.get();
-      if (ev & EPOLLERR) {
-        Close(c, "socket error");
+      if ((ev & EPOLLERR) || ((ev & EPOLLHUP) && c->awaiting)) {
+        // A peer gone while its reply is outstanding: nothing can reach it (and a level-
+        // triggered hang-up would wake the loop until the reply came). The reply is dropped.
+        Close(c, (ev & EPOLLERR) ? "socket error" : "peer closed");
         continue;
       }
       if ((ev & (EPOLLIN | EPOLLHUP)) && !c->input_closed) {
@@ -592,7 +639,7 @@ void ControlServer::Impl::CloseIdle() {
   {
     std::lock_guard lock(mu_);  // `subscribed` is guarded by it
     for (auto& [id, c] : clients_) {
-      if (c->privileged || c->subscribed || c->dropped) continue;
+      if (c->privileged || c->subscribed || c->dropped || c->awaiting) continue;
       const Clock::time_point due = c->last_active + idle_timeout_;
       if (due <= now) {
         idle.push_back(c.get());
@@ -641,6 +688,7 @@ bool ControlServer::Impl::ReadFrom(Client* c) {
 bool ControlServer::Impl::ProcessLines(Client* c) {
   LineReader::Item item;
   while (true) {
+    if (c->awaiting) break;  // the next request waits for the outstanding reply
     if (Unsent(c) > options_.max_queued_bytes_per_client) {
       // The client sends faster than it reads: leave its requests in the socket until it
       // catches up, rather than buffering replies without bound.
@@ -704,35 +752,84 @@ void ControlServer::Impl::HandleLine(Client* c, const LineReader::Item& item) {
     Queue(c, ToControlReplyLine(ErrorReply(request.id, *denied), request.id_text));
     return;
   }
-  json reply = Answer(c, request);
+  c->awaiting = true;
+  inline_client_ = c->id;
+  inline_line_.reset();
+  Answer(c, request, request.id_text);
+  inline_client_ = 0;
+  if (inline_line_) {  // answered at once (or the handler dropped the request)
+    QueueReply(c, *inline_line_);
+    inline_line_.reset();
+  }
+}
+
+void ControlServer::Impl::QueueReply(Client* c, const std::string& line) {
+  c->awaiting = false;
   {
     std::lock_guard lock(mu_);
     ++stats_.requests_handled;
     ++stats_.handler_calls;
   }
-  // The request's own id text, whatever id the handler put in: echoed exactly.
-  Queue(c, ToControlReplyLine(std::move(reply), request.id_text));
+  Queue(c, line);
 }
 
-json ControlServer::Impl::Answer(Client* c, const ControlRequest& request) {
-  const std::string command = ControlCommandName(request.command);
+void ControlServer::Impl::Answer(Client* c, const ControlRequest& request,
+                                 const std::string& id_text) {
+  auto state = std::make_shared<Responder::State>();
+  state->channel = channel_;
+  state->client_id = c->id;
+  state->request_id = request.id;
+  state->id_text = id_text;
+  state->command = ControlCommandName(request.command);
+  const std::string& command = state->command;
+  const Responder respond(state);
   try {
-    json reply = handler_(request, c->peer);
-    if (reply.is_object()) return reply;
-    spdlog::error("control server: the handler answered {} with a {}, not an object", command,
-                  reply.type_name());
-    return ErrorReply(request.id, ControlError{ControlErrorCode::kInternal,
-                                               "the daemon built no valid reply to " + command});
+    handler_(request, c->peer, respond);
   } catch (const std::exception& e) {
     spdlog::error("control server: the handler failed on {}: {}", command, e.what());
-    return ErrorReply(request.id,
-                      ControlError{ControlErrorCode::kInternal,
-                                   "the daemon failed to answer " + command + ": " + e.what()});
+    respond(ErrorReply(request.id,
+                       ControlError{ControlErrorCode::kInternal,
+                                    "the daemon failed to answer " + command + ": " + e.what()}));
   } catch (...) {
     spdlog::error("control server: the handler failed on {} (unknown exception)", command);
-    return ErrorReply(request.id, ControlError{ControlErrorCode::kInternal,
-                                               "the daemon failed to answer " + command});
+    respond(ErrorReply(request.id, ControlError{ControlErrorCode::kInternal,
+                                                "the daemon failed to answer " + command}));
   }
+}
+
+void ControlServer::Impl::Complete(uint64_t client_id, std::string line) {
+  if (std::this_thread::get_id() == server_thread_id_.load() && client_id == inline_client_) {
+    inline_line_ = std::move(line);
+    return;
+  }
+  bool wake = false;
+  {
+    std::lock_guard lock(mu_);
+    completed_.emplace_back(client_id, std::move(line));
+    if (!wake_pending_) {
+      wake_pending_ = true;
+      wake = true;
+    }
+  }
+  if (wake) Wake();
+}
+
+void ControlServer::Responder::State::Deliver(json reply) {
+  if (done.exchange(true)) return;  // the first answer counts
+  if (!reply.is_object()) {
+    spdlog::error("control server: the handler answered {} with a {}, not an object", command,
+                  reply.type_name());
+    reply = ErrorReply(request_id, ControlError{ControlErrorCode::kInternal,
+                                                "the daemon built no valid reply to " + command});
+  }
+  // The request's own id text, whatever id the handler put in: echoed exactly.
+  std::string line = ToControlReplyLine(std::move(reply), id_text);
+  std::lock_guard lock(channel->mu);
+  if (channel->impl != nullptr) channel->impl->Complete(client_id, std::move(line));
+}
+
+void ControlServer::Responder::operator()(json reply) const {
+  if (state_) state_->Deliver(std::move(reply));
 }
 
 void ControlServer::Impl::Queue(Client* c, const std::string& line) {
@@ -782,7 +879,7 @@ bool ControlServer::Impl::Flush(Client* c) {
     std::lock_guard lock(mu_);
     c->in_flight = c->sending.size() - c->send_pos;
   }
-  if (c->input_closed && !c->reading_paused && Unsent(c) == 0) {
+  if (c->input_closed && !c->reading_paused && !c->awaiting && Unsent(c) == 0) {
     Close(c, "peer closed");
     return false;
   }
@@ -795,7 +892,7 @@ bool ControlServer::Impl::Flush(Client* c) {
 
 bool ControlServer::Impl::UpdateEpoll(Client* c) {
   uint32_t mask = 0;
-  if (!c->reading_paused && !c->input_closed) mask |= EPOLLIN;
+  if (!c->reading_paused && !c->input_closed && !c->awaiting) mask |= EPOLLIN;
   if (c->send_pos < c->sending.size()) mask |= EPOLLOUT;
   if (c->registered && c->epoll_mask == mask) return true;
   // An empty mask still reports EPOLLHUP/EPOLLERR, all a paused, written-out client needs.
@@ -816,9 +913,11 @@ bool ControlServer::Impl::UpdateEpoll(Client* c) {
 
 void ControlServer::Impl::ProcessDirty() {
   std::vector<uint64_t> ids;
+  std::vector<std::pair<uint64_t, std::string>> completed;
   {
     std::lock_guard lock(mu_);
     ids.swap(dirty_);
+    completed.swap(completed_);
     wake_pending_ = false;
     for (uint64_t id : ids) {
       auto it = clients_.find(id);
@@ -839,6 +938,16 @@ void ControlServer::Impl::ProcessDirty() {
     } else {
       Flush(c);
     }
+  }
+  for (auto& [id, line] : completed) {
+    auto it = clients_.find(id);
+    if (it == clients_.end()) continue;  // closed while its reply was outstanding
+    Client* c = it->second.get();
+    if (!c->awaiting) continue;  // not expected: one reply per request line
+    QueueReply(c, line);
+    // The requests that waited behind it, then the replies out.
+    ProcessLines(c);
+    Flush(c);
   }
 }
 
@@ -938,6 +1047,11 @@ void ControlServer::Impl::Publish(const std::string& kind, const json& data) {
 void ControlServer::Impl::Stop() {
   std::lock_guard stop_lock(stop_mu_);
   if (stopped_) return;
+  {
+    // From now on a Responder does nothing (it may outlive the server).
+    std::lock_guard lock(channel_->mu);
+    channel_->impl = nullptr;
+  }
   if (thread_.joinable()) {
     if (std::this_thread::get_id() == thread_.get_id()) {
       // A programmer error (the handler's code), never a peer's: joining itself would hang.
@@ -997,6 +1111,17 @@ ControlServer::~ControlServer() { Stop(); }
 
 std::unique_ptr<ControlServer> ControlServer::Start(const ControlServerOptions& options,
                                                     Handler handler, std::string* error) {
+  AsyncHandler async;
+  if (handler) {
+    async = [handler = std::move(handler)](const ControlRequest& request,
+                                           const PeerCredentials& peer,
+                                           Responder respond) { respond(handler(request, peer)); };
+  }
+  return StartAsync(options, std::move(async), error);
+}
+
+std::unique_ptr<ControlServer> ControlServer::StartAsync(const ControlServerOptions& options,
+                                                         AsyncHandler handler, std::string* error) {
   std::string local_error;
   if (error == nullptr) error = &local_error;
   auto impl = std::make_unique<Impl>(options, std::move(handler));

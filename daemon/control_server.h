@@ -39,10 +39,19 @@
 //   - a client that pipelines requests without reading the replies is throttled instead: the
 //     server stops reading its requests while its unsent replies exceed that bound.
 //
-// Threads: Start() spawns the server thread; Publish(), stats(), num_subscribers() and
-// Stop() may be called from any thread (Stop() not from the handler). The handler runs on
+// Deferred replies: the handler (an AsyncHandler) is given a Responder and may answer later,
+// from any thread. While a client's reply is outstanding the server reads no further request
+// of that client (its lines wait in the socket), so each client's replies keep request order;
+// every other client is served meanwhile. A completed reply is queued under the server's lock
+// and the server thread is woken through the eventfd (as for Publish) to write it. A client
+// waiting for a reply is never closed for idleness; one that shuts its side still gets it.
+//
+// Threads: Start() spawns the server thread; Publish(), stats(), num_subscribers(), Stop() and
+// a Responder may be called from any thread (Stop() not from the handler). The handler runs on
 // the server thread, so while it runs no other client is served: it must be quick (the
-// daemon's handler only copies state under a short lock) and must not call Stop().
+// daemon's handler copies state under a short lock, and hands anything that waits, for a
+// worker or the disk, to a thread of its own that answers through the Responder) and must not
+// call Stop().
 #pragma once
 
 #include <sys/types.h>
@@ -108,6 +117,27 @@ class ControlServer {
   using Handler =
       std::function<nlohmann::json(const ControlRequest& request, const PeerCredentials& peer)>;
 
+  // The reply to one request, to be given once, from any thread, now or later (see "Deferred
+  // replies" above). Copyable; the first call counts, later ones are ignored. When the last
+  // copy is destroyed without a call (a handler that dropped the request, a daemon shutting
+  // down), the client is answered with an `internal` error, so it never waits forever. Safe
+  // to call after the server has stopped (it then does nothing).
+  class Responder {
+   public:
+    void operator()(nlohmann::json reply) const;
+    struct State;  // shared by the copies; its destructor answers a dropped request
+    // Made by the server (State is its own).
+    explicit Responder(std::shared_ptr<State> state) : state_(std::move(state)) {}
+
+   private:
+    std::shared_ptr<State> state_;
+  };
+  // Answers one request as Handler does, but through `respond`, which it may keep and call
+  // later from another thread. An exception thrown before `respond` was called is answered
+  // as an `internal` error naming the command.
+  using AsyncHandler = std::function<void(const ControlRequest& request,
+                                          const PeerCredentials& peer, Responder respond)>;
+
   struct Stats {
     size_t clients_connected = 0;           // now
     size_t subscribers = 0;                 // now: connected clients that sent `subscribe`
@@ -134,6 +164,9 @@ class ControlServer {
   // wide: call Start() before other threads create files (the daemon does, at startup).
   static std::unique_ptr<ControlServer> Start(const ControlServerOptions& options, Handler handler,
                                               std::string* error);
+  // The same with a handler that may defer its replies (Start() wraps a Handler into one).
+  static std::unique_ptr<ControlServer> StartAsync(const ControlServerOptions& options,
+                                                   AsyncHandler handler, std::string* error);
 
   ~ControlServer();  // Stop()
   ControlServer(const ControlServer&) = delete;
@@ -162,6 +195,7 @@ class ControlServer {
 
  private:
   class Impl;
+  struct Channel;  // what a Responder reaches the server through
   explicit ControlServer(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };

@@ -322,9 +322,9 @@ std::unique_ptr<FrameSource> MakeSource(const CameraConfig& camera) {
 
 void PrintResult(const json& doc, const std::string& state_dir) {
   const json k = doc.value("intrinsics", json::object());
-  std::printf("calibration: %s, %s, RMS %.4f px over %zu views\n",
-              doc.value("method", "?").c_str(), doc.value("termination", "?").c_str(),
-              doc.value("rms_px", 0.0), doc.contains("views") ? doc["views"].size() : size_t{0});
+  std::printf("calibration: %s, %s, RMS %.4f px over %zu views\n", doc.value("method", "?").c_str(),
+              doc.value("termination", "?").c_str(), doc.value("rms_px", 0.0),
+              doc.contains("views") ? doc["views"].size() : size_t{0});
   std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.value("fx", 0.0),
               k.value("fy", 0.0), k.value("skew", 0.0), k.value("cx", 0.0), k.value("cy", 0.0));
   std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.value("k1", 0.0),
@@ -438,10 +438,13 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server_options.idle_timeout_s = config.control.idle_timeout_s;
   server_options.daemon_version = CALIBD_VERSION;
   CalibrationService* svc = service.get();
-  auto server = ControlServer::Start(
+  auto server = ControlServer::StartAsync(
       server_options,
-      [svc](const ControlRequest& request, const PeerCredentials&) {
-        return svc->HandleRequest(request);
+      // Read-only requests are answered on the server thread; the others on the service's
+      // request thread, which gives the reply to the server when done (cancel, save).
+      [svc](const ControlRequest& request, const PeerCredentials&,
+            ControlServer::Responder respond) {
+        svc->HandleRequest(request, [respond](nlohmann::json reply) { respond(std::move(reply)); });
       },
       &error);
   if (!server) {
@@ -461,9 +464,8 @@ int RunRunCommand(const std::vector<std::string>& args) {
   int status = 0;
   bool stopped = false;
   if (run.once) {
-    const auto deadline =
-        std::chrono::steady_clock::now() +
-        std::chrono::milliseconds(static_cast<int64_t>(run.timeout_s * 1000.0));
+    const auto deadline = std::chrono::steady_clock::now() +
+                          std::chrono::milliseconds(static_cast<int64_t>(run.timeout_s * 1000.0));
     auto time_left = [&] {
       return std::chrono::duration_cast<std::chrono::milliseconds>(
           deadline - std::chrono::steady_clock::now());
@@ -502,8 +504,8 @@ int RunRunCommand(const std::vector<std::string>& args) {
           PrintResult(candidate, config.state_dir);
           reply = request(ControlCommand::kSave);
           if (reply.value("ok", false)) {
-            std::printf("activated %s in %s/active/\n",
-                        reply["active"].value("id", "").c_str(), config.state_dir.c_str());
+            std::printf("activated %s in %s/active/\n", reply["active"].value("id", "").c_str(),
+                        config.state_dir.c_str());
             status = 0;
           } else {
             std::printf("not activated: %s\n", reply["error"].value("message", "").c_str());
@@ -538,9 +540,8 @@ int RunRunCommand(const std::vector<std::string>& args) {
   service->Shutdown();
   server_ptr.store(nullptr);
   server->Stop();
-  spdlog::info("stopped in {:.2f} s", std::chrono::duration<double>(
-                                          std::chrono::steady_clock::now() - t0)
-                                          .count());
+  spdlog::info("stopped in {:.2f} s",
+               std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   std::fflush(stdout);
   return status;
 }

@@ -1056,6 +1056,24 @@ std::optional<std::vector<json>> StateStore::LoadVerificationTrend(std::string* 
   return entries;
 }
 
+bool StateStore::SaveVerificationTrend(const std::vector<json>& summaries, std::string* error) {
+  error->clear();
+  const size_t first = summaries.size() > kMaxVerificationTrendEntries
+                           ? summaries.size() - kMaxVerificationTrendEntries
+                           : 0;
+  const json doc = {
+      {"schema", kTrendSchema},
+      {"verifications",
+       std::vector<json>(summaries.begin() + static_cast<long>(first), summaries.end())}};
+  std::vector<json> checked;
+  std::string why;
+  if (!ParseVerificationTrend(doc, &checked, &why)) {
+    *error = "cannot save '" + VerificationTrendPath() + "': " + why;
+    return false;
+  }
+  return SaveJson(VerificationTrendPath(), doc, 1, kMaxVerificationTrendBytes, error);
+}
+
 std::string StateStore::CalibrationFolder(const std::string& id) const {
   return Join(HistoryPath(), id);
 }

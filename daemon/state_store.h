@@ -123,6 +123,7 @@ inline constexpr size_t kMaxCandidateBytes = 16u << 20;         // candidate.jso
 inline constexpr size_t kMaxCalibrationJsonBytes = 16u << 20;   // history/<id>/calibration.json
 inline constexpr size_t kMaxCalibrationYamlBytes = 1u << 20;    // history/<id>/calibration.yaml
 inline constexpr size_t kMaxVerificationTrendBytes = 4u << 20;  // verification_trend.json
+inline constexpr size_t kMaxVerificationTrendEntries = 500;     // its newest summaries kept
 inline constexpr size_t kMaxHistoryIndexBytes = 8u << 20;       // history/index.json
 
 // Bounds of StateStoreOptions::history_keep (the config's state.history_keep).
@@ -235,6 +236,11 @@ class StateStore {
   // "significance_sigma", "projection_rms_px" (numbers). Load returns the summaries with
   // those fields only (others dropped); same rules as the session otherwise.
   std::optional<std::vector<nlohmann::json>> LoadVerificationTrend(std::string* error);
+  // Writes the trend (the newest kMaxVerificationTrendEntries of `summaries`, oldest first)
+  // atomically, within kMaxVerificationTrendBytes. Refused, with *error naming the entry and
+  // the field, when an entry would not pass LoadVerificationTrend's checks: the store never
+  // writes a file its next Open would set aside.
+  bool SaveVerificationTrend(const std::vector<nlohmann::json>& summaries, std::string* error);
 
   // Makes `calibration` (a JSON object CalibrationDocumentFromJson accepts; "id" and
   // "activated_at" are set, replacing any the object had) and `opencv_yaml` (the caller's

@@ -1,12 +1,19 @@
 set(libs calibd_daemon calibd_render spdlog::spdlog)
 calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
+  acquisition_test
+  calibration_worker_test
+  capture_pipeline_test
   config_test
   daemon_request_corpus_test
+  request_thread_test
+  service_status_test
   state_file_corpus_test
   state_store_test
+  verification_runner_test
 )
 calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD TESTS
   calibration_service_input_test
+  calibration_service_requests_test
   calibration_service_state_test
   control_server_test
   daemon_e2e_test

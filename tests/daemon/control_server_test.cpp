@@ -19,6 +19,7 @@
 #include <cstring>
 #include <fstream>
 #include <functional>
+#include <mutex>
 #include <optional>
 #include <sstream>
 #include <string>
@@ -1330,6 +1331,122 @@ TEST_F(ControlServerTest, AnInheritedListeningSocketIsServedAndNeverUnlinked) {
   struct stat st;
   EXPECT_EQ(::lstat(path_.c_str(), &st), 0);  // still there: systemd owns it
   EXPECT_TRUE(S_ISSOCK(st.st_mode));
+}
+
+}  // namespace
+}  // namespace calibd
+
+namespace calibd {
+namespace {
+
+// An AsyncHandler that answers `save` later (the test gives the reply through the kept
+// Responder, from its own thread) and everything else at once.
+struct DeferredSaves {
+  std::mutex mu;
+  std::vector<ControlServer::Responder> held;
+  std::vector<ControlRequest> requests;
+  ControlServer::AsyncHandler Handler() {
+    return [this](const ControlRequest& request, const PeerCredentials&,
+                  ControlServer::Responder respond) {
+      if (request.command == ControlCommand::kSave) {
+        std::lock_guard lock(mu);
+        held.push_back(respond);
+        requests.push_back(request);
+        return;
+      }
+      respond(OkReply(request.id, {{"cmd", ControlCommandName(request.command)}}));
+    };
+  }
+  size_t NumHeld() {
+    std::lock_guard lock(mu);
+    return held.size();
+  }
+};
+
+TEST_F(ControlServerTest, ADeferredReplyLetsOtherClientsBeServedAndKeepsRequestOrder) {
+  DeferredSaves saves;
+  std::string error;
+  server_ = ControlServer::StartAsync(Options(), saves.Handler(), &error);
+  ASSERT_NE(server_, nullptr) << error;
+  RawClient a, b;
+  ASSERT_TRUE(a.ConnectGreeted(path_));
+  ASSERT_TRUE(b.ConnectGreeted(path_));
+  // A's save is held; its status, sent in the same write, waits behind it.
+  ASSERT_TRUE(a.Send("{\"id\":1,\"cmd\":\"save\"}\n{\"id\":2,\"cmd\":\"status\"}\n"));
+  ASSERT_TRUE(WaitFor([&] { return saves.NumHeld() == 1; }));
+  // Another client is served while the save is outstanding.
+  ASSERT_TRUE(b.Send("{\"id\":7,\"cmd\":\"status\"}\n"));
+  std::optional<json> reply = b.ReadJson();
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["id"], 7);
+  EXPECT_EQ((*reply)["cmd"], "status");
+  EXPECT_EQ(saves.NumHeld(), 1u);  // still outstanding
+  // The reply comes from another thread; then A's status, in request order.
+  std::thread([&] {
+    std::lock_guard lock(saves.mu);
+    saves.held[0](OkReply(saves.requests[0].id, {{"cmd", "save"}, {"late", true}}));
+  }).join();
+  reply = a.ReadJson();
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["id"], 1);
+  EXPECT_EQ((*reply)["late"], true);
+  reply = a.ReadJson();
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["id"], 2);
+  EXPECT_EQ((*reply)["cmd"], "status");
+  EXPECT_EQ(server_->stats().handler_calls, 3u);
+}
+
+TEST_F(ControlServerTest,
+       ADroppedResponderIsAnsweredWithAnInternalErrorAndOnlyTheFirstReplyCounts) {
+  DeferredSaves saves;
+  std::string error;
+  server_ = ControlServer::StartAsync(Options(), saves.Handler(), &error);
+  ASSERT_NE(server_, nullptr) << error;
+  RawClient a;
+  ASSERT_TRUE(a.ConnectGreeted(path_));
+  ASSERT_TRUE(a.Send("{\"id\":1,\"cmd\":\"save\"}\n"));
+  ASSERT_TRUE(WaitFor([&] { return saves.NumHeld() == 1; }));
+  {
+    std::lock_guard lock(saves.mu);
+    saves.held.clear();  // the handler forgets the request
+  }
+  std::optional<json> reply = a.ReadJson();
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["id"], 1);
+  EXPECT_EQ((*reply)["ok"], false);
+  EXPECT_EQ((*reply)["error"]["code"], "internal");
+  EXPECT_NE((*reply)["error"]["message"].get<std::string>().find("save"), std::string::npos);
+
+  ASSERT_TRUE(a.Send("{\"id\":2,\"cmd\":\"save\"}\n"));
+  ASSERT_TRUE(WaitFor([&] { return saves.NumHeld() == 1; }));
+  {
+    std::lock_guard lock(saves.mu);
+    saves.held[0](OkReply(2, {{"n", 1}}));
+    saves.held[0](OkReply(2, {{"n", 2}}));  // ignored
+  }
+  ASSERT_TRUE(a.Send("{\"id\":3,\"cmd\":\"status\"}\n"));
+  reply = a.ReadJson();
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["n"], 1);
+  reply = a.ReadJson();
+  ASSERT_TRUE(reply);
+  EXPECT_EQ((*reply)["id"], 3);
+}
+
+TEST_F(ControlServerTest, AReplyGivenAfterTheServerStoppedDoesNothing) {
+  DeferredSaves saves;
+  std::string error;
+  server_ = ControlServer::StartAsync(Options(), saves.Handler(), &error);
+  ASSERT_NE(server_, nullptr) << error;
+  RawClient a;
+  ASSERT_TRUE(a.ConnectGreeted(path_));
+  ASSERT_TRUE(a.Send("{\"id\":1,\"cmd\":\"save\"}\n"));
+  ASSERT_TRUE(WaitFor([&] { return saves.NumHeld() == 1; }));
+  server_.reset();
+  std::lock_guard lock(saves.mu);
+  saves.held[0](OkReply(1, json::object()));  // no crash, no effect
+  saves.held.clear();                         // nor when the last copy goes
 }
 
 }  // namespace

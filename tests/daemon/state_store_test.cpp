@@ -1239,3 +1239,39 @@ TEST_F(StateStoreTest, InvalidOptionsAreRefusedAtOpen) {
 
 }  // namespace
 }  // namespace calibd
+
+namespace calibd {
+namespace {
+
+TEST_F(StateStoreTest, TheVerificationTrendIsSavedBoundedAndReadBackAsWritten) {
+  StateStore store = OpenOrDie();
+  std::vector<json> summaries;
+  for (size_t i = 0; i < kMaxVerificationTrendEntries + 20; ++i) {
+    summaries.push_back({{"verdict", i % 2 ? "pass" : "drift"},
+                         {"verified_at", "t" + std::to_string(i)},
+                         {"views", 5},
+                         {"residual_rms_px", 0.1 * static_cast<double>(i % 7)}});
+  }
+  std::string error;
+  ASSERT_TRUE(store.SaveVerificationTrend(summaries, &error)) << error;
+  const std::optional<std::vector<json>> trend = store.LoadVerificationTrend(&error);
+  ASSERT_TRUE(trend) << error;
+  ASSERT_EQ(trend->size(), kMaxVerificationTrendEntries);  // the newest kept, oldest first
+  EXPECT_EQ(trend->front()["verified_at"], "t20");
+  EXPECT_EQ(trend->back(), summaries.back());
+}
+
+TEST_F(StateStoreTest, ATrendEntryTheReaderWouldRefuseIsNotWritten) {
+  StateStore store = OpenOrDie();
+  std::string error;
+  ASSERT_TRUE(store.SaveVerificationTrend({{{"verdict", "pass"}}}, &error)) << error;
+  EXPECT_FALSE(store.SaveVerificationTrend({{{"verdict", "pass"}}, {{"views", "five"}}}, &error));
+  EXPECT_NE(error.find("verifications[1].views"), std::string::npos) << error;
+  // The earlier file stands.
+  const std::optional<std::vector<json>> trend = store.LoadVerificationTrend(&error);
+  ASSERT_TRUE(trend) << error;
+  EXPECT_EQ(trend->size(), 1u);
+}
+
+}  // namespace
+}  // namespace calibd

@@ -1,0 +1,264 @@
+#include "daemon/capture_pipeline.h"
+
+#include <set>
+#include <vector>
+
+#include <spdlog/spdlog.h>
+#include <opencv2/imgcodecs.hpp>
+
+#include "daemon/state_store.h"
+#include "drivers/pixel_conversion.h"
+
+namespace calibd {
+
+namespace {
+
+// A kept view's image is saved in the state dir (StateStore::SaveSessionImage); its name
+// there, relative to the state dir, is the view's `image`.
+std::string ImageName(uint64_t frame_id) { return "frame" + std::to_string(frame_id) + ".png"; }
+
+}  // namespace
+
+CapturePipeline::CapturePipeline(const BoardSpec& board, const CaptureSchedulerOptions& options,
+                                 std::mutex& mu, std::condition_variable& changed,
+                                 StateStore* store, EventQueue* events, Host* host)
+    : board_(board),
+      options_(options),
+      mu_(mu),
+      changed_(changed),
+      store_(store),
+      events_(events),
+      host_(host) {}
+
+void CapturePipeline::RestoreLocked(CaptureScheduler scheduler) {
+  scheduler_.emplace(std::move(scheduler));
+  session_size_ = scheduler_->ToCalibrationData().image_size;
+}
+
+void CapturePipeline::StartCaptureLocked() {
+  frames_since_kept_ = 0;
+  capture_error_.clear();
+}
+
+void CapturePipeline::FlushLocked() {
+  if (scheduler_ && scheduler_->Flush().kept) SaveSessionLocked();
+}
+
+void CapturePipeline::RecordingEndedLocked(bool capturing) {
+  source_ended_ = true;
+  if (capturing) FlushLocked();
+  changed_.notify_all();
+}
+
+void CapturePipeline::SaveSessionLocked() {
+  if (!scheduler_) return;
+  std::string error;
+  if (!store_->SaveSession(scheduler_->SessionToJson(), &error)) {
+    // Retried once a second: logged when it first fails (or fails otherwise), not each time.
+    if (error != session_save_error_) spdlog::error("cannot save the capture session: {}", error);
+    session_save_error_ = error.empty() ? "cannot save the capture session" : error;
+    return;
+  }
+  if (!session_save_error_.empty()) spdlog::info("the capture session is saved again");
+  session_save_error_.clear();
+}
+
+void CapturePipeline::RetrySessionSaveLocked() {
+  if (!session_save_error_.empty()) SaveSessionLocked();
+}
+
+void CapturePipeline::ResetLocked() {
+  scheduler_.reset();
+  pending_images_.clear();
+  ++session_serial_;
+  assessed_views_ = 0;
+  capture_error_.clear();
+  session_save_error_.clear();  // the session is gone: nothing left unsaved
+}
+
+int CapturePipeline::NumKeptLocked() const {
+  return scheduler_ ? static_cast<int>(scheduler_->kept().size()) : 0;
+}
+
+CalibrationData CapturePipeline::CalibrationDataLocked() const {
+  return scheduler_ ? scheduler_->ToCalibrationData() : CalibrationData{};
+}
+
+bool CapturePipeline::CaptureCompleteLocked(int min_views) const {
+  if (!scheduler_) return false;
+  if (scheduler_->IsReady()) return true;
+  if (NumKeptLocked() < min_views) return false;
+  // A recording cannot show more than it holds: once it ended, or once a whole pass through
+  // it kept nothing new, capture is as complete as it will get.
+  return source_ended_ || (recording_frames_ > 0 && frames_since_kept_ > recording_frames_);
+}
+
+CaptureSnapshot CapturePipeline::SnapshotLocked() const {
+  CaptureSnapshot s;
+  s.target = options_.min_views;
+  if (scheduler_) {
+    s.guidance = scheduler_->Guidance();
+    if (scheduler_->NeedsCalibrationUncertainty() && scheduler_->focal_std_fraction() >= 0) {
+      s.has_uncertainty = true;
+      s.uncertainty_views = assessed_views_;
+      s.focal_std_fraction = scheduler_->focal_std_fraction();
+      s.principal_std_px = scheduler_->principal_std_px();
+    }
+  }
+  s.frames_wrong_size = frames_wrong_size_;
+  s.error = capture_error_;
+  s.session_save_error = session_save_error_;
+  return s;
+}
+
+bool CapturePipeline::TakeAssessmentLocked(int min_views, CalibrationData* data, uint64_t* serial,
+                                           int* views) {
+  if (!scheduler_ || !scheduler_->NeedsCalibrationUncertainty() || assessing_) return false;
+  const int kept = NumKeptLocked();
+  if (kept < min_views || kept == assessed_views_) return false;
+  assessing_ = true;
+  *data = scheduler_->ToCalibrationData();
+  *serial = session_serial_;
+  *views = kept;
+  return true;
+}
+
+void CapturePipeline::ApplyAssessmentLocked(const CalibrationResult& r, uint64_t serial, int views,
+                                            bool cancelled) {
+  assessing_ = false;
+  if (cancelled || serial != session_serial_ || !scheduler_) return;
+  assessed_views_ = views;  // tried: not again until the kept views change
+  if (scheduler_->SetCalibrationUncertainty(r)) {
+    spdlog::info(
+        "intermediate calibration of {} views: focal length std {:.3g}%, principal point std "
+        "{:.3g} px",
+        views, 100.0 * scheduler_->focal_std_fraction(), scheduler_->principal_std_px());
+  } else {
+    spdlog::warn("intermediate calibration of {} views gave no uncertainty: {}", views,
+                 !r.error.empty() ? r.error : r.uncertainty.error);
+  }
+  changed_.notify_all();
+}
+
+std::string CapturePipeline::Process(const Frame& frame) {
+  // What no camera should deliver (empty, huge, a type its pixel format contradicts) is
+  // refused here, before anything that would abort or throw on it.
+  const std::string invalid = CheckFrameImage(frame.image, frame.pixel_format);
+  if (!invalid.empty()) return invalid;
+  Use use;
+  {
+    std::lock_guard lock(mu_);
+    use = host_->FrameUseLocked();
+  }
+  if (use == Use::kNone) {
+    prefilter_.Reset();
+    return "";
+  }
+  const cv::Mat gray = (IsBayer(frame.pixel_format) || frame.pixel_format == PixelFormat::kBgr8)
+                           ? ToGray8(frame.image, frame.pixel_format)
+                           : frame.image;
+  const ImageSize size{gray.cols, gray.rows};
+  const CaptureFrame cf{
+      frame.frame_id, static_cast<double>(frame.host_timestamp_ns) * 1e-9,
+      std::string(StateStore::kSessionImagesFolder) + "/" + ImageName(frame.frame_id)};
+  // Detection runs without the lock: status requests are answered meanwhile.
+  const bool moving = prefilter_.Changed(gray);
+  BoardDetection detection;
+  if (!moving) detection = DetectBoard(gray, board_, DetectorOptions{});
+
+  std::unique_lock lock(mu_);
+  use = host_->FrameUseLocked();  // the state may have changed while detecting
+  if (use == Use::kVerify) {
+    host_->FeedVerificationLocked(cf, size, moving, detection);
+    return "";
+  }
+  if (use != Use::kCapture) return "";  // stopped while detecting
+  if (!scheduler_) {
+    scheduler_.emplace(board_, size, options_);
+    session_size_ = size;
+  }
+  if (!(session_size_ == size)) {
+    const ImageSize& expected = session_size_;
+    const std::string e = "frames are " + std::to_string(size.width) + "x" +
+                          std::to_string(size.height) + " but the session was captured at " +
+                          std::to_string(expected.width) + "x" + std::to_string(expected.height) +
+                          ": `reset` starts a new session";
+    // Logged once per kind: a stream that alternates sizes must not flood the log.
+    if (logged_capture_error_ != e) spdlog::error("{}", e);
+    logged_capture_error_ = e;
+    capture_error_ = e;
+    ++frames_wrong_size_;
+    changed_.notify_all();
+    return "";
+  }
+  capture_error_.clear();  // a frame of the session's size: the mismatch is over
+  const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
+  ++frames_since_kept_;
+  // The images of frames the scheduler may still keep (at most MaxPendingFrames()), until it
+  // settles them; the kept one is written below.
+  for (const auto& [id, reason] : d.settled) pending_images_.erase(id);
+  cv::Mat kept_image;
+  if (d.kept) {
+    const auto it = pending_images_.find(d.kept->frame_id);
+    if (it != pending_images_.end()) {
+      kept_image = std::move(it->second);
+      pending_images_.erase(it);
+    } else if (d.kept->frame_id == cf.frame_id) {
+      kept_image = gray;
+    }
+  }
+  // A copy: frames share the source's small buffer pool, which must not be held for long.
+  if (d.pending) pending_images_[cf.frame_id] = gray.clone();
+  // Per frame only the cheap figures; the full guidance when a view was kept.
+  const int num_kept = NumKeptLocked();
+  const double coverage = scheduler_->coverage();
+  std::set<uint64_t> reported;
+  for (const auto& [id, reason] : d.settled) {
+    events_->Queue("view", RejectedViewEventData(id, reason, num_kept, coverage));
+    reported.insert(id);
+  }
+  if (d.rejected != RejectReason::kNone && !reported.count(cf.frame_id)) {
+    events_->Queue("view", RejectedViewEventData(cf.frame_id, d.rejected, num_kept, coverage));
+  }
+  if (d.kept) {
+    const CaptureGuidance g = scheduler_->Guidance();
+    frames_since_kept_ = 0;
+    // The target is not a limit: more views are kept while they add something.
+    spdlog::info("{} {} kept, {} wanted (frame {}): {}", g.num_kept,
+                 g.num_kept == 1 ? "view" : "views", options_.min_views, d.kept->frame_id,
+                 d.kept->reason);
+    events_->Queue("view", KeptViewEventData(*d.kept, g));
+    if (kept_image.empty()) {  // not expected: the scheduler names only frames it was fed
+      spdlog::error("kept view {} has no image to save", d.kept->frame_id);
+      SaveSessionLocked();
+    }
+  }
+  host_->KeptViewsChangedLocked();
+  changed_.notify_all();
+  if (kept_image.empty()) return "";
+
+  // The image first, then the session that names it (a crash in between leaves an image no
+  // session names). Encoding takes 30-100 ms: not under the lock.
+  const uint64_t serial = session_serial_;
+  lock.unlock();
+  std::vector<uchar> png;
+  std::string error;
+  if (!cv::imencode(".png", kept_image, png, {cv::IMWRITE_PNG_COMPRESSION, 1})) {
+    error = "cannot encode the image of frame " + std::to_string(d.kept->frame_id) + " as PNG";
+  }
+  lock.lock();
+  if (serial != session_serial_) return "";  // `reset` meanwhile: the view is gone
+  if (error.empty()) {
+    store_->SaveSessionImage(ImageName(d.kept->frame_id), std::string(png.begin(), png.end()),
+                             &error);
+  }
+  // On failure the view (its corners) stays; only its picture is missing from later reports.
+  if (!error.empty()) {
+    spdlog::error("kept view {}: its image was not saved: {}", d.kept->frame_id, error);
+  }
+  SaveSessionLocked();
+  changed_.notify_all();
+  return "";
+}
+
+}  // namespace calibd

@@ -1,0 +1,132 @@
+// The capture pipeline: what happens to each frame, without threads of its own. Called by the
+// acquisition thread (daemon/acquisition.h, through the service) with every frame:
+//
+//   CheckFrameImage -> (not wanted: prefilter reset, done) -> gray -> motion prefilter
+//     -> DetectBoard (still frames only) -> verification (VerificationRunner, through the
+//     Host) or the CaptureScheduler -> pending images -> `view` events -> PNG of a kept view
+//     -> StateStore::SaveSessionImage, then the session (StateStore::SaveSession).
+//
+// It owns the capture session: the scheduler (created at the first frame, which gives its
+// image size, or restored from the state directory), the images of frames the scheduler may
+// still keep, the session-size check and the session-save retry.
+//
+// Locking: all its state is guarded by the SERVICE mutex `mu` given at construction (see
+// daemon/calibration_service.h); a method whose name ends in Locked is called with it held,
+// and so are the Host's methods. Process() takes it itself, in short sections: the gray
+// conversion, the prefilter and DetectBoard run without it, and so does the PNG encoding of a
+// kept view (30-100 ms), so a `status` request is answered meanwhile. Process() is called by
+// one thread at a time (the acquisition thread); the prefilter is that thread's alone.
+#pragma once
+
+#include <condition_variable>
+#include <cstdint>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <string>
+
+#include <opencv2/core.hpp>
+
+#include "core/board_detector.h"
+#include "core/capture_scheduler.h"
+#include "daemon/service_events.h"
+#include "daemon/service_status.h"
+#include "drivers/frame_source.h"
+
+namespace calibd {
+
+class StateStore;
+
+class CapturePipeline {
+ public:
+  // What a frame is for.
+  enum class Use { kNone, kCapture, kVerify };
+
+  // The service's side, called with the service mutex held.
+  class Host {
+   public:
+    virtual ~Host() = default;
+    // What frames are for now (capturing: kCapture; verifying, or a periodic verification
+    // due: kVerify). Asked before detection and again after it (the state may have changed
+    // while detecting).
+    virtual Use FrameUseLocked() = 0;
+    // A frame for the verification (VerificationRunner::FeedLocked).
+    virtual void FeedVerificationLocked(const CaptureFrame& frame, const ImageSize& size,
+                                        bool moving, const BoardDetection& detection) = 0;
+    // The kept views changed (a view was kept): an intermediate calibration may be due.
+    virtual void KeptViewsChangedLocked() = 0;
+  };
+
+  CapturePipeline(const BoardSpec& board, const CaptureSchedulerOptions& options, std::mutex& mu,
+                  std::condition_variable& changed, StateStore* store, EventQueue* events,
+                  Host* host);
+
+  // The acquisition thread: one frame. Returns "" or why the frame was refused before
+  // detection (CheckFrameImage: empty, too large, a type its pixel format contradicts).
+  std::string Process(const Frame& frame);
+
+  // --- With the service mutex held. ---
+  // A session restored from the state directory (before the first frame).
+  void RestoreLocked(CaptureScheduler scheduler);
+  // start_capture: the frames-since-kept count and the size error start afresh.
+  void StartCaptureLocked();
+  // stop_capture, calibrate, the end of a recording: settles the still window (a view may be
+  // kept), saving the session when it was.
+  void FlushLocked();
+  // The source is open: a replay's length in frames (0 for a live camera).
+  void SetRecordingFramesLocked(int64_t frames) { recording_frames_ = frames; }
+  // A replay without looping has ended; `capturing`: flush the still window.
+  void RecordingEndedLocked(bool capturing);
+  // Saves the session; a failure is shown in the snapshot (session_save_error).
+  void SaveSessionLocked();
+  // Once a second: the retry of a failed session save.
+  void RetrySessionSaveLocked();
+  // reset: drops the session (the caller clears the store's files) and invalidates views
+  // being encoded and intermediate calibrations running.
+  void ResetLocked();
+
+  int NumKeptLocked() const;
+  // The kept views as calibration input (NumKeptLocked() > 0).
+  CalibrationData CalibrationDataLocked() const;
+  // The scheduler is ready, or (a replay) the recording cannot show more: what --once waits
+  // for. Needs at least `min_views` kept views in the second case.
+  bool CaptureCompleteLocked(int min_views) const;
+  CaptureSnapshot SnapshotLocked() const;
+
+  // Readiness by uncertainty: true (with the data, the session serial and the number of
+  // views) when an intermediate calibration should start now: the scheduler needs one, at
+  // least `min_views` are kept, and they changed since the last one. Marks it running.
+  bool TakeAssessmentLocked(int min_views, CalibrationData* data, uint64_t* serial, int* views);
+  // Its result (on the assess worker, with the mutex held); ignored after a reset or when it
+  // was `cancelled` (shutdown).
+  void ApplyAssessmentLocked(const CalibrationResult& result, uint64_t serial, int views,
+                             bool cancelled);
+
+ private:
+  const BoardSpec board_;
+  const CaptureSchedulerOptions options_;
+  std::mutex& mu_;
+  std::condition_variable& changed_;
+  StateStore* const store_;
+  EventQueue* const events_;
+  Host* const host_;
+
+  MotionPrefilter prefilter_;  // the acquisition thread only
+
+  // Guarded by the service mutex.
+  std::optional<CaptureScheduler> scheduler_;
+  ImageSize session_size_;            // the scheduler's image size, once it exists
+  std::string capture_error_;         // frames of another size than the session's
+  std::string logged_capture_error_;  // the last one logged (each is logged once)
+  uint64_t frames_wrong_size_ = 0;
+  std::string session_save_error_;  // why the last session save failed; "" after a success
+  int64_t recording_frames_ = 0;    // a replay's length in frames, 0 for a live camera
+  bool source_ended_ = false;
+  int64_t frames_since_kept_ = 0;               // frames fed since the last kept view
+  uint64_t session_serial_ = 0;                 // bumped when the session is discarded (`reset`)
+  std::map<uint64_t, cv::Mat> pending_images_;  // frames the scheduler may still keep
+  bool assessing_ = false;                      // an intermediate calibration is running
+  int assessed_views_ = 0;                      // kept views the last one saw (0: none yet)
+};
+
+}  // namespace calibd

@@ -1,0 +1,123 @@
+// The capture pipeline without threads, cameras or sockets: frames nobody wants create no
+// session; a frame no camera should deliver is refused with its reason; a frame of the
+// session's size feeds the scheduler (a board-less one is a `view` event, rejected no_board);
+// frames of another size are counted and named in the snapshot, until one of the session's
+// size comes; reset drops the session.
+#include "daemon/capture_pipeline.h"
+
+#include <condition_variable>
+#include <mutex>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "daemon/state_store.h"
+#include "tests/daemon/daemon_harness.h"
+
+namespace calibd {
+namespace {
+
+using json = nlohmann::json;
+
+class StubHost : public CapturePipeline::Host {
+ public:
+  CapturePipeline::Use use = CapturePipeline::Use::kNone;
+  int verification_frames = 0;
+  int kept_changes = 0;
+  CapturePipeline::Use FrameUseLocked() override { return use; }
+  void FeedVerificationLocked(const CaptureFrame&, const ImageSize&, bool,
+                              const BoardDetection&) override {
+    ++verification_frames;
+  }
+  void KeptViewsChangedLocked() override { ++kept_changes; }
+};
+
+Frame GrayFrame(uint64_t id, int width, int height) {
+  Frame f;
+  f.image = cv::Mat(height, width, CV_8UC1, cv::Scalar(128));
+  f.pixel_format = PixelFormat::kMono8;
+  f.frame_id = id;
+  f.host_timestamp_ns = static_cast<int64_t>(id) * 33'000'000;
+  return f;
+}
+
+class CapturePipelineTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    std::string error;
+    auto store = StateStore::Open(dir_.path() + "/state", &error);
+    ASSERT_TRUE(store) << error;
+    store_ = std::make_unique<StateStore>(std::move(*store));
+    pipeline_ = std::make_unique<CapturePipeline>(BoardSpec{}, CaptureSchedulerOptions{}, mu_,
+                                                  changed_, store_.get(), &events_, &host_);
+  }
+  CaptureSnapshot Snapshot() {
+    std::lock_guard lock(mu_);
+    return pipeline_->SnapshotLocked();
+  }
+
+  calibd::testing::TempDir dir_{"capture-pipeline"};
+  std::mutex mu_;
+  std::condition_variable changed_;
+  std::unique_ptr<StateStore> store_;
+  std::vector<std::pair<std::string, json>> published_;
+  EventQueue events_{
+      [this](const std::string& kind, const json& data) { published_.emplace_back(kind, data); }};
+  StubHost host_;
+  std::unique_ptr<CapturePipeline> pipeline_;
+};
+
+TEST_F(CapturePipelineTest, FramesNobodyWantsCreateNoSession) {
+  EXPECT_EQ(pipeline_->Process(GrayFrame(1, 320, 240)), "");
+  EXPECT_FALSE(Snapshot().guidance);
+  events_.Flush();
+  EXPECT_TRUE(published_.empty());
+}
+
+TEST_F(CapturePipelineTest, AFrameNoCameraShouldDeliverIsRefusedWithItsReason) {
+  Frame empty;
+  empty.pixel_format = PixelFormat::kMono8;
+  host_.use = CapturePipeline::Use::kCapture;
+  EXPECT_FALSE(pipeline_->Process(empty).empty());
+  EXPECT_FALSE(Snapshot().guidance);
+}
+
+TEST_F(CapturePipelineTest,
+       ABoardlessFrameIsARejectedViewAndOtherSizesAreNamedUntilTheSessionsComes) {
+  host_.use = CapturePipeline::Use::kCapture;
+  EXPECT_EQ(pipeline_->Process(GrayFrame(1, 320, 240)), "");
+  ASSERT_TRUE(Snapshot().guidance);
+  EXPECT_EQ(Snapshot().guidance->frames_seen, 1);
+  events_.Flush();
+  ASSERT_FALSE(published_.empty());
+  EXPECT_EQ(published_.back().first, "view");
+  EXPECT_EQ(published_.back().second["kept"], false);
+  EXPECT_EQ(published_.back().second["reason"], "no_board");
+
+  EXPECT_EQ(pipeline_->Process(GrayFrame(2, 640, 480)), "");
+  CaptureSnapshot s = Snapshot();
+  EXPECT_EQ(s.frames_wrong_size, 1u);
+  EXPECT_NE(s.error.find("640x480"), std::string::npos) << s.error;
+  EXPECT_NE(s.error.find("320x240"), std::string::npos) << s.error;
+
+  EXPECT_EQ(pipeline_->Process(GrayFrame(3, 320, 240)), "");
+  s = Snapshot();
+  EXPECT_EQ(s.frames_wrong_size, 1u);
+  EXPECT_TRUE(s.error.empty()) << s.error;
+
+  std::lock_guard lock(mu_);
+  pipeline_->ResetLocked();
+  EXPECT_FALSE(pipeline_->SnapshotLocked().guidance);
+  EXPECT_EQ(pipeline_->NumKeptLocked(), 0);
+}
+
+TEST_F(CapturePipelineTest, VerificationFramesGoToTheHost) {
+  host_.use = CapturePipeline::Use::kVerify;
+  EXPECT_EQ(pipeline_->Process(GrayFrame(1, 320, 240)), "");
+  EXPECT_EQ(host_.verification_frames, 1);
+  EXPECT_FALSE(Snapshot().guidance);  // the capture session is not touched
+}
+
+}  // namespace
+}  // namespace calibd

@@ -1,0 +1,146 @@
+// Status and event assembly from hand-made snapshots: every field the protocol documents is
+// present with its type, the optional ones exactly when their condition holds, and documents
+// of the wrong shape (from a file or a peer) give their fallbacks, never a throw. Also the
+// event queue: events leave in the order they were queued, whichever threads queue them.
+#include "daemon/service_status.h"
+
+#include <thread>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "daemon/service_events.h"
+
+namespace calibd {
+namespace {
+
+using json = nlohmann::json;
+
+TEST(ServiceStatusTest, TheStatusOfAFreshServiceHasEveryFieldAndNoOptionalOne) {
+  StatusInputs in;
+  in.state_since = "2026-12-17T12:00:00.000Z";
+  in.capture.target = 12;
+  const json s = BuildStatus(in);
+  for (const char* key : {"state", "state_since", "camera", "capture", "optimizer", "result",
+                          "active", "history", "verification"}) {
+    EXPECT_TRUE(s.contains(key)) << key;
+  }
+  EXPECT_FALSE(s.contains("error"));  // an ok reply reserves it
+  EXPECT_FALSE(s.contains("failure"));
+  EXPECT_FALSE(s.contains("verification_progress"));
+  EXPECT_EQ(s["state"], "idle");
+  EXPECT_EQ(s["camera"]["source"], "replay");
+  EXPECT_EQ(s["camera"]["state"], "closed");
+  EXPECT_FALSE(s["camera"].contains("error"));
+  EXPECT_EQ(s["capture"]["target"], 12);
+  EXPECT_EQ(s["capture"]["missing"], json::array({"no frame seen yet"}));
+  EXPECT_FALSE(s["capture"].contains("next_pose"));
+  EXPECT_FALSE(s["capture"].contains("uncertainty"));
+  EXPECT_EQ(s["optimizer"]["method"], "hybrid");
+  EXPECT_EQ(s["optimizer"]["running"], false);
+  EXPECT_TRUE(s["result"].is_null());
+  EXPECT_TRUE(s["active"].is_null());
+  EXPECT_TRUE(s["verification"].is_null());
+}
+
+TEST(ServiceStatusTest, OptionalFieldsAppearExactlyWithTheirCondition) {
+  StatusInputs in;
+  in.state = ServiceState::kFailed;
+  in.failure = "too few views";
+  in.camera.error = "no camera";
+  in.camera.last_invalid = "frame 3: empty";
+  in.camera.fps = 29.987654;
+  in.capture.guidance = CaptureGuidance{};
+  in.capture.guidance->next_pose.valid = true;
+  in.capture.guidance->next_pose.text = "tilt left";
+  in.capture.has_uncertainty = true;
+  in.capture.uncertainty_views = 5;
+  in.capture.error = "frames are 10x10";
+  in.capture.session_save_error = "disk full";
+  in.verification_progress = std::make_pair(2, 5);
+  const json s = BuildStatus(in);
+  EXPECT_EQ(s["failure"]["message"], "too few views");
+  EXPECT_EQ(s["camera"]["error"], "no camera");
+  EXPECT_EQ(s["camera"]["last_invalid"], "frame 3: empty");
+  EXPECT_EQ(s["camera"]["fps"], 29.99);  // rounded to 0.01
+  EXPECT_EQ(s["capture"]["next_pose"], "tilt left");
+  EXPECT_EQ(s["capture"]["uncertainty"]["views"], 5);
+  EXPECT_EQ(s["capture"]["error"], "frames are 10x10");
+  EXPECT_EQ(s["capture"]["session_save_error"], "disk full");
+  EXPECT_EQ(s["verification_progress"], json({{"kept", 2}, {"target", 5}}));
+  in.state = ServiceState::kIdle;  // failure only in state failed
+  EXPECT_FALSE(BuildStatus(in).contains("failure"));
+}
+
+TEST(ServiceStatusTest, SummariesOfDocumentsOfTheWrongShapeGiveFallbacksNotThrows) {
+  EXPECT_TRUE(ResultSummary(json(nullptr)).is_null());
+  EXPECT_TRUE(ResultSummary(json::array()).is_null());
+  const json r = ResultSummary({{"rms_px", "high"}, {"method", 3}, {"views", {1, 2, 3}}});
+  EXPECT_EQ(r["rms_px"], 0.0);
+  EXPECT_EQ(r["method"], "");
+  EXPECT_EQ(r["views"], 3);
+  const json a =
+      ActiveSummary({{"id", "20261217T120000.000Z"}, {"rms_px", 0.3}, {"verdict", "pass"}});
+  EXPECT_EQ(a, json({{"id", "20261217T120000.000Z"},
+                     {"activated_at", ""},
+                     {"rms_px", 0.3},
+                     {"verdict", "pass"}}));
+  const json v = VerificationSummary({{"verdict", "drift"},
+                                      {"residuals", {{"rms_px", 0.5}, {"residual_ratio", 2.0}}},
+                                      {"refit", {{"run", false}}},
+                                      {"error", ""}});
+  EXPECT_EQ(v["verdict"], "drift");
+  EXPECT_EQ(v["residual_rms_px"], 0.5);
+  EXPECT_EQ(v["residual_ratio"], 2.0);
+  EXPECT_FALSE(v.contains("significance_sigma"));  // no refit was run
+  EXPECT_FALSE(v.contains("error"));               // an empty error is none
+}
+
+TEST(ServiceStatusTest, EventPayloadsCarryTheirFields) {
+  const json state =
+      StateEventData(ServiceState::kDone, ServiceState::kCalibrating, "why", json::object());
+  EXPECT_EQ(state, json({{"state", "done"},
+                         {"previous", "calibrating"},
+                         {"reason", "why"},
+                         {"status", json::object()}}));
+  CalibrationProgress p;
+  p.phase = "qpso";
+  const json progress = ProgressEventData(p);
+  EXPECT_EQ(progress["phase"], "qpso");
+  EXPECT_EQ(progress["parameters"].size(), static_cast<size_t>(CameraIntrinsics::kNumParams));
+  CapturedView view;
+  view.frame_id = 9;
+  view.reason = "first view";
+  EXPECT_EQ(VerificationViewEventData(view, 1)["verification"], true);
+  EXPECT_EQ(RejectedViewEventData(4, RejectReason::kNoBoard, 0, 0.0)["kept"], false);
+}
+
+TEST(ServiceEventsTest, EventsLeaveInTheOrderTheyWereQueuedFromManyThreads) {
+  std::vector<int> seen;
+  EventQueue queue([&](const std::string&, const json& data) { seen.push_back(data["n"]); });
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&, t] {
+      for (int i = 0; i < 100; ++i) {
+        queue.Queue("x", {{"n", t * 1000 + i}});
+        if (i % 10 == 0) queue.Flush();
+      }
+    });
+  }
+  for (auto& t : threads) t.join();
+  queue.Flush();
+  ASSERT_EQ(seen.size(), 400u);
+  // Each thread's events in its own order (the queue never reorders).
+  for (int t = 0; t < 4; ++t) {
+    int last = -1;
+    for (int n : seen) {
+      if (n / 1000 != t) continue;
+      EXPECT_GT(n, last);
+      last = n;
+    }
+  }
+  EXPECT_EQ(queue.Pending(), 0u);
+}
+
+}  // namespace
+}  // namespace calibd
