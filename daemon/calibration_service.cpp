@@ -579,10 +579,9 @@ json CalibrationService::StateChangingReply(const ControlRequest& request) {
         return Error(request, ControlErrorCode::kInvalidState, "calibrating: cancel first");
       }
       std::string error;
-      if (!store_->ClearSession(&error) || !store_->ClearCandidate(&error)) {
+      if (!pipeline_->ResetLocked(&error) || !store_->ClearCandidate(&error)) {
         return Error(request, ControlErrorCode::kInternal, error);
       }
-      pipeline_->ResetLocked();
       candidate_.reset();
       error_.clear();
       worker_->ResetProgress();

@@ -52,11 +52,23 @@ void CapturePipeline::RecordingEndedLocked(bool capturing) {
 
 void CapturePipeline::SaveSessionLocked() {
   if (!scheduler_) return;
+  const uint64_t seq = ++save_seq_;
   std::string error;
-  if (!store_->SaveSession(scheduler_->SessionToJson(), &error)) {
+  bool ok;
+  {
+    std::lock_guard io(session_io_mu_);
+    ok = store_->SaveSession(scheduler_->SessionToJson(), &error);
+  }
+  RecordSaveLocked(seq, ok ? "" : (error.empty() ? "cannot save the capture session" : error));
+}
+
+void CapturePipeline::RecordSaveLocked(uint64_t seq, const std::string& error) {
+  if (seq < save_recorded_) return;  // a newer write's outcome is already shown
+  save_recorded_ = seq;
+  if (!error.empty()) {
     // Retried once a second: logged when it first fails (or fails otherwise), not each time.
     if (error != session_save_error_) spdlog::error("cannot save the capture session: {}", error);
-    session_save_error_ = error.empty() ? "cannot save the capture session" : error;
+    session_save_error_ = error;
     return;
   }
   if (!session_save_error_.empty()) spdlog::info("the capture session is saved again");
@@ -67,13 +79,18 @@ void CapturePipeline::RetrySessionSaveLocked() {
   if (!session_save_error_.empty()) SaveSessionLocked();
 }
 
-void CapturePipeline::ResetLocked() {
+bool CapturePipeline::ResetLocked(std::string* error) {
+  {
+    std::lock_guard io(session_io_mu_);
+    if (!store_->ClearSession(error)) return false;
+  }
   scheduler_.reset();
   pending_images_.clear();
   ++session_serial_;
   assessed_views_ = 0;
   capture_error_.clear();
   session_save_error_.clear();  // the session is gone: nothing left unsaved
+  return true;
 }
 
 int CapturePipeline::NumKeptLocked() const {
@@ -248,15 +265,28 @@ std::string CapturePipeline::Process(const Frame& frame) {
   }
   lock.lock();
   if (serial != session_serial_) return "";  // `reset` meanwhile: the view is gone
-  if (error.empty()) {
-    store_->SaveSessionImage(ImageName(d.kept->frame_id), std::string(png.begin(), png.end()),
-                             &error);
+  // The session as of now; written (after the image it names) without the service mutex,
+  // under session_io_mu_, taken before the mutex is released (see the header).
+  const nlohmann::json session = scheduler_->SessionToJson();
+  const uint64_t seq = ++save_seq_;
+  std::string save_error;
+  {
+    std::unique_lock io(session_io_mu_);
+    lock.unlock();
+    if (error.empty()) {
+      store_->SaveSessionImage(ImageName(d.kept->frame_id), std::string(png.begin(), png.end()),
+                               &error);
+    }
+    if (!store_->SaveSession(session, &save_error) && save_error.empty()) {
+      save_error = "cannot save the capture session";
+    }
   }
   // On failure the view (its corners) stays; only its picture is missing from later reports.
   if (!error.empty()) {
     spdlog::error("kept view {}: its image was not saved: {}", d.kept->frame_id, error);
   }
-  SaveSessionLocked();
+  lock.lock();
+  RecordSaveLocked(seq, save_error);
   changed_.notify_all();
   return "";
 }

@@ -13,9 +13,15 @@
 // Locking: all its state is guarded by the SERVICE mutex `mu` given at construction (see
 // daemon/calibration_service.h); a method whose name ends in Locked is called with it held,
 // and so are the Host's methods. Process() takes it itself, in short sections: the gray
-// conversion, the prefilter and DetectBoard run without it, and so does the PNG encoding of a
-// kept view (30-100 ms), so a `status` request is answered meanwhile. Process() is called by
-// one thread at a time (the acquisition thread); the prefilter is that thread's alone.
+// conversion, the prefilter and DetectBoard run without it, and so do the PNG encoding of a
+// kept view (30-100 ms) and the writes (and fsyncs) of its image and of the session, so a
+// `status` request is answered meanwhile. Process() is called by one thread at a time (the
+// acquisition thread); the prefilter is that thread's alone.
+// session_io_mu_ is held while the session's files are written or cleared. It is taken with
+// the service mutex held (never the other way round): the session is snapshotted under the
+// service mutex, io is taken, and only then may the service mutex be released for the write,
+// so the files are written in the order of their snapshots and never after a `reset`
+// cleared them.
 #pragma once
 
 #include <condition_variable>
@@ -81,9 +87,10 @@ class CapturePipeline {
   void SaveSessionLocked();
   // Once a second: the retry of a failed session save.
   void RetrySessionSaveLocked();
-  // reset: drops the session (the caller clears the store's files) and invalidates views
-  // being encoded and intermediate calibrations running.
-  void ResetLocked();
+  // reset: removes the session's files from the store (waiting for a write in progress),
+  // then drops the session and invalidates views being encoded and intermediate calibrations
+  // running. False with *error when the files cannot be removed (nothing is dropped then).
+  bool ResetLocked(std::string* error);
 
   int NumKeptLocked() const;
   // The kept views as calibration input (NumKeptLocked() > 0).
@@ -111,6 +118,10 @@ class CapturePipeline {
   EventQueue* const events_;
   Host* const host_;
 
+  // With the service mutex held: the outcome of the session write of snapshot `seq` (an
+  // older one than already recorded is ignored).
+  void RecordSaveLocked(uint64_t seq, const std::string& error);
+
   MotionPrefilter prefilter_;  // the acquisition thread only
 
   // Guarded by the service mutex.
@@ -122,8 +133,11 @@ class CapturePipeline {
   std::string session_save_error_;  // why the last session save failed; "" after a success
   int64_t recording_frames_ = 0;    // a replay's length in frames, 0 for a live camera
   bool source_ended_ = false;
-  int64_t frames_since_kept_ = 0;               // frames fed since the last kept view
-  uint64_t session_serial_ = 0;                 // bumped when the session is discarded (`reset`)
+  int64_t frames_since_kept_ = 0;  // frames fed since the last kept view
+  uint64_t session_serial_ = 0;    // bumped when the session is discarded (`reset`)
+  uint64_t save_seq_ = 0;          // session snapshots taken for a write
+  uint64_t save_recorded_ = 0;     // the newest whose outcome is in session_save_error_
+  std::mutex session_io_mu_;       // see "Locking" above
   std::map<uint64_t, cv::Mat> pending_images_;  // frames the scheduler may still keep
   bool assessing_ = false;                      // an intermediate calibration is running
   int assessed_views_ = 0;                      // kept views the last one saw (0: none yet)

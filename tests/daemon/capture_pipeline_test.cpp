@@ -107,7 +107,8 @@ TEST_F(CapturePipelineTest,
   EXPECT_TRUE(s.error.empty()) << s.error;
 
   std::lock_guard lock(mu_);
-  pipeline_->ResetLocked();
+  std::string error;
+  EXPECT_TRUE(pipeline_->ResetLocked(&error)) << error;
   EXPECT_FALSE(pipeline_->SnapshotLocked().guidance);
   EXPECT_EQ(pipeline_->NumKeptLocked(), 0);
 }
