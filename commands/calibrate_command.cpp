@@ -155,9 +155,11 @@ std::optional<std::string> ParseArgs(const std::vector<std::string>& argv, Args*
     *out = static_cast<std::remove_pointer_t<decltype(out)>>(v);
     return std::nullopt;
   };
-  if (auto e = int_option("--particles", &args->calibration.particles, 1, 100000)) return e;
-  if (auto e = int_option("--iterations", &args->calibration.iterations, 1, 100000)) return e;
-  if (auto e = int_option("--seed", &args->calibration.seed, 0, (1LL << 62))) return e;
+  if (auto e = int_option("--particles", &args->calibration.qpso.num_particles, 1, 100000))
+    return e;
+  if (auto e = int_option("--iterations", &args->calibration.qpso.max_iterations, 1, 100000))
+    return e;
+  if (auto e = int_option("--seed", &args->calibration.qpso.seed, 0, (1LL << 62))) return e;
   if (auto e = int_option("--threads", &args->threads, 0, 256)) return e;
   if (values.count("--paper-view")) {
     int view = 0;

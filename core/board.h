@@ -7,6 +7,8 @@
 #include <Eigen/Core>
 #include <nlohmann/json.hpp>
 
+#include "core/internal/fields.h"
+
 namespace calibd {
 
 // A chessboard with `cols` x `rows` inner corners (the seed paper's board is 11 x 8, 30 mm).
@@ -26,6 +28,6 @@ struct BoardSpec {
   // Parses "COLSxROWS", e.g. "11x8". Returns false and sets *error on malformed text.
   static bool ParseSize(const std::string& text, int* cols, int* rows, std::string* error);
 };
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(BoardSpec, cols, rows, square_mm)
+CALIBD_FIELDS(BoardSpec, cols, rows, square_mm)
 
 }  // namespace calibd

@@ -11,6 +11,8 @@
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "core/internal/option_checks.h"
+
 namespace calibd {
 namespace {
 
@@ -20,11 +22,7 @@ double MsSince(Clock::time_point t) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
 }
 
-std::string Num(double v) {
-  char buf[64];
-  std::snprintf(buf, sizeof(buf), "%g", v);
-  return buf;
-}
+using internal::FormatG;
 
 std::string TypeName(int type) {
   static const char* kDepths[] = {"8U", "8S", "16U", "16S", "32S", "32F", "64F", "16F"};
@@ -157,33 +155,21 @@ double Median(std::vector<double> v) {
 }  // namespace
 
 std::vector<std::string> DetectorOptions::Validate() const {
-  std::vector<std::string> e;
-  if (first_level < 0 || first_level > 4) {
-    e.push_back("detector.first_level = " + std::to_string(first_level) + ": must be in [0, 4]");
-  }
-  if (last_level < 0 || last_level > 4) {
-    e.push_back("detector.last_level = " + std::to_string(last_level) + ": must be in [0, 4]");
-  }
-  if (first_level > last_level) {
-    e.push_back("detector.first_level = " + std::to_string(first_level) +
-                ": must be <= detector.last_level = " + std::to_string(last_level));
-  }
-  if (!(border_margin_px >= 0.0) || !std::isfinite(border_margin_px)) {
-    e.push_back("detector.border_margin_px = " + Num(border_margin_px) + ": must be >= 0");
-  }
-  if (min_search_width_px < 0) {
-    e.push_back("detector.min_search_width_px = " + std::to_string(min_search_width_px) +
-                ": must be >= 0");
-  }
-  if (subpix_half_window_px < 2 || subpix_half_window_px > 20) {
-    e.push_back("detector.subpix_half_window_px = " + std::to_string(subpix_half_window_px) +
-                ": must be in [2, 20]");
-  }
-  if (!(min_model_fraction >= 0.0 && min_model_fraction <= 1.0)) {
-    e.push_back("detector.min_model_fraction = " + Num(min_model_fraction) + ": must be in [0, 1]");
-  }
-  for (const std::string& r : refiner.Validate()) e.push_back("detector." + r);
-  return e;
+  internal::OptionChecks c("detector.");
+  c.RequireInt(first_level >= 0 && first_level <= 4, "first_level", first_level,
+               "must be in [0, 4]");
+  c.RequireInt(last_level >= 0 && last_level <= 4, "last_level", last_level, "must be in [0, 4]");
+  c.RequireInt(first_level <= last_level, "first_level", first_level,
+               "must be <= detector.last_level = " + std::to_string(last_level));
+  c.Require(border_margin_px >= 0.0 && std::isfinite(border_margin_px), "border_margin_px",
+            border_margin_px, "must be >= 0");
+  c.RequireInt(min_search_width_px >= 0, "min_search_width_px", min_search_width_px,
+               "must be >= 0");
+  c.RequireInt(subpix_half_window_px >= 2 && subpix_half_window_px <= 20, "subpix_half_window_px",
+               subpix_half_window_px, "must be in [2, 20]");
+  c.InRange("min_model_fraction", min_model_fraction, 0.0, 1.0, "must be in [0, 1]");
+  c.Nest("detector.", refiner.Validate());
+  return c.Take();
 }
 
 std::string BoardDetection::BriefReport() const {
@@ -196,7 +182,7 @@ std::string BoardDetection::BriefReport() const {
                   sharpness_per_px, edge_sigma_px, contrast, search_ms, refine_ms);
     return buf;
   }
-  return nlohmann::json(failure).get<std::string>() + ": " + message;
+  return std::string(internal::NameOf(kDetectionFailureNames, failure)) + ": " + message;
 }
 
 void to_json(nlohmann::json& j, const BoardDetection& d) {
@@ -296,7 +282,8 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
 
   if (TouchesBorder(ordered, gray.size(), options.border_margin_px)) {
     d.failure = DetectionFailure::kTouchesBorder;
-    d.message = "a corner lies within " + Num(options.border_margin_px) + " px of the image border";
+    d.message =
+        "a corner lies within " + FormatG(options.border_margin_px) + " px of the image border";
     d.corners_px = ordered;
     d.refine_ms = MsSince(refine_start);
     return d;
@@ -337,7 +324,7 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
     } else if (!subpix_ok[i]) {
       d.failure = DetectionFailure::kRefinementFailed;
       d.message = "corner " + std::to_string(i) + ": cornerSubPix moved it by more than " +
-                  Num(max_move) + " px and the model fit failed";
+                  FormatG(max_move) + " px and the model fit failed";
       d.refine_ms = MsSince(refine_start);
       return d;
     }
@@ -354,8 +341,8 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
   }
   if (TouchesBorder(ordered, gray.size(), options.border_margin_px)) {
     d.failure = DetectionFailure::kTouchesBorder;
-    d.message =
-        "a refined corner lies within " + Num(options.border_margin_px) + " px of the image border";
+    d.message = "a refined corner lies within " + FormatG(options.border_margin_px) +
+                " px of the image border";
     d.corners_px = ordered;
     return d;
   }

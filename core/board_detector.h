@@ -43,6 +43,7 @@
 
 #include "core/board.h"
 #include "core/corner_refiner.h"
+#include "core/internal/enum_names.h"
 
 namespace calibd {
 
@@ -87,18 +88,21 @@ enum class DetectionFailure {
   kTouchesBorder,     // a corner lies within border_margin_px of the border (corners_px set)
   kRefinementFailed,  // too few corners passed the model fit, or cornerSubPix ran away
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(DetectionFailure,
-                             {{DetectionFailure::kNone, "none"},
-                              {DetectionFailure::kInvalidInput, "invalid_input"},
-                              {DetectionFailure::kNoBoard, "no_board"},
-                              {DetectionFailure::kTouchesBorder, "touches_border"},
-                              {DetectionFailure::kRefinementFailed, "refinement_failed"}})
+inline constexpr internal::EnumName<DetectionFailure> kDetectionFailureNames[] = {
+    {DetectionFailure::kNone, "none"},
+    {DetectionFailure::kInvalidInput, "invalid_input"},
+    {DetectionFailure::kNoBoard, "no_board"},
+    {DetectionFailure::kTouchesBorder, "touches_border"},
+    {DetectionFailure::kRefinementFailed, "refinement_failed"}};
+CALIBD_ENUM_JSON(DetectionFailure, kDetectionFailureNames)
 
 // Which rule of the canonical-order procedure (header comment, step 4) fixed corner 0.
 enum class OrientationRule { kNotRun, kSquareColour, kImageRule };
-NLOHMANN_JSON_SERIALIZE_ENUM(OrientationRule, {{OrientationRule::kNotRun, "not_run"},
-                                               {OrientationRule::kSquareColour, "square_colour"},
-                                               {OrientationRule::kImageRule, "image_rule"}})
+inline constexpr internal::EnumName<OrientationRule> kOrientationRuleNames[] = {
+    {OrientationRule::kNotRun, "not_run"},
+    {OrientationRule::kSquareColour, "square_colour"},
+    {OrientationRule::kImageRule, "image_rule"}};
+CALIBD_ENUM_JSON(OrientationRule, kOrientationRuleNames)
 
 struct BoardDetection {
   bool found = false;

@@ -7,6 +7,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
 
+#include "core/internal/option_checks.h"
 #include "core/qpso.h"
 #include "core/reprojection_evaluator.h"
 #include "core/zhang.h"
@@ -25,16 +26,6 @@ std::string Join(const std::vector<std::string>& lines) {
   std::string out;
   for (const auto& l : lines) out += (out.empty() ? "" : "\n") + l;
   return out;
-}
-
-// Range checks shared by Validate().
-void CheckRange(std::vector<std::string>* e, const char* name, double value, double lo,
-                double hi, const char* rule) {
-  if (!(value >= lo && value <= hi)) {
-    char buf[160];
-    std::snprintf(buf, sizeof(buf), "calibration.%s = %g: %s", name, value, rule);
-    e->push_back(buf);
-  }
 }
 
 void FillViews(const CalibrationData& data, const CameraIntrinsics& intrinsics,
@@ -78,11 +69,12 @@ class QpsoReporter {
       : options_(options), callback_(callback), result_(result) {}
 
   void Report(const QpsoIteration& it, const Params& params) {
-    if (it.iteration % options_.history_every == 0 || it.iteration == options_.iterations) {
+    if (it.iteration % options_.history_every == 0 ||
+        it.iteration == options_.qpso.max_iterations) {
       result_->history.push_back({"qpso", it.iteration, it.best_cost, params, it.num_evaluations});
     }
     if (callback_) {
-      callback_({"qpso", it.iteration, options_.iterations, it.best_cost, params,
+      callback_({"qpso", it.iteration, options_.qpso.max_iterations, it.best_cost, params,
                  it.num_evaluations});
     }
   }
@@ -92,16 +84,6 @@ class QpsoReporter {
   const CalibrationCallback& callback_;
   CalibrationResult* result_;
 };
-
-QpsoOptions MakeQpsoOptions(const CalibrationOptions& o) {
-  QpsoOptions q;
-  q.num_particles = o.particles;
-  q.max_iterations = o.iterations;
-  q.seed = o.seed;
-  q.alpha_start = o.alpha_start;
-  q.alpha_end = o.alpha_end;
-  return q;
-}
 
 CalibrationTermination FromQpso(QpsoTermination t) {
   switch (t) {
@@ -192,7 +174,7 @@ void RunPaper(const CalibrationData& data, const CalibrationOptions& options,
   result->history.push_back({"qpso", 0, evaluator.Sse(base.data()), base, 0});
   QpsoReporter reporter(options, callback, result);
   const QpsoSummary s = MinimizeQpso(
-      problem, MakeQpsoOptions(options), executor,
+      problem, options.qpso, executor,
       [&](const QpsoIteration& it) {
         if (it.iteration > 0) reporter.Report(it, to_params(it.best_x->data()));
         return QpsoCallbackResult::kContinue;
@@ -295,12 +277,12 @@ bool RunQpsoSearch(const CalibrationData& data, const CalibrationOptions& option
   };
   QpsoReporter reporter(options, callback, result);
   const QpsoSummary s = MinimizeQpso(
-      problem, MakeQpsoOptions(options), executor,
+      problem, options.qpso, executor,
       [&](const QpsoIteration& it) {
         const Params p = to_params(it.best_x->data());
         reporter.Report(it, p);
         if (it.iteration == 0 || it.iteration % options.relinearize_every != 0 ||
-            it.iteration >= options.iterations) {
+            it.iteration >= options.qpso.max_iterations) {
           return QpsoCallbackResult::kContinue;
         }
         if (!verify(p)) return QpsoCallbackResult::kContinue;
@@ -322,28 +304,13 @@ bool RunQpsoSearch(const CalibrationData& data, const CalibrationOptions& option
 }  // namespace
 
 const char* CalibrationMethodName(CalibrationMethod method) {
-  switch (method) {
-    case CalibrationMethod::kPaper:
-      return "paper";
-    case CalibrationMethod::kQpso:
-      return "qpso";
-    case CalibrationMethod::kLm:
-      return "lm";
-    case CalibrationMethod::kHybrid:
-      return "hybrid";
-  }
-  return "?";
+  return internal::NameOf(kCalibrationMethodNames, method);
 }
 
 bool ParseCalibrationMethod(const std::string& text, CalibrationMethod* method) {
-  for (auto m : {CalibrationMethod::kPaper, CalibrationMethod::kQpso, CalibrationMethod::kLm,
-                 CalibrationMethod::kHybrid}) {
-    if (text == CalibrationMethodName(m)) {
-      *method = m;
-      return true;
-    }
-  }
-  return false;
+  const auto parsed = internal::ParseName(kCalibrationMethodNames, text);
+  if (parsed) *method = *parsed;
+  return parsed.has_value();
 }
 
 IntrinsicsMask CalibrationOptions::FreeParameters() const {
@@ -355,45 +322,52 @@ IntrinsicsMask CalibrationOptions::FreeParameters() const {
 }
 
 std::vector<std::string> CalibrationOptions::Validate() const {
-  std::vector<std::string> e;
-  CheckRange(&e, "particles", particles, 1, 100000, "must be in [1, 100000]");
-  CheckRange(&e, "iterations", iterations, 1, 100000, "must be in [1, 100000]");
-  CheckRange(&e, "alpha_start", alpha_start, 1e-9, 1.781 - 1e-9, "must be in (0, 1.781)");
-  CheckRange(&e, "alpha_end", alpha_end, 1e-9, 1.781 - 1e-9, "must be in (0, 1.781)");
-  CheckRange(&e, "history_every", history_every, 1, 1e9, "must be >= 1");
-  CheckRange(&e, "relinearize_every", relinearize_every, 1, 1e9, "must be >= 1");
-  CheckRange(&e, "box_gn_multiple", box_gn_multiple, 1e-9, 1e9, "must be > 0");
-  CheckRange(&e, "box_floor_sigma", box_floor_sigma, 1e-9, 1e9, "must be > 0");
-  CheckRange(&e, "paper_box.focal_fraction", paper_box.focal_fraction, 1e-9, 1 - 1e-9,
+  internal::OptionChecks c("calibration.");
+  // The QPSO fields the configuration names at the top of `calibration`, with the
+  // calibration's own budget; QpsoOptions' other rules below, under "qpso.".
+  c.InRange("particles", qpso.num_particles, 1, 100000, "must be in [1, 100000]");
+  c.InRange("iterations", qpso.max_iterations, 1, 100000, "must be in [1, 100000]");
+  c.InRange("alpha_start", qpso.alpha_start, 1e-9, 1.781 - 1e-9, "must be in (0, 1.781)");
+  c.InRange("alpha_end", qpso.alpha_end, 1e-9, 1.781 - 1e-9, "must be in (0, 1.781)");
+  for (const std::string& line : qpso.Validate()) {
+    const bool checked_above =
+        line.rfind("qpso.num_particles ", 0) == 0 || line.rfind("qpso.max_iterations ", 0) == 0 ||
+        line.rfind("qpso.alpha_start ", 0) == 0 || line.rfind("qpso.alpha_end ", 0) == 0;
+    if (!checked_above) c.Add("calibration." + line);
+  }
+  c.InRange("history_every", history_every, 1, 1e9, "must be >= 1");
+  c.InRange("relinearize_every", relinearize_every, 1, 1e9, "must be >= 1");
+  c.InRange("box_gn_multiple", box_gn_multiple, 1e-9, 1e9, "must be > 0");
+  c.InRange("box_floor_sigma", box_floor_sigma, 1e-9, 1e9, "must be > 0");
+  c.InRange("paper_box.focal_fraction", paper_box.focal_fraction, 1e-9, 1 - 1e-9,
              "must be in (0, 1)");
-  CheckRange(&e, "paper_box.skew_px", paper_box.skew_px, 0, 1e9, "must be >= 0");
-  CheckRange(&e, "paper_box.principal_px", paper_box.principal_px, 0, 1e9, "must be >= 0");
-  CheckRange(&e, "paper_box.radial", paper_box.radial, 0, 1e9, "must be >= 0");
-  CheckRange(&e, "paper_box.tangential", paper_box.tangential, 0, 1e9, "must be >= 0");
-  CheckRange(&e, "fixing.max_relative_std", fixing.max_relative_std, 1e-300, 1e300, "must be > 0");
+  c.InRange("paper_box.skew_px", paper_box.skew_px, 0, 1e9, "must be >= 0");
+  c.InRange("paper_box.principal_px", paper_box.principal_px, 0, 1e9, "must be >= 0");
+  c.InRange("paper_box.radial", paper_box.radial, 0, 1e9, "must be >= 0");
+  c.InRange("paper_box.tangential", paper_box.tangential, 0, 1e9, "must be >= 0");
+  c.InRange("fixing.max_relative_std", fixing.max_relative_std, 1e-300, 1e300, "must be > 0");
   for (const auto& name : fixing.candidates) {
     if (name != "skew" && name != "k3" && name != "p1" && name != "p2") {
-      e.push_back("calibration.fixing.candidates: '" + name + "' is not one of skew, k3, p1, p2");
+      c.Add("calibration.fixing.candidates: '" + name + "' is not one of skew, k3, p1, p2");
     }
   }
-  for (auto& s : outliers.Validate()) e.push_back("calibration." + s);
-  for (auto& s : gate.Validate()) e.push_back("calibration." + s);
+  c.Nest("calibration.", outliers.Validate());
+  c.Nest("calibration.", gate.Validate());
   if (!paper_views.empty() && method != CalibrationMethod::kPaper) {
-    e.push_back("calibration.paper_views: only the paper method takes training views");
+    c.Add("calibration.paper_views: only the paper method takes training views");
   }
-  if (initial_intrinsics &&
-      !(initial_intrinsics->fx_px > 0 && initial_intrinsics->fy_px > 0)) {
-    e.push_back("calibration.initial_intrinsics: fx and fy must be > 0");
+  if (initial_intrinsics && !(initial_intrinsics->fx_px > 0 && initial_intrinsics->fy_px > 0)) {
+    c.Add("calibration.initial_intrinsics: fx and fy must be > 0");
   }
-  for (auto& s : lm.Validate()) e.push_back("calibration." + s);
-  return e;
+  c.Nest("calibration.", lm.Validate());
+  return c.Take();
 }
 
 std::string CalibrationResult::BriefReport() const {
   char buf[320];
   std::snprintf(buf, sizeof(buf), "%s: %s, RMS %.4f px over %d corners (start %.4f px), %.3f s",
                 CalibrationMethodName(method),
-                nlohmann::json(termination).get<std::string>().c_str(), rms_px, num_points,
+                internal::NameOf(kCalibrationTerminationNames, termination), rms_px, num_points,
                 initial_rms_px, total_wall_s);
   std::string out = buf;
   if (method == CalibrationMethod::kPaper && training_views.size() != views.size()) {
@@ -514,9 +488,9 @@ CalibrationResult CalibrateImpl(const CalibrationData& data, const CalibrationOp
   result.image_size = data.image_size;
   result.board = data.board;
   result.num_points = data.NumPoints();
-  result.particles = options.method == CalibrationMethod::kLm ? 0 : options.particles;
-  result.iterations = options.method == CalibrationMethod::kLm ? 0 : options.iterations;
-  result.seed = options.seed;
+  result.particles = options.method == CalibrationMethod::kLm ? 0 : options.qpso.num_particles;
+  result.iterations = options.method == CalibrationMethod::kLm ? 0 : options.qpso.max_iterations;
+  result.seed = options.qpso.seed;
   result.num_threads = executor != nullptr ? executor->NumThreads() : 1;
   result.free_parameters = options.FreeParameters().FreeNames();
   result.requested_parameters = result.free_parameters;

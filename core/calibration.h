@@ -39,6 +39,7 @@
 #include <optional>
 #include <stop_token>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -46,8 +47,11 @@
 #include "core/calibration_data.h"
 #include "core/camera_model.h"
 #include "core/executor.h"
+#include "core/internal/enum_names.h"
+#include "core/internal/fields.h"
 #include "core/levenberg_marquardt.h"
 #include "core/outlier_rejection.h"
+#include "core/qpso.h"
 #include "core/quality_gate.h"
 #include "core/uncertainty.h"
 #include "core/validation.h"
@@ -55,10 +59,12 @@
 namespace calibd {
 
 enum class CalibrationMethod { kPaper, kQpso, kLm, kHybrid };
-NLOHMANN_JSON_SERIALIZE_ENUM(CalibrationMethod, {{CalibrationMethod::kPaper, "paper"},
+inline constexpr internal::EnumName<CalibrationMethod> kCalibrationMethodNames[] = {
+    {CalibrationMethod::kPaper, "paper"},
                                                  {CalibrationMethod::kQpso, "qpso"},
                                                  {CalibrationMethod::kLm, "lm"},
-                                                 {CalibrationMethod::kHybrid, "hybrid"}})
+    {CalibrationMethod::kHybrid, "hybrid"}};
+CALIBD_ENUM_JSON(CalibrationMethod, kCalibrationMethodNames)
 const char* CalibrationMethodName(CalibrationMethod method);
 // "paper" | "qpso" | "lm" | "hybrid"; false for anything else.
 bool ParseCalibrationMethod(const std::string& text, CalibrationMethod* method);
@@ -71,8 +77,7 @@ struct PaperBox {
   double radial = 1.0;           // k1, k2: +/- (dimensionless), >= 0
   double tangential = 0.01;      // p1, p2: +/- (dimensionless), >= 0
 };
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(PaperBox, focal_fraction, skew_px, principal_px, radial,
-                                   tangential)
+CALIBD_FIELDS(PaperBox, focal_fraction, skew_px, principal_px, radial, tangential)
 
 // Parameters the data cannot determine, fixed at 0 instead of estimated (after outlier
 // rejection, on kLm, kQpso, kHybrid). A candidate is fixed when the normal equations are
@@ -90,14 +95,14 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(FixingOptions, enabled, candidates, max_relat
 
 struct CalibrationOptions {
   CalibrationMethod method = CalibrationMethod::kHybrid;
-  // QPSO (kPaper, kQpso, kHybrid): swarm size and iteration budget, each in [1, 100000];
-  // defaults are the seed paper's 50 x 600. `seed` makes runs reproducible bit for bit.
-  int particles = 50;
-  int iterations = 600;
-  uint64_t seed = 1;
-  // Contraction-expansion coefficient, linear from alpha_start to alpha_end, in (0, 1.781).
-  double alpha_start = 1.0;
-  double alpha_end = 0.5;
+  // The QPSO search (kPaper, kQpso, kHybrid), core/qpso.h, with its defaults: the seed
+  // paper's 50 particles x 600 iterations, alpha 1.0 -> 0.5, `seed` 1 (runs reproducible bit
+  // for bit). A calibration bounds the budget tighter than MinimizeQpso does:
+  // qpso.num_particles and qpso.max_iterations each in [1, 100000] (every evaluation is a
+  // pass over all corners). The configuration file writes these five at the top of its
+  // `calibration` object, as "particles", "iterations", "seed", "alpha_start" and
+  // "alpha_end", and Validate() names them so.
+  QpsoOptions qpso;
   // Parameters estimated by kQpso, kLm, kHybrid: fx fy cx cy k1 k2 p1 p2 always, plus skew
   // and k3 on request (kPaper always estimates its 9, never k3).
   bool estimate_skew = false;
@@ -133,9 +138,35 @@ struct CalibrationOptions {
   QualityGateOptions gate;
 
   IntrinsicsMask FreeParameters() const;
-  // Every violated rule, one line each ("calibration.particles = 0: must be in [1, 100000]").
+  // Every violated rule, one line each ("calibration.particles = 0: must be in [1, 100000]";
+  // QpsoOptions' other rules as "calibration.qpso.<field> ...").
   std::vector<std::string> Validate() const;
 };
+
+// The configuration's `calibration` object (daemon/config.h): its keys, each once, mapped to
+// the fields (the QPSO budget flat, as "particles", "iterations", ...). initial_intrinsics,
+// estimate_uncertainty, validate and fixing are not configured.
+template <typename Options, typename Visitor>
+requires std::is_same_v<std::remove_const_t<Options>, CalibrationOptions>
+void VisitFields(Options& o, Visitor&& visitor) {
+  visitor("method", o.method);
+  visitor("particles", o.qpso.num_particles);
+  visitor("iterations", o.qpso.max_iterations);
+  visitor("seed", o.qpso.seed);
+  visitor("alpha_start", o.qpso.alpha_start);
+  visitor("alpha_end", o.qpso.alpha_end);
+  visitor("estimate_skew", o.estimate_skew);
+  visitor("estimate_k3", o.estimate_k3);
+  visitor("history_every", o.history_every);
+  visitor("relinearize_every", o.relinearize_every);
+  visitor("box_gn_multiple", o.box_gn_multiple);
+  visitor("box_floor_sigma", o.box_floor_sigma);
+  visitor("paper_box", o.paper_box);
+  visitor("paper_views", o.paper_views);
+  visitor("lm", o.lm);
+  visitor("outliers", o.outliers);
+  visitor("gate", o.gate);
+}
 
 // Reported while a calibration runs (from the calling thread).
 struct CalibrationProgress {
@@ -194,13 +225,14 @@ enum class CalibrationTermination {
   kInvalidInput,   // see `error`
   kFailed,         // no usable estimate (e.g. Zhang's closed form failed), see `error`
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(CalibrationTermination,
-                             {{CalibrationTermination::kNotRun, "not_run"},
+inline constexpr internal::EnumName<CalibrationTermination> kCalibrationTerminationNames[] = {
+    {CalibrationTermination::kNotRun, "not_run"},
                               {CalibrationTermination::kConverged, "converged"},
                               {CalibrationTermination::kMaxIterations, "max_iterations"},
                               {CalibrationTermination::kCancelled, "cancelled"},
                               {CalibrationTermination::kInvalidInput, "invalid_input"},
-                              {CalibrationTermination::kFailed, "failed"}})
+    {CalibrationTermination::kFailed, "failed"}};
+CALIBD_ENUM_JSON(CalibrationTermination, kCalibrationTerminationNames)
 
 struct CalibrationResult {
   CalibrationTermination termination = CalibrationTermination::kNotRun;

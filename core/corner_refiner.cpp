@@ -8,14 +8,10 @@
 
 #include <Eigen/Cholesky>
 
+#include "core/internal/option_checks.h"
+
 namespace calibd {
 namespace {
-
-std::string Num(double v) {
-  char buf[64];
-  std::snprintf(buf, sizeof(buf), "%g", v);
-  return buf;
-}
 
 constexpr int kNumParams = 7;  // u, v, phi1, phi2, sigma, a, b
 using Vec7 = Eigen::Matrix<double, kNumParams, 1>;
@@ -109,39 +105,25 @@ double AngleDiff(double a, double b) {
 }  // namespace
 
 std::vector<std::string> CornerRefinerOptions::Validate() const {
-  std::vector<std::string> e;
-  if (half_window_px < 2 || half_window_px > 20) {
-    e.push_back("refiner.half_window_px = " + std::to_string(half_window_px) +
-                ": must be in [2, 20]");
-  }
-  if (max_iterations < 1 || max_iterations > 100) {
-    e.push_back("refiner.max_iterations = " + std::to_string(max_iterations) +
-                ": must be in [1, 100]");
-  }
-  if (!(weight_sigma_px >= 0.0) || !std::isfinite(weight_sigma_px)) {
-    e.push_back("refiner.weight_sigma_px = " + Num(weight_sigma_px) + ": must be >= 0");
-  }
-  if (num_passes < 1 || num_passes > 5) {
-    e.push_back("refiner.num_passes = " + std::to_string(num_passes) + ": must be in [1, 5]");
-  }
-  if (!(step_tolerance_px > 0.0)) {
-    e.push_back("refiner.step_tolerance_px = " + Num(step_tolerance_px) + ": must be > 0");
-  }
-  if (!(max_shift_px > 0.0)) {
-    e.push_back("refiner.max_shift_px = " + Num(max_shift_px) + ": must be > 0");
-  }
-  if (!(min_contrast >= 0.0)) {
-    e.push_back("refiner.min_contrast = " + Num(min_contrast) + ": must be >= 0");
-  }
-  if (!(max_relative_residual > 0.0 && max_relative_residual <= 1.0)) {
-    e.push_back("refiner.max_relative_residual = " + Num(max_relative_residual) +
-                ": must be in (0, 1]");
-  }
+  internal::OptionChecks c("refiner.");
+  c.RequireInt(half_window_px >= 2 && half_window_px <= 20, "half_window_px", half_window_px,
+               "must be in [2, 20]");
+  c.RequireInt(max_iterations >= 1 && max_iterations <= 100, "max_iterations", max_iterations,
+               "must be in [1, 100]");
+  c.Require(weight_sigma_px >= 0.0 && std::isfinite(weight_sigma_px), "weight_sigma_px",
+            weight_sigma_px, "must be >= 0");
+  c.RequireInt(num_passes >= 1 && num_passes <= 5, "num_passes", num_passes, "must be in [1, 5]");
+  c.Require(step_tolerance_px > 0.0, "step_tolerance_px", step_tolerance_px, "must be > 0");
+  c.Require(max_shift_px > 0.0, "max_shift_px", max_shift_px, "must be > 0");
+  c.Require(min_contrast >= 0.0, "min_contrast", min_contrast, "must be >= 0");
+  c.Require(max_relative_residual > 0.0 && max_relative_residual <= 1.0, "max_relative_residual",
+            max_relative_residual, "must be in (0, 1]");
   if (!(min_sigma_px > 0.0 && min_sigma_px < max_sigma_px)) {
-    e.push_back("refiner.min_sigma_px = " + Num(min_sigma_px) + ", max_sigma_px = " +
-                Num(max_sigma_px) + ": must be 0 < min_sigma_px < max_sigma_px");
+    c.Fail("min_sigma_px",
+           internal::FormatG(min_sigma_px) + ", max_sigma_px = " + internal::FormatG(max_sigma_px),
+           "must be 0 < min_sigma_px < max_sigma_px");
   }
-  return e;
+  return c.Take();
 }
 
 CornerFit RefineCorner(const cv::Mat& image, const Eigen::Vector2d& start_px,

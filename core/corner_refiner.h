@@ -34,6 +34,8 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 
+#include "core/internal/enum_names.h"
+
 namespace calibd {
 
 struct CornerRefinerOptions {
@@ -82,14 +84,16 @@ enum class CornerFitStatus {
   kBadFit,         // residual too large, sigma out of range, or the edge lines nearly parallel
   kInvalidInput,   // nothing fitted: the image type, the grid or the options are not usable
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(CornerFitStatus, {{CornerFitStatus::kNotRun, "not_run"},
-                                               {CornerFitStatus::kConverged, "converged"},
-                                               {CornerFitStatus::kOutsideImage, "outside_image"},
-                                               {CornerFitStatus::kNoConvergence, "no_convergence"},
-                                               {CornerFitStatus::kMovedTooFar, "moved_too_far"},
-                                               {CornerFitStatus::kLowContrast, "low_contrast"},
-                                               {CornerFitStatus::kBadFit, "bad_fit"},
-                                               {CornerFitStatus::kInvalidInput, "invalid_input"}})
+inline constexpr internal::EnumName<CornerFitStatus> kCornerFitStatusNames[] = {
+    {CornerFitStatus::kNotRun, "not_run"},
+    {CornerFitStatus::kConverged, "converged"},
+    {CornerFitStatus::kOutsideImage, "outside_image"},
+    {CornerFitStatus::kNoConvergence, "no_convergence"},
+    {CornerFitStatus::kMovedTooFar, "moved_too_far"},
+    {CornerFitStatus::kLowContrast, "low_contrast"},
+    {CornerFitStatus::kBadFit, "bad_fit"},
+    {CornerFitStatus::kInvalidInput, "invalid_input"}};
+CALIBD_ENUM_JSON(CornerFitStatus, kCornerFitStatusNames)
 
 struct CornerFit {
   CornerFitStatus status = CornerFitStatus::kNotRun;

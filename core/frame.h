@@ -12,6 +12,8 @@
 
 #include <opencv2/core.hpp>
 
+#include "core/internal/enum_names.h"
+
 namespace calibd {
 
 // Pixel formats by their GenICam PFNC names. A camera delivers one of the first eight; kBgr8
@@ -28,44 +30,30 @@ enum class PixelFormat {
   kBgr8,      // CV_8UC3, OpenCV's channel order
 };
 
+// The PFNC names, in the order above: the camera formats, then kBgr8.
+inline constexpr internal::EnumName<PixelFormat> kPixelFormatNames[] = {
+    {PixelFormat::kMono8, "Mono8"},       {PixelFormat::kMono12, "Mono12"},
+    {PixelFormat::kMono16, "Mono16"},     {PixelFormat::kBayerRG8, "BayerRG8"},
+    {PixelFormat::kBayerGB8, "BayerGB8"}, {PixelFormat::kBayerGR8, "BayerGR8"},
+    {PixelFormat::kBayerBG8, "BayerBG8"}, {PixelFormat::kBgr8, "BGR8"}};
+
 // The PFNC name ("Mono8", "BayerRG8", ...); "Unknown" for kUnknown.
 inline const char* PixelFormatName(PixelFormat format) {
-  switch (format) {
-    case PixelFormat::kMono8:
-      return "Mono8";
-    case PixelFormat::kMono12:
-      return "Mono12";
-    case PixelFormat::kMono16:
-      return "Mono16";
-    case PixelFormat::kBayerRG8:
-      return "BayerRG8";
-    case PixelFormat::kBayerGB8:
-      return "BayerGB8";
-    case PixelFormat::kBayerGR8:
-      return "BayerGR8";
-    case PixelFormat::kBayerBG8:
-      return "BayerBG8";
-    case PixelFormat::kBgr8:
-      return "BGR8";
-    case PixelFormat::kUnknown:
-      break;
-  }
-  return "Unknown";
+  return internal::NameOf(kPixelFormatNames, format, "Unknown");
 }
 
 // The formats a camera may be asked to deliver, by name, in the order above.
 inline std::vector<std::string> CameraPixelFormatNames() {
-  return {"Mono8", "Mono12", "Mono16", "BayerRG8", "BayerGB8", "BayerGR8", "BayerBG8"};
+  std::vector<std::string> names;
+  for (const auto& [format, name] : kPixelFormatNames) {
+    if (format != PixelFormat::kBgr8) names.push_back(name);
+  }
+  return names;
 }
 
 // Parses a PFNC name (exact, case-sensitive, as GenICam spells it). nullopt if unknown.
 inline std::optional<PixelFormat> ParsePixelFormat(std::string_view name) {
-  for (PixelFormat format : {PixelFormat::kMono8, PixelFormat::kMono12, PixelFormat::kMono16,
-                             PixelFormat::kBayerRG8, PixelFormat::kBayerGB8, PixelFormat::kBayerGR8,
-                             PixelFormat::kBayerBG8, PixelFormat::kBgr8}) {
-    if (name == PixelFormatName(format)) return format;
-  }
-  return std::nullopt;
+  return internal::ParseName(kPixelFormatNames, name);
 }
 
 inline bool IsBayer(PixelFormat format) {

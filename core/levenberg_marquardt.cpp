@@ -159,7 +159,7 @@ double LmSummary::FinalRmsPx() const {
 std::string LmSummary::BriefReport() const {
   char buf[256];
   std::snprintf(buf, sizeof(buf), "LM: %s after %d iterations, SSE %.6g -> %.6g px^2 (%d corners, RMS %.4f px)",
-                nlohmann::json(termination).get<std::string>().c_str(), iterations,
+                internal::NameOf(kLmTerminationNames, termination), iterations,
                 initial_sse_px2, final_sse_px2, num_points, FinalRmsPx());
   return buf;
 }

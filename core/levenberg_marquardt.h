@@ -17,6 +17,8 @@
 
 #include "core/calibration_data.h"
 #include "core/camera_model.h"
+#include "core/internal/enum_names.h"
+#include "core/internal/fields.h"
 
 namespace calibd {
 
@@ -51,6 +53,9 @@ struct LmOptions {
 
   std::vector<std::string> Validate() const;
 };
+// The four tuning fields, as the configuration's calibration.lm writes them (optimize_poses is
+// the caller's choice, never configured).
+CALIBD_FIELDS(LmOptions, max_iterations, function_tolerance, parameter_tolerance, initial_lambda)
 
 enum class LmTermination {
   kNotRun,
@@ -60,13 +65,14 @@ enum class LmTermination {
   kInvalidInput,      // see `error`
   kNumericalFailure,  // the damped system could not be solved, or the cost is not finite
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(LmTermination, {{LmTermination::kNotRun, "not_run"},
+inline constexpr internal::EnumName<LmTermination> kLmTerminationNames[] = {
+    {LmTermination::kNotRun, "not_run"},
                                              {LmTermination::kConverged, "converged"},
                                              {LmTermination::kMaxIterations, "max_iterations"},
                                              {LmTermination::kCancelled, "cancelled"},
                                              {LmTermination::kInvalidInput, "invalid_input"},
-                                             {LmTermination::kNumericalFailure,
-                                              "numerical_failure"}})
+    {LmTermination::kNumericalFailure, "numerical_failure"}};
+CALIBD_ENUM_JSON(LmTermination, kLmTerminationNames)
 
 struct LmSummary {
   LmTermination termination = LmTermination::kNotRun;
@@ -90,9 +96,8 @@ using LmCallback = std::function<void(int iteration, double sse_px2)>;
 
 // Refines *intrinsics (the free ones) and, when options.optimize_poses, *poses (one per view).
 LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
-                   const LmOptions& options, CameraIntrinsics* intrinsics,
-                   std::vector<Pose>* poses, std::stop_token stop = {},
-                   const LmCallback& callback = {});
+                   const LmOptions& options, CameraIntrinsics* intrinsics, std::vector<Pose>* poses,
+                   std::stop_token stop = {}, const LmCallback& callback = {});
 
 // Sum of squared residuals (px^2) of one view / of all views.
 double ViewSse(const CalibrationView& view, const CameraIntrinsics& intrinsics, const Pose& pose);

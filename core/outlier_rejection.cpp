@@ -4,19 +4,11 @@
 #include <cmath>
 #include <cstdio>
 
+#include "core/internal/option_checks.h"
 #include "core/validation.h"
 
 namespace calibd {
 namespace {
-
-void CheckRange(std::vector<std::string>* e, const char* name, double value, double lo,
-                double hi, const char* rule) {
-  if (!(value >= lo && value <= hi)) {
-    char buf[160];
-    std::snprintf(buf, sizeof(buf), "outliers.%s = %g: %s", name, value, rule);
-    e->push_back(buf);
-  }
-}
 
 double Median(std::vector<double> v) {
   if (v.empty()) return 0.0;
@@ -43,7 +35,8 @@ std::vector<double> ResidualNorms(const CalibrationView& view, const CameraIntri
                                   const Pose& pose) {
   std::vector<double> norms(view.NumPoints());
   for (int k = 0; k < view.NumPoints(); ++k) {
-    norms[k] = (ProjectBoardPoint(intrinsics, pose, view.p_in_board[k]) - view.corners_px[k]).norm();
+    norms[k] =
+        (ProjectBoardPoint(intrinsics, pose, view.p_in_board[k]) - view.corners_px[k]).norm();
   }
   return norms;
 }
@@ -51,18 +44,18 @@ std::vector<double> ResidualNorms(const CalibrationView& view, const CameraIntri
 }  // namespace
 
 std::vector<std::string> OutlierOptions::Validate() const {
-  std::vector<std::string> e;
-  CheckRange(&e, "corner_k_sigma", corner_k_sigma, 2, 100, "must be in [2, 100]");
-  CheckRange(&e, "corner_min_threshold_px", corner_min_threshold_px, 0, 1e300, "must be >= 0");
-  CheckRange(&e, "view_k_mad", view_k_mad, 1e-300, 1e300, "must be > 0");
-  CheckRange(&e, "view_min_excess_px", view_min_excess_px, 0, 1e300, "must be >= 0");
-  CheckRange(&e, "view_min_ratio", view_min_ratio, 1, 1e300, "must be >= 1");
-  CheckRange(&e, "view_max_rejected_corner_fraction", view_max_rejected_corner_fraction,
-             1e-300, 1, "must be in (0, 1]");
-  CheckRange(&e, "max_rejected_view_fraction", max_rejected_view_fraction, 0, 1 - 1e-12,
-             "must be in [0, 1)");
-  CheckRange(&e, "max_rounds", max_rounds, 1, 100, "must be in [1, 100]");
-  return e;
+  internal::OptionChecks c("outliers.");
+  c.InRange("corner_k_sigma", corner_k_sigma, 2, 100, "must be in [2, 100]");
+  c.InRange("corner_min_threshold_px", corner_min_threshold_px, 0, 1e300, "must be >= 0");
+  c.InRange("view_k_mad", view_k_mad, 1e-300, 1e300, "must be > 0");
+  c.InRange("view_min_excess_px", view_min_excess_px, 0, 1e300, "must be >= 0");
+  c.InRange("view_min_ratio", view_min_ratio, 1, 1e300, "must be >= 1");
+  c.InRange("view_max_rejected_corner_fraction", view_max_rejected_corner_fraction, 1e-300, 1,
+            "must be in (0, 1]");
+  c.InRange("max_rejected_view_fraction", max_rejected_view_fraction, 0, 1 - 1e-12,
+            "must be in [0, 1)");
+  c.InRange("max_rounds", max_rounds, 1, 100, "must be in [1, 100]");
+  return c.Take();
 }
 
 double OutlierResult::CornerFraction() const {
@@ -79,7 +72,8 @@ int OutlierResult::NumCornersUsed() const {
   return n;
 }
 
-CalibrationData OutlierResult::Apply(const CalibrationData& data, std::vector<int>* used_views) const {
+CalibrationData OutlierResult::Apply(const CalibrationData& data,
+                                     std::vector<int>* used_views) const {
   CalibrationData out;
   out.image_size = data.image_size;
   out.board = data.board;
@@ -153,12 +147,14 @@ OutlierResult RejectOutliers(const CalibrationData& data, const IntrinsicsMask& 
   }
   const int n = static_cast<int>(data.views.size());
   if (static_cast<int>(poses->size()) != n) {
-    r.error = "poses: " + std::to_string(poses->size()) + " given for " + std::to_string(n) + " views";
+    r.error =
+        "poses: " + std::to_string(poses->size()) + " given for " + std::to_string(n) + " views";
     return r;
   }
   r.run = true;
   r.num_corners_total = data.NumPoints();
-  r.rms_before_px = std::sqrt(TotalSse(data, *intrinsics, *poses) / std::max(1, r.num_corners_total));
+  r.rms_before_px =
+      std::sqrt(TotalSse(data, *intrinsics, *poses) / std::max(1, r.num_corners_total));
   r.view_used.assign(n, true);
   r.corner_used.resize(n);
   for (int v = 0; v < n; ++v) r.corner_used[v].assign(data.views[v].NumPoints(), true);
@@ -225,7 +221,8 @@ OutlierResult RejectOutliers(const CalibrationData& data, const IntrinsicsMask& 
     // Views.
     std::vector<int> used;
     const CalibrationData clean = r.Apply(data, &used);
-    if (static_cast<int>(used.size()) < 4 || static_cast<int>(r.views.size()) >= max_views_rejected) break;
+    if (static_cast<int>(used.size()) < 4 || static_cast<int>(r.views.size()) >= max_views_rejected)
+      break;
     ValidationOptions vo;
     vo.lm = lm;
     vo.split_half = false;
@@ -241,7 +238,8 @@ OutlierResult RejectOutliers(const CalibrationData& data, const IntrinsicsMask& 
     std::vector<double> dev;
     for (double x : rms) dev.push_back(std::abs(x - median));
     const double robust_std = 1.4826 * Median(dev);
-    const double limit = median + std::max(options.view_k_mad * robust_std, options.view_min_excess_px);
+    const double limit =
+        median + std::max(options.view_k_mad * robust_std, options.view_min_excess_px);
     // The worst offender: a view that lost too many corners first (its held-out RMS over the
     // few corners left says little), then the highest held-out RMS beyond the limit.
     int worst = -1;
@@ -249,7 +247,8 @@ OutlierResult RejectOutliers(const CalibrationData& data, const IntrinsicsMask& 
     double worst_lost = options.view_max_rejected_corner_fraction;
     for (size_t i = 0; i < used.size(); ++i) {
       const int total = data.views[used[i]].NumPoints();
-      const double lost = 1.0 - static_cast<double>(clean.views[i].NumPoints()) / std::max(1, total);
+      const double lost =
+          1.0 - static_cast<double>(clean.views[i].NumPoints()) / std::max(1, total);
       if (lost > worst_lost) {
         worst = static_cast<int>(i);
         worst_lost = lost;
@@ -273,9 +272,9 @@ OutlierResult RejectOutliers(const CalibrationData& data, const IntrinsicsMask& 
     if (worst < 0) break;
     const int v = used[worst];
     const int total = data.views[v].NumPoints();
-    r.views.push_back({v, data.views[v].name, rms[worst], median,
-                       1.0 - static_cast<double>(clean.views[worst].NumPoints()) / std::max(1, total),
-                       reason});
+    r.views.push_back(
+        {v, data.views[v].name, rms[worst], median,
+         1.0 - static_cast<double>(clean.views[worst].NumPoints()) / std::max(1, total), reason});
     r.view_used[v] = false;
     r.corner_used[v].assign(total, true);  // the view is rejected, not its corners one by one
     if (r.rounds >= options.max_rounds) {
@@ -300,14 +299,16 @@ OutlierResult RejectOutliers(const CalibrationData& data, const IntrinsicsMask& 
     const std::vector<double> norms = ResidualNorms(data.views[v], *intrinsics, (*poses)[v]);
     for (size_t k = 0; k < norms.size(); ++k) {
       if (r.corner_used[v][k]) continue;
-      r.corners.push_back({v, data.views[v].name, static_cast<int>(k), norms[k],
-                           Format("residual %.3g px > threshold %.3g px", norms[k], r.threshold_px)});
+      r.corners.push_back(
+          {v, data.views[v].name, static_cast<int>(k), norms[k],
+           Format("residual %.3g px > threshold %.3g px", norms[k], r.threshold_px)});
     }
   }
   std::vector<int> used;
   const CalibrationData clean = r.Apply(data, &used);
-  r.rms_after_px = std::sqrt(TotalSse(clean, *intrinsics, CalibrationData::SelectViews(*poses, used)) /
-                             std::max(1, clean.NumPoints()));
+  r.rms_after_px =
+      std::sqrt(TotalSse(clean, *intrinsics, CalibrationData::SelectViews(*poses, used)) /
+                std::max(1, clean.NumPoints()));
   if (stop.stop_requested()) r.warnings.push_back("outlier rejection cancelled");
   r.ok = true;
   return r;

@@ -26,6 +26,7 @@
 
 #include "core/calibration_data.h"
 #include "core/camera_model.h"
+#include "core/internal/fields.h"
 #include "core/levenberg_marquardt.h"
 
 namespace calibd {
@@ -57,16 +58,14 @@ struct OutlierOptions {
   // Every violated rule ("outliers.corner_k_sigma = 1: must be in [2, 100]").
   std::vector<std::string> Validate() const;
 };
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(OutlierOptions, enabled, reject_corners, corner_k_sigma,
-                                   corner_min_threshold_px, reject_views, view_k_mad,
-                                   view_min_excess_px, view_min_ratio,
-                                   view_max_rejected_corner_fraction, max_rejected_view_fraction,
-                                   max_rounds)
+CALIBD_FIELDS(OutlierOptions, enabled, reject_corners, corner_k_sigma, corner_min_threshold_px,
+              reject_views, view_k_mad, view_min_excess_px, view_min_ratio,
+              view_max_rejected_corner_fraction, max_rejected_view_fraction, max_rounds)
 
 struct RejectedCorner {
-  int view = 0;        // index into CalibrationData::views
-  std::string image;   // that view's name
-  int corner = 0;      // index within the view (canonical board order for full-board views)
+  int view = 0;              // index into CalibrationData::views
+  std::string image;         // that view's name
+  int corner = 0;            // index within the view (canonical board order for full-board views)
   double residual_px = 0.0;  // norm of its residual under the final fit
   std::string reason;
 };
@@ -81,16 +80,16 @@ struct RejectedView {
 };
 
 struct OutlierResult {
-  bool run = false;   // false: not requested or not applicable (`error` says which)
-  bool ok = false;    // true: the final fit is usable
+  bool run = false;  // false: not requested or not applicable (`error` says which)
+  bool ok = false;   // true: the final fit is usable
   std::string error;
-  int rounds = 0;                 // refits made
-  double sigma_px = 0.0;          // robust per-coordinate corner noise, final
-  double threshold_px = 0.0;      // corner rejection threshold on the residual norm, final
-  double rms_before_px = 0.0;     // of the fit to every corner
-  double rms_after_px = 0.0;      // of the final fit, over the used corners
-  int num_corners_total = 0;      // every corner of every view
-  int num_corners_considered = 0;  // the corners of the views kept
+  int rounds = 0;                       // refits made
+  double sigma_px = 0.0;                // robust per-coordinate corner noise, final
+  double threshold_px = 0.0;            // corner rejection threshold on the residual norm, final
+  double rms_before_px = 0.0;           // of the fit to every corner
+  double rms_after_px = 0.0;            // of the final fit, over the used corners
+  int num_corners_total = 0;            // every corner of every view
+  int num_corners_considered = 0;       // the corners of the views kept
   std::vector<RejectedCorner> corners;  // in the views kept
   std::vector<RejectedView> views;
   std::vector<bool> view_used;                 // per view

@@ -8,6 +8,8 @@
 #include <limits>
 #include <random>
 
+#include "core/internal/option_checks.h"
+
 namespace calibd {
 namespace {
 
@@ -15,12 +17,9 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr int kMaxParticles = 1000000;
 constexpr int kMaxIterations = 100000000;
 
-// Shortest text that reads back to the same double ("1.781", "nan", "-inf").
-std::string Num(double value) {
-  char buffer[64];
-  const auto result = std::to_chars(buffer, buffer + sizeof(buffer), value);
-  return std::string(buffer, result.ptr);
-}
+// Messages print numbers as the shortest text that reads back to the same double ("1.781",
+// "nan", "-inf").
+using internal::FormatShortest;
 
 // std::uniform_real_distribution is implementation-defined; these conversions are not, so the
 // sequence of doubles is the same with every standard library.
@@ -67,61 +66,42 @@ struct EvaluationJob {
 }  // namespace
 
 const char* QpsoTerminationName(QpsoTermination termination) {
-  switch (termination) {
-    case QpsoTermination::kNotRun:
-      return "not_run";
-    case QpsoTermination::kMaxIterations:
-      return "max_iterations";
-    case QpsoTermination::kFunctionTolerance:
-      return "function_tolerance";
-    case QpsoTermination::kCancelled:
-      return "cancelled";
-    case QpsoTermination::kStoppedByCallback:
-      return "stopped_by_callback";
-    case QpsoTermination::kInvalidInput:
-      return "invalid_input";
-    case QpsoTermination::kNoFeasiblePoint:
-      return "no_feasible_point";
-  }
-  return "unknown";
+  return internal::NameOf(kQpsoTerminationNames, termination, "unknown");
 }
 
 std::vector<std::string> QpsoOptions::Validate() const {
-  std::vector<std::string> errors;
+  internal::OptionChecks c("qpso.");
   if (num_particles <= 0) {
-    errors.push_back("qpso.num_particles = " + std::to_string(num_particles) + ": must be > 0");
-  } else if (num_particles > kMaxParticles) {
-    errors.push_back("qpso.num_particles = " + std::to_string(num_particles) +
-                     ": must be <= " + std::to_string(kMaxParticles));
+    c.RequireInt(false, "num_particles", num_particles, "must be > 0");
+  } else {
+    c.RequireInt(num_particles <= kMaxParticles, "num_particles", num_particles,
+                 "must be <= " + std::to_string(kMaxParticles));
   }
   if (max_iterations <= 0) {
-    errors.push_back("qpso.max_iterations = " + std::to_string(max_iterations) + ": must be > 0");
-  } else if (max_iterations > kMaxIterations) {
-    errors.push_back("qpso.max_iterations = " + std::to_string(max_iterations) +
-                     ": must be <= " + std::to_string(kMaxIterations));
+    c.RequireInt(false, "max_iterations", max_iterations, "must be > 0");
+  } else {
+    c.RequireInt(max_iterations <= kMaxIterations, "max_iterations", max_iterations,
+                 "must be <= " + std::to_string(kMaxIterations));
   }
-  const auto check_alpha = [&](const char* name, double value) {
-    if (!(value > 0.0 && value < kQpsoMaxAlpha)) {
-      errors.push_back(std::string("qpso.") + name + " = " + Num(value) + ": must be in (0, " +
-                       Num(kQpsoMaxAlpha) + "); QPSO diverges for alpha >= " + Num(kQpsoMaxAlpha));
-    }
-  };
-  check_alpha("alpha_start", alpha_start);
-  check_alpha("alpha_end", alpha_end);
+  const std::string alpha_rule = "must be in (0, " + FormatShortest(kQpsoMaxAlpha) +
+                                 "); QPSO diverges for alpha >= " + FormatShortest(kQpsoMaxAlpha);
+  const std::pair<const char*, double> alphas[] = {{"alpha_start", alpha_start},
+                                                   {"alpha_end", alpha_end}};
+  for (const auto& [name, value] : alphas) {
+    if (!(value > 0.0 && value < kQpsoMaxAlpha)) c.Fail(name, FormatShortest(value), alpha_rule);
+  }
   if (!(function_tolerance >= 0.0) || !std::isfinite(function_tolerance)) {
-    errors.push_back("qpso.function_tolerance = " + Num(function_tolerance) +
-                     ": must be finite and >= 0");
+    c.Fail("function_tolerance", FormatShortest(function_tolerance), "must be finite and >= 0");
   }
   if (stall_iterations < 0) {
-    errors.push_back("qpso.stall_iterations = " + std::to_string(stall_iterations) +
-                     ": must be >= 0 (0 = off)");
+    c.RequireInt(false, "stall_iterations", stall_iterations, "must be >= 0 (0 = off)");
   } else if (max_iterations > 0 && stall_iterations > max_iterations) {
-    errors.push_back("qpso.stall_iterations = " + std::to_string(stall_iterations) +
-                     ": must be <= qpso.max_iterations = " + std::to_string(max_iterations));
+    c.RequireInt(false, "stall_iterations", stall_iterations,
+                 "must be <= qpso.max_iterations = " + std::to_string(max_iterations));
   }
   if (function_tolerance > 0.0 && stall_iterations == 0) {
-    errors.push_back("qpso.function_tolerance = " + Num(function_tolerance) +
-                     " with qpso.stall_iterations = 0: the tolerance needs stall_iterations > 0");
+    c.Add("qpso.function_tolerance = " + FormatShortest(function_tolerance) +
+          " with qpso.stall_iterations = 0: the tolerance needs stall_iterations > 0");
   }
   switch (bounds_handling) {
     case BoundsHandling::kClamp:
@@ -129,11 +109,10 @@ std::vector<std::string> QpsoOptions::Validate() const {
     case BoundsHandling::kResample:
       break;
     default:
-      errors.push_back(
-          "qpso.bounds_handling = " + std::to_string(static_cast<int>(bounds_handling)) +
-          ": must be kClamp, kReflect or kResample");
+      c.RequireInt(false, "bounds_handling", static_cast<int>(bounds_handling),
+                   "must be kClamp, kReflect or kResample");
   }
-  return errors;
+  return c.Take();
 }
 
 std::vector<std::string> QpsoProblem::Validate() const {
@@ -155,23 +134,24 @@ std::vector<std::string> QpsoProblem::Validate() const {
   bool box_valid = box_sized;
   for (size_t j = 0; j < lower.size(); ++j) {
     if (!std::isfinite(lower[j])) {
-      errors.push_back("qpso.problem.lower[" + std::to_string(j) + "] = " + Num(lower[j]) +
-                       ": must be finite");
+      errors.push_back("qpso.problem.lower[" + std::to_string(j) +
+                       "] = " + FormatShortest(lower[j]) + ": must be finite");
       box_valid = false;
     }
   }
   for (size_t j = 0; j < upper.size(); ++j) {
     if (!std::isfinite(upper[j])) {
-      errors.push_back("qpso.problem.upper[" + std::to_string(j) + "] = " + Num(upper[j]) +
-                       ": must be finite");
+      errors.push_back("qpso.problem.upper[" + std::to_string(j) +
+                       "] = " + FormatShortest(upper[j]) + ": must be finite");
       box_valid = false;
     }
   }
   if (box_sized) {
     for (size_t j = 0; j < d; ++j) {
       if (lower[j] > upper[j]) {
-        errors.push_back("qpso.problem.lower[" + std::to_string(j) + "] = " + Num(lower[j]) +
-                         " > upper[" + std::to_string(j) + "] = " + Num(upper[j]) +
+        errors.push_back("qpso.problem.lower[" + std::to_string(j) +
+                         "] = " + FormatShortest(lower[j]) + " > upper[" + std::to_string(j) +
+                         "] = " + FormatShortest(upper[j]) +
                          ": the box is empty, lower must be <= upper");
         box_valid = false;
       }
@@ -187,12 +167,12 @@ std::vector<std::string> QpsoProblem::Validate() const {
       continue;
     }
     for (size_t j = 0; j < d; ++j) {
-      const std::string entry = name + "[" + std::to_string(j) + "] = " + Num(x[j]);
+      const std::string entry = name + "[" + std::to_string(j) + "] = " + FormatShortest(x[j]);
       if (!std::isfinite(x[j])) {
         errors.push_back(entry + ": must be finite");
       } else if (box_valid && (x[j] < lower[j] || x[j] > upper[j])) {
-        errors.push_back(entry + ": must be inside [lower, upper] = [" + Num(lower[j]) + ", " +
-                         Num(upper[j]) + "]");
+        errors.push_back(entry + ": must be inside [lower, upper] = [" + FormatShortest(lower[j]) +
+                         ", " + FormatShortest(upper[j]) + "]");
       }
     }
   }

@@ -46,6 +46,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/executor.h"
+#include "core/internal/enum_names.h"
 
 namespace calibd {
 
@@ -103,10 +104,11 @@ struct QpsoOptions {
   std::vector<std::string> Validate() const;
 };
 
-NLOHMANN_JSON_SERIALIZE_ENUM(QpsoOptions::BoundsHandling,
-                             {{QpsoOptions::BoundsHandling::kClamp, "clamp"},
-                              {QpsoOptions::BoundsHandling::kReflect, "reflect"},
-                              {QpsoOptions::BoundsHandling::kResample, "resample"}})
+inline constexpr internal::EnumName<QpsoOptions::BoundsHandling> kBoundsHandlingNames[] = {
+    {QpsoOptions::BoundsHandling::kClamp, "clamp"},
+    {QpsoOptions::BoundsHandling::kReflect, "reflect"},
+    {QpsoOptions::BoundsHandling::kResample, "resample"}};
+CALIBD_ENUM_JSON(QpsoOptions::BoundsHandling, kBoundsHandlingNames)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(QpsoOptions, num_particles, max_iterations, alpha_start,
                                    alpha_end, seed, function_tolerance, stall_iterations,
                                    bounds_handling)
@@ -162,14 +164,15 @@ enum class QpsoTermination {
   kNoFeasiblePoint,    // the budget was used and every evaluated cost was +inf or NaN
 };
 
-NLOHMANN_JSON_SERIALIZE_ENUM(QpsoTermination,
-                             {{QpsoTermination::kNotRun, "not_run"},
-                              {QpsoTermination::kMaxIterations, "max_iterations"},
-                              {QpsoTermination::kFunctionTolerance, "function_tolerance"},
-                              {QpsoTermination::kCancelled, "cancelled"},
-                              {QpsoTermination::kStoppedByCallback, "stopped_by_callback"},
-                              {QpsoTermination::kInvalidInput, "invalid_input"},
-                              {QpsoTermination::kNoFeasiblePoint, "no_feasible_point"}})
+inline constexpr internal::EnumName<QpsoTermination> kQpsoTerminationNames[] = {
+    {QpsoTermination::kNotRun, "not_run"},
+    {QpsoTermination::kMaxIterations, "max_iterations"},
+    {QpsoTermination::kFunctionTolerance, "function_tolerance"},
+    {QpsoTermination::kCancelled, "cancelled"},
+    {QpsoTermination::kStoppedByCallback, "stopped_by_callback"},
+    {QpsoTermination::kInvalidInput, "invalid_input"},
+    {QpsoTermination::kNoFeasiblePoint, "no_feasible_point"}};
+CALIBD_ENUM_JSON(QpsoTermination, kQpsoTerminationNames)
 
 const char* QpsoTerminationName(QpsoTermination termination);
 

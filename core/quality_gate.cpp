@@ -4,17 +4,10 @@
 #include <cmath>
 #include <cstdio>
 
+#include "core/internal/option_checks.h"
+
 namespace calibd {
 namespace {
-
-void CheckRange(std::vector<std::string>* e, const char* name, double value, double lo,
-                double hi, const char* rule) {
-  if (!(value >= lo && value <= hi)) {
-    char buf[160];
-    std::snprintf(buf, sizeof(buf), "gate.%s = %g: %s", name, value, rule);
-    e->push_back(buf);
-  }
-}
 
 std::string Format(double v) {
   char buf[32];
@@ -29,8 +22,8 @@ GateCheck Compare(const std::string& figure, double value, double limit, bool at
   c.limit = limit;
   c.rule = at_most ? "<=" : ">=";
   c.passed = at_most ? value <= limit : value >= limit;
-  c.message = figure + " = " + Format(value) + (c.passed ? ": within " : ": must be ") +
-              c.rule + " " + Format(limit);
+  c.message = figure + " = " + Format(value) + (c.passed ? ": within " : ": must be ") + c.rule +
+              " " + Format(limit);
   return c;
 }
 
@@ -49,21 +42,18 @@ GateCheck NotComputed(const std::string& figure, double limit, bool at_most,
 }  // namespace
 
 std::vector<std::string> QualityGateOptions::Validate() const {
-  std::vector<std::string> e;
-  CheckRange(&e, "min_views", min_views, 0, 1e9, "must be >= 0");
-  CheckRange(&e, "min_coverage", min_coverage, 0, 1, "must be in [0, 1]");
-  CheckRange(&e, "coverage_cols", coverage_cols, 1, 64, "must be in [1, 64]");
-  CheckRange(&e, "coverage_rows", coverage_rows, 1, 64, "must be in [1, 64]");
-  CheckRange(&e, "max_held_out_rms_px", max_held_out_rms_px, 1e-300, 1e300, "must be > 0");
-  CheckRange(&e, "max_held_out_over_training", max_held_out_over_training, 1, 1e300,
-             "must be >= 1");
-  CheckRange(&e, "max_corner_projection_std_px", max_corner_projection_std_px, 1e-300, 1e300,
-             "must be > 0");
-  CheckRange(&e, "max_outlier_corner_fraction", max_outlier_corner_fraction, 0, 1,
-             "must be in [0, 1]");
-  CheckRange(&e, "max_rejected_view_fraction", max_rejected_view_fraction, 0, 1,
-             "must be in [0, 1]");
-  return e;
+  internal::OptionChecks c("gate.");
+  c.InRange("min_views", min_views, 0, 1e9, "must be >= 0");
+  c.InRange("min_coverage", min_coverage, 0, 1, "must be in [0, 1]");
+  c.InRange("coverage_cols", coverage_cols, 1, 64, "must be in [1, 64]");
+  c.InRange("coverage_rows", coverage_rows, 1, 64, "must be in [1, 64]");
+  c.InRange("max_held_out_rms_px", max_held_out_rms_px, 1e-300, 1e300, "must be > 0");
+  c.InRange("max_held_out_over_training", max_held_out_over_training, 1, 1e300, "must be >= 1");
+  c.InRange("max_corner_projection_std_px", max_corner_projection_std_px, 1e-300, 1e300,
+            "must be > 0");
+  c.InRange("max_outlier_corner_fraction", max_outlier_corner_fraction, 0, 1, "must be in [0, 1]");
+  c.InRange("max_rejected_view_fraction", max_rejected_view_fraction, 0, 1, "must be in [0, 1]");
+  return c.Take();
 }
 
 std::vector<GateCheck> QualityVerdict::Reasons() const {
@@ -102,7 +92,8 @@ double ImageCoverage(const CalibrationData& data, int cols, int rows) {
       // Pixel centres span [0, w-1]; a pixel's area reaches 0.5 further either side.
       const double u = (c.x() + 0.5) / w, v = (c.y() + 0.5) / h;
       if (!(u >= 0 && u < 1 && v >= 0 && v < 1)) continue;
-      hit[static_cast<size_t>(std::floor(v * rows)) * cols + static_cast<size_t>(std::floor(u * cols))] = true;
+      hit[static_cast<size_t>(std::floor(v * rows)) * cols +
+          static_cast<size_t>(std::floor(u * cols))] = true;
     }
   }
   return static_cast<double>(std::count(hit.begin(), hit.end(), true)) / hit.size();
@@ -129,7 +120,8 @@ QualityVerdict EvaluateQualityGate(const QualityFigures& f, const QualityGateOpt
                                f.training_rms_px > 0 ? f.held_out_rms_px / f.training_rms_px : 0.0,
                                o.max_held_out_over_training, true));
   } else {
-    v.checks.push_back(NotComputed("held_out_rms_px", o.max_held_out_rms_px, true, f.held_out_error));
+    v.checks.push_back(
+        NotComputed("held_out_rms_px", o.max_held_out_rms_px, true, f.held_out_error));
     v.checks.push_back(NotComputed("held_out_over_training", o.max_held_out_over_training, true,
                                    f.held_out_error));
   }
@@ -137,18 +129,21 @@ QualityVerdict EvaluateQualityGate(const QualityFigures& f, const QualityGateOpt
     v.checks.push_back(Compare("corner_projection_std_px", f.corner_projection_std_px,
                                o.max_corner_projection_std_px, true));
   } else {
-    v.checks.push_back(NotComputed("corner_projection_std_px", o.max_corner_projection_std_px,
-                                   true, f.uncertainty_error));
+    v.checks.push_back(NotComputed("corner_projection_std_px", o.max_corner_projection_std_px, true,
+                                   f.uncertainty_error));
   }
-  v.checks.push_back(Compare(
-      "outlier_corner_fraction",
-      f.num_corners_considered > 0 ? static_cast<double>(f.num_corners_rejected) / f.num_corners_considered : 0.0,
-      o.max_outlier_corner_fraction, true));
+  v.checks.push_back(
+      Compare("outlier_corner_fraction",
+              f.num_corners_considered > 0
+                  ? static_cast<double>(f.num_corners_rejected) / f.num_corners_considered
+                  : 0.0,
+              o.max_outlier_corner_fraction, true));
   v.checks.push_back(Compare(
       "rejected_view_fraction",
       f.num_views_total > 0 ? static_cast<double>(f.num_views_rejected) / f.num_views_total : 0.0,
       o.max_rejected_view_fraction, true));
-  v.pass = std::all_of(v.checks.begin(), v.checks.end(), [](const GateCheck& c) { return c.passed; });
+  v.pass =
+      std::all_of(v.checks.begin(), v.checks.end(), [](const GateCheck& c) { return c.passed; });
   return v;
 }
 

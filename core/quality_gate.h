@@ -17,6 +17,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/calibration_data.h"
+#include "core/internal/fields.h"
 
 namespace calibd {
 
@@ -46,19 +47,18 @@ struct QualityGateOptions {
   // Every violated rule ("gate.min_coverage = 2: must be in [0, 1]").
   std::vector<std::string> Validate() const;
 };
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(QualityGateOptions, min_views, min_coverage, coverage_cols,
-                                   coverage_rows, max_held_out_rms_px, max_held_out_over_training,
-                                   max_corner_projection_std_px, max_outlier_corner_fraction,
-                                   max_rejected_view_fraction)
+CALIBD_FIELDS(QualityGateOptions, min_views, min_coverage, coverage_cols, coverage_rows,
+              max_held_out_rms_px, max_held_out_over_training, max_corner_projection_std_px,
+              max_outlier_corner_fraction, max_rejected_view_fraction)
 
 // The figures the gate judges. A figure whose `*_ok` is false was not computed; `*_error`
 // says why.
 struct QualityFigures {
   bool usable = false;
-  int num_views = 0;           // used in the final fit
-  int num_views_total = 0;     // given
-  int num_views_rejected = 0;  // rejected as outliers
-  double coverage = 0.0;       // ImageCoverage of the used corners
+  int num_views = 0;               // used in the final fit
+  int num_views_total = 0;         // given
+  int num_views_rejected = 0;      // rejected as outliers
+  double coverage = 0.0;           // ImageCoverage of the used corners
   int num_corners_considered = 0;  // corners of the used views
   int num_corners_rejected = 0;    // among them, rejected as outliers
   bool held_out_ok = false;
@@ -105,6 +105,7 @@ std::string VerdictReasonText(const nlohmann::json& reason);
 // (every view's corners together), in [0, 1]; 0 for an empty image size.
 double ImageCoverage(const CalibrationData& data, int cols, int rows);
 
-QualityVerdict EvaluateQualityGate(const QualityFigures& figures, const QualityGateOptions& options);
+QualityVerdict EvaluateQualityGate(const QualityFigures& figures,
+                                   const QualityGateOptions& options);
 
 }  // namespace calibd

@@ -10,15 +10,12 @@
 
 #include "core/model_comparison.h"
 #include "core/uncertainty.h"
+#include "core/internal/option_checks.h"
 
 namespace calibd {
 namespace {
 
-std::string Num(double v) {
-  char buf[64];
-  std::snprintf(buf, sizeof(buf), "%g", v);
-  return buf;
-}
+std::string Num(double v) { return internal::FormatG(v); }
 
 std::string Fixed(const char* format, double v) {
   char buf[64];
@@ -86,9 +83,9 @@ const char* VerdictName(Verdict verdict) {
 }
 
 std::vector<std::string> VerificationOptions::Validate() const {
-  std::vector<std::string> e;
+  internal::OptionChecks c("verification.");
   const auto fail = [&](const std::string& field, double value, const std::string& rule) {
-    e.push_back("verification." + field + " = " + Num(value) + ": " + rule);
+    c.Require(false, field, value, rule);
   };
   if (!(residual_ratio_degraded > 1) || !std::isfinite(residual_ratio_degraded)) {
     fail("residual_ratio_degraded", residual_ratio_degraded, "must be a finite number > 1");
@@ -116,8 +113,8 @@ std::vector<std::string> VerificationOptions::Validate() const {
   if (min_views_for_refit < 3) {
     fail("min_views_for_refit", min_views_for_refit, "must be >= 3");
   }
-  for (auto& s : lm.Validate()) e.push_back("verification.lm." + s);
-  return e;
+  c.Nest("verification.lm.", lm.Validate());
+  return c.Take();
 }
 
 double ChiSquareSignificanceSigma(double chi2, int dof) {

@@ -6,9 +6,11 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
   calibration_document_test
   camera_model_test
   corner_refiner_test
+  enum_names_test
   export_test
   levenberg_marquardt_test
   model_comparison_test
+  option_checks_test
   outlier_rejection_test
   quality_gate_test
   reprojection_evaluator_test

@@ -131,12 +131,12 @@ TEST(Calibration, BitIdenticalForTheSameSeedWhateverTheThreads) {
   ThreadPool pool(2);
   CalibrationOptions o;
   o.method = CalibrationMethod::kQpso;
-  o.iterations = 120;
+  o.qpso.max_iterations = 120;
   const CalibrationResult a = Calibrate(FifteenViews(), o, nullptr);
   const CalibrationResult b = Calibrate(FifteenViews(), o, &pool);
   EXPECT_EQ(a.intrinsics.ToArray(), b.intrinsics.ToArray());
   EXPECT_EQ(a.sse_px2, b.sse_px2);
-  o.seed = 2;
+  o.qpso.seed = 2;
   const CalibrationResult c = Calibrate(FifteenViews(), o, &pool);
   EXPECT_NE(a.intrinsics.ToArray(), c.intrinsics.ToArray());
 }
@@ -160,8 +160,8 @@ TEST(Calibration, CancelledByTheStopSignal) {
 
 TEST(Calibration, InvalidOptionsAndDataAreReportedTogether) {
   CalibrationOptions o;
-  o.particles = 0;
-  o.alpha_end = 2.0;
+  o.qpso.num_particles = 0;
+  o.qpso.alpha_end = 2.0;
   CalibrationData empty;
   empty.image_size = MantaSize();
   const CalibrationResult r = Calibrate(empty, o);

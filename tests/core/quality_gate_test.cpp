@@ -199,7 +199,7 @@ TEST(QualityGate, FewViewsFailWithTheReason) {
 TEST(QualityGate, ThePaperMethodFailsForWantOfEvidence) {
   CalibrationOptions o;
   o.method = CalibrationMethod::kPaper;
-  o.iterations = 50;
+  o.qpso.max_iterations = 50;
   const CalibrationResult r = Calibrate(Views(12, 13), o);
   ASSERT_TRUE(r.usable) << r.error;
   EXPECT_FALSE(r.outliers.run);
