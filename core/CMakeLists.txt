@@ -8,11 +8,14 @@ set(CALIBD_CORE_SOURCES
   calibration_data.cpp
   calibration_document.cpp
   camera_model.cpp
+  capture_guidance.cpp
   capture_scheduler.cpp
+  capture_session.cpp
   corner_refiner.cpp
   export.cpp
   levenberg_marquardt.cpp
   model_comparison.cpp
+  motion_prefilter.cpp
   outlier_rejection.cpp
   qpso.cpp
   quality_gate.cpp
@@ -21,6 +24,7 @@ set(CALIBD_CORE_SOURCES
   uncertainty.cpp
   validation.cpp
   verification.cpp
+  view_descriptor.cpp
   zhang.cpp
 )
 set(CALIBD_CORE_HEADERS
@@ -30,15 +34,19 @@ set(CALIBD_CORE_HEADERS
   calibration_data.h
   calibration_document.h
   camera_model.h
+  capture_guidance.h
   capture_scheduler.h
   corner_refiner.h
   executor.h
   export.h
   frame.h
+  internal/enum_names.h
+  internal/option_checks.h
   internal/projection_jacobian.h
   internal/test_functions.h
   levenberg_marquardt.h
   model_comparison.h
+  motion_prefilter.h
   outlier_rejection.h
   qpso.h
   quality_gate.h
@@ -47,6 +55,7 @@ set(CALIBD_CORE_HEADERS
   uncertainty.h
   validation.h
   verification.h
+  view_descriptor.h
   zhang.h
 )
 add_library(calibd_core STATIC ${CALIBD_CORE_SOURCES})

@@ -49,6 +49,12 @@
 // intermediate calibration's uncertainty reported with SetCalibrationUncertainty() is within
 // the limits (core computes no uncertainty itself; the caller reports it).
 //
+// Files: this header holds the scheduler (core/capture_scheduler.cpp); the pose descriptor is
+// core/view_descriptor.h, the guidance core/capture_guidance.h (CaptureScheduler::Guidance()
+// is in capture_guidance.cpp), the prefilter core/motion_prefilter.h, and the session document
+// (SessionToJson, FromSessionJson) core/capture_session.cpp. Including this header includes
+// them all.
+//
 // Core has no threads and writes no files: the scheduler is a value updated by Feed(). Frames
 // the caller cannot process in time should be dropped before detection (keep the latest frame
 // only); the timestamps account for the gap.
@@ -69,6 +75,10 @@
 #include "core/calibration.h"
 #include "core/calibration_data.h"
 #include "core/camera_model.h"
+#include "core/capture_guidance.h"
+#include "core/internal/enum_names.h"
+#include "core/motion_prefilter.h"
+#include "core/view_descriptor.h"
 
 namespace calibd {
 
@@ -156,24 +166,16 @@ enum class RejectReason {
   kBorder,           // the board touches the image border
   kDetectionFailed,  // corner refinement failed or the detection was invalid
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(RejectReason, {{RejectReason::kNone, "none"},
-                                            {RejectReason::kMoving, "moving"},
-                                            {RejectReason::kBlurred, "blurred"},
-                                            {RejectReason::kDuplicate, "duplicate"},
-                                            {RejectReason::kNoBoard, "no_board"},
-                                            {RejectReason::kBorder, "border"},
-                                            {RejectReason::kDetectionFailed, "detection_failed"}})
+inline constexpr internal::EnumName<RejectReason> kRejectReasonNames[] = {
+    {RejectReason::kNone, "none"},
+    {RejectReason::kMoving, "moving"},
+    {RejectReason::kBlurred, "blurred"},
+    {RejectReason::kDuplicate, "duplicate"},
+    {RejectReason::kNoBoard, "no_board"},
+    {RejectReason::kBorder, "border"},
+    {RejectReason::kDetectionFailed, "detection_failed"}};
+CALIBD_ENUM_JSON(RejectReason, kRejectReasonNames)
 const char* RejectReasonName(RejectReason reason);
-
-// Where a view is and how it is turned.
-struct ViewDescriptor {
-  double center_u = 0.0;    // board centre, fraction of the image width, [0, 1]
-  double center_v = 0.0;    // board centre, fraction of the image height, [0, 1]
-  double size = 0.0;        // sqrt(board area in the image / image area), (0, 1]
-  double tilt_x_deg = 0.0;  // about the image's vertical axis; + = right side away
-  double tilt_y_deg = 0.0;  // about the image's horizontal axis; + = bottom side away
-};
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ViewDescriptor, center_u, center_v, size, tilt_x_deg, tilt_y_deg)
 
 // A kept view, as saved in a session.
 struct CapturedView {
@@ -193,39 +195,6 @@ struct CapturedView {
   std::string reason;  // what it added, e.g. "first view" or "new cells 5 (top-left), tilt left"
 };
 
-// What the operator should do next.
-struct CaptureGuidance {
-  bool ready = false;
-  int num_kept = 0;
-  int min_views = 0;
-  double coverage = 0.0;         // fraction of cells covered, [0, 1]
-  double border_coverage = 0.0;  // fraction of outer-ring cells covered
-  // Uncovered cells: names like "cell r0c7 (top-right corner)" with their rectangle.
-  struct Region {
-    int row = 0, col = 0;
-    std::string name;                       // "top-left corner", "top edge", "centre", ...
-    double u0 = 0, v0 = 0, u1 = 0, v1 = 0;  // px, cell bounds
-  };
-  std::vector<Region> missing_regions;
-  // Tilt directions not yet reached by min_tilt_deg: "left", "right", "up", "down".
-  std::vector<std::string> missing_tilts;
-  // "closer" and/or "farther" when the size range is short.
-  std::vector<std::string> missing_distances;
-  // Everything missing as short text lines (the `missing` list of the replay output).
-  std::vector<std::string> missing;
-  // A suggested next pose: where to put the board centre, how big, how tilted.
-  struct Suggestion {
-    bool valid = false;
-    double center_u_px = 0.0, center_v_px = 0.0;
-    double size = 0.0;  // apparent size as in ViewDescriptor
-    double tilt_x_deg = 0.0, tilt_y_deg = 0.0;
-    std::string text;  // e.g. "move the board to the top-right corner, tilt it left ~40 deg"
-  } next_pose;
-  std::map<std::string, int> rejected;  // by RejectReasonName, every reason present (0 too)
-  int frames_seen = 0;
-};
-void to_json(nlohmann::json& j, const CaptureGuidance& g);
-
 // The per-frame answer of Feed().
 struct FrameDecision {
   // This frame's fate so far: kNone while it waits in a still window (or when it was kept).
@@ -244,36 +213,6 @@ struct CaptureFrame {
   std::uint64_t frame_id = 0;  // the caller's id, returned in CapturedView
   double timestamp_s = 0.0;    // exposure time, s, increasing
   std::string image;           // the caller's reference for this frame's image (optional)
-};
-
-// A cheap test for "the image changed since the previous frame", run before detection so
-// that frames with a moving board cost a few ms (about 3.4 ms at 1624 x 1234 on one core,
-// bench/capture_scheduler_bench.cpp) instead of a detection (cv::findChessboardCorners takes
-// up to 0.2-2 s on a motion-blurred board it does not find). Both frames are reduced by `reduction`
-// (cv::INTER_AREA, which averages the noise away) and compared pixel by pixel: the frame is
-// `changed` when more than changed_fraction of the reduced pixels differ by more than threshold
-// grey levels (8-bit scale; 16-bit frames are scaled by their maximum, as the detector does). The
-// defaults never flag a held (still) frame of the rendered test sequences and flag the fast part of
-// every move; slow motion that passes gets the scheduler's precise corner-motion test.
-struct MotionPrefilterOptions {
-  int reduction = 8;                // in [1, 64]
-  double threshold = 16.0;          // grey levels, > 0
-  double changed_fraction = 0.005;  // in (0, 1)
-  std::vector<std::string> Validate() const;
-};
-
-class MotionPrefilter {
- public:
-  explicit MotionPrefilter(const MotionPrefilterOptions& options = MotionPrefilterOptions());
-  // True when `image` (CV_8UC1 or CV_16UC1) differs from the previous image given by more
-  // than the options allow; false for the first image, after a size change, or after Reset().
-  // *changed_fraction_out, when given, receives the measured fraction.
-  bool Changed(const cv::Mat& image, double* changed_fraction_out = nullptr);
-  void Reset() { previous_.release(); }
-
- private:
-  MotionPrefilterOptions options_;
-  cv::Mat previous_;  // reduced, CV_8UC1
 };
 
 class CaptureScheduler {
