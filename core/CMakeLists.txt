@@ -41,6 +41,7 @@ set(CALIBD_CORE_HEADERS
   export.h
   frame.h
   internal/enum_names.h
+  internal/fields.h
   internal/option_checks.h
   internal/projection_jacobian.h
   internal/test_functions.h
