@@ -1,6 +1,9 @@
 # drivers: frame sources (Aravis GigE Vision, replay). May use core's value types and Aravis;
 # never the daemon. Aravis/GLib stay out of public headers (pimpl), so they link PRIVATE.
 add_library(calibd_drivers STATIC
+  aravis_camera.cpp
+  aravis_options.cpp
+  aravis_release.cpp
   aravis_source.cpp
   fake_gige_camera.cpp
   frame_source.cpp

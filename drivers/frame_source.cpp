@@ -5,34 +5,10 @@
 namespace calibd {
 
 const char* SourceStateName(SourceState state) {
-  switch (state) {
-    case SourceState::kClosed:
-      return "closed";
-    case SourceState::kOpen:
-      return "open";
-    case SourceState::kStreaming:
-      return "streaming";
-    case SourceState::kDisconnected:
-      return "disconnected";
-    case SourceState::kEnded:
-      return "ended";
-  }
-  return "?";
+  return internal::NameOf(kSourceStateNames, state);
 }
 
-const char* WaitStatusName(WaitStatus status) {
-  switch (status) {
-    case WaitStatus::kFrame:
-      return "frame";
-    case WaitStatus::kTimeout:
-      return "timeout";
-    case WaitStatus::kEnded:
-      return "ended";
-    case WaitStatus::kNotStreaming:
-      return "not streaming";
-  }
-  return "?";
-}
+const char* WaitStatusName(WaitStatus status) { return internal::NameOf(kWaitStatusNames, status); }
 
 std::string SourceStatistics::BriefReport() const {
   char text[512];

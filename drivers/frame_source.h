@@ -15,6 +15,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/frame.h"
+#include "core/internal/enum_names.h"
 
 namespace calibd {
 
@@ -43,11 +44,13 @@ enum class SourceState {
   kDisconnected,  // streaming was requested but the device is gone; the source keeps retrying
   kEnded,         // a replay without looping has delivered its last frame
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(SourceState, {{SourceState::kClosed, "closed"},
+inline constexpr internal::EnumName<SourceState> kSourceStateNames[] = {
+    {SourceState::kClosed, "closed"},
                                            {SourceState::kOpen, "open"},
                                            {SourceState::kStreaming, "streaming"},
                                            {SourceState::kDisconnected, "disconnected"},
-                                           {SourceState::kEnded, "ended"}})
+    {SourceState::kEnded, "ended"}};
+CALIBD_ENUM_JSON(SourceState, kSourceStateNames)
 const char* SourceStateName(SourceState state);
 
 enum class WaitStatus {
@@ -56,6 +59,11 @@ enum class WaitStatus {
   kEnded,         // the source has no more frames (replay without looping)
   kNotStreaming,  // Start() was not called (or Stop() was)
 };
+inline constexpr internal::EnumName<WaitStatus> kWaitStatusNames[] = {
+    {WaitStatus::kFrame, "frame"},
+    {WaitStatus::kTimeout, "timeout"},
+    {WaitStatus::kEnded, "ended"},
+    {WaitStatus::kNotStreaming, "not streaming"}};
 const char* WaitStatusName(WaitStatus status);
 
 // Counters since Open(); a source fills what applies to it and leaves the rest 0.

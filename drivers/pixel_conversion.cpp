@@ -5,25 +5,13 @@
 namespace calibd {
 
 const char* BayerOutputName(BayerOutput output) {
-  switch (output) {
-    case BayerOutput::kRaw:
-      return "raw";
-    case BayerOutput::kGray:
-      return "gray";
-    case BayerOutput::kBgr:
-      return "bgr";
-  }
-  return "?";
+  return internal::NameOf(kBayerOutputNames, output);
 }
 
 bool ParseBayerOutput(const std::string& name, BayerOutput* output) {
-  for (BayerOutput candidate : {BayerOutput::kRaw, BayerOutput::kGray, BayerOutput::kBgr}) {
-    if (name == BayerOutputName(candidate)) {
-      *output = candidate;
-      return true;
-    }
-  }
-  return false;
+  const auto parsed = internal::ParseName(kBayerOutputNames, name);
+  if (parsed) *output = *parsed;
+  return parsed.has_value();
 }
 
 int BayerToOpenCvCode(PixelFormat bayer, bool to_gray) {

@@ -14,6 +14,7 @@
 #include <opencv2/core.hpp>
 
 #include "core/frame.h"
+#include "core/internal/enum_names.h"
 
 namespace calibd {
 
@@ -23,6 +24,9 @@ enum class BayerOutput {
   kGray,  // demosaic straight to 8-bit grey (pixel_format kMono8), what detection uses
   kBgr,   // demosaic to 8-bit BGR (pixel_format kBgr8)
 };
+inline constexpr internal::EnumName<BayerOutput> kBayerOutputNames[] = {
+    {BayerOutput::kRaw, "raw"}, {BayerOutput::kGray, "gray"}, {BayerOutput::kBgr, "bgr"}};
+CALIBD_ENUM_JSON(BayerOutput, kBayerOutputNames)
 const char* BayerOutputName(BayerOutput output);
 // "raw", "gray", "bgr"; false if unknown.
 bool ParseBayerOutput(const std::string& name, BayerOutput* output);

@@ -15,8 +15,10 @@
 #include <chrono>
 #include <memory>
 #include <string>
+#include <type_traits>
 #include <vector>
 
+#include "core/internal/enum_names.h"
 #include "drivers/frame_source.h"
 #include "drivers/pixel_conversion.h"
 
@@ -47,6 +49,25 @@ struct ReplaySourceOptions {
   // All violations, each naming the field, the value and the rule; empty when valid.
   std::vector<std::string> Validate() const;
 };
+
+// "fast", "fixed", "recorded" (the configuration's camera.pacing).
+inline constexpr internal::EnumName<ReplaySourceOptions::Pacing> kPacingNames[] = {
+    {ReplaySourceOptions::Pacing::kAsFastAsPossible, "fast"},
+    {ReplaySourceOptions::Pacing::kFixedRate, "fixed"},
+    {ReplaySourceOptions::Pacing::kRecordedTimestamps, "recorded"}};
+CALIBD_ENUM_JSON(ReplaySourceOptions::Pacing, kPacingNames)
+
+// The configuration's `camera` keys of a replay (daemon/config.h), each once. max_file_bytes
+// is not configured.
+template <typename Options, typename Visitor>
+requires std::is_same_v<std::remove_const_t<Options>, ReplaySourceOptions>
+void VisitFields(Options& o, Visitor&& visitor) {
+  visitor("path", o.path);
+  visitor("fps", o.fps);
+  visitor("loop", o.loop);
+  visitor("pacing", o.pacing);
+  visitor("bayer_output", o.bayer_output);
+}
 
 // The manifest format (written by `calibd record`, read here):
 //   {"frames": [{"file": "frame000000.png", "frame_id": 7, "camera_timestamp_ns": 123,

@@ -2,7 +2,8 @@
 // tests/drivers/fakecam/aravis_source_test.cpp).
 #include <gtest/gtest.h>
 
-#include "drivers/aravis_source.h"
+#include "drivers/aravis_camera.h"
+#include "drivers/aravis_options.h"
 
 namespace calibd {
 namespace {
