@@ -7,9 +7,13 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <limits>
+#include <map>
+#include <optional>
 #include <set>
 #include <sstream>
+#include <type_traits>
 
 #include "daemon/state_store.h"
 
@@ -102,6 +106,12 @@ constexpr Bound kVerifyEveryBound{0.1, 1e7, "s", false, "no periodic verificatio
 constexpr Bound kNominalFpsBound{0.01, 10000.0, "Hz"};
 constexpr Bound kStillWindowBound{0.0, 60.0, "s"};
 constexpr Bound kMaxGapBound{0.0, 60.0, "s", /*lo_open=*/true};
+
+// A struct with VisitFields() (core/internal/fields.h): a nested section.
+template <typename T>
+concept HasFields = requires(T& t) {
+  VisitFields(t, [](const char*, auto&) {});
+};
 
 // Reads one JSON object at `path` (e.g. "camera"), checking types as it goes.
 class Section {
@@ -204,19 +214,6 @@ class Section {
     *out = v->get<std::string>();
     return true;
   }
-  // A string that must be one of `names`; `parse` turns it into the value.
-  template <typename T, typename Parse>
-  bool Enum(const std::string& key, const std::vector<std::string>& names, Parse parse,
-            T* out) const {
-    std::string text;
-    if (!String(key, &text)) return false;
-    if (!parse(text, out)) {
-      errors_->Add(KeyPath(key), KeyPath(key) + " = " + Literal(*Find(key)) + ": must be one of " +
-                                     JoinList(names));
-      return false;
-    }
-    return true;
-  }
   // An array of integers in [lo, hi].
   bool IntList(const std::string& key, int64_t lo, int64_t hi, std::vector<int64_t>* out) const {
     const json* v = Find(key);
@@ -261,14 +258,79 @@ class Section {
   void Check(bool ok, const std::string& key, const std::string& rule) const {
     if (!ok) errors_->Add(KeyPath(key), KeyPath(key) + " = " + Literal(*Find(key)) + ": " + rule);
   }
-  // A number that must lie in `bound`, stored in *out only when it does (so a refused value
-  // never feeds another rule, e.g. reconnect_max_backoff_s >= reconnect_initial_backoff_s).
-  bool Bounded(const std::string& key, const Bound& bound, double* out) const {
-    double value = 0.0;
-    if (!Double(key, &value)) return false;
+  // Check() that `value` lies in `bound`; returns whether it does.
+  bool InBound(const std::string& key, const Bound& bound, double value) const {
     Check(bound.Contains(value), key, bound.Rule());
-    if (bound.Contains(value)) *out = value;
     return bound.Contains(value);
+  }
+
+  // Reads `key` by the type of *out: the getters above, an enum by its name table, a nested
+  // struct by its own fields. Leaves *out unchanged and returns false when the key is absent
+  // or refused (with an error then).
+  bool Read(const std::string& key, bool* out) const { return Bool(key, out); }
+  bool Read(const std::string& key, int* out) const { return Int(key, out); }
+  bool Read(const std::string& key, uint64_t* out) const { return Uint64(key, out); }
+  bool Read(const std::string& key, double* out) const { return Double(key, out); }
+  bool Read(const std::string& key, std::string* out) const { return String(key, out); }
+  bool Read(const std::string& key, std::vector<int>* out) const {
+    std::vector<int64_t> values;
+    if (!IntList(key, 0, std::numeric_limits<int>::max(), &values)) return false;
+    out->assign(values.begin(), values.end());
+    return true;
+  }
+  // User and group ids: 0xFFFFFFFF is (uid_t)-1, "no user", never a peer.
+  bool Read(const std::string& key, std::vector<uint32_t>* out) const {
+    std::vector<int64_t> values;
+    if (!IntList(key, 0, 4294967294LL, &values)) return false;
+    out->assign(values.begin(), values.end());
+    return true;
+  }
+  template <typename E>
+  requires std::is_enum_v<E>
+  bool Read(const std::string& key, E* out) const {
+    std::string text;
+    if (!String(key, &text)) return false;
+    const auto& names = EnumNamesOf(E{});
+    const std::optional<E> parsed = internal::ParseName(names, text);
+    if (!parsed) {
+      errors_->Add(KeyPath(key), KeyPath(key) + " = " + Literal(*Find(key)) + ": must be one of " +
+                                     internal::NameList(names));
+      return false;
+    }
+    *out = *parsed;
+    return true;
+  }
+  template <typename T>
+  requires HasFields<T>
+  bool Read(const std::string& key, T* out) const {
+    const json* object = Object(key);
+    if (!object) return false;
+    Section(*object, KeyPath(key), errors_).ReadFields(out);
+    return true;
+  }
+
+  // Rules run on a key right after its value was read (in key order, so every error comes in
+  // the order of the keys); a rule returning false restores the value it had before (a
+  // refused value never feeds another rule, e.g. reconnect_max_backoff_s >=
+  // reconnect_initial_backoff_s in AravisSourceOptions::Validate()).
+  using Rules = std::map<std::string, std::function<bool()>>;
+
+  // Reads every field of *out that the object holds, through VisitFields(): keys that are
+  // not fields (nor in `extra_keys`, read by the caller) are errors listing the allowed ones,
+  // then `required` keys missing, then each field by its type, then its rule.
+  template <typename T>
+  void ReadFields(T* out, const std::vector<std::string>& extra_keys = {},
+                  const std::vector<std::string>& required = {}, const Rules& rules = {}) const {
+    std::vector<std::string> allowed = extra_keys;
+    VisitFields(*out, [&](const char* key, auto&) { allowed.push_back(key); });
+    CheckKeys(allowed);
+    for (const std::string& key : required) Required(key);
+    VisitFields(*out, [&](const char* key, auto& field) {
+      const auto before = field;
+      if (!Read(key, &field)) return;
+      const auto rule = rules.find(key);
+      if (rule != rules.end() && !rule->second()) field = before;
+    });
   }
 
  private:
@@ -318,176 +380,8 @@ std::string Resolve(const std::string& path, const std::string& base_dir) {
   return (fs::path(base_dir) / path).lexically_normal().string();
 }
 
-bool ParseSource(const std::string& text, CameraConfig::Source* source) {
-  for (auto s : {CameraConfig::Source::kAravis, CameraConfig::Source::kReplay}) {
-    if (text == CameraSourceName(s)) {
-      *source = s;
-      return true;
-    }
-  }
-  return false;
-}
-
-const char* PacingName(ReplaySourceOptions::Pacing pacing) {
-  switch (pacing) {
-    case ReplaySourceOptions::Pacing::kAsFastAsPossible:
-      return "fast";
-    case ReplaySourceOptions::Pacing::kFixedRate:
-      return "fixed";
-    case ReplaySourceOptions::Pacing::kRecordedTimestamps:
-      return "recorded";
-  }
-  return "?";
-}
-
-bool ParsePacing(const std::string& text, ReplaySourceOptions::Pacing* pacing) {
-  using P = ReplaySourceOptions::Pacing;
-  for (P p : {P::kAsFastAsPossible, P::kFixedRate, P::kRecordedTimestamps}) {
-    if (text == PacingName(p)) {
-      *pacing = p;
-      return true;
-    }
-  }
-  return false;
-}
-
 const std::vector<std::string> kLogLevels = {"trace", "debug",    "info", "warn",
                                              "error", "critical", "off"};
-
-void ReadAravis(const Section& s, AravisSourceOptions* o) {
-  s.CheckKeys({"source",
-               "id",
-               "width",
-               "height",
-               "offset_x",
-               "offset_y",
-               "pixel_format",
-               "exposure_us",
-               "gain_db",
-               "fps",
-               "trigger",
-               "bayer_output",
-               "packet_size_bytes",
-               "num_buffers",
-               "queue_depth",
-               "socket_buffer_bytes",
-               "use_packet_socket",
-               "request_resend",
-               "frame_timeout_s",
-               "reconnect_initial_backoff_s",
-               "reconnect_max_backoff_s"});
-  s.Required("id");
-  s.String("id", &o->camera);
-  s.Int("width", &o->width);
-  s.Int("height", &o->height);
-  s.Int("offset_x", &o->offset_x);
-  s.Int("offset_y", &o->offset_y);
-  s.String("pixel_format", &o->pixel_format);
-  // The drivers read <= 0 (< 0 for gain) as "keep the camera's value"; in a config that is
-  // written by leaving the key out, so a given value must be a real one.
-  s.Bounded("exposure_us", kExposureBound, &o->exposure_us);
-  if (s.Double("gain_db", &o->gain_db)) s.Check(o->gain_db >= 0, "gain_db", "must be >= 0");
-  s.Bounded("fps", kFpsBound, &o->fps);
-  s.Enum("trigger", {"free-run", "software"}, ParseTrigger, &o->trigger);
-  s.Enum("bayer_output", {"raw", "gray", "bgr"}, ParseBayerOutput, &o->bayer_output);
-  s.Int("packet_size_bytes", &o->packet_size_bytes);
-  s.Int("num_buffers", &o->num_buffers);
-  s.Int("queue_depth", &o->queue_depth);
-  s.Int("socket_buffer_bytes", &o->socket_buffer_bytes);
-  s.Bool("use_packet_socket", &o->use_packet_socket);
-  s.Bool("request_resend", &o->request_resend);
-  s.Bounded("frame_timeout_s", kFrameTimeoutBound, &o->frame_timeout_s);
-  s.Bounded("reconnect_initial_backoff_s", kBackoffBound, &o->reconnect_initial_backoff_s);
-  s.Bounded("reconnect_max_backoff_s", kBackoffBound, &o->reconnect_max_backoff_s);
-}
-
-void ReadReplay(const Section& s, ReplaySourceOptions* o) {
-  s.CheckKeys({"source", "path", "fps", "loop", "pacing", "bayer_output"});
-  s.Required("path");
-  s.String("path", &o->path);
-  if (s.Has("path"))
-    s.Check(!o->path.empty(), "path", "must name a folder of images or a manifest");
-  s.Bounded("fps", kFpsBound, &o->fps);
-  s.Bool("loop", &o->loop);
-  s.Enum("pacing", {"fast", "fixed", "recorded"}, ParsePacing, &o->pacing);
-  s.Enum("bayer_output", {"raw", "gray", "bgr"}, ParseBayerOutput, &o->bayer_output);
-}
-
-void ReadCalibration(const Section& s, CalibrationOptions* o, Errors* errors) {
-  s.CheckKeys({"method", "particles", "iterations", "seed", "alpha_start", "alpha_end",
-               "estimate_skew", "estimate_k3", "history_every", "relinearize_every",
-               "box_gn_multiple", "box_floor_sigma", "paper_box", "paper_views", "lm",
-               "outliers", "gate"});
-  s.Enum("method", {"paper", "qpso", "lm", "hybrid"}, ParseCalibrationMethod, &o->method);
-  s.Int("particles", &o->particles);
-  s.Int("iterations", &o->iterations);
-  s.Uint64("seed", &o->seed);
-  s.Double("alpha_start", &o->alpha_start);
-  s.Double("alpha_end", &o->alpha_end);
-  s.Bool("estimate_skew", &o->estimate_skew);
-  s.Bool("estimate_k3", &o->estimate_k3);
-  s.Int("history_every", &o->history_every);
-  s.Int("relinearize_every", &o->relinearize_every);
-  s.Double("box_gn_multiple", &o->box_gn_multiple);
-  s.Double("box_floor_sigma", &o->box_floor_sigma);
-  if (const json* box = s.Object("paper_box")) {
-    Section b(*box, s.KeyPath("paper_box"), errors);
-    b.CheckKeys({"focal_fraction", "skew_px", "principal_px", "radial", "tangential"});
-    b.Double("focal_fraction", &o->paper_box.focal_fraction);
-    b.Double("skew_px", &o->paper_box.skew_px);
-    b.Double("principal_px", &o->paper_box.principal_px);
-    b.Double("radial", &o->paper_box.radial);
-    b.Double("tangential", &o->paper_box.tangential);
-  }
-  std::vector<int64_t> views;
-  if (s.IntList("paper_views", 0, std::numeric_limits<int>::max(), &views)) {
-    o->paper_views.assign(views.begin(), views.end());
-  }
-  if (const json* lm = s.Object("lm")) {
-    Section l(*lm, s.KeyPath("lm"), errors);
-    l.CheckKeys({"max_iterations", "function_tolerance", "parameter_tolerance", "initial_lambda"});
-    l.Int("max_iterations", &o->lm.max_iterations);
-    l.Double("function_tolerance", &o->lm.function_tolerance);
-    l.Double("parameter_tolerance", &o->lm.parameter_tolerance);
-    l.Double("initial_lambda", &o->lm.initial_lambda);
-  }
-  if (const json* outliers = s.Object("outliers")) {
-    Section r(*outliers, s.KeyPath("outliers"), errors);
-    OutlierOptions& x = o->outliers;
-    r.CheckKeys({"enabled", "reject_corners", "corner_k_sigma", "corner_min_threshold_px",
-                 "reject_views", "view_k_mad", "view_min_excess_px", "view_min_ratio",
-                 "view_max_rejected_corner_fraction", "max_rejected_view_fraction",
-                 "max_rounds"});
-    r.Bool("enabled", &x.enabled);
-    r.Bool("reject_corners", &x.reject_corners);
-    r.Double("corner_k_sigma", &x.corner_k_sigma);
-    r.Double("corner_min_threshold_px", &x.corner_min_threshold_px);
-    r.Bool("reject_views", &x.reject_views);
-    r.Double("view_k_mad", &x.view_k_mad);
-    r.Double("view_min_excess_px", &x.view_min_excess_px);
-    r.Double("view_min_ratio", &x.view_min_ratio);
-    r.Double("view_max_rejected_corner_fraction", &x.view_max_rejected_corner_fraction);
-    r.Double("max_rejected_view_fraction", &x.max_rejected_view_fraction);
-    r.Int("max_rounds", &x.max_rounds);
-  }
-  if (const json* gate = s.Object("gate")) {
-    Section g(*gate, s.KeyPath("gate"), errors);
-    QualityGateOptions& x = o->gate;
-    g.CheckKeys({"min_views", "min_coverage", "coverage_cols", "coverage_rows",
-                 "max_held_out_rms_px", "max_held_out_over_training",
-                 "max_corner_projection_std_px", "max_outlier_corner_fraction",
-                 "max_rejected_view_fraction"});
-    g.Int("min_views", &x.min_views);
-    g.Double("min_coverage", &x.min_coverage);
-    g.Int("coverage_cols", &x.coverage_cols);
-    g.Int("coverage_rows", &x.coverage_rows);
-    g.Double("max_held_out_rms_px", &x.max_held_out_rms_px);
-    g.Double("max_held_out_over_training", &x.max_held_out_over_training);
-    g.Double("max_corner_projection_std_px", &x.max_corner_projection_std_px);
-    g.Double("max_outlier_corner_fraction", &x.max_outlier_corner_fraction);
-    g.Double("max_rejected_view_fraction", &x.max_rejected_view_fraction);
-  }
-}
 
 // Parses JSON, reporting duplicate keys (nlohmann keeps the last one silently).
 json ParseJson(const std::string& text, const std::string& name, Errors* errors) {
@@ -567,10 +461,32 @@ json ParseJson(const std::string& text, const std::string& name, Errors* errors)
   return root;
 }
 
+// A struct as JSON through its VisitFields(): the configuration file's form of it.
+template <typename T>
+json WriteFields(const T& object);
+
+template <typename T>
+json WriteValue(const T& value) {
+  if constexpr (std::is_enum_v<T>) {
+    return internal::NameOf(EnumNamesOf(T{}), value);
+  } else if constexpr (HasFields<T>) {
+    return WriteFields(value);
+  } else {
+    return value;
+  }
+}
+
+template <typename T>
+json WriteFields(const T& object) {
+  json j = json::object();
+  VisitFields(object, [&](const char* key, const auto& field) { j[key] = WriteValue(field); });
+  return j;
+}
+
 }  // namespace
 
 const char* CameraSourceName(CameraConfig::Source source) {
-  return source == CameraConfig::Source::kAravis ? "aravis" : "replay";
+  return internal::NameOf(kCameraSourceNames, source, "replay");
 }
 
 std::vector<std::string> ParseCaptureOptions(const json& capture,
@@ -593,7 +509,7 @@ std::vector<std::string> ParseCaptureOptions(const json& capture,
       continue;
     }
     const json& d = defaults[key];
-    const bool type_ok = d.is_boolean()  ? value.is_boolean()
+    const bool type_ok = d.is_boolean()          ? value.is_boolean()
                          : d.is_number_integer() ? value.is_number_integer()
                          : d.is_number()         ? value.is_number()
                                                  : value.type() == d.type();
@@ -657,25 +573,51 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   if (const json* camera = top.Object("camera")) {
     const Section s(*camera, "camera", &errors);
     s.Required("source");
-    if (s.Enum("source", {"aravis", "replay"}, ParseSource, &c.camera.source)) {
+    if (s.Read("source", &c.camera.source)) {
       if (c.camera.source == CameraConfig::Source::kAravis) {
-        ReadAravis(s, &c.camera.aravis);
-        AddValidateErrors(c.camera.aravis.Validate(), "", "camera.", {{"camera", "id"}}, root,
-                          &errors);
+        AravisSourceOptions& o = c.camera.aravis;
+        // The drivers read <= 0 (< 0 for gain) as "keep the camera's value"; in a config that
+        // is written by leaving the key out, so a given value must be a real one.
+        s.ReadFields(
+            &o, {"source"}, {"id"},
+            {{"exposure_us",
+              [&] { return s.InBound("exposure_us", kExposureBound, o.exposure_us); }},
+             {"gain_db",
+              [&] {
+                s.Check(o.gain_db >= 0, "gain_db", "must be >= 0");
+                return true;
+              }},
+             {"fps", [&] { return s.InBound("fps", kFpsBound, o.fps); }},
+             {"frame_timeout_s",
+              [&] { return s.InBound("frame_timeout_s", kFrameTimeoutBound, o.frame_timeout_s); }},
+             {"reconnect_initial_backoff_s",
+              [&] {
+                return s.InBound("reconnect_initial_backoff_s", kBackoffBound,
+                                 o.reconnect_initial_backoff_s);
+              }},
+             {"reconnect_max_backoff_s", [&] {
+                return s.InBound("reconnect_max_backoff_s", kBackoffBound,
+                                 o.reconnect_max_backoff_s);
+              }}});
+        AddValidateErrors(o.Validate(), "", "camera.", {{"camera", "id"}}, root, &errors);
       } else {
-        ReadReplay(s, &c.camera.replay);
-        c.camera.replay.path = Resolve(c.camera.replay.path, base_dir);
-        AddValidateErrors(c.camera.replay.Validate(), "replay.", "camera.", {}, root, &errors);
+        ReplaySourceOptions& o = c.camera.replay;
+        s.ReadFields(&o, {"source"}, {"path"},
+                     {{"path",
+                       [&] {
+                         s.Check(!o.path.empty(), "path",
+                                 "must name a folder of images or a manifest");
+                         return true;
+                       }},
+                      {"fps", [&] { return s.InBound("fps", kFpsBound, o.fps); }}});
+        o.path = Resolve(o.path, base_dir);
+        AddValidateErrors(o.Validate(), "replay.", "camera.", {}, root, &errors);
       }
     }
   }
 
   if (const json* board = top.Object("board")) {
-    const Section s(*board, "board", &errors);
-    s.CheckKeys({"cols", "rows", "square_mm"});
-    s.Int("cols", &c.board.cols);
-    s.Int("rows", &c.board.rows);
-    s.Double("square_mm", &c.board.square_mm);
+    Section(*board, "board", &errors).ReadFields(&c.board);
   }
   AddValidateErrors(c.board.Validate(), "board.", "board.", {}, root, &errors);
 
@@ -687,68 +629,69 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   }
 
   if (const json* calibration = top.Object("calibration")) {
-    ReadCalibration(Section(*calibration, "calibration", &errors), &c.calibration, &errors);
+    Section(*calibration, "calibration", &errors).ReadFields(&c.calibration);
   }
   AddValidateErrors(c.calibration.Validate(), "calibration.", "calibration.", {}, root, &errors);
 
   top.Required("control");
   if (const json* control = top.Object("control")) {
     const Section s(*control, "control", &errors);
-    s.CheckKeys({"socket", "allow_uids", "allow_gids", "max_clients", "max_clients_per_uid",
-                 "reserved_privileged", "idle_timeout_s"});
-    s.Required("socket");
-    if (s.String("socket", &c.control.socket)) {
-      c.control.socket = Resolve(c.control.socket, base_dir);
-      if (c.control.socket.empty()) {
-        s.Check(false, "socket", "must name a socket path");
-      } else if (c.control.socket.size() >= 108) {
-        errors.Add("control.socket",
-                   "control.socket = \"" + c.control.socket +
-                       "\": " + std::to_string(c.control.socket.size()) +
-                       " bytes (resolved), must be at most 107 (sockaddr_un.sun_path)");
-      }
-    }
-    // 0xFFFFFFFF is (uid_t)-1, "no user", never a peer.
-    std::vector<int64_t> ids;
-    if (s.IntList("allow_uids", 0, 4294967294LL, &ids))
-      c.control.allow_uids.assign(ids.begin(), ids.end());
-    ids.clear();
-    if (s.IntList("allow_gids", 0, 4294967294LL, &ids))
-      c.control.allow_gids.assign(ids.begin(), ids.end());
+    ControlConfig& o = c.control;
     // Each connection costs a descriptor and up to 1 MiB of queued output: 4096 is far more
     // than a camera's operators need and still bounded.
     constexpr int kMaxClients = 4096;
     const std::string clients_range = "must be in [1, " + std::to_string(kMaxClients) + "]";
     // Absent (the default) or a valid value: the reserve is checked against it.
     bool max_clients_ok = !s.Has("max_clients");
-    if (s.Int("max_clients", &c.control.max_clients)) {
-      max_clients_ok = c.control.max_clients >= 1 && c.control.max_clients <= kMaxClients;
-      s.Check(max_clients_ok, "max_clients", clients_range);
-    }
-    if (s.Int("max_clients_per_uid", &c.control.max_clients_per_uid)) {
-      s.Check(c.control.max_clients_per_uid >= 1 && c.control.max_clients_per_uid <= kMaxClients,
-              "max_clients_per_uid", clients_range);
-    }
-    if (s.Int("reserved_privileged", &c.control.reserved_privileged)) {
-      if (c.control.reserved_privileged < 0 || c.control.reserved_privileged >= kMaxClients) {
-        s.Check(false, "reserved_privileged",
-                "must be in [0, " + std::to_string(kMaxClients - 1) + "]");
-      } else if (max_clients_ok && c.control.reserved_privileged >= c.control.max_clients) {
-        s.Check(false, "reserved_privileged",
-                "must be in [0, control.max_clients - 1 = " +
-                    std::to_string(c.control.max_clients - 1) +
-                    "]: at least one connection must stay open to unprivileged peers");
-      }
-    } else if (max_clients_ok && !s.Has("reserved_privileged") &&
-               c.control.reserved_privileged >= c.control.max_clients) {
+    s.ReadFields(
+        &o, {}, {"socket"},
+        {{"socket",
+          [&] {
+            o.socket = Resolve(o.socket, base_dir);
+            if (o.socket.empty()) {
+              s.Check(false, "socket", "must name a socket path");
+            } else if (o.socket.size() >= 108) {
+              errors.Add("control.socket", "control.socket = \"" + o.socket +
+                                               "\": " + std::to_string(o.socket.size()) +
+                                               " bytes (resolved), must be at most 107 "
+                                               "(sockaddr_un.sun_path)");
+            }
+            return true;
+          }},
+         {"max_clients",
+          [&] {
+            max_clients_ok = o.max_clients >= 1 && o.max_clients <= kMaxClients;
+            s.Check(max_clients_ok, "max_clients", clients_range);
+            return true;
+          }},
+         {"max_clients_per_uid",
+          [&] {
+            s.Check(o.max_clients_per_uid >= 1 && o.max_clients_per_uid <= kMaxClients,
+                    "max_clients_per_uid", clients_range);
+            return true;
+          }},
+         {"reserved_privileged",
+          [&] {
+            if (o.reserved_privileged < 0 || o.reserved_privileged >= kMaxClients) {
+              s.Check(false, "reserved_privileged",
+                      "must be in [0, " + std::to_string(kMaxClients - 1) + "]");
+            } else if (max_clients_ok && o.reserved_privileged >= o.max_clients) {
+              s.Check(
+                  false, "reserved_privileged",
+                  "must be in [0, control.max_clients - 1 = " + std::to_string(o.max_clients - 1) +
+                      "]: at least one connection must stay open to unprivileged peers");
+            }
+            return true;
+          }},
+         {"idle_timeout_s", [&] {
+            s.Check(o.idle_timeout_s >= 0.0 && o.idle_timeout_s <= 86400.0, "idle_timeout_s",
+                    "must be in [0, 86400] (0 = never)");
+            return true;
+          }}});
+    if (max_clients_ok && !s.Has("reserved_privileged") && o.reserved_privileged >= o.max_clients) {
       s.Check(false, "max_clients",
-              "the default control.reserved_privileged (" +
-                  std::to_string(c.control.reserved_privileged) +
+              "the default control.reserved_privileged (" + std::to_string(o.reserved_privileged) +
                   ") must be smaller: set control.reserved_privileged too");
-    }
-    if (s.Double("idle_timeout_s", &c.control.idle_timeout_s)) {
-      s.Check(c.control.idle_timeout_s >= 0.0 && c.control.idle_timeout_s <= 86400.0,
-              "idle_timeout_s", "must be in [0, 86400] (0 = never)");
     }
   }
 
@@ -761,39 +704,37 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   static_assert(StateConfig{}.history_keep == kDefaultHistoryKeep);
   if (const json* state = top.Object("state")) {
     const Section s(*state, "state", &errors);
-    s.CheckKeys({"history_keep"});
-    if (s.Int("history_keep", &c.state.history_keep)) {
-      s.Check(c.state.history_keep >= kMinHistoryKeep && c.state.history_keep <= kMaxHistoryKeep,
-              "history_keep",
-              "must be in [" + std::to_string(kMinHistoryKeep) + ", " +
-                  std::to_string(kMaxHistoryKeep) + "] (calibrations kept in history)");
-    }
+    s.ReadFields(&c.state, {}, {}, {{"history_keep", [&] {
+                                       s.Check(c.state.history_keep >= kMinHistoryKeep &&
+                                                   c.state.history_keep <= kMaxHistoryKeep,
+                                               "history_keep",
+                                               "must be in [" + std::to_string(kMinHistoryKeep) +
+                                                   ", " + std::to_string(kMaxHistoryKeep) +
+                                                   "] (calibrations kept in history)");
+                                       return true;
+                                     }}});
   }
 
   if (const json* log = top.Object("log")) {
     const Section s(*log, "log", &errors);
-    s.CheckKeys({"level"});
-    s.Enum(
-        "level", kLogLevels,
-        [](const std::string& text, std::string* out) {
-          for (const auto& l : kLogLevels) {
-            if (text == l) {
-              *out = text;
-              return true;
-            }
-          }
-          return false;
-        },
-        &c.log.level);
+    s.ReadFields(&c.log, {}, {},
+                 {{"level", [&] {
+                     const bool known = std::find(kLogLevels.begin(), kLogLevels.end(),
+                                                  c.log.level) != kLogLevels.end();
+                     s.Check(known, "level", "must be one of " + JoinList(kLogLevels));
+                     return known;
+                   }}});
   }
 
   if (const json* verify = top.Object("verify")) {
     const Section s(*verify, "verify", &errors);
-    s.CheckKeys({"every_s", "views"});
-    s.Bounded("every_s", kVerifyEveryBound, &c.verify.every_s);
-    if (s.Int("views", &c.verify.views)) {
-      s.Check(c.verify.views >= 1 && c.verify.views <= 50, "views", "must be in [1, 50]");
-    }
+    s.ReadFields(
+        &c.verify, {}, {},
+        {{"every_s", [&] { return s.InBound("every_s", kVerifyEveryBound, c.verify.every_s); }},
+         {"views", [&] {
+            s.Check(c.verify.views >= 1 && c.verify.views <= 50, "views", "must be in [1, 50]");
+            return true;
+          }}});
   }
 
   result.errors = std::move(errors.list());
@@ -814,9 +755,8 @@ ConfigLoadResult LoadConfig(const std::string& path) {
     const uintmax_t size = fs::file_size(path, ec);
     if (!ec && size > kMaxConfigBytes) {
       ConfigLoadResult result;
-      result.errors.push_back(path + ": cannot read the configuration: " +
-                              std::to_string(size) + " bytes, at most " +
-                              std::to_string(kMaxConfigBytes) + " allowed");
+      result.errors.push_back(path + ": cannot read the configuration: " + std::to_string(size) +
+                              " bytes, at most " + std::to_string(kMaxConfigBytes) + " allowed");
       return result;
     }
   }
@@ -845,76 +785,26 @@ int ConfigExitStatus(const std::vector<std::string>& errors) {
 
 json ConfigToJson(const Config& c) {
   json camera;
-  camera["source"] = CameraSourceName(c.camera.source);
   if (c.camera.source == CameraConfig::Source::kAravis) {
     const AravisSourceOptions& a = c.camera.aravis;
-    camera["id"] = a.camera;
-    camera["width"] = a.width;
-    camera["height"] = a.height;
-    camera["offset_x"] = a.offset_x;
-    camera["offset_y"] = a.offset_y;
-    camera["pixel_format"] = a.pixel_format;
+    camera = WriteFields(a);
     // The "keep the camera's value" sentinels are written by leaving the key out.
-    if (a.exposure_us > 0) camera["exposure_us"] = a.exposure_us;
-    if (a.gain_db >= 0) camera["gain_db"] = a.gain_db;
-    if (a.fps > 0) camera["fps"] = a.fps;
-    camera["trigger"] = TriggerName(a.trigger);
-    camera["bayer_output"] = BayerOutputName(a.bayer_output);
-    camera["packet_size_bytes"] = a.packet_size_bytes;
-    camera["num_buffers"] = a.num_buffers;
-    camera["queue_depth"] = a.queue_depth;
-    camera["socket_buffer_bytes"] = a.socket_buffer_bytes;
-    camera["use_packet_socket"] = a.use_packet_socket;
-    camera["request_resend"] = a.request_resend;
-    camera["frame_timeout_s"] = a.frame_timeout_s;
-    camera["reconnect_initial_backoff_s"] = a.reconnect_initial_backoff_s;
-    camera["reconnect_max_backoff_s"] = a.reconnect_max_backoff_s;
+    if (!(a.exposure_us > 0)) camera.erase("exposure_us");
+    if (!(a.gain_db >= 0)) camera.erase("gain_db");
+    if (!(a.fps > 0)) camera.erase("fps");
   } else {
-    const ReplaySourceOptions& r = c.camera.replay;
-    camera["path"] = r.path;
-    camera["fps"] = r.fps;
-    camera["loop"] = r.loop;
-    camera["pacing"] = PacingName(r.pacing);
-    camera["bayer_output"] = BayerOutputName(r.bayer_output);
+    camera = WriteFields(c.camera.replay);
   }
-  const CalibrationOptions& o = c.calibration;
-  json calibration = {{"method", CalibrationMethodName(o.method)},
-                      {"particles", o.particles},
-                      {"iterations", o.iterations},
-                      {"seed", o.seed},
-                      {"alpha_start", o.alpha_start},
-                      {"alpha_end", o.alpha_end},
-                      {"estimate_skew", o.estimate_skew},
-                      {"estimate_k3", o.estimate_k3},
-                      {"history_every", o.history_every},
-                      {"relinearize_every", o.relinearize_every},
-                      {"box_gn_multiple", o.box_gn_multiple},
-                      {"box_floor_sigma", o.box_floor_sigma},
-                      {"paper_box", o.paper_box},
-                      {"paper_views", o.paper_views},
-                      {"lm",
-                       {{"max_iterations", o.lm.max_iterations},
-                        {"function_tolerance", o.lm.function_tolerance},
-                        {"parameter_tolerance", o.lm.parameter_tolerance},
-                        {"initial_lambda", o.lm.initial_lambda}}},
-                      {"outliers", o.outliers},
-                      {"gate", o.gate}};
+  camera["source"] = CameraSourceName(c.camera.source);
   return {{"camera", camera},
-          {"board", c.board},
+          {"board", WriteFields(c.board)},
           {"capture", c.capture},
-          {"calibration", calibration},
-          {"control",
-           {{"socket", c.control.socket},
-            {"allow_uids", c.control.allow_uids},
-            {"allow_gids", c.control.allow_gids},
-            {"max_clients", c.control.max_clients},
-            {"max_clients_per_uid", c.control.max_clients_per_uid},
-            {"reserved_privileged", c.control.reserved_privileged},
-            {"idle_timeout_s", c.control.idle_timeout_s}}},
+          {"calibration", WriteFields(c.calibration)},
+          {"control", WriteFields(c.control)},
           {"state_dir", c.state_dir},
-          {"state", {{"history_keep", c.state.history_keep}}},
-          {"log", {{"level", c.log.level}}},
-          {"verify", {{"every_s", c.verify.every_s}, {"views", c.verify.views}}}};
+          {"state", WriteFields(c.state)},
+          {"log", WriteFields(c.log)},
+          {"verify", WriteFields(c.verify)}};
 }
 
 }  // namespace calibd

@@ -9,8 +9,11 @@
 // with ConfigExitStatus() == 78 (EX_CONFIG, sysexits.h), which systemd's unit can treat as "do
 // not restart" (RestartPreventExitStatus=78).
 //
-// Range rules come from the option structs' own Validate() (AravisSourceOptions,
-// ReplaySourceOptions, BoardSpec, CalibrationOptions), re-worded under the config's key path,
+// Keys and types come from each section's struct, through its VisitFields() (written once,
+// beside the struct: core/internal/fields.h), which also gives ConfigToJson its keys; enum
+// values are checked against the enum's name table. Range rules come from the option structs'
+// own Validate() (AravisSourceOptions, ReplaySourceOptions, BoardSpec, CalibrationOptions,
+// CaptureSchedulerOptions), re-worded under the config's key path,
 // plus the config's own rules (a key given in the file must carry a real value: the
 // drivers' "<= 0 = keep the camera's value" sentinels are written by leaving the key out).
 //
@@ -28,7 +31,9 @@
 #include "core/board.h"
 #include "core/calibration.h"
 #include "core/capture_scheduler.h"
-#include "drivers/aravis_source.h"
+#include "core/internal/enum_names.h"
+#include "core/internal/fields.h"
+#include "drivers/aravis_options.h"
 #include "drivers/replay_source.h"
 
 namespace calibd {
@@ -53,6 +58,9 @@ struct CameraConfig {
   // kAsFastAsPossible.
   ReplaySourceOptions replay;
 };
+inline constexpr internal::EnumName<CameraConfig::Source> kCameraSourceNames[] = {
+    {CameraConfig::Source::kAravis, "aravis"}, {CameraConfig::Source::kReplay, "replay"}};
+CALIBD_ENUM_JSON(CameraConfig::Source, kCameraSourceNames)
 const char* CameraSourceName(CameraConfig::Source source);  // "aravis" / "replay"
 
 struct ControlConfig {
@@ -73,11 +81,14 @@ struct ControlConfig {
   // request (and takes none of its output) is closed; 0 = never. In [0, 86400].
   double idle_timeout_s = 60.0;
 };
+CALIBD_FIELDS(ControlConfig, socket, allow_uids, allow_gids, max_clients, max_clients_per_uid,
+              reserved_privileged, idle_timeout_s)
 
 struct LogConfig {
   // spdlog level name: trace, debug, info, warn, error, critical, off.
   std::string level = "info";
 };
+CALIBD_FIELDS(LogConfig, level)
 
 // Verification of the active calibration (core/verification.h): how many fresh views a
 // `verify` collects, and how often the daemon verifies on its own whenever the board is in
@@ -86,12 +97,14 @@ struct VerifyConfig {
   double every_s = 0.0;
   int views = 5;
 };
+CALIBD_FIELDS(VerifyConfig, every_s, views)
 
 // The state directory's retention (daemon/state_store.h): how many intact calibrations
 // history/ keeps, the active one included (never removed). In [1, 10000], default 100.
 struct StateConfig {
   int history_keep = 100;
 };
+CALIBD_FIELDS(StateConfig, history_keep)
 
 struct Config {
   CameraConfig camera;

@@ -48,9 +48,9 @@ TEST(ConfigTest, ShippedManta) {
   EXPECT_EQ(c.board.rows, 8);
   EXPECT_EQ(c.board.square_mm, 30.0);
   EXPECT_EQ(c.calibration.method, CalibrationMethod::kHybrid);
-  EXPECT_EQ(c.calibration.particles, 50);
-  EXPECT_EQ(c.calibration.iterations, 600);
-  EXPECT_EQ(c.calibration.seed, 1u);
+  EXPECT_EQ(c.calibration.qpso.num_particles, 50);
+  EXPECT_EQ(c.calibration.qpso.max_iterations, 600);
+  EXPECT_EQ(c.calibration.qpso.seed, 1u);
   EXPECT_EQ(c.control.socket, "/run/calibd/cam0.sock");
   EXPECT_EQ(c.state_dir, "/var/lib/calibd/cam0");
   EXPECT_EQ(c.log.level, "info");
@@ -96,7 +96,7 @@ TEST(ConfigTest, DefaultsWhenOptionalSectionsAreAbsent) {
   const BoardSpec board;
   const CalibrationOptions calibration;
   EXPECT_EQ(r.config.board.cols, board.cols);
-  EXPECT_EQ(r.config.calibration.iterations, calibration.iterations);
+  EXPECT_EQ(r.config.calibration.qpso.max_iterations, calibration.qpso.max_iterations);
   EXPECT_EQ(r.config.camera.replay.pacing, ReplaySourceOptions::Pacing::kFixedRate);
   EXPECT_EQ(r.config.camera.replay.path, "frames");  // no base folder: as written
   EXPECT_TRUE(r.config.capture.is_object());
