@@ -46,7 +46,7 @@ TEST(OptionChecks, NumbersPrintAsTheMessagesAlwaysDid) {
 // The default options of every component that validates through the helper are valid, so the
 // helper never reports a line on them.
 TEST(OptionChecks, DefaultOptionsAreValid) {
-  EXPECT_THAT(BoardDetectorOptions().Validate(), IsEmpty());
+  EXPECT_THAT(DetectorOptions().Validate(), IsEmpty());
   EXPECT_THAT(CornerRefinerOptions().Validate(), IsEmpty());
   EXPECT_THAT(CalibrationOptions().Validate(), IsEmpty());
   EXPECT_THAT(CaptureSchedulerOptions().Validate(), IsEmpty());
