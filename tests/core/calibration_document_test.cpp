@@ -9,11 +9,15 @@
 #include <unistd.h>
 
 #include <cstdint>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <regex>
+#include <sstream>
 
 #include "core/calibration.h"
+#include "core/capture_scheduler.h"
 #include "tests/core/synthetic_views.h"
 
 namespace calibd {
@@ -360,6 +364,196 @@ TEST(CalibrationDocumentTest, MessagesQuoteUntrustedTextEscapedAndCut) {
       EXPECT_LT(m.size(), 400u) << m;
       EXPECT_THAT(m, ::testing::HasSubstr("last read: '"));
       for (char c : m) EXPECT_TRUE(c >= 0x20 && c < 0x7f) << m;
+    }
+  }
+}
+
+// ---------------------------------------------------------------------------------------
+// The files on disk stay the same: results of every kind, written by the writer as it was
+// before the document type (captured once, tests/core/data/calibration_*.json), are what the
+// writer writes now, and load and re-serialize identically. The wall-clock figures (and the
+// QPSO report's seconds) are zeroed on both sides: they are the only figures a rerun changes.
+// CALIBD_WRITE_GOLDEN=1 rewrites the files instead of comparing (only ever with the writer
+// that the files are meant to pin).
+
+const std::filesystem::path kGoldenDir =
+    std::filesystem::path(CALIBD_SOURCE_DIR) / "tests/core/data";
+
+void ZeroWallClock(CalibrationResult* r) {
+  r->zhang_wall_s = r->qpso_wall_s = r->lm_wall_s = r->total_wall_s = 0.0;
+  r->validation_wall_s = r->outliers_wall_s = 0.0;
+  r->qpso_report =
+      std::regex_replace(r->qpso_report, std::regex(", [0-9.]+ s on "), ", 0.000 s on ");
+}
+
+// A 7x5 board keeps the files small.
+BoardSpec GoldenBoard() {
+  BoardSpec board;
+  board.cols = 7;
+  board.rows = 5;
+  return board;
+}
+
+CalibrationData GoldenData(int num_views = 8) {
+  const BoardSpec board = GoldenBoard();
+  const auto poses =
+      testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, num_views, 3);
+  return testing::SyntheticData(testing::SeedCamera(), testing::MantaSize(), board, poses, 0.05, 4);
+}
+
+// One result of each kind the writer has branches for.
+std::vector<std::pair<std::string, CalibrationResult>> GoldenResults() {
+  std::vector<std::pair<std::string, CalibrationResult>> out;
+  auto add = [&](const std::string& name, const CalibrationData& data, CalibrationOptions o) {
+    CalibrationResult r = Calibrate(data, o);
+    ZeroWallClock(&r);
+    out.emplace_back(name, std::move(r));
+  };
+  const CalibrationData data = GoldenData();
+  CalibrationOptions lm;
+  lm.method = CalibrationMethod::kLm;
+  // Uncertainty, validation with split half, outliers run, the gate passes (20 views).
+  add("lm_validated", GoldenData(20), lm);
+  CalibrationOptions bare = lm;
+  bare.estimate_uncertainty = false;
+  bare.validate = false;
+  bare.outliers.enabled = false;
+  bare.fixing.enabled = false;
+  add("lm_bare", data, bare);  // no uncertainty, no validation, no outlier rejection
+  CalibrationOptions qpso;
+  qpso.method = CalibrationMethod::kQpso;
+  qpso.particles = 8;
+  qpso.iterations = 30;
+  qpso.history_every = 10;
+  qpso.validate = false;
+  add("qpso", data, qpso);
+  CalibrationOptions hybrid = qpso;
+  hybrid.method = CalibrationMethod::kHybrid;
+  hybrid.estimate_k3 = true;
+  hybrid.estimate_skew = true;
+  add("hybrid_fixed", data, hybrid);  // skew and k3 asked for: fixed parameters
+  CalibrationOptions paper = qpso;
+  paper.method = CalibrationMethod::kPaper;
+  paper.paper_views = {0, 2};
+  add("paper", data, paper);
+  // Outliers: one corner 6 px off, one view of another camera.
+  CalibrationData outliers = GoldenData(10);
+  outliers.views[3].corners_px[17] += Eigen::Vector2d(6.0, -4.0);
+  {
+    CameraIntrinsics other = testing::SeedCamera();
+    other.fx_px *= 1.08;
+    other.k1 += 0.2;
+    const BoardSpec board = GoldenBoard();
+    const auto poses = testing::SyntheticPoses(other, testing::MantaSize(), board, 1, 11);
+    outliers.views[6] =
+        testing::SyntheticData(other, testing::MantaSize(), board, poses, 0.05, 12).views[0];
+    outliers.views[6].name = "view6";
+  }
+  add("lm_outliers", outliers, lm);
+  CalibrationOptions invalid = lm;
+  invalid.particles = 0;
+  invalid.history_every = 0;
+  add("failed_invalid", data, invalid);
+  add("failed_one_view", GoldenData(1), lm);
+  return out;
+}
+
+std::string ReadText(const std::filesystem::path& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+// Documents as the programs around the writer extend it (their JSON as they wrote it before
+// the document type): `calibd calibrate --images` lists the images without a board among the
+// views, `calibd calibrate --replay` adds what the capture scheduler said of each view and of
+// the recording, the daemon adds finished_at, and on save forced, id and activated_at.
+std::vector<std::pair<std::string, json>> GoldenExtendedDocuments(
+    const std::vector<std::pair<std::string, CalibrationResult>>& results) {
+  const CalibrationResult& lm = results.front().second;
+  std::vector<std::pair<std::string, json>> out;
+  {
+    json doc = lm;
+    json views = json::array();
+    for (size_t i = 0; i < doc["views"].size(); ++i) {
+      if (i == 2)
+        views.push_back({{"image", "blurred.png"}, {"used", false}, {"reason", "no board found"}});
+      views.push_back(doc["views"][i]);
+    }
+    views.push_back({{"image", "zz_dark.png"}, {"used", false}, {"reason", "unreadable image"}});
+    doc["views"] = views;
+    out.emplace_back("calibrate_images", doc);
+  }
+  {
+    json doc = results[5].second;  // with outliers: a rejected view gets its capture reason
+    for (size_t i = 0; i < doc["views"].size(); ++i) {
+      json& v = doc["views"][i];
+      v["reason"] =
+          i == 0 ? "first view" : "new cells " + std::to_string(i) + " (top-left), tilt left";
+      v["frame"] = static_cast<uint64_t>(100 + 7 * i);
+      v["timestamp_s"] = 3.25 + 0.5 * i;
+      v["sharpness_per_px"] = 0.125 * (i + 1);
+      v["num_frames_averaged"] = 1 + static_cast<int>(i % 3);
+    }
+    CaptureGuidance g;
+    g.ready = true;
+    g.frames_seen = 412;
+    g.num_kept = static_cast<int>(doc["views"].size());
+    g.min_views = 10;
+    g.coverage = 0.875;
+    g.border_coverage = 0.75;
+    g.missing = {"cell r0c7 (top-right corner)", "tilt up"};
+    g.next_pose.valid = true;
+    g.next_pose.center_u_px = 1500.5;
+    g.next_pose.center_v_px = 80.25;
+    g.next_pose.size = 0.3;
+    g.next_pose.tilt_x_deg = -40;
+    g.next_pose.tilt_y_deg = 0;
+    g.next_pose.text = "move the board to the top-right corner, tilt it up ~40 deg";
+    g.rejected = {{"motion", 120}, {"no_board", 3}, {"redundant", 270}, {"blur", 0}};
+    const json gj = g;
+    doc["capture"] = {{"frames_seen", gj["frames_seen"]},
+                      {"kept", gj["kept"]},
+                      {"rejected", gj["rejected"]},
+                      {"coverage", gj["coverage"]},
+                      {"border_coverage", gj["border_coverage"]},
+                      {"ready", gj["ready"]},
+                      {"missing", gj["missing"]},
+                      {"next_pose", gj["next_pose"]},
+                      {"fps", 12.5}};
+    out.emplace_back("calibrate_replay", doc);
+  }
+  {
+    json doc = results[3].second;  // hybrid, fixed parameters; the gate fails (8 views)
+    doc["finished_at"] = "2026-12-13T18:15:00.123Z";
+    out.emplace_back("daemon_candidate", doc);
+    doc["forced"] = true;
+    doc["activated_at"] = "2026-12-13T18:16:00.000Z";
+    doc["id"] = "20261213T181600.000Z";
+    out.emplace_back("daemon_active", doc);
+  }
+  return out;
+}
+
+TEST(CalibrationDocumentGoldenTest, TheWriterWritesWhatItWroteBefore) {
+  const bool write = std::getenv("CALIBD_WRITE_GOLDEN") != nullptr;
+  for (const auto& [name, result] : GoldenResults()) {
+    const std::filesystem::path file = kGoldenDir / ("calibration_" + name + ".json");
+    // Through text on both sides: a non-finite number is written as null.
+    const json now = json::parse(json(result).dump());
+    if (write) {
+      std::filesystem::create_directories(kGoldenDir);
+      std::ofstream(file) << now.dump(2) << "\n";
+      continue;
+    }
+    ASSERT_TRUE(std::filesystem::exists(file)) << file;
+    const json before = json::parse(ReadText(file));
+    EXPECT_EQ(now, before) << name << ": " << json::diff(before, now).dump(1);
+  }
+  if (write) {
+    for (const auto& [name, doc] : GoldenExtendedDocuments(GoldenResults())) {
+      std::ofstream(kGoldenDir / ("calibration_" + name + ".json")) << doc.dump(2) << "\n";
     }
   }
 }
