@@ -258,7 +258,8 @@ struct CalibrationResult {
   std::string BriefReport() const;
 };
 
-// Full document in the "calibd.calibration/1" schema (see README).
+// Full document in the "calibd.calibration/1" schema: to_json of DocumentFromResult(result)
+// (core/calibration_document.h, which holds the one writer and reader of the schema).
 void to_json(nlohmann::json& j, const CalibrationResult& result);
 
 // Calibrates from `data` (see the file comment for the steps). Never throws or aborts on bad input: invalid options or data give

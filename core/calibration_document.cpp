@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 namespace calibd {
@@ -23,14 +24,17 @@ struct FieldError {
   throw FieldError{field + ": " + what};
 }
 
-const json& Require(const json& parent, const std::string& parent_path, const char* key) {
-  const std::string field = parent_path.empty() ? key : parent_path + "." + key;
-  if (!parent.contains(key)) Fail(field, "missing");
-  return parent[key];
-}
-
 std::string Join(const std::string& parent_path, const std::string& key) {
   return parent_path.empty() ? key : parent_path + "." + key;
+}
+
+std::string Index(const std::string& path, size_t i) {
+  return path + "[" + std::to_string(i) + "]";
+}
+
+const json& Require(const json& parent, const std::string& parent_path, const char* key) {
+  if (!parent.contains(key)) Fail(Join(parent_path, key), "missing");
+  return parent[key];
 }
 
 double Number(const json& v, const std::string& field) {
@@ -38,6 +42,13 @@ double Number(const json& v, const std::string& field) {
   const double d = v.get<double>();
   if (!std::isfinite(d)) Fail(field, "must be finite");
   return d;
+}
+
+// A figure about the run: a number, or null (a non-finite number as nlohmann writes it).
+double Figure(const json& v, const std::string& field) {
+  if (v.is_null()) return std::numeric_limits<double>::quiet_NaN();
+  if (!v.is_number()) Fail(field, "expected a number or null, got " + JsonForMessage(v));
+  return v.get<double>();
 }
 
 int Integer(const json& v, const std::string& field) {
@@ -50,28 +61,75 @@ int Integer(const json& v, const std::string& field) {
   return static_cast<int>(v.get<int64_t>());
 }
 
+int64_t Integer64(const json& v, const std::string& field) {
+  if (!v.is_number_integer()) Fail(field, "expected an integer, got " + JsonForMessage(v));
+  if (v.is_number_unsigned() &&
+      v.get<uint64_t>() > static_cast<uint64_t>(std::numeric_limits<int64_t>::max())) {
+    Fail(field, JsonForMessage(v) + ": out of range");
+  }
+  return v.get<int64_t>();
+}
+
+uint64_t Unsigned64(const json& v, const std::string& field) {
+  if (!v.is_number_unsigned() && !(v.is_number_integer() && v.get<int64_t>() >= 0)) {
+    Fail(field, "expected an integer >= 0, got " + JsonForMessage(v));
+  }
+  return v.get<uint64_t>();
+}
+
+bool Boolean(const json& v, const std::string& field) {
+  if (!v.is_boolean()) Fail(field, "expected true or false");
+  return v.get<bool>();
+}
+
 std::string String(const json& v, const std::string& field) {
   if (!v.is_string()) Fail(field, "expected a string, got " + JsonForMessage(v));
   return v.get<std::string>();
 }
 
-std::string OptionalString(const json& parent, const char* key) {
-  if (!parent.contains(key)) return "";
-  return String(parent[key], key);
+void RequireObject(const json& v, const std::string& field) {
+  if (!v.is_object()) Fail(field, "expected an object, got " + JsonForMessage(v));
+}
+
+void RequireArray(const json& v, const std::string& field) {
+  if (!v.is_array()) Fail(field, "expected an array, got " + JsonForMessage(v));
+}
+
+// Optional members of an object: untouched when absent, type-checked when present.
+void Read(const json& o, const std::string& path, const char* key, std::string* out) {
+  if (o.contains(key)) *out = String(o[key], Join(path, key));
+}
+void Read(const json& o, const std::string& path, const char* key, bool* out) {
+  if (o.contains(key)) *out = Boolean(o[key], Join(path, key));
+}
+void Read(const json& o, const std::string& path, const char* key, int* out) {
+  if (o.contains(key)) *out = Integer(o[key], Join(path, key));
+}
+void ReadNumber(const json& o, const std::string& path, const char* key, double* out) {
+  if (o.contains(key)) *out = Number(o[key], Join(path, key));
+}
+void ReadFigure(const json& o, const std::string& path, const char* key, double* out) {
+  if (o.contains(key)) *out = Figure(o[key], Join(path, key));
 }
 
 double RequireNumber(const json& parent, const std::string& path, const char* key) {
   return Number(Require(parent, path, key), Join(path, key));
 }
 
-double OptionalNumber(const json& parent, const std::string& path, const char* key,
-                      double fallback) {
-  if (!parent.contains(key)) return fallback;
-  return Number(parent[key], Join(path, key));
+std::vector<double> Numbers(const json& v, const std::string& field,
+                            double (*element)(const json&, const std::string&)) {
+  RequireArray(v, field);
+  std::vector<double> out;
+  out.reserve(v.size());
+  for (size_t i = 0; i < v.size(); ++i) out.push_back(element(v[i], Index(field, i)));
+  return out;
 }
 
-void RequireObject(const json& v, const std::string& field) {
-  if (!v.is_object()) Fail(field, "expected an object, got " + JsonForMessage(v));
+std::vector<std::string> Strings(const json& v, const std::string& field) {
+  RequireArray(v, field);
+  std::vector<std::string> out;
+  for (size_t i = 0; i < v.size(); ++i) out.push_back(String(v[i], Index(field, i)));
+  return out;
 }
 
 Eigen::Vector3d Vector3(const json& v, const std::string& field) {
@@ -91,7 +149,7 @@ std::vector<std::string> ParamNames(const json& v, const std::string& field) {
   std::vector<std::string> names;
   int last = -1;
   for (size_t i = 0; i < v.size(); ++i) {
-    const std::string item = field + "[" + std::to_string(i) + "]";
+    const std::string item = Index(field, i);
     const std::string name = String(v[i], item);
     const int index = ParamIndex(name);
     if (index < 0) {
@@ -146,63 +204,247 @@ CameraIntrinsics ReadIntrinsics(const json& v) {
   k.fy_px = RequireNumber(v, "intrinsics", "fy");
   k.cx_px = RequireNumber(v, "intrinsics", "cx");
   k.cy_px = RequireNumber(v, "intrinsics", "cy");
-  k.skew_px = OptionalNumber(v, "intrinsics", "skew", 0.0);
-  k.k1 = OptionalNumber(v, "intrinsics", "k1", 0.0);
-  k.k2 = OptionalNumber(v, "intrinsics", "k2", 0.0);
-  k.p1 = OptionalNumber(v, "intrinsics", "p1", 0.0);
-  k.p2 = OptionalNumber(v, "intrinsics", "p2", 0.0);
-  k.k3 = OptionalNumber(v, "intrinsics", "k3", 0.0);
+  ReadNumber(v, "intrinsics", "skew", &k.skew_px);
+  ReadNumber(v, "intrinsics", "k1", &k.k1);
+  ReadNumber(v, "intrinsics", "k2", &k.k2);
+  ReadNumber(v, "intrinsics", "p1", &k.p1);
+  ReadNumber(v, "intrinsics", "p2", &k.p2);
+  ReadNumber(v, "intrinsics", "k3", &k.k3);
   if (!(k.fx_px > 0)) Fail("intrinsics.fx", std::to_string(k.fx_px) + ": must be > 0");
   if (!(k.fy_px > 0)) Fail("intrinsics.fy", std::to_string(k.fy_px) + ": must be > 0");
   return k;
+}
+
+json CameraMatrixJson(const CameraIntrinsics& c) {
+  return json::array({json::array({c.fx_px, c.skew_px, c.cx_px}),
+                      json::array({0.0, c.fy_px, c.cy_px}), json::array({0.0, 0.0, 1.0})});
+}
+
+// "camera_matrix" [[fx, skew, cx], [0, fy, cy], [0, 0, 1]] and "distortion" [k1 k2 p1 p2 k3]
+// of `parent`, each when present.
+void ReadCameraMatrix(const json& parent, const std::string& path, CameraIntrinsics* k) {
+  if (parent.contains("camera_matrix")) {
+    const std::string field = Join(path, "camera_matrix");
+    const json& m = parent["camera_matrix"];
+    if (!m.is_array() || m.size() != 3 || !m[0].is_array() || m[0].size() != 3 ||
+        !m[1].is_array() || m[1].size() != 3 || !m[2].is_array() || m[2].size() != 3) {
+      Fail(field, "expected 3 rows of 3 numbers");
+    }
+    for (size_t r = 0; r < 3; ++r) {
+      for (size_t c = 0; c < 3; ++c) {
+        Number(m[r][c], Index(Index(field, r), c));
+      }
+    }
+    k->fx_px = m[0][0].get<double>();
+    k->skew_px = m[0][1].get<double>();
+    k->cx_px = m[0][2].get<double>();
+    k->fy_px = m[1][1].get<double>();
+    k->cy_px = m[1][2].get<double>();
+  }
+  if (parent.contains("distortion")) {
+    const std::string field = Join(path, "distortion");
+    const json& d = parent["distortion"];
+    if (!d.is_array() || d.size() != 5) Fail(field, "expected 5 numbers (k1 k2 p1 p2 k3)");
+    k->k1 = Number(d[0], field + "[0]");
+    k->k2 = Number(d[1], field + "[1]");
+    k->p1 = Number(d[2], field + "[2]");
+    k->p2 = Number(d[3], field + "[3]");
+    k->k3 = Number(d[4], field + "[4]");
+  }
+}
+
+std::vector<Eigen::Vector2d> ReadCorners(const json& c, const std::string& path) {
+  if (!c.is_array()) Fail(path, "must be an array of [u, v]");
+  std::vector<Eigen::Vector2d> corners;
+  corners.reserve(c.size());
+  for (const auto& p : c) {
+    if (!p.is_array() || p.size() != 2 || !p[0].is_number() || !p[1].is_number() ||
+        !std::isfinite(p[0].get<double>()) || !std::isfinite(p[1].get<double>())) {
+      Fail(path, "every entry must be [u, v], finite numbers, got " + JsonForMessage(p));
+    }
+    corners.emplace_back(p[0].get<double>(), p[1].get<double>());
+  }
+  return corners;
 }
 
 std::vector<CalibrationDocumentView> ReadViews(const json& v) {
   if (!v.is_array()) Fail("views", "expected an array");
   std::vector<CalibrationDocumentView> views;
   for (size_t i = 0; i < v.size(); ++i) {
-    const std::string path = "views[" + std::to_string(i) + "]";
+    const std::string path = Index("views", i);
     const json& e = v[i];
     RequireObject(e, path);
     CalibrationDocumentView view;
-    view.image = String(Require(e, path, "image"), path + ".image");
-    const json& used = Require(e, path, "used");
-    if (!used.is_boolean()) Fail(path + ".used", "expected true or false");
-    view.used = used.get<bool>();
-    if (e.contains("reason")) view.reason = String(e["reason"], path + ".reason");
-    if (view.used) {
-      view.num_corners = Integer(Require(e, path, "num_corners"), path + ".num_corners");
+    view.name = String(Require(e, path, "image"), path + ".image");
+    view.used = Boolean(Require(e, path, "used"), path + ".used");
+    Read(e, path, "reason", &view.reason);
+    // An unused entry without figures is an image without a board.
+    view.fitted = view.used || e.contains("num_corners");
+    if (view.fitted) {
+      view.num_points = Integer(Require(e, path, "num_corners"), path + ".num_corners");
       view.rms_px = RequireNumber(e, path, "rms_px");
       view.pose.rvec = Vector3(Require(e, path, "rvec"), path + ".rvec");
       view.pose.tvec_mm = Vector3(Require(e, path, "tvec_mm"), path + ".tvec_mm");
+    }
+    Read(e, path, "num_corners_rejected", &view.num_corners_rejected);
+    if (e.contains("corners_px"))
+      view.corners_px = ReadCorners(e["corners_px"], path + ".corners_px");
+    if (e.contains("frame")) {
+      CalibrationDocumentViewCapture c;
+      c.frame = Unsigned64(e["frame"], path + ".frame");
+      ReadFigure(e, path, "timestamp_s", &c.timestamp_s);
+      ReadFigure(e, path, "sharpness_per_px", &c.sharpness_per_px);
+      Read(e, path, "num_frames_averaged", &c.num_frames_averaged);
+      view.capture = c;
     }
     views.push_back(std::move(view));
   }
   return views;
 }
 
-CalibrationDocumentUncertainty ReadUncertainty(const json& v,
-                                               const std::vector<std::string>& free_parameters) {
+CalibrationDocumentCapture ReadCapture(const json& v) {
+  const std::string path = "capture";
+  RequireObject(v, path);
+  CalibrationDocumentCapture c;
+  Read(v, path, "frames_seen", &c.frames_seen);
+  Read(v, path, "kept", &c.kept);
+  if (v.contains("rejected")) {
+    const json& r = v["rejected"];
+    RequireObject(r, "capture.rejected");
+    for (const auto& item : r.items()) {
+      c.rejected[item.key()] =
+          Integer(item.value(), "capture.rejected." + EscapeForMessage(item.key()));
+    }
+  }
+  ReadFigure(v, path, "coverage", &c.coverage);
+  ReadFigure(v, path, "border_coverage", &c.border_coverage);
+  Read(v, path, "ready", &c.ready);
+  if (v.contains("missing")) c.missing = Strings(v["missing"], "capture.missing");
+  if (v.contains("next_pose")) {
+    const json& p = v["next_pose"];
+    const std::string pp = "capture.next_pose";
+    RequireObject(p, pp);
+    auto& n = c.next_pose;
+    Read(p, pp, "valid", &n.valid);
+    ReadFigure(p, pp, "center_u_px", &n.center_u_px);
+    ReadFigure(p, pp, "center_v_px", &n.center_v_px);
+    ReadFigure(p, pp, "size", &n.size);
+    ReadFigure(p, pp, "tilt_x_deg", &n.tilt_x_deg);
+    ReadFigure(p, pp, "tilt_y_deg", &n.tilt_y_deg);
+    Read(p, pp, "text", &n.text);
+  }
+  ReadFigure(v, path, "fps", &c.fps);
+  return c;
+}
+
+std::vector<FixedParameter> ReadFixedParameters(const json& v) {
+  RequireArray(v, "fixed_parameters");
+  std::vector<FixedParameter> out;
+  for (size_t i = 0; i < v.size(); ++i) {
+    const std::string path = Index("fixed_parameters", i);
+    RequireObject(v[i], path);
+    FixedParameter f;
+    f.name = String(Require(v[i], path, "name"), path + ".name");
+    if (ParamIndex(f.name) < 0) {
+      Fail(path + ".name", "'" + EscapeForMessage(f.name) + "' is not a parameter");
+    }
+    ReadNumber(v[i], path, "value", &f.value);
+    ReadFigure(v[i], path, "estimate", &f.estimate);
+    ReadFigure(v[i], path, "std", &f.std);
+    Read(v[i], path, "reason", &f.reason);
+    out.push_back(std::move(f));
+  }
+  return out;
+}
+
+CalibrationDocumentInitial ReadInitial(const json& v) {
+  RequireObject(v, "initial");
+  CalibrationDocumentInitial initial;
+  ReadCameraMatrix(v, "initial", &initial.intrinsics);
+  ReadFigure(v, "initial", "rms_px", &initial.rms_px);
+  ReadFigure(v, "initial", "sse_px2", &initial.sse_px2);
+  return initial;
+}
+
+CalibrationDocumentOptimizer ReadOptimizer(const json& v) {
+  const std::string path = "optimizer";
+  RequireObject(v, path);
+  CalibrationDocumentOptimizer o;
+  Read(v, path, "name", &o.name);
+  Read(v, path, "particles", &o.particles);
+  Read(v, path, "iterations", &o.iterations);
+  if (v.contains("seed")) o.seed = Unsigned64(v["seed"], "optimizer.seed");
+  if (v.contains("evaluations"))
+    o.num_evaluations = Integer64(v["evaluations"], "optimizer.evaluations");
+  Read(v, path, "threads", &o.num_threads);
+  if (v.contains("history")) {
+    const json& h = v["history"];
+    RequireArray(h, "optimizer.history");
+    for (size_t i = 0; i < h.size(); ++i) {
+      const std::string item = Index("optimizer.history", i);
+      RequireObject(h[i], item);
+      HistoryEntry e;
+      Read(h[i], item, "phase", &e.phase);
+      Read(h[i], item, "iteration", &e.iteration);
+      ReadFigure(h[i], item, "fitness", &e.fitness_px2);
+      if (h[i].contains("params")) {
+        const json& p = h[i]["params"];
+        if (!p.is_array() || p.size() != e.params.size()) {
+          Fail(item + ".params", "expected " + std::to_string(e.params.size()) + " numbers");
+        }
+        for (size_t k = 0; k < e.params.size(); ++k)
+          e.params[k] = Figure(p[k], Index(item + ".params", k));
+      }
+      if (h[i].contains("evaluations")) {
+        e.num_evaluations = Integer64(h[i]["evaluations"], item + ".evaluations");
+      }
+      o.history.push_back(std::move(e));
+    }
+  }
+  Read(v, path, "qpso_report", &o.qpso_report);
+  Read(v, path, "lm_report", &o.lm_report);
+  ReadFigure(v, path, "wall_s", &o.wall_s);
+  ReadFigure(v, path, "zhang_wall_s", &o.zhang_wall_s);
+  ReadFigure(v, path, "qpso_wall_s", &o.qpso_wall_s);
+  ReadFigure(v, path, "lm_wall_s", &o.lm_wall_s);
+  return o;
+}
+
+CalibrationUncertainty ReadUncertainty(const json& v,
+                                       const std::vector<std::string>& free_parameters) {
   const std::string path = "uncertainty";
   RequireObject(v, path);
-  CalibrationDocumentUncertainty u;
-  const json& ok = Require(v, path, "ok");
-  if (!ok.is_boolean()) Fail("uncertainty.ok", "expected true or false");
-  if (!ok.get<bool>()) return u;  // not estimated (the file says why in "error")
-  u.present = true;
-  u.names = ParamNames(Require(v, path, "estimated"), "uncertainty.estimated");
-  if (u.names != free_parameters) Fail("uncertainty.estimated", "does not match free_parameters");
-  const json& std_by_name = Require(v, path, "std");
-  RequireObject(std_by_name, "uncertainty.std");
-  for (const auto& name : u.names) {
-    const double s = RequireNumber(std_by_name, "uncertainty.std", name.c_str());
-    if (!(s >= 0)) Fail("uncertainty.std." + name, "must be >= 0");
-    u.std.push_back(s);
+  CalibrationUncertainty u;
+  u.ok = Boolean(Require(v, path, "ok"), "uncertainty.ok");
+  Read(v, path, "error", &u.error);
+  // Not estimated (the file says why in "error"): what it holds is read, nothing required.
+  if (u.ok || v.contains("estimated")) {
+    u.names = ParamNames(Require(v, path, "estimated"), "uncertainty.estimated");
   }
-  u.residual_sigma_px = RequireNumber(v, path, "residual_sigma_px");
+  if (u.ok && u.names != free_parameters) {
+    Fail("uncertainty.estimated", "does not match free_parameters");
+  }
+  if (u.ok || v.contains("std")) {
+    const json& std_by_name = Require(v, path, "std");
+    RequireObject(std_by_name, "uncertainty.std");
+    for (const auto& name : u.names) {
+      double s = 0.0;
+      if (u.ok || std_by_name.contains(name)) {
+        s = RequireNumber(std_by_name, "uncertainty.std", name.c_str());
+      }
+      if (!(s >= 0)) Fail("uncertainty.std." + name, "must be >= 0");
+      u.std.push_back(s);
+    }
+  }
+  if (u.ok) {
+    u.residual_sigma_px = RequireNumber(v, path, "residual_sigma_px");
+    u.degrees_of_freedom =
+        Integer(Require(v, path, "degrees_of_freedom"), "uncertainty.degrees_of_freedom");
+  } else {
+    ReadNumber(v, path, "residual_sigma_px", &u.residual_sigma_px);
+    Read(v, path, "degrees_of_freedom", &u.degrees_of_freedom);
+  }
   if (!(u.residual_sigma_px >= 0)) Fail("uncertainty.residual_sigma_px", "must be >= 0");
-  u.degrees_of_freedom =
-      Integer(Require(v, path, "degrees_of_freedom"), "uncertainty.degrees_of_freedom");
   if (v.contains("covariance")) {
     const json& c = v["covariance"];
     const size_t n = u.names.size();
@@ -212,32 +454,36 @@ CalibrationDocumentUncertainty ReadUncertainty(const json& v,
     }
     u.covariance.resize(n, n);
     for (size_t r = 0; r < n; ++r) {
-      const std::string row = "uncertainty.covariance[" + std::to_string(r) + "]";
+      const std::string row = Index("uncertainty.covariance", r);
       if (!c[r].is_array() || c[r].size() != n) {
         Fail(row, "expected " + std::to_string(n) + " numbers");
       }
-      for (size_t k = 0; k < n; ++k) {
-        u.covariance(r, k) = Number(c[r][k], row + "[" + std::to_string(k) + "]");
-      }
+      for (size_t k = 0; k < n; ++k) u.covariance(r, k) = Number(c[r][k], Index(row, k));
     }
     if (!u.covariance.isApprox(u.covariance.transpose(), 1e-9)) {
       Fail("uncertainty.covariance", "not symmetric");
     }
     for (size_t r = 0; r < n; ++r) {
       if (!(u.covariance(r, r) >= 0)) {
-        Fail("uncertainty.covariance[" + std::to_string(r) + "][" + std::to_string(r) + "]",
-             "a variance must be >= 0");
+        Fail(Index(Index("uncertainty.covariance", r), r), "a variance must be >= 0");
       }
     }
-    u.has_covariance = true;
   }
   if (v.contains("projection")) {
     const json& p = v["projection"];
     const std::string pp = "uncertainty.projection";
     RequireObject(p, pp);
-    u.projection_std_mean_px = OptionalNumber(p, pp, "std_mean_px", 0.0);
-    u.projection_std_max_px = OptionalNumber(p, pp, "std_max_px", 0.0);
-    u.projection_std_center_px = OptionalNumber(p, pp, "std_center_px", 0.0);
+    ReadNumber(p, pp, "std_mean_px", &u.projection_std_mean_px);
+    ReadNumber(p, pp, "std_max_px", &u.projection_std_max_px);
+    ReadNumber(p, pp, "std_center_px", &u.projection_std_center_px);
+    ReadNumber(p, pp, "std_corner_px", &u.projection_std_corner_px);
+    ReadNumber(p, pp, "aligned_std_mean_px", &u.projection_std_aligned_mean_px);
+    ReadNumber(p, pp, "aligned_std_max_px", &u.projection_std_aligned_max_px);
+    ReadNumber(p, pp, "aligned_std_corner_px", &u.projection_std_aligned_corner_px);
+    if (p.contains("aligned_grid_std_px")) {
+      u.projection_std_aligned_px =
+          Numbers(p["aligned_grid_std_px"], pp + ".aligned_grid_std_px", Number);
+    }
     if (p.contains("grid_std_px")) {
       u.grid_cols = Integer(Require(p, pp, "grid_cols"), pp + ".grid_cols");
       u.grid_rows = Integer(Require(p, pp, "grid_rows"), pp + ".grid_rows");
@@ -248,12 +494,152 @@ CalibrationDocumentUncertainty ReadUncertainty(const json& v,
              "expected grid_rows x grid_cols = " + std::to_string(u.grid_rows) + " x " +
                  std::to_string(u.grid_cols) + " numbers");
       }
-      for (size_t i = 0; i < g.size(); ++i) {
-        u.grid_std_px.push_back(Number(g[i], pp + ".grid_std_px[" + std::to_string(i) + "]"));
-      }
+      u.projection_std_px = Numbers(g, pp + ".grid_std_px", Number);
+    } else {
+      Read(p, pp, "grid_cols", &u.grid_cols);
+      Read(p, pp, "grid_rows", &u.grid_rows);
     }
   }
   return u;
+}
+
+ValidationResult ReadValidation(const json& v, double* wall_s) {
+  const std::string path = "validation";
+  RequireObject(v, path);
+  ValidationResult r;
+  Read(v, path, "ok", &r.ok);
+  Read(v, path, "error", &r.error);
+  ReadFigure(v, path, "training_rms_px", &r.training_rms_px);
+  ReadFigure(v, path, "held_out_rms_px", &r.held_out_rms_px);
+  if (v.contains("leave_one_view_out")) {
+    const json& lv = v["leave_one_view_out"];
+    RequireArray(lv, "validation.leave_one_view_out");
+    for (size_t i = 0; i < lv.size(); ++i) {
+      const std::string item = Index("validation.leave_one_view_out", i);
+      RequireObject(lv[i], item);
+      HeldOutView h;
+      h.name = String(Require(lv[i], item, "image"), item + ".image");
+      Read(lv[i], item, "num_corners", &h.num_points);
+      ReadFigure(lv[i], item, "held_out_rms_px", &h.rms_px);
+      r.views.push_back(std::move(h));
+    }
+  }
+  if (v.contains("split_half")) {
+    const json& s = v["split_half"];
+    const std::string sp = "validation.split_half";
+    RequireObject(s, sp);
+    r.split_half_run = true;
+    ReadFigure(s, sp, "difference_px", &r.split_half_difference_px);
+    ReadFigure(s, sp, "predicted_px", &r.split_half_predicted_px);
+    ReadFigure(s, sp, "ratio", &r.split_half_ratio);
+  }
+  ReadFigure(v, path, "wall_s", wall_s);
+  return r;
+}
+
+OutlierResult ReadOutliers(const json& v, double* wall_s) {
+  const std::string path = "outliers";
+  RequireObject(v, path);
+  OutlierResult r;
+  Read(v, path, "run", &r.run);
+  Read(v, path, "error", &r.error);
+  Read(v, path, "rounds", &r.rounds);
+  ReadFigure(v, path, "sigma_px", &r.sigma_px);
+  ReadFigure(v, path, "threshold_px", &r.threshold_px);
+  ReadFigure(v, path, "rms_before_px", &r.rms_before_px);
+  ReadFigure(v, path, "rms_after_px", &r.rms_after_px);
+  Read(v, path, "num_corners_total", &r.num_corners_total);
+  Read(v, path, "num_corners_considered", &r.num_corners_considered);
+  if (v.contains("corners")) {
+    const json& c = v["corners"];
+    RequireArray(c, "outliers.corners");
+    for (size_t i = 0; i < c.size(); ++i) {
+      const std::string item = Index("outliers.corners", i);
+      RequireObject(c[i], item);
+      RejectedCorner rc;
+      Read(c[i], item, "image", &rc.image);
+      Read(c[i], item, "view", &rc.view);
+      Read(c[i], item, "corner", &rc.corner);
+      ReadFigure(c[i], item, "residual_px", &rc.residual_px);
+      Read(c[i], item, "reason", &rc.reason);
+      r.corners.push_back(std::move(rc));
+    }
+  }
+  if (v.contains("views")) {
+    const json& views = v["views"];
+    RequireArray(views, "outliers.views");
+    for (size_t i = 0; i < views.size(); ++i) {
+      const std::string item = Index("outliers.views", i);
+      RequireObject(views[i], item);
+      RejectedView rv;
+      Read(views[i], item, "image", &rv.image);
+      Read(views[i], item, "view", &rv.view);
+      ReadFigure(views[i], item, "held_out_rms_px", &rv.held_out_rms_px);
+      ReadFigure(views[i], item, "median_held_out_rms_px", &rv.median_held_out_rms_px);
+      ReadFigure(views[i], item, "rejected_corner_fraction", &rv.rejected_corner_fraction);
+      Read(views[i], item, "reason", &rv.reason);
+      r.views.push_back(std::move(rv));
+    }
+  }
+  if (v.contains("warnings")) r.warnings = Strings(v["warnings"], "outliers.warnings");
+  ReadFigure(v, path, "wall_s", wall_s);
+  return r;
+}
+
+GateCheck ReadCheck(const json& v, const std::string& path) {
+  GateCheck c;
+  c.message = String(v["message"], path + ".message");
+  Read(v, path, "figure", &c.figure);
+  ReadFigure(v, path, "value", &c.value);
+  ReadFigure(v, path, "limit", &c.limit);
+  Read(v, path, "rule", &c.rule);
+  Read(v, path, "passed", &c.passed);
+  return c;
+}
+
+// A verdict's reasons: strings, or checks with a "message" string.
+std::vector<VerdictReason> ReadReasons(const json& v, const std::string& path) {
+  if (!v.is_array()) Fail(path, "expected an array, got " + JsonForMessage(v));
+  std::vector<VerdictReason> reasons;
+  for (size_t i = 0; i < v.size(); ++i) {
+    const std::string item = Index(path, i);
+    VerdictReason r;
+    if (v[i].is_string()) {
+      r.text = v[i].get<std::string>();
+    } else if (v[i].is_object() && v[i].contains("message") && v[i]["message"].is_string()) {
+      r.check = ReadCheck(v[i], item);
+    } else {
+      Fail(item,
+           "must be a string or a check with a \"message\" string, got " + VerdictReasonText(v[i]));
+    }
+    reasons.push_back(std::move(r));
+  }
+  return reasons;
+}
+
+QualityVerdict ReadQualityGate(const json& v) {
+  const std::string path = "quality_gate";
+  RequireObject(v, path);
+  QualityVerdict q;
+  Read(v, path, "evaluated", &q.evaluated);
+  if (v.contains("checks")) {
+    const json& c = v["checks"];
+    RequireArray(c, "quality_gate.checks");
+    for (size_t i = 0; i < c.size(); ++i) {
+      const std::string item = Index("quality_gate.checks", i);
+      if (!c[i].is_object() || !c[i].contains("message") || !c[i]["message"].is_string()) {
+        Fail(item, "expected a check with a \"message\" string, got " + JsonForMessage(c[i]));
+      }
+      q.checks.push_back(ReadCheck(c[i], item));
+    }
+  }
+  return q;
+}
+
+json ReasonsJson(const std::vector<VerdictReason>& reasons) {
+  json out = json::array();
+  for (const auto& r : reasons) out.push_back(r.check ? json(*r.check) : json(r.text));
+  return out;
 }
 
 }  // namespace
@@ -303,14 +689,6 @@ std::string JsonParseErrorForMessage(std::string_view what) {
          EscapeForMessage(token) + "'";
 }
 
-Eigen::MatrixXd CalibrationDocumentUncertainty::CovarianceOrDiagonal() const {
-  if (!present) return Eigen::MatrixXd();
-  if (has_covariance) return covariance;
-  Eigen::VectorXd var(std.size());
-  for (size_t i = 0; i < std.size(); ++i) var(i) = std[i] * std[i];
-  return var.asDiagonal();
-}
-
 IntrinsicsMask CalibrationDocument::FreeMask() const {
   IntrinsicsMask mask = IntrinsicsMask::None();
   for (const auto& name : free_parameters) {
@@ -319,6 +697,188 @@ IntrinsicsMask CalibrationDocument::FreeMask() const {
   }
   return mask;
 }
+
+Eigen::MatrixXd CalibrationDocument::CovarianceOrDiagonal() const {
+  if (!uncertainty.ok) return Eigen::MatrixXd();
+  if (uncertainty.covariance.size() > 0) return uncertainty.covariance;
+  const std::vector<double>& std = uncertainty.std;
+  Eigen::VectorXd var(std.size());
+  for (size_t i = 0; i < std.size(); ++i) var(i) = std[i] * std[i];
+  return var.asDiagonal();
+}
+
+CalibrationDocument DocumentFromResult(const CalibrationResult& r) {
+  CalibrationDocument d;
+  d.termination = json(r.termination).get<std::string>();
+  d.usable = r.usable;
+  d.error = r.error;
+  d.method = CalibrationMethodName(r.method);
+  d.image_size = r.image_size;
+  d.board = r.board;
+  d.intrinsics = r.intrinsics;
+  d.free_parameters = r.free_parameters;
+  d.requested_parameters = r.requested_parameters;
+  d.fixed_parameters = r.fixed_parameters;
+  d.rms_px = r.rms_px;
+  d.training_rms_px = r.training_rms_px;
+  d.training_views = r.training_views;
+  d.sse_px2 = r.sse_px2;
+  d.num_corners = r.num_points;
+  for (const ViewResult& v : r.views) {
+    CalibrationDocumentView view;
+    static_cast<ViewResult&>(view) = v;
+    d.views.push_back(std::move(view));
+  }
+  d.initial = {r.initial_intrinsics, r.initial_rms_px, r.initial_sse_px2};
+  CalibrationDocumentOptimizer& o = d.optimizer;
+  o.name = r.method == CalibrationMethod::kLm ? "lm" : "qpso";
+  o.particles = r.particles;
+  o.iterations = r.iterations;
+  o.seed = r.seed;
+  o.num_evaluations = r.num_evaluations;
+  o.num_threads = r.num_threads;
+  o.history = r.history;
+  o.qpso_report = r.qpso_report;
+  o.lm_report = r.lm_report;
+  o.wall_s = r.total_wall_s;
+  o.zhang_wall_s = r.zhang_wall_s;
+  o.qpso_wall_s = r.qpso_wall_s;
+  o.lm_wall_s = r.lm_wall_s;
+  d.uncertainty = r.uncertainty;
+  d.validation = r.validation;
+  d.validation_wall_s = r.validation_wall_s;
+  d.outliers = r.outliers;
+  d.outliers_wall_s = r.outliers_wall_s;
+  d.coverage = r.coverage;
+  d.verdict = r.verdict.Name();
+  for (GateCheck& c : r.verdict.Reasons()) d.verdict_reasons.push_back({std::move(c), ""});
+  d.quality_gate = r.verdict;
+  return d;
+}
+
+void to_json(json& j, const CalibrationDocument& d) {
+  json views = json::array();
+  for (const auto& v : d.views) {
+    if (!v.fitted) {
+      views.push_back({{"image", v.name}, {"used", v.used}, {"reason", v.reason}});
+      continue;
+    }
+    views.push_back({{"image", v.name},
+                     {"used", v.used},
+                     {"num_corners", v.num_points},
+                     {"num_corners_rejected", v.num_corners_rejected},
+                     {"rms_px", v.rms_px},
+                     {"rvec", {v.pose.rvec.x(), v.pose.rvec.y(), v.pose.rvec.z()}},
+                     {"tvec_mm", {v.pose.tvec_mm.x(), v.pose.tvec_mm.y(), v.pose.tvec_mm.z()}}});
+    json& e = views.back();
+    if (!v.used || !v.reason.empty() || v.capture) e["reason"] = v.reason;
+    if (!v.corners_px.empty()) {
+      json corners = json::array();
+      for (const auto& c : v.corners_px) corners.push_back({c.x(), c.y()});
+      e["corners_px"] = std::move(corners);
+    }
+    if (v.capture) {
+      e["frame"] = v.capture->frame;
+      e["timestamp_s"] = v.capture->timestamp_s;
+      e["sharpness_per_px"] = v.capture->sharpness_per_px;
+      e["num_frames_averaged"] = v.capture->num_frames_averaged;
+    }
+  }
+  const CalibrationDocumentOptimizer& o = d.optimizer;
+  json history = json::array();
+  for (const auto& h : o.history) {
+    history.push_back({{"phase", h.phase},
+                       {"iteration", h.iteration},
+                       {"fitness", h.fitness_px2},
+                       {"params", h.params},
+                       {"evaluations", h.num_evaluations}});
+  }
+  const CameraIntrinsics& k = d.intrinsics;
+  j = json{{"schema", kCalibrationSchema},
+           {"termination", d.termination},
+           {"usable", d.usable},
+           {"image_size", {d.image_size.width, d.image_size.height}},
+           {"board", d.board},
+           {"camera_matrix", CameraMatrixJson(k)},
+           {"distortion", k.Distortion()},
+           {"intrinsics", k},
+           {"free_parameters", d.free_parameters},
+           {"requested_parameters", d.requested_parameters},
+           {"fixed_parameters", d.fixed_parameters},
+           {"rms_px", d.rms_px},
+           {"training_rms_px", d.training_rms_px},
+           {"training_views", d.training_views},
+           {"sse_px2", d.sse_px2},
+           {"num_corners", d.num_corners},
+           {"method", d.method},
+           {"views", views},
+           {"initial",
+            {{"camera_matrix", CameraMatrixJson(d.initial.intrinsics)},
+             {"distortion", d.initial.intrinsics.Distortion()},
+             {"rms_px", d.initial.rms_px},
+             {"sse_px2", d.initial.sse_px2}}},
+           {"optimizer",
+            {{"name", o.name},
+             {"particles", o.particles},
+             {"iterations", o.iterations},
+             {"seed", o.seed},
+             {"evaluations", o.num_evaluations},
+             {"threads", o.num_threads},
+             {"param_names", CameraIntrinsics::kParamNames},
+             {"history", history},
+             {"qpso_report", o.qpso_report},
+             {"lm_report", o.lm_report},
+             {"wall_s", o.wall_s},
+             {"zhang_wall_s", o.zhang_wall_s},
+             {"qpso_wall_s", o.qpso_wall_s},
+             {"lm_wall_s", o.lm_wall_s}}}};
+  const CalibrationUncertainty& u = d.uncertainty;
+  if (u.ok || !u.error.empty()) j["uncertainty"] = u;
+  if (d.validation.ok || !d.validation.error.empty()) {
+    j["validation"] = d.validation;
+    j["validation"]["wall_s"] = d.validation_wall_s;
+  }
+  if (d.outliers.run || !d.outliers.error.empty()) {
+    j["outliers"] = d.outliers;
+    j["outliers"]["wall_s"] = d.outliers_wall_s;
+  }
+  j["coverage"] = d.coverage;
+  j["verdict"] = d.verdict;
+  j["verdict_reasons"] = ReasonsJson(d.verdict_reasons);
+  j["quality_gate"] = {{"evaluated", d.quality_gate.evaluated}, {"checks", d.quality_gate.checks}};
+  if (!d.error.empty()) j["error"] = d.error;
+  if (d.verification) {
+    j["verification"] = {{"verdict", d.verification->verdict},
+                         {"reasons", ReasonsJson(d.verification->reasons)}};
+  }
+  if (d.capture) {
+    const CalibrationDocumentCapture& c = *d.capture;
+    const auto& n = c.next_pose;
+    j["capture"] = {{"frames_seen", c.frames_seen},
+                    {"kept", c.kept},
+                    {"rejected", c.rejected},
+                    {"coverage", c.coverage},
+                    {"border_coverage", c.border_coverage},
+                    {"ready", c.ready},
+                    {"missing", c.missing},
+                    {"next_pose",
+                     {{"valid", n.valid},
+                      {"center_u_px", n.center_u_px},
+                      {"center_v_px", n.center_v_px},
+                      {"size", n.size},
+                      {"tilt_x_deg", n.tilt_x_deg},
+                      {"tilt_y_deg", n.tilt_y_deg},
+                      {"text", n.text}}},
+                    {"fps", c.fps}};
+  }
+  if (!d.finished_at.empty()) j["finished_at"] = d.finished_at;
+  if (!d.id.empty()) j["id"] = d.id;
+  if (!d.activated_at.empty()) j["activated_at"] = d.activated_at;
+  if (d.forced) j["forced"] = true;
+}
+
+// The one writer of a result (declared in core/calibration.h).
+void to_json(json& j, const CalibrationResult& result) { j = DocumentFromResult(result); }
 
 bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::string* error) {
   try {
@@ -329,21 +889,21 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
                          JsonForMessage(schema) + " (not a calibd calibration result)");
     }
     CalibrationDocument d;
-    if (j.contains("usable")) {
-      if (!j["usable"].is_boolean()) Fail("usable", "expected true or false");
-      if (!j["usable"].get<bool>()) {
-        Fail("usable", "false: the calibration failed" +
-                           (j.contains("error") && j["error"].is_string()
-                                ? " (" + EscapeForMessage(j["error"].get<std::string>(), 200) + ")"
-                                : std::string()));
-      }
+    Read(j, "", "usable", &d.usable);
+    if (!d.usable) {
+      Fail("usable", "false: the calibration failed" +
+                         (j.contains("error") && j["error"].is_string()
+                              ? " (" + EscapeForMessage(j["error"].get<std::string>(), 200) + ")"
+                              : std::string()));
     }
-    d.id = OptionalString(j, "id");
-    d.verdict = OptionalString(j, "verdict");
-    d.method = OptionalString(j, "method");
-    d.termination = OptionalString(j, "termination");
-    d.finished_at = OptionalString(j, "finished_at");
-    d.activated_at = OptionalString(j, "activated_at");
+    Read(j, "", "id", &d.id);
+    Read(j, "", "verdict", &d.verdict);
+    Read(j, "", "method", &d.method);
+    Read(j, "", "termination", &d.termination);
+    Read(j, "", "finished_at", &d.finished_at);
+    Read(j, "", "activated_at", &d.activated_at);
+    Read(j, "", "forced", &d.forced);
+    Read(j, "", "error", &d.error);
     d.image_size = ReadImageSize(Require(j, "", "image_size"));
     d.board = ReadBoard(Require(j, "", "board"));
     d.intrinsics = ReadIntrinsics(Require(j, "", "intrinsics"));
@@ -351,18 +911,46 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
     if (d.free_parameters.empty()) Fail("free_parameters", "empty: nothing was estimated");
     d.rms_px = RequireNumber(j, "", "rms_px");
     if (!(d.rms_px >= 0)) Fail("rms_px", "must be >= 0");
-    if (j.contains("num_corners")) d.num_corners = Integer(j["num_corners"], "num_corners");
-    d.sse_px2 = OptionalNumber(j, "", "sse_px2", 0.0);
+    Read(j, "", "num_corners", &d.num_corners);
+    ReadNumber(j, "", "sse_px2", &d.sse_px2);
     if (j.contains("views")) d.views = ReadViews(j["views"]);
-    // Not parsed here, but read by the daemon's status as an array and an object.
-    if (j.contains("verdict_reasons") && !j["verdict_reasons"].is_array()) {
-      Fail("verdict_reasons", "expected an array, got " + JsonForMessage(j["verdict_reasons"]));
+    if (j.contains("verdict_reasons")) {
+      d.verdict_reasons = ReadReasons(j["verdict_reasons"], "verdict_reasons");
+    } else if (j.contains("reasons")) {
+      d.verdict_reasons = ReadReasons(j["reasons"], "reasons");  // the older spelling
     }
-    if (j.contains("validation")) RequireObject(j["validation"], "validation");
+    if (j.contains("validation"))
+      d.validation = ReadValidation(j["validation"], &d.validation_wall_s);
     if (j.contains("uncertainty")) {
       d.uncertainty = ReadUncertainty(j["uncertainty"], d.free_parameters);
     }
-    d.raw = j;
+    if (j.contains("requested_parameters")) {
+      d.requested_parameters = ParamNames(j["requested_parameters"], "requested_parameters");
+    }
+    if (j.contains("fixed_parameters"))
+      d.fixed_parameters = ReadFixedParameters(j["fixed_parameters"]);
+    ReadFigure(j, "", "training_rms_px", &d.training_rms_px);
+    if (j.contains("training_views")) {
+      const json& t = j["training_views"];
+      RequireArray(t, "training_views");
+      for (size_t i = 0; i < t.size(); ++i)
+        d.training_views.push_back(Integer(t[i], Index("training_views", i)));
+    }
+    if (j.contains("initial")) d.initial = ReadInitial(j["initial"]);
+    if (j.contains("optimizer")) d.optimizer = ReadOptimizer(j["optimizer"]);
+    if (j.contains("outliers")) d.outliers = ReadOutliers(j["outliers"], &d.outliers_wall_s);
+    ReadFigure(j, "", "coverage", &d.coverage);
+    if (j.contains("quality_gate")) d.quality_gate = ReadQualityGate(j["quality_gate"]);
+    d.quality_gate.pass = d.verdict == "pass";
+    if (j.contains("verification")) {
+      const json& v = j["verification"];
+      RequireObject(v, "verification");
+      CalibrationDocumentVerification ver;
+      Read(v, "verification", "verdict", &ver.verdict);
+      if (v.contains("reasons")) ver.reasons = ReadReasons(v["reasons"], "verification.reasons");
+      d.verification = std::move(ver);
+    }
+    if (j.contains("capture")) d.capture = ReadCapture(j["capture"]);
     *doc = std::move(d);
     return true;
   } catch (const FieldError& e) {

@@ -8,12 +8,8 @@
 
 #include <opencv2/imgproc.hpp>
 
-#include "core/quality_gate.h"
-
 namespace calibd {
 namespace {
-
-using json = nlohmann::json;
 
 // Everything but the data is grey, so a test (and an eye) can tell data from decoration by
 // its saturation.
@@ -88,35 +84,28 @@ double NiceBelow(double limit) {
   return decade;
 }
 
-bool ReadPoint2(const json& v, Eigen::Vector2d* p) {
-  if (!v.is_array() || v.size() != 2 || !v[0].is_number() || !v[1].is_number()) return false;
-  *p = {v[0].get<double>(), v[1].get<double>()};
-  return std::isfinite(p->x()) && std::isfinite(p->y());
-}
-
-bool ReadDouble(const json& parent, const char* key, const std::string& path, double* out,
-                std::string* error) {
-  if (!parent.contains(key)) return true;
-  const json& v = parent[key];
-  if (!v.is_number() || !std::isfinite(v.get<double>())) {
-    *error = path + "." + key + " = " + v.dump() + ": must be a finite number";
-    return false;
-  }
-  *out = v.get<double>();
-  return true;
-}
-
 std::string Escape(const std::string& text) {
   std::string out;
   out.reserve(text.size());
   for (const char c : text) {
     switch (c) {
-      case '&': out += "&amp;"; break;
-      case '<': out += "&lt;"; break;
-      case '>': out += "&gt;"; break;
-      case '"': out += "&quot;"; break;
-      case '\'': out += "&#39;"; break;
-      default: out += c;
+      case '&':
+        out += "&amp;";
+        break;
+      case '<':
+        out += "&lt;";
+        break;
+      case '>':
+        out += "&gt;";
+        break;
+      case '"':
+        out += "&quot;";
+        break;
+      case '\'':
+        out += "&#39;";
+        break;
+      default:
+        out += c;
     }
   }
   return out;
@@ -192,68 +181,47 @@ bool SetObservedCorners(const BoardSpec& board, const CameraIntrinsics& intrinsi
   return true;
 }
 
-bool ReportInputFromDocument(const CalibrationDocument& doc, ReportInput* out,
-                             std::string* error) {
+bool ReportInputFromDocument(const CalibrationDocument& doc, ReportInput* out, std::string* error) {
   ReportInput in;
   in.image_size = doc.image_size;
   in.board = doc.board;
   in.intrinsics = doc.intrinsics;
   in.method = doc.method;
+  in.termination = doc.termination;
   in.rms_px = doc.rms_px;
   in.num_corners = doc.num_corners;
-  in.verdict = doc.verdict;
-  const json& raw = doc.raw;
-  if (raw.contains("termination") && raw["termination"].is_string()) {
-    in.termination = raw["termination"].get<std::string>();
-  }
-  const json raw_views = raw.value("views", json::array());
+  // Held-out RMS per view, by image name (validation's leave-one-view-out).
+  std::map<std::string, double> held_out;
+  for (const HeldOutView& h : doc.validation.views) held_out[h.name] = h.rms_px;
   const std::vector<Eigen::Vector3d> points = doc.board.CornersInBoard();
   for (size_t i = 0; i < doc.views.size(); ++i) {
-    const CalibrationDocumentView& dv = doc.views[i];
+    const ViewResult& dv = doc.views[i];
     if (!dv.used) continue;
     ReportView v;
-    v.name = dv.image;
-    v.num_corners = dv.num_corners;
+    v.name = dv.name;
+    v.num_corners = dv.num_points;
     v.rms_px = dv.rms_px;
     v.has_pose = true;
     v.pose = dv.pose;
-    const json rv = i < raw_views.size() ? raw_views[i] : json::object();
-    if (rv.contains("corners_px")) {
-      const std::string path = "views[" + std::to_string(i) + "].corners_px";
-      const json& c = rv["corners_px"];
-      std::vector<Eigen::Vector2d> observed;
-      if (c.is_array()) {
-        for (const auto& p : c) {
-          Eigen::Vector2d q;
-          if (!ReadPoint2(p, &q)) {
-            *error = path + ": every entry must be [u, v], finite numbers, got " + p.dump();
-            return false;
-          }
-          observed.push_back(q);
-        }
-      } else {
-        *error = path + ": must be an array of [u, v]";
-        return false;
-      }
+    if (const auto it = held_out.find(v.name); it != held_out.end()) v.held_out_rms_px = it->second;
+    if (!dv.corners_px.empty()) {
       std::string e;
-      if (!SetObservedCorners(doc.board, doc.intrinsics, observed, &v, &e)) {
-        *error = path + ": " + e;
+      if (!SetObservedCorners(doc.board, doc.intrinsics, dv.corners_px, &v, &e)) {
+        *error = "views[" + std::to_string(i) + "].corners_px: " + e;
         return false;
       }
     } else {
       v.corners_px.reserve(points.size());
-      for (const auto& p : points) v.corners_px.push_back(ProjectBoardPoint(doc.intrinsics, v.pose, p));
+      for (const auto& p : points)
+        v.corners_px.push_back(ProjectBoardPoint(doc.intrinsics, v.pose, p));
     }
     in.views.push_back(std::move(v));
   }
 
-  const CalibrationDocumentUncertainty& u = doc.uncertainty;
-  in.has_uncertainty = u.present;
-  if (raw.contains("uncertainty") && raw["uncertainty"].is_object()) {
-    const json e = raw["uncertainty"].value("error", json(""));
-    if (e.is_string()) in.uncertainty_error = e.get<std::string>();
-  }
-  if (u.present) {
+  const CalibrationUncertainty& u = doc.uncertainty;
+  in.has_uncertainty = u.ok;
+  in.uncertainty_error = u.error;
+  if (u.ok) {
     in.estimated = u.names;
     for (size_t i = 0; i < u.names.size() && i < u.std.size(); ++i) {
       for (int k = 0; k < CameraIntrinsics::kNumParams; ++k) {
@@ -263,7 +231,7 @@ bool ReportInputFromDocument(const CalibrationDocument& doc, ReportInput* out,
     in.residual_sigma_px = u.residual_sigma_px;
     in.grid_cols = u.grid_cols;
     in.grid_rows = u.grid_rows;
-    in.grid_std_px = u.grid_std_px;
+    in.grid_std_px = u.projection_std_px;
     in.std_mean_px = u.projection_std_mean_px;
     in.std_max_px = u.projection_std_max_px;
     in.std_center_px = u.projection_std_center_px;
@@ -276,102 +244,25 @@ bool ReportInputFromDocument(const CalibrationDocument& doc, ReportInput* out,
     }
   }
 
-  if (raw.contains("validation")) {
-    const json& v = raw["validation"];
-    if (!v.is_object()) {
-      *error = "validation: must be an object";
-      return false;
-    }
-    in.has_validation = v.value("ok", false) == true;
-    const json e = v.value("error", json(""));
-    if (e.is_string()) in.validation_error = e.get<std::string>();
-    if (!ReadDouble(v, "training_rms_px", "validation", &in.training_rms_px, error) ||
-        !ReadDouble(v, "held_out_rms_px", "validation", &in.held_out_rms_px, error)) {
-      return false;
-    }
-    if (v.contains("split_half") && v["split_half"].is_object()) {
-      const json& s = v["split_half"];
-      in.split_half_run = true;
-      if (!ReadDouble(s, "difference_px", "validation.split_half", &in.split_half_difference_px, error) ||
-          !ReadDouble(s, "predicted_px", "validation.split_half", &in.split_half_predicted_px, error) ||
-          !ReadDouble(s, "ratio", "validation.split_half", &in.split_half_ratio, error)) {
-        return false;
-      }
-    }
-    if (v.contains("leave_one_view_out")) {
-      const json& lv = v["leave_one_view_out"];
-      if (!lv.is_array()) {
-        *error = "validation.leave_one_view_out: must be an array";
-        return false;
-      }
-      std::map<std::string, double> held_out;
-      for (size_t i = 0; i < lv.size(); ++i) {
-        const std::string path = "validation.leave_one_view_out[" + std::to_string(i) + "]";
-        if (!lv[i].is_object() || !lv[i].contains("image") || !lv[i]["image"].is_string()) {
-          *error = path + ": must be an object with \"image\"";
-          return false;
-        }
-        double rms = 0;
-        if (!ReadDouble(lv[i], "held_out_rms_px", path, &rms, error)) return false;
-        held_out[lv[i]["image"].get<std::string>()] = rms;
-      }
-      for (auto& view : in.views) {
-        if (const auto it = held_out.find(view.name); it != held_out.end()) {
-          view.held_out_rms_px = it->second;
-        }
-      }
-    }
-  }
+  const ValidationResult& val = doc.validation;
+  in.has_validation = val.ok;
+  in.validation_error = val.error;
+  in.training_rms_px = val.training_rms_px;
+  in.held_out_rms_px = val.held_out_rms_px;
+  in.split_half_run = val.split_half_run;
+  in.split_half_difference_px = val.split_half_difference_px;
+  in.split_half_predicted_px = val.split_half_predicted_px;
+  in.split_half_ratio = val.split_half_ratio;
 
-  // The verdict: document["verification"] {verdict, reasons}, or "verdict" and "reasons".
-  const json* reasons = nullptr;
-  std::string reasons_name;
-  for (const char* key : {"verdict_reasons", "reasons"}) {
-    if (reasons == nullptr && raw.contains(key)) {
-      reasons = &raw[key];
-      reasons_name = key;
-    }
+  // The verdict: an attached verification's, else the document's own.
+  in.verdict = doc.verdict;
+  const std::vector<VerdictReason>* reasons = &doc.verdict_reasons;
+  if (doc.verification) {
+    if (!doc.verification->verdict.empty()) in.verdict = doc.verification->verdict;
+    if (!doc.verification->reasons.empty()) reasons = &doc.verification->reasons;
   }
-  if (raw.contains("verification") && raw["verification"].is_object()) {
-    const json& ver = raw["verification"];
-    if (ver.contains("verdict") && ver["verdict"].is_string()) {
-      in.verdict = ver["verdict"].get<std::string>();
-    }
-    if (ver.contains("reasons")) {
-      reasons = &ver["reasons"];
-      reasons_name = "verification.reasons";
-    }
-  }
-  if (reasons != nullptr) {
-    // The quality gate's reasons are its failed checks (objects with a "message"), a
-    // verification's are strings: both are shown by their text.
-    const std::string& name = reasons_name;
-    if (!reasons->is_array()) {
-      *error = name + ": must be an array of strings or of checks with a \"message\"";
-      return false;
-    }
-    for (size_t i = 0; i < reasons->size(); ++i) {
-      const std::optional<std::string> text = VerdictReasonMessage((*reasons)[i]);
-      if (!text) {
-        *error = name + "[" + std::to_string(i) +
-                 "]: must be a string or a check with a \"message\" string, got " +
-                 VerdictReasonText((*reasons)[i]);
-        return false;
-      }
-      in.verdict_reasons.push_back(*text);
-    }
-  }
-  // The quality gate's checks (core/quality_gate.h), when present.
-  if (raw.contains("quality_gate") && raw["quality_gate"].is_object() &&
-      raw["quality_gate"].contains("checks") && raw["quality_gate"]["checks"].is_array()) {
-    for (const auto& c : raw["quality_gate"]["checks"]) {
-      if (!c.is_object() || !c.contains("message") || !c["message"].is_string()) {
-        *error = "quality_gate.checks: every check must be an object with a \"message\"";
-        return false;
-      }
-      in.checks.push_back({c.value("passed", false) == true, c["message"].get<std::string>()});
-    }
-  }
+  for (const VerdictReason& r : *reasons) in.verdict_reasons.push_back(r.Message());
+  for (const GateCheck& c : doc.quality_gate.checks) in.checks.push_back({c.passed, c.message});
   *out = std::move(in);
   return true;
 }
@@ -390,19 +281,26 @@ cv::Mat DrawCoverage(const ReportInput& input, const ReportOptions& options) {
     }
   }
   const int max_count = std::max(1, *std::max_element(count.begin(), count.end()));
-  const int covered = static_cast<int>(std::count_if(count.begin(), count.end(), [](int n) { return n > 0; }));
+  const int covered =
+      static_cast<int>(std::count_if(count.begin(), count.end(), [](int n) { return n > 0; }));
   char title[256];
-  std::snprintf(title, sizeof(title), "Coverage: %zu views, %d corners; %d of %d grid cells covered",
-                input.views.size(), num_corners, covered, cols * rows);
+  std::snprintf(title, sizeof(title),
+                "Coverage: %zu views, %d corners; %d of %d grid cells covered", input.views.size(),
+                num_corners, covered, cols * rows);
   cv::Mat canvas = OverlayCanvas(layout, title);
   const cv::Rect& f = layout.frame;
-  auto cell_x = [&](int c) { return f.x + static_cast<int>(std::lround(static_cast<double>(c) * f.width / cols)); };
-  auto cell_y = [&](int r) { return f.y + static_cast<int>(std::lround(static_cast<double>(r) * f.height / rows)); };
+  auto cell_x = [&](int c) {
+    return f.x + static_cast<int>(std::lround(static_cast<double>(c) * f.width / cols));
+  };
+  auto cell_y = [&](int r) {
+    return f.y + static_cast<int>(std::lround(static_cast<double>(r) * f.height / rows));
+  };
   for (int r = 0; r < rows; ++r) {
     for (int c = 0; c < cols; ++c) {
       const int n = count[r * cols + c];
       const double g = kFrameFill[0] + (n > 0 ? 25.0 + 60.0 * n / max_count : 0.0);
-      const cv::Rect cell(cell_x(c), cell_y(r), cell_x(c + 1) - cell_x(c), cell_y(r + 1) - cell_y(r));
+      const cv::Rect cell(cell_x(c), cell_y(r), cell_x(c + 1) - cell_x(c),
+                          cell_y(r + 1) - cell_y(r));
       cv::rectangle(canvas, cell, cv::Scalar(g, g, g), cv::FILLED);
       cv::rectangle(canvas, cell, kGridLine, 1);
       if (cell.width >= 40 && cell.height >= 24) {
@@ -421,7 +319,8 @@ cv::Mat DrawCoverage(const ReportInput& input, const ReportOptions& options) {
     }
   }
   const int legend_y = f.y + f.height + 24;
-  Text(canvas, "dots: each view's corners (one colour per view); cells: corners per cell (brighter = more)",
+  Text(canvas,
+       "dots: each view's corners (one colour per view); cells: corners per cell (brighter = more)",
        {kSideMarginPx, legend_y}, 0.45, kDimText);
   const bool observed = std::all_of(input.views.begin(), input.views.end(),
                                     [](const ReportView& v) { return v.corners_observed; });
@@ -443,8 +342,8 @@ cv::Mat DrawResiduals(const ReportInput& input, const ReportOptions& options) {
   const double rms = n > 0 ? std::sqrt(sse / n) : 0.0;
   // Automatic: the round factor that draws the RMS residual about 20 canvas px long.
   const double factor = options.residual_scale > 0 ? options.residual_scale
-                        : rms > 0                  ? std::max(1.0, NiceBelow(20.0 / (rms * layout.scale)))
-                                                   : 200.0;
+                        : rms > 0 ? std::max(1.0, NiceBelow(20.0 / (rms * layout.scale)))
+                                  : 200.0;
   char title[256];
   if (n > 0) {
     std::snprintf(title, sizeof(title), "Residuals x%g: RMS %.4f px over %d observed corners",
@@ -456,15 +355,16 @@ cv::Mat DrawResiduals(const ReportInput& input, const ReportOptions& options) {
   FrameBorder(canvas, layout);
   for (const auto& v : input.views) {
     for (const auto& c : v.corners_px) {
-      cv::circle(canvas, Fixed(layout.ToCanvas(c)), static_cast<int>(1.5 * kShiftScale),
-                 kCornerDot, cv::FILLED, cv::LINE_AA, kShift);
+      cv::circle(canvas, Fixed(layout.ToCanvas(c)), static_cast<int>(1.5 * kShiftScale), kCornerDot,
+                 cv::FILLED, cv::LINE_AA, kShift);
     }
   }
   const double k = layout.scale * factor;  // canvas px per residual px
   for (const auto& v : input.views) {
     for (size_t i = 0; i < v.residuals_px.size() && i < v.corners_px.size(); ++i) {
       const cv::Point2d from = layout.ToCanvas(v.corners_px[i]);
-      const cv::Point2d to = from + cv::Point2d(k * v.residuals_px[i].x(), k * v.residuals_px[i].y());
+      const cv::Point2d to =
+          from + cv::Point2d(k * v.residuals_px[i].x(), k * v.residuals_px[i].y());
       if (cv::norm(to - from) < 0.5) continue;  // a dot would read as a corner, not a residual
       cv::line(canvas, Fixed(from), Fixed(to), kReportResidualColor, 1, cv::LINE_AA, kShift);
     }
@@ -526,13 +426,17 @@ cv::Mat DrawViewErrors(const ReportInput& input, const ReportOptions& options) {
     const int train_h = v.held_out_rms_px ? std::max(2, row * 55 / 100) : std::max(2, row - 4);
     const int len = static_cast<int>(std::lround(v.rms_px * px_per_unit));
     // Bars without anti-aliasing: exactly their colour, so they can be measured.
-    if (len > 0) cv::rectangle(canvas, cv::Rect(bar_x0, y + 2, len, train_h), kReportTrainingBarColor, cv::FILLED, cv::LINE_8);
+    if (len > 0)
+      cv::rectangle(canvas, cv::Rect(bar_x0, y + 2, len, train_h), kReportTrainingBarColor,
+                    cv::FILLED, cv::LINE_8);
     int end = bar_x0 + len;
     if (v.held_out_rms_px) {
       const int hlen = static_cast<int>(std::lround(*v.held_out_rms_px * px_per_unit));
       const int hy = y + 2 + train_h + 1;
       const int hh = std::max(1, row - train_h - 5);
-      if (hlen > 0) cv::rectangle(canvas, cv::Rect(bar_x0, hy, hlen, hh), kReportHeldOutBarColor, cv::FILLED, cv::LINE_8);
+      if (hlen > 0)
+        cv::rectangle(canvas, cv::Rect(bar_x0, hy, hlen, hh), kReportHeldOutBarColor, cv::FILLED,
+                      cv::LINE_8);
       end = std::max(end, bar_x0 + hlen);
     }
     if (font_rows) {
@@ -552,7 +456,8 @@ cv::Mat DrawViewErrors(const ReportInput& input, const ReportOptions& options) {
     Text(canvas, Format("%g", t), {x - 8, axis_y + 20}, 0.4, kDimText);
   }
   Text(canvas,
-       any_held_out ? "blue: RMS in the fit; orange: held out (view left out of the fit); grey line: overall RMS"
+       any_held_out ? "blue: RMS in the fit; orange: held out (view left out of the fit); grey "
+                      "line: overall RMS"
                     : "blue: RMS in the fit; grey line: overall RMS",
        {kSideMarginPx, axis_y + 44}, 0.42, kDimText);
   return canvas;
@@ -579,7 +484,8 @@ cv::Mat DrawUncertaintyMap(const ReportInput& input, const ReportOptions& option
   const double vmax_raw = *std::max_element(input.grid_std_px.begin(), input.grid_std_px.end());
   const double vmax = vmax_raw > 0 ? vmax_raw : 1.0;
   const cv::Rect& f = layout.frame;
-  const double w1 = std::max(1, input.image_size.width - 1), h1 = std::max(1, input.image_size.height - 1);
+  const double w1 = std::max(1, input.image_size.width - 1),
+               h1 = std::max(1, input.image_size.height - 1);
   cv::Mat index(f.size(), CV_8UC1);
   for (int y = 0; y < f.height; ++y) {
     // Canvas pixel centre back to image pixel coordinates, then to grid coordinates.
@@ -595,7 +501,8 @@ cv::Mat DrawUncertaintyMap(const ReportInput& input, const ReportOptions& option
       auto g = [&](int r, int c) { return input.grid_std_px[r * gc + c]; };
       const double value = (1 - ty) * ((1 - tx) * g(r0, c0) + tx * g(r0, c0 + 1)) +
                            ty * ((1 - tx) * g(r0 + 1, c0) + tx * g(r0 + 1, c0 + 1));
-      index.at<uint8_t>(y, x) = cv::saturate_cast<uint8_t>(std::lround(std::clamp(value / vmax, 0.0, 1.0) * 255.0));
+      index.at<uint8_t>(y, x) =
+          cv::saturate_cast<uint8_t>(std::lround(std::clamp(value / vmax, 0.0, 1.0) * 255.0));
     }
   }
   cv::Mat heat;
@@ -609,8 +516,10 @@ cv::Mat DrawUncertaintyMap(const ReportInput& input, const ReportOptions& option
       const std::string text = Format("%.3f", input.grid_std_px[r * gc + c]);
       int baseline = 0;
       const cv::Size ts = cv::getTextSize(text, cv::FONT_HERSHEY_SIMPLEX, 0.4, 1, &baseline);
-      const int x = std::clamp(static_cast<int>(p.x) - ts.width / 2, f.x + 3, f.x + f.width - ts.width - 3);
-      const int y = std::clamp(static_cast<int>(p.y) + ts.height / 2, f.y + ts.height + 3, f.y + f.height - 4);
+      const int x =
+          std::clamp(static_cast<int>(p.x) - ts.width / 2, f.x + 3, f.x + f.width - ts.width - 3);
+      const int y = std::clamp(static_cast<int>(p.y) + ts.height / 2, f.y + ts.height + 3,
+                               f.y + f.height - 4);
       OutlinedText(canvas, text, {x, y}, 0.4);
     }
   }
@@ -618,7 +527,8 @@ cv::Mat DrawUncertaintyMap(const ReportInput& input, const ReportOptions& option
   const int bar_w = std::min(360, f.width - 140), bar_h = 14;
   const int bx = kSideMarginPx, by = f.y + f.height + 14;
   cv::Mat ramp(bar_h, bar_w, CV_8UC1);
-  for (int x = 0; x < bar_w; ++x) ramp.col(x).setTo(cv::Scalar(std::lround(255.0 * x / std::max(1, bar_w - 1))));
+  for (int x = 0; x < bar_w; ++x)
+    ramp.col(x).setTo(cv::Scalar(std::lround(255.0 * x / std::max(1, bar_w - 1))));
   cv::Mat ramp_bgr;
   cv::applyColorMap(ramp, ramp_bgr, cv::COLORMAP_VIRIDIS);
   ramp_bgr.copyTo(canvas(cv::Rect(bx, by, bar_w, bar_h)));
@@ -668,16 +578,18 @@ cv::Mat DrawUndistorted(const ReportInput& input, const cv::Mat& sample,
     }
     cv::Mat undistorted;
     // Outside the source: the frame's grey, not the background's (the border stays one colour).
-    cv::remap(small, undistorted, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT,
-              kFrameFill);
+    cv::remap(small, undistorted, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT, kFrameFill);
     cv::Mat canvas = OverlayCanvas(layout, "Undistorted: " + sample_name);
     undistorted.copyTo(canvas(f));
     FrameBorder(canvas, layout);
-    Text(canvas, "the image with the calibration's distortion removed (same camera matrix); straight edges should look straight",
+    Text(canvas,
+         "the image with the calibration's distortion removed (same camera matrix); straight edges "
+         "should look straight",
          {kSideMarginPx, f.y + f.height + 26}, 0.45, kDimText);
     return canvas;
   }
-  cv::Mat canvas = OverlayCanvas(layout, "Distortion: straight lines (grey) as this lens images them (green)");
+  cv::Mat canvas =
+      OverlayCanvas(layout, "Distortion: straight lines (grey) as this lens images them (green)");
   cv::Mat frame = canvas(f);
   const int lines = 12;
   const int samples = 200;
@@ -688,7 +600,8 @@ cv::Mat DrawUndistorted(const ReportInput& input, const cv::Mat& sample,
   };
   for (int pass = 0; pass < 2; ++pass) {
     for (int dir = 0; dir < 2; ++dir) {
-      const int count = dir == 0 ? lines : std::max(2, static_cast<int>(std::lround(lines * h / w)));
+      const int count =
+          dir == 0 ? lines : std::max(2, static_cast<int>(std::lround(lines * h / w)));
       for (int i = 0; i <= count; ++i) {
         std::vector<cv::Point> polyline;
         for (int s = 0; s <= samples; ++s) {
@@ -709,7 +622,8 @@ cv::Mat DrawUndistorted(const ReportInput& input, const cv::Mat& sample,
     }
   }
   FrameBorder(canvas, layout);
-  Text(canvas, "no sample image given (--images DIR): a straight grid against its image through the lens",
+  Text(canvas,
+       "no sample image given (--images DIR): a straight grid against its image through the lens",
        {kSideMarginPx, f.y + f.height + 26}, 0.45, kDimText);
   return canvas;
 }
@@ -721,30 +635,31 @@ std::string ReportHtml(const ReportInput& in, const std::vector<ReportPicture>& 
   };
   auto num = [](const char* format, double v) { return Escape(Format(format, v)); };
   h += "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n";
-  h += "<title>calibd calibration report</title>\n<style>\n"
-       "body{font-family:sans-serif;margin:1.5em auto;max-width:1240px;color:#222;background:#fff}\n"
-       "h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #ccc}\n"
-       "table{border-collapse:collapse;margin:.5em 0}th,td{padding:2px 10px;text-align:left;"
-       "border-bottom:1px solid #eee;font-variant-numeric:tabular-nums}\n"
-       "td.n{text-align:right}figure{margin:1em 0}img{max-width:100%;height:auto;display:block}\n"
-       "figcaption{color:#555;font-size:.9em;margin-top:.3em}\n"
-       ".verdict{padding:.6em 1em;border-radius:4px;font-weight:bold;margin:1em 0}\n"
-       ".ok{background:#d8f0d8}.degraded{background:#fbecc4}.drifted{background:#f6d0d0}"
-       ".unknown{background:#e4e4e4}\n"
-       "</style>\n</head>\n<body>\n";
+  h +=
+      "<title>calibd calibration report</title>\n<style>\n"
+      "body{font-family:sans-serif;margin:1.5em auto;max-width:1240px;color:#222;background:#fff}\n"
+      "h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #ccc}\n"
+      "table{border-collapse:collapse;margin:.5em 0}th,td{padding:2px 10px;text-align:left;"
+      "border-bottom:1px solid #eee;font-variant-numeric:tabular-nums}\n"
+      "td.n{text-align:right}figure{margin:1em 0}img{max-width:100%;height:auto;display:block}\n"
+      "figcaption{color:#555;font-size:.9em;margin-top:.3em}\n"
+      ".verdict{padding:.6em 1em;border-radius:4px;font-weight:bold;margin:1em 0}\n"
+      ".ok{background:#d8f0d8}.degraded{background:#fbecc4}.drifted{background:#f6d0d0}"
+      ".unknown{background:#e4e4e4}\n"
+      "</style>\n</head>\n<body>\n";
   h += "<h1>Calibration report</h1>\n";
   char summary[512];
-  std::snprintf(summary, sizeof(summary),
-                "%dx%d px image, %zu views, %d corners, RMS %.4f px", in.image_size.width,
-                in.image_size.height, in.views.size(), in.num_corners, in.rms_px);
+  std::snprintf(summary, sizeof(summary), "%dx%d px image, %zu views, %d corners, RMS %.4f px",
+                in.image_size.width, in.image_size.height, in.views.size(), in.num_corners,
+                in.rms_px);
   h += "<p>" + Escape(summary) + (in.method.empty() ? "" : ", method " + Escape(in.method)) +
        (in.termination.empty() ? "" : ", " + Escape(in.termination)) + ".</p>\n";
   if (!in.verdict.empty()) {
     // Green for a calibration that holds, amber for a warning, red for a failure.
-    const std::string cls = in.verdict == "ok" || in.verdict == "pass"           ? "ok"
-                            : in.verdict == "degraded"                           ? "degraded"
-                            : in.verdict == "drifted" || in.verdict == "fail"    ? "drifted"
-                                                                                 : "unknown";
+    const std::string cls = in.verdict == "ok" || in.verdict == "pass"        ? "ok"
+                            : in.verdict == "degraded"                        ? "degraded"
+                            : in.verdict == "drifted" || in.verdict == "fail" ? "drifted"
+                                                                              : "unknown";
     h += "<div class=\"verdict " + cls + "\">Verdict: " + Escape(in.verdict) + "</div>\n";
     if (!in.verdict_reasons.empty()) {
       h += "<ul>\n";
@@ -762,13 +677,17 @@ std::string ReportHtml(const ReportInput& in, const std::vector<ReportPicture>& 
     h += "</table>\n";
   }
 
-  h += "<h2>Intrinsics</h2>\n<table>\n<tr><th>parameter</th><th>value</th><th>std (1 sigma)</th></tr>\n";
+  h += "<h2>Intrinsics</h2>\n<table>\n<tr><th>parameter</th><th>value</th><th>std (1 "
+       "sigma)</th></tr>\n";
   const auto values = in.intrinsics.ToArray();
   for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
     const std::string name = CameraIntrinsics::kParamNames[i];
-    const bool estimated = std::find(in.estimated.begin(), in.estimated.end(), name) != in.estimated.end();
+    const bool estimated =
+        std::find(in.estimated.begin(), in.estimated.end(), name) != in.estimated.end();
     const bool is_px = i <= CameraIntrinsics::kCy;
-    std::string std_text = !in.has_uncertainty ? "unknown" : estimated ? Format("%.3g", in.std[i]) : "fixed";
+    std::string std_text = !in.has_uncertainty ? "unknown"
+                           : estimated         ? Format("%.3g", in.std[i])
+                                               : "fixed";
     h += "<tr><th>" + Escape(name + (is_px ? " (px)" : "")) + "</th><td class=\"n\">" +
          num(is_px ? "%.4f" : "%.6g", values[i]) + "</td><td class=\"n\">" + Escape(std_text) +
          "</td></tr>\n";
@@ -776,34 +695,41 @@ std::string ReportHtml(const ReportInput& in, const std::vector<ReportPicture>& 
   h += "</table>\n";
 
   h += "<h2>Fit, validation, uncertainty</h2>\n<table>\n";
-  row("RMS reprojection error", num("%.4f px", in.rms_px) + " over " + std::to_string(in.num_corners) + " corners");
+  row("RMS reprojection error",
+      num("%.4f px", in.rms_px) + " over " + std::to_string(in.num_corners) + " corners");
   if (in.has_validation) {
     row("training RMS", num("%.4f px", in.training_rms_px));
     row("held-out RMS (leave one view out)",
         num("%.4f px", in.held_out_rms_px) +
-            (in.training_rms_px > 0 ? num(" (%.2f x training)", in.held_out_rms_px / in.training_rms_px) : ""));
+            (in.training_rms_px > 0
+                 ? num(" (%.2f x training)", in.held_out_rms_px / in.training_rms_px)
+                 : ""));
     if (in.split_half_run) {
       row("split-half difference", num("%.4f px", in.split_half_difference_px) + ", predicted " +
                                        num("%.4f px", in.split_half_predicted_px) + ", ratio " +
                                        num("%.2f", in.split_half_ratio));
     }
   } else {
-    row("held-out validation", in.validation_error.empty() ? "not run" : "not run: " + Escape(in.validation_error));
+    row("held-out validation",
+        in.validation_error.empty() ? "not run" : "not run: " + Escape(in.validation_error));
   }
   if (in.has_uncertainty) {
     row("corner noise (sigma per coordinate)", num("%.4f px", in.residual_sigma_px));
     row("projection std: mean / max / centre", num("%.4f", in.std_mean_px) + " / " +
-                                                 num("%.4f", in.std_max_px) + " / " +
-                                                 num("%.4f px", in.std_center_px));
+                                                   num("%.4f", in.std_max_px) + " / " +
+                                                   num("%.4f px", in.std_center_px));
   } else {
-    row("uncertainty", in.uncertainty_error.empty() ? "not estimated" : "not estimated: " + Escape(in.uncertainty_error));
+    row("uncertainty", in.uncertainty_error.empty()
+                           ? "not estimated"
+                           : "not estimated: " + Escape(in.uncertainty_error));
   }
   h += "</table>\n";
 
   h += "<h2>Pictures</h2>\n";
   for (const auto& p : pictures) {
-    h += "<figure>\n<img src=\"" + Escape(p.file_name) + "\" width=\"" + std::to_string(p.image.cols) +
-         "\" height=\"" + std::to_string(p.image.rows) + "\" alt=\"" + Escape(p.title) + "\">\n";
+    h += "<figure>\n<img src=\"" + Escape(p.file_name) + "\" width=\"" +
+         std::to_string(p.image.cols) + "\" height=\"" + std::to_string(p.image.rows) +
+         "\" alt=\"" + Escape(p.title) + "\">\n";
     h += "<figcaption>" + Escape(p.title) + ": " + Escape(p.caption) + "</figcaption>\n</figure>\n";
   }
 
@@ -836,7 +762,8 @@ bool BuildReport(const ReportInput& input, const cv::Mat& sample, const std::str
     if (sample.cols != input.image_size.width || sample.rows != input.image_size.height) {
       *error = "sample image '" + sample_name + "' is " + std::to_string(sample.cols) + "x" +
                std::to_string(sample.rows) + ", the calibration's images are " +
-               std::to_string(input.image_size.width) + "x" + std::to_string(input.image_size.height);
+               std::to_string(input.image_size.width) + "x" +
+               std::to_string(input.image_size.height);
       return false;
     }
     if ((sample.depth() != CV_8U && sample.depth() != CV_16U) ||
@@ -850,7 +777,8 @@ bool BuildReport(const ReportInput& input, const cv::Mat& sample, const std::str
                                     [](const ReportView& v) { return !v.residuals_px.empty(); });
   r.pictures.push_back({kReportCoverageFile, "Coverage",
                         "every view's corners over the image frame, and how many corners fell in "
-                        "each cell of a " + std::to_string(options.coverage_cols) + "x" +
+                        "each cell of a " +
+                            std::to_string(options.coverage_cols) + "x" +
                             std::to_string(options.coverage_rows) +
                             " grid; empty cells are where the calibration extrapolates",
                         DrawCoverage(input, options)});

@@ -7,9 +7,9 @@
 //    view, on a coverage grid whose cells are shaded (grey) by how many corners fell in them
 //    and labelled with that count. Only the dots are coloured: frame, grid and text are grey.
 //  - residuals: each corner's residual (observed - projected, px) drawn as a line from the
-//    corner, scaled up by ReportOptions::residual_scale (automatic by default), with a scale bar below the frame.
-//    Needs per-corner observations (ReportView::residuals_px); without them the frame says
-//    so. Only the residual lines and the scale bar are coloured.
+//    corner, scaled up by ReportOptions::residual_scale (automatic by default), with a scale bar
+//    below the frame. Needs per-corner observations (ReportView::residuals_px); without them the
+//    frame says so. Only the residual lines and the scale bar are coloured.
 //  - error bars: one horizontal bar per view, length = its RMS (px); a thinner bar under it
 //    for its held-out RMS when validation ran; a grey line at the overall RMS.
 //  - uncertainty: the projection-uncertainty grid (core/uncertainty.h, 1-sigma px) as a heat
@@ -87,22 +87,23 @@ struct ReportInput {
   bool split_half_run = false;
   double split_half_difference_px = 0.0, split_half_predicted_px = 0.0, split_half_ratio = 0.0;
 
-  // The verdict and its reasons, when the document holds one: top-level "verdict" (the
-  // quality gate's "pass"/..., or a verification's "ok", "degraded", "drifted") with
-  // "verdict_reasons" (or "reasons"), or document["verification"] = {verdict, reasons}.
+  // The verdict and its reasons, when the document holds one: its "verdict" (the quality
+  // gate's "pass" / "fail", or a verification's "ok", "degraded", "drifted") with
+  // "verdict_reasons", or those of an attached "verification".
   std::string verdict;
   std::vector<std::string> verdict_reasons;
   // The quality gate's checks ("quality_gate": {"checks": [{passed, message}]}), if present.
   std::vector<std::pair<bool, std::string>> checks;
 };
 
-// From a parsed result document (core/calibration_document.h). Views with "used": false are
-// skipped. A view's corners come from its optional "corners_px" in the raw document ([[u, v],
-// ...], canonical order, every board corner), which makes them observed with residuals
-// against the pose; otherwise they are projected through its pose. Held-out RMS per view,
-// validation and verdict reasons are read from the raw document ("validation",
-// "verification" or "reasons"). False with *error naming the field when one of those has the
-// wrong type or shape.
+// From a result document (core/calibration_document.h, whose reader has checked every
+// field's type and shape). Views with "used": false are skipped. A view's corners are its
+// observed "corners_px" when the document has them (canonical order, every board corner),
+// with residuals against its pose; otherwise they are projected through its pose. Held-out
+// RMS per view comes from the validation's leave-one-view-out; the verdict and its reasons
+// from an attached "verification" when it has them, else the document's own. False with
+// *error naming the field when a view's observed corners do not match the board, or the
+// uncertainty grid is not a grid.
 bool ReportInputFromDocument(const CalibrationDocument& document, ReportInput* input,
                              std::string* error);
 
@@ -144,7 +145,7 @@ PlotLayout ImagePlotLayout(const ImageSize& image_size, const ReportOptions& opt
 
 // The distinct saturated colour of view `index` of `num_views` (BGR).
 cv::Scalar ViewColor(int index, int num_views);
-inline const cv::Scalar kReportResidualColor(40, 40, 255);   // BGR red
+inline const cv::Scalar kReportResidualColor(40, 40, 255);      // BGR red
 inline const cv::Scalar kReportTrainingBarColor(230, 140, 30);  // BGR blue
 inline const cv::Scalar kReportHeldOutBarColor(30, 150, 250);   // BGR orange
 

@@ -93,7 +93,8 @@ std::vector<std::string> VerificationOptions::Validate() const {
   if (!(residual_ratio_degraded > 1) || !std::isfinite(residual_ratio_degraded)) {
     fail("residual_ratio_degraded", residual_ratio_degraded, "must be a finite number > 1");
   }
-  if (!(residual_ratio_drifted > residual_ratio_degraded) || !std::isfinite(residual_ratio_drifted)) {
+  if (!(residual_ratio_drifted > residual_ratio_degraded) ||
+      !std::isfinite(residual_ratio_drifted)) {
     fail("residual_ratio_drifted", residual_ratio_drifted,
          "must be finite and > verification.residual_ratio_degraded = " +
              Num(residual_ratio_degraded));
@@ -146,14 +147,13 @@ Verdict DecideVerdict(const ResidualCheck& a, const RefitCheck& b, const Verific
   const std::string residuals = "residuals " + Fixed("%.3g", a.residual_ratio) +
                                 "x the predicted variance (RMS " + Fixed("%.4f", a.rms_px) +
                                 " px, predicted " + Fixed("%.4f", a.predicted_rms_px) + " px)";
-  const std::string intrinsics =
-      "intrinsics differ at " + Fixed("%.3g", b.significance_sigma) + " sigma, projection " +
-      Fixed("%.3g", b.projection_rms_px) + " px RMS over the image";
+  const std::string intrinsics = "intrinsics differ at " + Fixed("%.3g", b.significance_sigma) +
+                                 " sigma, projection " + Fixed("%.3g", b.projection_rms_px) +
+                                 " px RMS over the image";
   if (b.run) {
-    if (b.significance_sigma >= o.drifted_sigma &&
-        b.projection_rms_px >= o.drifted_projection_px) {
-      raise(Verdict::kDrifted, intrinsics + " (>= " + Num(o.drifted_sigma) + " sigma and >= " +
-                                   Num(o.drifted_projection_px) + " px)");
+    if (b.significance_sigma >= o.drifted_sigma && b.projection_rms_px >= o.drifted_projection_px) {
+      raise(Verdict::kDrifted, intrinsics + " (>= " + Num(o.drifted_sigma) +
+                                   " sigma and >= " + Num(o.drifted_projection_px) + " px)");
     } else if (b.significance_sigma >= o.degraded_sigma &&
                b.projection_rms_px >= o.degraded_projection_px) {
       raise(Verdict::kDegraded, intrinsics + " (>= " + Num(o.degraded_sigma) +
@@ -200,7 +200,7 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
                      std::to_string(active.image_size.width) + "x" +
                      std::to_string(active.image_size.height));
   }
-  const bool has_uncertainty = active.uncertainty.present;
+  const bool has_uncertainty = active.uncertainty.ok;
   if (!has_uncertainty) {
     if (!(active.rms_px > 0) || !std::isfinite(active.rms_px)) {
       errors.push_back("the calibration has no uncertainty and its rms_px = " + Num(active.rms_px) +
@@ -227,7 +227,7 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
   const IntrinsicsMask mask = active.FreeMask();
   // Without the calibration's uncertainty its own error is taken as 0 (see the header).
   const Eigen::MatrixXd c_active = has_uncertainty
-                                       ? active.uncertainty.CovarianceOrDiagonal()
+                                       ? active.CovarianceOrDiagonal()
                                        : Eigen::MatrixXd::Zero(mask.NumFree(), mask.NumFree());
 
   // (a) Poses only, intrinsics fixed.
@@ -271,9 +271,7 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
 
   // (b) Refit the same free parameters on the fresh views.
   RefitCheck& b = r.refit;
-  b.covariance_source = !has_uncertainty                    ? "none"
-                        : active.uncertainty.has_covariance ? "full"
-                                                            : "diagonal";
+  b.covariance_source = !has_uncertainty ? "none" : active.HasCovariance() ? "full" : "diagonal";
   b.dof = mask.NumFree();
   if (!options.refit_intrinsics) {
     b.not_run_reason = "disabled";
@@ -286,8 +284,7 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
     const LmSummary lm = RefineLm(fresh, mask, options.lm, &refit, &refit_poses);
     b.lm_report = lm.BriefReport();
     const CalibrationUncertainty u =
-        lm.usable ? EstimateUncertainty(fresh, mask, refit, refit_poses)
-                  : CalibrationUncertainty{};
+        lm.usable ? EstimateUncertainty(fresh, mask, refit, refit_poses) : CalibrationUncertainty{};
     if (!lm.usable) {
       b.not_run_reason = "the refit failed: " + lm.BriefReport();
     } else if (!u.ok) {
@@ -336,11 +333,12 @@ VerificationResult VerifyCalibration(const CalibrationDocument& active,
 
 std::string VerificationResult::BriefReport() const {
   if (termination != VerificationTermination::kDone) {
-    return std::string("verification ") +
-           nlohmann::json(termination).get<std::string>() + ": " + error;
+    return std::string("verification ") + nlohmann::json(termination).get<std::string>() + ": " +
+           error;
   }
   char buf[512];
-  std::snprintf(buf, sizeof(buf), "%s: %d views, residuals %.3gx predicted (RMS %.4f px vs %.4f px)",
+  std::snprintf(buf, sizeof(buf),
+                "%s: %d views, residuals %.3gx predicted (RMS %.4f px vs %.4f px)",
                 VerdictName(verdict), residuals.num_views, residuals.residual_ratio,
                 residuals.rms_px, residuals.predicted_rms_px);
   std::string out = buf;
@@ -377,7 +375,8 @@ void to_json(nlohmann::json& j, const VerificationResult& r) {
                           {"combined_std", p.combined_std},
                           {"z", p.z}});
   }
-  nlohmann::json refit = {{"run", b.run}, {"dof", b.dof}, {"covariance_source", b.covariance_source}};
+  nlohmann::json refit = {
+      {"run", b.run}, {"dof", b.dof}, {"covariance_source", b.covariance_source}};
   if (b.run) {
     refit["intrinsics"] = b.intrinsics;
     refit["rms_px"] = b.rms_px;
@@ -392,29 +391,28 @@ void to_json(nlohmann::json& j, const VerificationResult& r) {
     refit["not_run_reason"] = b.not_run_reason;
   }
   if (!b.lm_report.empty()) refit["lm_report"] = b.lm_report;
-  j = nlohmann::json{
-      {"schema", "calibd.verification/1"},
-      {"termination", r.termination},
-      {"usable", r.usable},
-      {"verdict", r.usable ? nlohmann::json(r.verdict) : nlohmann::json(nullptr)},
-      {"reasons", r.reasons},
-      {"calibration_id", r.calibration_id},
-      {"residuals",
-       {{"num_views", a.num_views},
-        {"num_corners", a.num_points},
-        {"degrees_of_freedom", a.degrees_of_freedom},
-        {"sse_px2", a.sse_px2},
-        {"rms_px", a.rms_px},
-        {"calibration_sigma_px", a.calibration_sigma_px},
-        {"predicted_noise_sse_px2", a.predicted_noise_sse_px2},
-        {"predicted_calibration_sse_px2", a.predicted_calibration_sse_px2},
-        {"predicted_sse_px2", a.predicted_sse_px2},
-        {"predicted_rms_px", a.predicted_rms_px},
-        {"residual_ratio", a.residual_ratio},
-        {"views", views}}},
-      {"refit", refit},
-      {"thresholds", r.options},
-      {"wall_s", r.wall_s}};
+  j = nlohmann::json{{"schema", "calibd.verification/1"},
+                     {"termination", r.termination},
+                     {"usable", r.usable},
+                     {"verdict", r.usable ? nlohmann::json(r.verdict) : nlohmann::json(nullptr)},
+                     {"reasons", r.reasons},
+                     {"calibration_id", r.calibration_id},
+                     {"residuals",
+                      {{"num_views", a.num_views},
+                       {"num_corners", a.num_points},
+                       {"degrees_of_freedom", a.degrees_of_freedom},
+                       {"sse_px2", a.sse_px2},
+                       {"rms_px", a.rms_px},
+                       {"calibration_sigma_px", a.calibration_sigma_px},
+                       {"predicted_noise_sse_px2", a.predicted_noise_sse_px2},
+                       {"predicted_calibration_sse_px2", a.predicted_calibration_sse_px2},
+                       {"predicted_sse_px2", a.predicted_sse_px2},
+                       {"predicted_rms_px", a.predicted_rms_px},
+                       {"residual_ratio", a.residual_ratio},
+                       {"views", views}}},
+                     {"refit", refit},
+                     {"thresholds", r.options},
+                     {"wall_s", r.wall_s}};
   if (!r.error.empty()) j["error"] = r.error;
 }
 

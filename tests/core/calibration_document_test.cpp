@@ -75,27 +75,34 @@ TEST(CalibrationDocumentTest, RoundTripKeepsEveryField) {
   EXPECT_EQ(doc.sse_px2, r.sse_px2);
   ASSERT_EQ(doc.views.size(), r.views.size());
   for (size_t i = 0; i < r.views.size(); ++i) {
-    EXPECT_EQ(doc.views[i].image, r.views[i].name);
+    EXPECT_EQ(doc.views[i].name, r.views[i].name);
     EXPECT_TRUE(doc.views[i].used);
-    EXPECT_EQ(doc.views[i].num_corners, r.views[i].num_points);
+    EXPECT_EQ(doc.views[i].num_points, r.views[i].num_points);
     EXPECT_EQ(doc.views[i].rms_px, r.views[i].rms_px);
     EXPECT_EQ(doc.views[i].pose.rvec, r.views[i].pose.rvec);
     EXPECT_EQ(doc.views[i].pose.tvec_mm, r.views[i].pose.tvec_mm);
   }
   const auto& u = doc.uncertainty;
-  ASSERT_TRUE(u.present);
+  ASSERT_TRUE(u.ok);
   EXPECT_EQ(u.names, r.uncertainty.names);
   EXPECT_EQ(u.std, r.uncertainty.std);
-  ASSERT_TRUE(u.has_covariance);
+  ASSERT_TRUE(doc.HasCovariance());
   EXPECT_EQ(u.covariance, r.uncertainty.covariance);
-  EXPECT_EQ(u.CovarianceOrDiagonal(), r.uncertainty.covariance);
+  EXPECT_EQ(doc.CovarianceOrDiagonal(), r.uncertainty.covariance);
   EXPECT_EQ(u.residual_sigma_px, r.uncertainty.residual_sigma_px);
   EXPECT_EQ(u.degrees_of_freedom, r.uncertainty.degrees_of_freedom);
   EXPECT_EQ(u.grid_cols, r.uncertainty.grid_cols);
   EXPECT_EQ(u.grid_rows, r.uncertainty.grid_rows);
-  EXPECT_EQ(u.grid_std_px, r.uncertainty.projection_std_px);
+  EXPECT_EQ(u.projection_std_px, r.uncertainty.projection_std_px);
   EXPECT_EQ(u.projection_std_max_px, r.uncertainty.projection_std_max_px);
-  EXPECT_EQ(doc.raw, j);
+  // Nothing is lost: the document writes the JSON it was read from (compared as text reads
+  // back, where a non-finite number is null).
+  const auto text = [](const json& v) { return json::parse(v.dump()); };
+  EXPECT_EQ(text(json(doc)), text(j));
+  // Built from the result without JSON, it is the same document.
+  json direct = DocumentFromResult(r);
+  direct["id"] = "cal-0007";
+  EXPECT_EQ(text(direct), text(j));
 }
 
 TEST(CalibrationDocumentTest, UnusedViewsAndOptionalFields) {
@@ -117,8 +124,8 @@ TEST(CalibrationDocumentTest, UnusedViewsAndOptionalFields) {
   }
   j["intrinsics"].erase("k3");
   ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
-  EXPECT_FALSE(doc.uncertainty.present);
-  EXPECT_EQ(doc.uncertainty.CovarianceOrDiagonal().size(), 0);
+  EXPECT_FALSE(doc.uncertainty.ok);
+  EXPECT_EQ(doc.CovarianceOrDiagonal().size(), 0);
   EXPECT_EQ(doc.intrinsics.k3, 0.0);
   EXPECT_TRUE(doc.views.empty());
 }
@@ -129,9 +136,9 @@ TEST(CalibrationDocumentTest, WithoutCovarianceFallsBackToTheDiagonal) {
   CalibrationDocument doc;
   std::string error;
   ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
-  ASSERT_TRUE(doc.uncertainty.present);
-  EXPECT_FALSE(doc.uncertainty.has_covariance);
-  const Eigen::MatrixXd c = doc.uncertainty.CovarianceOrDiagonal();
+  ASSERT_TRUE(doc.uncertainty.ok);
+  EXPECT_FALSE(doc.HasCovariance());
+  const Eigen::MatrixXd c = doc.CovarianceOrDiagonal();
   const int n = static_cast<int>(Result().uncertainty.std.size());
   ASSERT_EQ(c.rows(), n);
   for (int i = 0; i < n; ++i) {
@@ -150,7 +157,8 @@ TEST(CalibrationDocumentTest, UncertaintyNotOkIsAbsentNotAnError) {
   CalibrationDocument doc;
   std::string error;
   ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
-  EXPECT_FALSE(doc.uncertainty.present);
+  EXPECT_FALSE(doc.uncertainty.ok);
+  EXPECT_EQ(doc.uncertainty.error, "no degrees of freedom left");
 }
 
 TEST(CalibrationDocumentTest, EveryMalformedFieldIsNamed) {
@@ -556,6 +564,81 @@ TEST(CalibrationDocumentGoldenTest, TheWriterWritesWhatItWroteBefore) {
       std::ofstream(kGoldenDir / ("calibration_" + name + ".json")) << doc.dump(2) << "\n";
     }
   }
+}
+
+// Every document written before that holds a calibration loads, and writes back the same
+// JSON; a failed one is refused naming why.
+TEST(CalibrationDocumentGoldenTest, DocumentsWrittenBeforeLoadAndWriteBackTheSame) {
+  int num_loaded = 0, num_refused = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(kGoldenDir)) {
+    const std::string name = entry.path().filename().string();
+    if (name.rfind("calibration_", 0) != 0 || entry.path().extension() != ".json") continue;
+    const json before = json::parse(ReadText(entry.path()));
+    CalibrationDocument doc;
+    std::string error;
+    const bool ok = CalibrationDocumentFromJson(before, &doc, &error);
+    if (before["usable"] == false) {
+      EXPECT_FALSE(ok) << name;
+      EXPECT_EQ(error.rfind("usable: false: the calibration failed (", 0), 0u)
+          << name << ": " << error;
+      ++num_refused;
+      continue;
+    }
+    ASSERT_TRUE(ok) << name << ": " << error;
+    const json after = json::parse(json(doc).dump());
+    EXPECT_EQ(after, before) << name << ": " << json::diff(before, after).dump(1);
+    ++num_loaded;
+  }
+  EXPECT_EQ(num_loaded, 10);
+  EXPECT_EQ(num_refused, 2);
+}
+
+// What the readers need, typed: the daemon's fields, the capture scheduler's, a failed
+// result's error (only the reader refuses a failed document; the writer writes it).
+TEST(CalibrationDocumentGoldenTest, TheTypedFieldsHoldWhatTheFilesSay) {
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(ReadCalibrationDocumentFile((kGoldenDir / "calibration_daemon_active.json").string(),
+                                          &doc, &error))
+      << error;
+  EXPECT_EQ(doc.id, "20261213T181600.000Z");
+  EXPECT_EQ(doc.activated_at, "2026-12-13T18:16:00.000Z");
+  EXPECT_EQ(doc.finished_at, "2026-12-13T18:15:00.123Z");
+  EXPECT_TRUE(doc.forced);
+  EXPECT_EQ(doc.method, "hybrid");
+  EXPECT_EQ(doc.verdict, "fail");
+  ASSERT_FALSE(doc.verdict_reasons.empty());
+  ASSERT_TRUE(doc.verdict_reasons[0].check.has_value());
+  EXPECT_EQ(doc.verdict_reasons[0].Message(), doc.verdict_reasons[0].check->message);
+  EXPECT_FALSE(doc.fixed_parameters.empty());
+  EXPECT_FALSE(doc.optimizer.history.empty());
+
+  ASSERT_TRUE(ReadCalibrationDocumentFile(
+      (kGoldenDir / "calibration_calibrate_replay.json").string(), &doc, &error))
+      << error;
+  ASSERT_TRUE(doc.capture.has_value());
+  EXPECT_EQ(doc.capture->frames_seen, 412);
+  EXPECT_EQ(doc.capture->rejected.at("redundant"), 270);
+  EXPECT_EQ(doc.capture->fps, 12.5);
+  ASSERT_TRUE(doc.views[1].capture.has_value());
+  EXPECT_EQ(doc.views[1].capture->frame, 107u);
+  EXPECT_EQ(doc.views[1].reason, "new cells 1 (top-left), tilt left");
+  EXPECT_FALSE(doc.outliers.views.empty());
+
+  ASSERT_TRUE(ReadCalibrationDocumentFile(
+      (kGoldenDir / "calibration_calibrate_images.json").string(), &doc, &error))
+      << error;
+  EXPECT_FALSE(doc.views[2].fitted);
+  EXPECT_EQ(doc.views[2].reason, "no board found");
+  EXPECT_TRUE(doc.views[3].fitted);
+
+  const auto results = GoldenResults();
+  const CalibrationResult& failed = results[6].second;
+  ASSERT_FALSE(failed.usable);
+  const CalibrationDocument written = DocumentFromResult(failed);
+  EXPECT_FALSE(written.usable);
+  EXPECT_EQ(written.termination, "invalid_input");
+  EXPECT_EQ(json(written)["error"], failed.error);
 }
 
 }  // namespace

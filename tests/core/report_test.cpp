@@ -70,8 +70,7 @@ TEST(ReportLayoutTest, ScaleAndFrame) {
   const PlotLayout one = ImagePlotLayout({800, 600}, ScaleOne());
   EXPECT_EQ(one.scale, 1.0);
   EXPECT_EQ(one.ToCanvas({0, 0}), cv::Point2d(one.frame.x, one.frame.y));
-  EXPECT_EQ(one.ToCanvas({799, 599}),
-            cv::Point2d(one.frame.x + 799, one.frame.y + 599));
+  EXPECT_EQ(one.ToCanvas({799, 599}), cv::Point2d(one.frame.x + 799, one.frame.y + 599));
 }
 
 TEST(ReportOptionsTest, ValidateNamesEveryViolation) {
@@ -107,7 +106,8 @@ TEST(ReportCoverageTest, ColouredDotsAtTheCornersAndNowhereElse) {
       if (Saturation(img.at<cv::Vec3b>(y, x)) < 40) continue;
       ++coloured;
       double nearest = 1e9;
-      for (const auto& c : corners) nearest = std::min(nearest, cv::norm(cv::Point2d(x, y) - l.ToCanvas(c)));
+      for (const auto& c : corners)
+        nearest = std::min(nearest, cv::norm(cv::Point2d(x, y) - l.ToCanvas(c)));
       ASSERT_LE(nearest, 4.5) << "coloured pixel at " << x << "," << y;
     }
   }
@@ -212,7 +212,8 @@ TEST(ReportViewErrorsTest, TheWorstViewHasTheLongestBar) {
   const int n = cv::connectedComponentsWithStats(mask, labels, stats, centroids) - 1;
   ASSERT_EQ(n, 4);
   std::vector<std::pair<int, int>> bars;  // (top, width), top to bottom = view order
-  for (int i = 1; i <= n; ++i) bars.push_back({stats.at<int>(i, cv::CC_STAT_TOP), stats.at<int>(i, cv::CC_STAT_WIDTH)});
+  for (int i = 1; i <= n; ++i)
+    bars.push_back({stats.at<int>(i, cv::CC_STAT_TOP), stats.at<int>(i, cv::CC_STAT_WIDTH)});
   std::sort(bars.begin(), bars.end());
   // Lengths proportional to the RMS, the worst view (1) the longest.
   for (int i = 0; i < 4; ++i) {
@@ -242,17 +243,20 @@ TEST(ReportUncertaintyTest, HeatMapInterpolatesTheGrid) {
     const cv::Point2d p = l.ToCanvas({u, v});
     return img.at<cv::Vec3b>(std::lround(p.y), std::lround(p.x));
   };
-  auto near = [](const cv::Vec3b& a, const cv::Vec3b& b) { return cv::norm(cv::Vec3i(a) - cv::Vec3i(b), cv::NORM_INF) <= 6; };
+  auto near = [](const cv::Vec3b& a, const cv::Vec3b& b) {
+    return cv::norm(cv::Vec3i(a) - cv::Vec3i(b), cv::NORM_INF) <= 6;
+  };
   // Bilinear between grid points (c 799/2, r 599/2), colour index = value / max * 255.
   auto expected = [&](double u, double v) {
     const double tx = u / 399.5, ty = v / 299.5;  // only the top-left cell is non-zero
     const double value = tx < 1 && ty < 1 ? (1 - tx) * (1 - ty) * 2.0 : 0.0;
     return lut.at<cv::Vec3b>(0, static_cast<int>(std::lround(value / 2.0 * 255)));
   };
-  for (const auto& [u, v] : {std::pair{199.75, 40.0}, std::pair{30.0, 40.0}, std::pair{300.0, 200.0},
-                             std::pair{600.0, 450.0}, std::pair{100.0, 500.0}}) {
-    EXPECT_TRUE(near(pixel(u, v), expected(u, v))) << u << "," << v << ": " << pixel(u, v)
-                                                   << " vs " << expected(u, v);
+  for (const auto& [u, v] :
+       {std::pair{199.75, 40.0}, std::pair{30.0, 40.0}, std::pair{300.0, 200.0},
+        std::pair{600.0, 450.0}, std::pair{100.0, 500.0}}) {
+    EXPECT_TRUE(near(pixel(u, v), expected(u, v)))
+        << u << "," << v << ": " << pixel(u, v) << " vs " << expected(u, v);
   }
   // The colours span the scale: the top-left corner is near the top of it.
   EXPECT_NE(pixel(300, 200), pixel(600, 450));
@@ -401,12 +405,14 @@ TEST(ReportInputTest, GateReasonsAreChecksWithAMessage) {
   ASSERT_TRUE(ReportInputFromDocument(doc, &in, &error)) << error;
   EXPECT_EQ(in.verdict_reasons.back(), "a plain string is a reason too");
 
+  // Anything else: the document codec refuses it, naming the entry.
   for (const json& bad : {json(5), json({{"figure", "views"}}), json({{"message", 3}})}) {
     j["verdict_reasons"] = {"ok", bad};
-    ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
-    EXPECT_FALSE(ReportInputFromDocument(doc, &in, &error)) << bad.dump();
-    EXPECT_EQ(error, "verdict_reasons[1]: must be a string or a check with a \"message\" string, "
-                     "got " + bad.dump());
+    EXPECT_FALSE(CalibrationDocumentFromJson(j, &doc, &error)) << bad.dump();
+    EXPECT_EQ(error,
+              "verdict_reasons[1]: must be a string or a check with a \"message\" string, "
+              "got " +
+                  bad.dump());
   }
   // Not an array at all: the document codec refuses it already.
   j["verdict_reasons"] = "views";
@@ -436,13 +442,14 @@ TEST(ReportInputTest, ObservedCornersGiveResiduals) {
   j["views"][0]["corners_px"].erase(0);
   ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
   EXPECT_FALSE(ReportInputFromDocument(doc, &in, &error));
-  EXPECT_NE(error.find("views[0].corners_px: view 'a.png': 8 observed corners, the 3x3 board has 9"),
-            std::string::npos)
+  EXPECT_NE(
+      error.find("views[0].corners_px: view 'a.png': 8 observed corners, the 3x3 board has 9"),
+      std::string::npos)
       << error;
-  j["views"][0]["corners_px"] = {{1, "x"}};
-  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
-  EXPECT_FALSE(ReportInputFromDocument(doc, &in, &error));
-  EXPECT_NE(error.find("views[0].corners_px: every entry must be [u, v]"), std::string::npos) << error;
+  j["views"][0]["corners_px"] = {{1, "x"}};  // not a point: the document codec refuses it
+  EXPECT_FALSE(CalibrationDocumentFromJson(j, &doc, &error));
+  EXPECT_NE(error.find("views[0].corners_px: every entry must be [u, v]"), std::string::npos)
+      << error;
 }
 
 TEST(ReportTest, BuildsFivePicturesAndASelfContainedPage) {
@@ -464,8 +471,9 @@ TEST(ReportTest, BuildsFivePicturesAndASelfContainedPage) {
     EXPECT_EQ(p.file_name, names[i]);
     EXPECT_FALSE(p.image.empty());
     EXPECT_EQ(p.image.type(), CV_8UC3);
-    const std::string img = "<img src=\"" + names[i] + "\" width=\"" + std::to_string(p.image.cols) +
-                            "\" height=\"" + std::to_string(p.image.rows) + "\"";
+    const std::string img = "<img src=\"" + names[i] + "\" width=\"" +
+                            std::to_string(p.image.cols) + "\" height=\"" +
+                            std::to_string(p.image.rows) + "\"";
     EXPECT_NE(report.html.find(img), std::string::npos) << img;
   }
   const std::string& h = report.html;
@@ -488,7 +496,8 @@ TEST(ReportTest, RefusesAMismatchedSample) {
   ReportInput in = OneView({});
   Report report;
   std::string error;
-  EXPECT_FALSE(BuildReport(in, cv::Mat(100, 100, CV_8UC1), "small.png", ReportOptions{}, &report, &error));
+  EXPECT_FALSE(
+      BuildReport(in, cv::Mat(100, 100, CV_8UC1), "small.png", ReportOptions{}, &report, &error));
   EXPECT_EQ(error, "sample image 'small.png' is 100x100, the calibration's images are 800x600");
   ReportOptions bad;
   bad.bar_row_px = 1;

@@ -78,8 +78,8 @@ CalibrationData RenderAndDetect(const CameraIntrinsics& camera, int num_views, u
     const BoardDetection d = DetectBoard(image, board, DetectorOptions{});
     EXPECT_TRUE(d.found) << "seed " << seed << " view " << i << ": " << d.message;
     if (d.found) {
-      data.views.push_back(CalibrationData::FullBoardView(board, "view" + std::to_string(i),
-                                                          d.corners_px));
+      data.views.push_back(
+          CalibrationData::FullBoardView(board, "view" + std::to_string(i), d.corners_px));
     }
   }
   return data;
@@ -100,7 +100,8 @@ TEST_F(RenderedVerificationTest, SameCameraIsOkAndTheDriftedOneIsDrifted) {
   const CameraIntrinsics drifted = Drifted(HalfManta());
   for (uint64_t seed : {11, 12}) {
     SCOPED_TRACE("seed " + std::to_string(seed));
-    const VerificationResult same = VerifyCalibration(*active_, RenderAndDetect(HalfManta(), 5, seed));
+    const VerificationResult same =
+        VerifyCalibration(*active_, RenderAndDetect(HalfManta(), 5, seed));
     ASSERT_TRUE(same.usable) << same.error;
     EXPECT_EQ(same.verdict, Verdict::kOk) << same.BriefReport();
     EXPECT_TRUE(same.refit.run) << same.refit.not_run_reason;
@@ -155,8 +156,7 @@ class SyntheticVerificationTest : public ::testing::Test {
     const BoardSpec board;
     const auto poses =
         testing::SyntheticPoses(camera, testing::MantaSize(), board, num_views, 100 + seed);
-    return testing::SyntheticData(camera, testing::MantaSize(), board, poses, noise_px,
-                                  200 + seed);
+    return testing::SyntheticData(camera, testing::MantaSize(), board, poses, noise_px, 200 + seed);
   }
   static CalibrationDocument* active_;
   static CalibrationDocument* precise_;  // from corners with kPreciseNoisePx
@@ -184,7 +184,8 @@ CameraIntrinsics FocalChangeWithProjectionDifference(double target_px) {
 
 TEST_F(SyntheticVerificationTest, SameCameraIsOkOverSeeds) {
   for (unsigned seed = 0; seed < 8; ++seed) {
-    const VerificationResult r = VerifyCalibration(*active_, Fresh(testing::SeedCamera(), 6, kNoisePx, seed));
+    const VerificationResult r =
+        VerifyCalibration(*active_, Fresh(testing::SeedCamera(), 6, kNoisePx, seed));
     ASSERT_TRUE(r.usable) << r.error;
     EXPECT_EQ(r.verdict, Verdict::kOk) << "seed " << seed << ": " << r.BriefReport();
     // The residual prediction holds: chi-square / dof within a few of its spread.
@@ -284,7 +285,7 @@ TEST_F(SyntheticVerificationTest, WithoutARefitTheResidualsDecide) {
 
 TEST_F(SyntheticVerificationTest, DiagonalCovarianceStillVerifies) {
   CalibrationDocument diagonal = *active_;
-  diagonal.uncertainty.has_covariance = false;
+  diagonal.uncertainty.covariance.resize(0, 0);  // only the std
   const VerificationResult same =
       VerifyCalibration(diagonal, Fresh(testing::SeedCamera(), 6, kNoisePx, 3));
   ASSERT_TRUE(same.usable) << same.error;
@@ -371,7 +372,9 @@ TEST_F(SyntheticVerificationTest, InvalidInputNamesWhatIsWrong) {
   VerificationOptions bad;
   bad.drifted_sigma = 2;
   r = VerifyCalibration(*active_, fresh, bad);
-  EXPECT_EQ(r.error, "verification.drifted_sigma = 2: must be finite and >= verification.degraded_sigma = 3");
+  EXPECT_EQ(
+      r.error,
+      "verification.drifted_sigma = 2: must be finite and >= verification.degraded_sigma = 3");
 }
 
 // ---------------------------------------------------------------------------------------
@@ -409,25 +412,80 @@ TEST(DecideVerdictTest, EachThresholdInBothDirections) {
     return Decide(f);
   };
   // Intrinsics: both significance and size must pass a level.
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = 100; f.b.projection_rms_px = o.drifted_projection_px * 0.99; }), Verdict::kDegraded);
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = 100; f.b.projection_rms_px = o.drifted_projection_px * 1.01; }), Verdict::kDrifted);
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = o.drifted_sigma * 0.99; f.b.projection_rms_px = 10; }), Verdict::kDegraded);
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = o.drifted_sigma * 1.01; f.b.projection_rms_px = 10; }), Verdict::kDrifted);
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = o.degraded_sigma * 0.99; f.b.projection_rms_px = 10; }), Verdict::kOk);
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = o.degraded_sigma * 1.01; f.b.projection_rms_px = 10; }), Verdict::kDegraded);
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = 100; f.b.projection_rms_px = o.degraded_projection_px * 0.99; }), Verdict::kOk);
-  EXPECT_EQ(with([&](Figures& f) { f.b.significance_sigma = 100; f.b.projection_rms_px = o.degraded_projection_px * 1.01; }), Verdict::kDegraded);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = 100;
+              f.b.projection_rms_px = o.drifted_projection_px * 0.99;
+            }),
+            Verdict::kDegraded);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = 100;
+              f.b.projection_rms_px = o.drifted_projection_px * 1.01;
+            }),
+            Verdict::kDrifted);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = o.drifted_sigma * 0.99;
+              f.b.projection_rms_px = 10;
+            }),
+            Verdict::kDegraded);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = o.drifted_sigma * 1.01;
+              f.b.projection_rms_px = 10;
+            }),
+            Verdict::kDrifted);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = o.degraded_sigma * 0.99;
+              f.b.projection_rms_px = 10;
+            }),
+            Verdict::kOk);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = o.degraded_sigma * 1.01;
+              f.b.projection_rms_px = 10;
+            }),
+            Verdict::kDegraded);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = 100;
+              f.b.projection_rms_px = o.degraded_projection_px * 0.99;
+            }),
+            Verdict::kOk);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.significance_sigma = 100;
+              f.b.projection_rms_px = o.degraded_projection_px * 1.01;
+            }),
+            Verdict::kDegraded);
   // Residuals with a refit: degraded at most.
-  EXPECT_EQ(with([&](Figures& f) { f.a.residual_ratio = o.residual_ratio_degraded * 0.99; }), Verdict::kOk);
-  EXPECT_EQ(with([&](Figures& f) { f.a.residual_ratio = o.residual_ratio_degraded * 1.01; }), Verdict::kDegraded);
+  EXPECT_EQ(with([&](Figures& f) { f.a.residual_ratio = o.residual_ratio_degraded * 0.99; }),
+            Verdict::kOk);
+  EXPECT_EQ(with([&](Figures& f) { f.a.residual_ratio = o.residual_ratio_degraded * 1.01; }),
+            Verdict::kDegraded);
   EXPECT_EQ(with([&](Figures& f) { f.a.residual_ratio = 1000; }), Verdict::kDegraded);
   // Residuals without a refit.
-  EXPECT_EQ(with([&](Figures& f) { f.b.run = false; f.a.residual_ratio = o.residual_ratio_degraded * 0.99; }), Verdict::kOk);
-  EXPECT_EQ(with([&](Figures& f) { f.b.run = false; f.a.residual_ratio = o.residual_ratio_degraded * 1.01; }), Verdict::kDegraded);
-  EXPECT_EQ(with([&](Figures& f) { f.b.run = false; f.a.residual_ratio = o.residual_ratio_drifted * 0.99; }), Verdict::kDegraded);
-  EXPECT_EQ(with([&](Figures& f) { f.b.run = false; f.a.residual_ratio = o.residual_ratio_drifted * 1.01; }), Verdict::kDrifted);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.run = false;
+              f.a.residual_ratio = o.residual_ratio_degraded * 0.99;
+            }),
+            Verdict::kOk);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.run = false;
+              f.a.residual_ratio = o.residual_ratio_degraded * 1.01;
+            }),
+            Verdict::kDegraded);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.run = false;
+              f.a.residual_ratio = o.residual_ratio_drifted * 0.99;
+            }),
+            Verdict::kDegraded);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.run = false;
+              f.a.residual_ratio = o.residual_ratio_drifted * 1.01;
+            }),
+            Verdict::kDrifted);
   // A refit's figures count only when it ran.
-  EXPECT_EQ(with([&](Figures& f) { f.b.run = false; f.b.significance_sigma = 100; f.b.projection_rms_px = 10; }), Verdict::kOk);
+  EXPECT_EQ(with([&](Figures& f) {
+              f.b.run = false;
+              f.b.significance_sigma = 100;
+              f.b.projection_rms_px = 10;
+            }),
+            Verdict::kOk);
 
   // Every rule that fired is listed.
   Figures f = Quiet();
@@ -437,8 +495,10 @@ TEST(DecideVerdictTest, EachThresholdInBothDirections) {
   reasons.clear();
   EXPECT_EQ(Decide(f, &reasons), Verdict::kDrifted);
   ASSERT_EQ(reasons.size(), 2u);
-  EXPECT_EQ(reasons[0].rfind("drifted: intrinsics differ at 50 sigma, projection 3 px RMS", 0), 0u) << reasons[0];
-  EXPECT_EQ(reasons[1].rfind("degraded: residuals 40x the predicted variance", 0), 0u) << reasons[1];
+  EXPECT_EQ(reasons[0].rfind("drifted: intrinsics differ at 50 sigma, projection 3 px RMS", 0), 0u)
+      << reasons[0];
+  EXPECT_EQ(reasons[1].rfind("degraded: residuals 40x the predicted variance", 0), 0u)
+      << reasons[1];
 }
 
 TEST(ChiSquareSignificanceTest, MatchesKnownTails) {
@@ -490,10 +550,14 @@ TEST(VerificationOptionsTest, ValidateNamesEveryViolation) {
   const auto e = o.Validate();
   ASSERT_EQ(e.size(), 7u);
   EXPECT_EQ(e[0], "verification.residual_ratio_degraded = 1: must be a finite number > 1");
-  EXPECT_EQ(e[1], "verification.residual_ratio_drifted = 0.5: must be finite and > verification.residual_ratio_degraded = 1");
+  EXPECT_EQ(e[1],
+            "verification.residual_ratio_drifted = 0.5: must be finite and > "
+            "verification.residual_ratio_degraded = 1");
   EXPECT_EQ(e[2], "verification.degraded_sigma = 0: must be a finite number > 0");
   EXPECT_EQ(e[3], "verification.degraded_projection_px = -2: must be a finite number >= 0");
-  EXPECT_EQ(e[4], "verification.drifted_projection_px = -3: must be finite and >= verification.degraded_projection_px = -2");
+  EXPECT_EQ(e[4],
+            "verification.drifted_projection_px = -3: must be finite and >= "
+            "verification.degraded_projection_px = -2");
   EXPECT_EQ(e[5], "verification.min_views_for_refit = 2: must be >= 3");
   EXPECT_EQ(e[6].rfind("verification.lm.", 0), 0u) << e[6];
   // Just inside every rule.
