@@ -1,6 +1,7 @@
 # commands: calibd's offline subcommands (calibrate, verify, report, export, probe, record)
 # and the `calibd` program, whose `run` is the daemon (daemon/run_command.h).
 add_library(calibd_commands STATIC
+  arguments.cpp
   calibrate_command.cpp
   export_command.cpp
   image_folder.cpp

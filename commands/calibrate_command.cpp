@@ -27,7 +27,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <map>
 #include <optional>
 #include <string>
 #include <vector>
@@ -36,13 +35,15 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "commands/arguments.h"
+#include "commands/commands.h"
+#include "commands/image_folder.h"
 #include "core/board_detector.h"
 #include "core/calibration.h"
+#include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
 #include "core/export.h"
 #include "runtime/atomic_file.h"
-#include "commands/commands.h"
-#include "commands/image_folder.h"
 #include "runtime/thread_pool.h"
 
 namespace calibd {
@@ -75,15 +76,17 @@ struct Args {
   bool quiet = false;
 };
 
-int UsageError(const std::string& message) {
-  std::fprintf(stderr, "calibd calibrate: %s\n%s", message.c_str(), kUsage);
-  return kExitUsage;
-}
+const CommandLineSpec kSpec = {
+    "calibrate",
+    kUsage,
+    {"--images", "--board", "--square-mm", "--out", "--method", "--particles", "--iterations",
+     "--seed", "--threads", "--paper-view", "--replay", "--fps"},
+    {"--quiet"},
+    {},  // checked below, once --replay is resolved
+    /*last_wins=*/true};
 
-int Failure(const std::string& message) {
-  std::fprintf(stderr, "calibd calibrate: %s\n", message.c_str());
-  return kExitFailure;
-}
+int UsageError(const std::string& message) { return calibd::UsageError(kSpec, message); }
+int Failure(const std::string& message) { return calibd::Failure(kSpec, message); }
 
 template <typename T>
 bool ParseNumber(const std::string& text, T* out) {
@@ -93,63 +96,50 @@ bool ParseNumber(const std::string& text, T* out) {
 }
 
 // Returns an error message, or nothing when the arguments parsed.
-std::optional<std::string> ParseArgs(const std::vector<std::string>& argv, Args* args) {
-  std::map<std::string, std::string> values;
-  for (size_t i = 0; i < argv.size(); ++i) {
-    const std::string& a = argv[i];
-    if (a == "--quiet") {
-      args->quiet = true;
-      continue;
-    }
-    static const char* kWithValue[] = {"--images",  "--board",      "--square-mm",  "--out",
-                                       "--method",  "--particles",  "--iterations", "--seed",
-                                       "--threads", "--paper-view", "--replay",     "--fps"};
-    if (std::find(std::begin(kWithValue), std::end(kWithValue), a) == std::end(kWithValue)) {
-      return "unknown option '" + a + "'";
-    }
-    if (i + 1 >= argv.size()) return "option " + a + " needs a value";
-    values[a] = argv[++i];
-  }
-  if (values.count("--images") && values.count("--replay")) {
+std::optional<std::string> ReadArgs(CommandLine values, Args* args) {
+  args->quiet = values.Flag("--quiet");
+  if (values.Has("--images") && values.Has("--replay")) {
     return std::string("--images and --replay exclude each other");
   }
-  if (values.count("--replay")) {
+  if (values.Has("--replay")) {
     args->replay = true;
-    values["--images"] = values["--replay"];
+    values.Set("--images", values.Value("--replay"));
   }
   for (const char* required : {"--images", "--board", "--square-mm", "--out"}) {
-    if (!values.count(required)) return std::string("missing ") + required;
+    if (!values.Has(required)) return std::string("missing ") + required;
   }
-  args->images = values["--images"];
-  if (values.count("--fps")) {
+  args->images = values.Value("--images");
+  if (values.Has("--fps")) {
     if (!args->replay) return std::string("--fps goes with --replay");
     double fps = 0;
     // The bound of the config's camera.fps: frame i is at i / fps s, which must stay finite.
-    if (!ParseNumber(values["--fps"], &fps) || !(fps >= 0.01 && fps <= 10000)) {
-      return "--fps '" + values["--fps"] + "': must be a number in [0.01, 10000]";
+    if (!ParseNumber(values.Value("--fps"), &fps) || !(fps >= 0.01 && fps <= 10000)) {
+      return "--fps '" + values.Value("--fps") + "': must be a number in [0.01, 10000]";
     }
     args->fps = fps;
   }
-  args->out = values["--out"];
+  args->out = values.Value("--out");
   std::string error;
-  if (!BoardSpec::ParseSize(values["--board"], &args->board.cols, &args->board.rows, &error)) {
+  if (!BoardSpec::ParseSize(values.Value("--board"), &args->board.cols, &args->board.rows,
+                            &error)) {
     return "--board: " + error;
   }
   double square = 0;
-  if (!ParseNumber(values["--square-mm"], &square) || !(square > 0) || !std::isfinite(square)) {
-    return "--square-mm '" + values["--square-mm"] + "': must be a number > 0";
+  if (!ParseNumber(values.Value("--square-mm"), &square) || !(square > 0) ||
+      !std::isfinite(square)) {
+    return "--square-mm '" + values.Value("--square-mm") + "': must be a number > 0";
   }
   args->board.square_mm = square;
-  if (values.count("--method") &&
-      !ParseCalibrationMethod(values["--method"], &args->calibration.method)) {
-    return "--method '" + values["--method"] + "': must be one of hybrid, qpso, paper, lm";
+  if (values.Has("--method") &&
+      !ParseCalibrationMethod(values.Value("--method"), &args->calibration.method)) {
+    return "--method '" + values.Value("--method") + "': must be one of hybrid, qpso, paper, lm";
   }
   auto int_option = [&](const char* name, auto* out, long long lo,
                         long long hi) -> std::optional<std::string> {
-    if (!values.count(name)) return std::nullopt;
+    if (!values.Has(name)) return std::nullopt;
     long long v = 0;
-    if (!ParseNumber(values[name], &v) || v < lo || v > hi) {
-      return std::string(name) + " '" + values[name] + "': must be an integer in [" +
+    if (!ParseNumber(values.Value(name), &v) || v < lo || v > hi) {
+      return std::string(name) + " '" + values.Value(name) + "': must be an integer in [" +
              std::to_string(lo) + ", " + std::to_string(hi) + "]";
     }
     *out = static_cast<std::remove_pointer_t<decltype(out)>>(v);
@@ -159,7 +149,7 @@ std::optional<std::string> ParseArgs(const std::vector<std::string>& argv, Args*
   if (auto e = int_option("--iterations", &args->calibration.iterations, 1, 100000)) return e;
   if (auto e = int_option("--seed", &args->calibration.seed, 0, (1LL << 62))) return e;
   if (auto e = int_option("--threads", &args->threads, 0, 256)) return e;
-  if (values.count("--paper-view")) {
+  if (values.Has("--paper-view")) {
     int view = 0;
     if (auto e = int_option("--paper-view", &view, 0, 1000000)) return e;
     if (args->calibration.method != CalibrationMethod::kPaper) {
@@ -211,11 +201,11 @@ void PrintAssessment(const CalibrationResult& r) {
   }
   const OutlierResult& o = r.outliers;
   if (o.run && o.ok) {
-    std::printf("outliers: %zu of %d corners (%.2f%%) and %zu of %zu views rejected; noise sigma "
-                "%.4f px, corner threshold %.4f px; RMS %.4f px before, %.4f px after\n",
-                o.corners.size(), o.num_corners_considered, 100.0 * o.CornerFraction(),
-                o.views.size(), o.view_used.size(), o.sigma_px, o.threshold_px, o.rms_before_px,
-                o.rms_after_px);
+    std::printf(
+        "outliers: %zu of %d corners (%.2f%%) and %zu of %zu views rejected; noise sigma "
+        "%.4f px, corner threshold %.4f px; RMS %.4f px before, %.4f px after\n",
+        o.corners.size(), o.num_corners_considered, 100.0 * o.CornerFraction(), o.views.size(),
+        o.view_used.size(), o.sigma_px, o.threshold_px, o.rms_before_px, o.rms_after_px);
     for (const auto& v : o.views) {
       std::printf("  view %s rejected: %s\n", v.image.c_str(), v.reason.c_str());
     }
@@ -244,12 +234,10 @@ void PrintAssessment(const CalibrationResult& r) {
 }  // namespace
 
 int RunCalibrateCommand(const std::vector<std::string>& argv) {
-  if (argv.size() == 1 && (argv[0] == "--help" || argv[0] == "-h")) {
-    std::printf("%s", kUsage);
-    return 0;
-  }
+  CommandLine line;
+  if (const auto status = ParseCommandLine(kSpec, argv, &line)) return *status;
   Args args;
-  if (auto error = ParseArgs(argv, &args)) return UsageError(*error);
+  if (auto error = ReadArgs(line, &args)) return UsageError(*error);
 
   const std::string dir_option = args.replay ? "--replay" : "--images";
   std::error_code ec;
@@ -356,7 +344,7 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
     data = scheduler->ToCalibrationData();
     if (data.views.empty()) {
       return Failure("the capture scheduler kept no view of " + std::to_string(files.size()) +
-                     " frames (" + nlohmann::json(scheduler->Guidance())["rejected"].dump() + ")");
+                     " frames (" + nlohmann::json(scheduler->Guidance().rejected).dump() + ")");
     }
   }
   if (data.views.empty()) {
@@ -386,52 +374,55 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
   if (!result.usable) return Failure("calibration failed: " + result.error);
 
   // The document: the core result plus every image, used or not, in name order.
-  nlohmann::json doc = result;
-  nlohmann::json views = nlohmann::json::array();
+  CalibrationDocument doc = DocumentFromResult(result);
+  std::vector<CalibrationDocumentView> views;
   size_t next_used = 0;
   if (scheduler) {
     // Replay: only the kept frames, each with the reason it was kept.
     const auto& kept = scheduler->kept();
-    for (size_t i = 0; i < kept.size() && i < doc["views"].size(); ++i) {
-      nlohmann::json v = doc["views"][i];
-      v["reason"] = kept[i].reason;
-      v["frame"] = kept[i].frame_id;
-      v["timestamp_s"] = kept[i].timestamp_s;
-      v["sharpness_per_px"] = kept[i].sharpness_per_px;
-      v["num_frames_averaged"] = kept[i].num_frames_averaged;
-      views.push_back(v);
+    for (size_t i = 0; i < kept.size() && i < doc.views.size(); ++i) {
+      CalibrationDocumentView v = doc.views[i];
+      v.reason = kept[i].reason;
+      v.capture =
+          CalibrationDocumentViewCapture{kept[i].frame_id, kept[i].timestamp_s,
+                                         kept[i].sharpness_per_px, kept[i].num_frames_averaged};
+      views.push_back(std::move(v));
     }
-    const nlohmann::json g = scheduler->Guidance();
-    doc["capture"] = {{"frames_seen", g["frames_seen"]},
-                      {"kept", g["kept"]},
-                      {"rejected", g["rejected"]},
-                      {"coverage", g["coverage"]},
-                      {"border_coverage", g["border_coverage"]},
-                      {"ready", g["ready"]},
-                      {"missing", g["missing"]},
-                      {"next_pose", g["next_pose"]},
-                      {"fps", args.fps}};
+    const CaptureGuidance g = scheduler->Guidance();
+    CalibrationDocumentCapture& c = doc.capture.emplace();
+    c.frames_seen = g.frames_seen;
+    c.kept = g.num_kept;
+    c.rejected = g.rejected;
+    c.coverage = g.coverage;
+    c.border_coverage = g.border_coverage;
+    c.ready = g.ready;
+    c.missing = g.missing;
+    c.next_pose = {g.next_pose.valid, g.next_pose.center_u_px, g.next_pose.center_v_px,
+                   g.next_pose.size,  g.next_pose.tilt_x_deg,  g.next_pose.tilt_y_deg,
+                   g.next_pose.text};
+    c.fps = args.fps;
   }
   for (const auto& e : entries) {
     if (scheduler) break;
     if (e.used) {
-      views.push_back(doc["views"][next_used++]);
+      views.push_back(doc.views[next_used++]);
     } else {
-      views.push_back({{"image", e.name}, {"used", false}, {"reason", e.reason}});
+      CalibrationDocumentView v;
+      v.name = e.name;
+      v.used = false;
+      v.reason = e.reason;
+      v.fitted = false;
+      views.push_back(std::move(v));
     }
   }
-  doc["views"] = views;
+  doc.views = std::move(views);
 
   const fs::path out_yaml = fs::path(out_json).replace_extension(".yaml");
   std::string error;
-  ExportCalibration yaml;
-  yaml.image_size = result.image_size;
-  yaml.intrinsics = result.intrinsics;
-  yaml.rms_px = result.rms_px;
-  yaml.method = CalibrationMethodName(result.method);
-  const bool yaml_ok = WriteFileAtomically(out_yaml.string(), ToOpenCvYaml(yaml), &error);
+  const bool yaml_ok = WriteFileAtomically(
+      out_yaml.string(), ToOpenCvYaml(ExportCalibrationFromDocument(doc)), &error);
   if (!yaml_ok) return Failure(error);
-  if (!WriteFileAtomically(out_json.string(), doc.dump(2) + "\n", &error)) {
+  if (!WriteFileAtomically(out_json.string(), nlohmann::json(doc).dump(2) + "\n", &error)) {
     fs::remove(out_yaml, ec);  // never leave half the output behind
     return Failure(error);
   }

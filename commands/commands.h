@@ -1,5 +1,6 @@
-// calibd's offline subcommands (`calibd run`, the daemon, is daemon/run_command.h). Each takes argv after the subcommand name and returns the process
-// exit status, from the table below (each command's --help lists the ones it uses).
+// calibd's offline subcommands (`calibd run`, the daemon, is daemon/run_command.h). Each takes argv
+// after the subcommand name and returns the process exit status, from the table below (each
+// command's --help lists the ones it uses).
 #pragma once
 
 #include <string>

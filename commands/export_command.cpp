@@ -8,14 +8,14 @@
 // calibration cannot be read or exported (nothing written), 2 usage error.
 #include <cstdio>
 #include <filesystem>
-#include <map>
 #include <string>
 #include <vector>
 
+#include "commands/arguments.h"
+#include "commands/commands.h"
 #include "core/calibration_document.h"
 #include "core/export.h"
 #include "runtime/atomic_file.h"
-#include "commands/commands.h"
 
 namespace calibd {
 namespace {
@@ -30,46 +30,31 @@ constexpr const char* kUsage =
     "  --format mrcal   mrcal .cameramodel (LENSMODEL_OPENCV5; refused when skew != 0)\n"
     "  --camera-name    camera_name of the ROS file (default \"camera\")\n";
 
-int UsageError(const std::string& message) {
-  std::fprintf(stderr, "calibd export: %s\n%s", message.c_str(), kUsage);
-  return 2;
-}
+const CommandLineSpec kSpec = {"export",
+                               kUsage,
+                               {"--calibration", "--format", "--out", "--camera-name"},
+                               {},
+                               {"--calibration", "--format", "--out"}};
 
-int Failure(const std::string& message) {
-  std::fprintf(stderr, "calibd export: %s\n", message.c_str());
-  return 1;
-}
+int UsageError(const std::string& message) { return calibd::UsageError(kSpec, message); }
+int Failure(const std::string& message) { return calibd::Failure(kSpec, message); }
 
 }  // namespace
 
 int RunExportCommand(const std::vector<std::string>& argv) {
-  if (argv.size() == 1 && (argv[0] == "--help" || argv[0] == "-h")) {
-    std::printf("%s", kUsage);
-    return 0;
-  }
-  std::map<std::string, std::string> values;
-  for (size_t i = 0; i < argv.size(); ++i) {
-    const std::string& a = argv[i];
-    if (a != "--calibration" && a != "--format" && a != "--out" && a != "--camera-name") {
-      return UsageError("unknown option '" + a + "'");
-    }
-    if (i + 1 >= argv.size()) return UsageError("option " + a + " needs a value");
-    if (values.count(a)) return UsageError("option " + a + " given twice");
-    values[a] = argv[++i];
-  }
-  for (const char* required : {"--calibration", "--format", "--out"}) {
-    if (!values.count(required)) return UsageError(std::string("missing ") + required);
-  }
+  CommandLine args;
+  if (const auto status = ParseCommandLine(kSpec, argv, &args)) return *status;
   ExportFormat format;
-  if (!ParseExportFormat(values["--format"], &format)) {
-    return UsageError("--format '" + values["--format"] + "': must be one of opencv, ros, mrcal");
+  if (!ParseExportFormat(args.Value("--format"), &format)) {
+    return UsageError("--format '" + args.Value("--format") +
+                      "': must be one of opencv, ros, mrcal");
   }
-  if (values.count("--camera-name") && format != ExportFormat::kRos) {
+  if (args.Has("--camera-name") && format != ExportFormat::kRos) {
     return UsageError("--camera-name goes with --format ros");
   }
-  const std::string camera_name = values.count("--camera-name") ? values["--camera-name"] : "camera";
-  const std::string& in_path = values["--calibration"];
-  const fs::path out_path(values["--out"]);
+  const std::string camera_name = args.ValueOr("--camera-name", "camera");
+  const std::string& in_path = args.Value("--calibration");
+  const fs::path out_path(args.Value("--out"));
 
   CalibrationDocument document;
   std::string error;
@@ -89,10 +74,9 @@ int RunExportCommand(const std::vector<std::string>& argv) {
   }
   if (!WriteFileAtomically(out_path.string(), text, &error)) return Failure(error);
   std::printf("wrote %s (%s, %dx%d, fx %.4f fy %.4f cx %.4f cy %.4f)\n", out_path.string().c_str(),
-              ExportFormatName(format), calibration.image_size.width,
-              calibration.image_size.height, calibration.intrinsics.fx_px,
-              calibration.intrinsics.fy_px, calibration.intrinsics.cx_px,
-              calibration.intrinsics.cy_px);
+              ExportFormatName(format), calibration.image_size.width, calibration.image_size.height,
+              calibration.intrinsics.fx_px, calibration.intrinsics.fy_px,
+              calibration.intrinsics.cx_px, calibration.intrinsics.cy_px);
   return 0;
 }
 

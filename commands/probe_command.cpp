@@ -7,6 +7,7 @@
 #include <spdlog/spdlog.h>
 #include <nlohmann/json.hpp>
 
+#include "commands/arguments.h"
 #include "commands/commands.h"
 #include "drivers/aravis_source.h"
 
@@ -28,24 +29,14 @@ constexpr const char* kProbeUsage =
 }  // namespace
 
 int RunProbeCommand(const std::vector<std::string>& args) {
-  std::string camera;
-  bool negotiate = false, json = false;
-  for (size_t i = 0; i < args.size(); ++i) {
-    if (args[i] == "--help" || args[i] == "-h") {
-      std::fputs(kProbeUsage, stdout);
-      return 0;
-    } else if (args[i] == "--camera" && i + 1 < args.size()) {
-      camera = args[++i];
-    } else if (args[i] == "--negotiate-packet-size") {
-      negotiate = true;
-    } else if (args[i] == "--json") {
-      json = true;
-    } else {
-      std::fprintf(stderr, "calibd probe: unknown or incomplete option '%s'\n%s", args[i].c_str(),
-                   kProbeUsage);
-      return 2;
-    }
-  }
+  static const CommandLineSpec kSpec = {
+      "probe",           kProbeUsage, {"--camera"}, {"--negotiate-packet-size", "--json"}, {},
+      /*last_wins=*/true};
+  CommandLine line;
+  if (const auto status = ParseCommandLine(kSpec, args, &line)) return *status;
+  const std::string camera = line.Value("--camera");
+  const bool negotiate = line.Flag("--negotiate-packet-size");
+  const bool json = line.Flag("--json");
   if (camera.empty()) {
     const std::vector<CameraIdentity> cameras = ListCameras();
     if (json) {

@@ -17,6 +17,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "commands/arguments.h"
 #include "commands/commands.h"
 #include "drivers/aravis_source.h"
 
@@ -48,29 +49,6 @@ constexpr const char* kRecordUsage =
     "\n"
     "Exit status: 0 all frames written, 1 camera unreachable or fewer frames than asked,\n"
     "2 usage error, 78 configuration error.\n";
-
-// Parses "--key value" pairs and the flags in `flags`. Returns false (and prints) on error.
-bool ParseArgs(const std::vector<std::string>& args, const std::vector<std::string>& keys,
-               const std::vector<std::string>& flags, std::map<std::string, std::string>* out,
-               const char* command) {
-  for (size_t i = 0; i < args.size(); ++i) {
-    const std::string& arg = args[i];
-    if (std::find(flags.begin(), flags.end(), arg) != flags.end()) {
-      (*out)[arg].assign(1, '1');  // (not = "1": GCC 12 -Wrestrict false positive)
-      continue;
-    }
-    if (std::find(keys.begin(), keys.end(), arg) == keys.end()) {
-      std::fprintf(stderr, "calibd %s: unknown option '%s'\n", command, arg.c_str());
-      return false;
-    }
-    if (i + 1 >= args.size()) {
-      std::fprintf(stderr, "calibd %s: option '%s' needs a value\n", command, arg.c_str());
-      return false;
-    }
-    (*out)[arg] = args[++i];
-  }
-  return true;
-}
 
 // Encodes frames as PNG on `num_threads` threads. TryPush() never waits: it refuses a frame
 // when kQueueCapacity frames already wait. Finish() returns the manifest entries of the files
@@ -176,34 +154,25 @@ bool ParseDouble(const std::string& text, double* value) {
 }  // namespace
 
 static int Record(const std::vector<std::string>& args) {
-  for (const auto& arg : args) {
-    if (arg == "--help" || arg == "-h") {
-      std::fputs(kRecordUsage, stdout);
-      return 0;
-    }
-  }
-  std::map<std::string, std::string> values;
-  if (!ParseArgs(args,
-                 {"--camera", "--frames", "--out", "--width", "--height", "--offset-x",
-                  "--offset-y", "--pixel-format", "--exposure-us", "--gain-db", "--fps",
-                  "--packet-size", "--buffers", "--max-seconds", "--writers"},
-                 {"--packet-socket"}, &values, "record")) {
-    std::fputs(kRecordUsage, stderr);
-    return 2;
-  }
-  for (const char* required : {"--camera", "--frames", "--out"}) {
-    if (!values.count(required)) {
-      std::fprintf(stderr, "calibd record: %s is required\n%s", required, kRecordUsage);
-      return 2;
-    }
-  }
+  static const CommandLineSpec kSpec = {
+      "record",
+      kRecordUsage,
+      {"--camera", "--frames", "--out", "--width", "--height", "--offset-x", "--offset-y",
+       "--pixel-format", "--exposure-us", "--gain-db", "--fps", "--packet-size", "--buffers",
+       "--max-seconds", "--writers"},
+      {"--packet-socket"},
+      {"--camera", "--frames", "--out"},
+      /*last_wins=*/true};
+  CommandLine values;
+  if (const auto status = ParseCommandLine(kSpec, args, &values)) return *status;
   AravisSourceOptions options;
-  options.camera = values["--camera"];
+  options.camera = values.Value("--camera");
   options.bayer_output = BayerOutput::kRaw;  // a recording keeps what the camera sent
   std::vector<std::string> errors;
   int num_frames = 0;
-  if (!ParseInt(values["--frames"], &num_frames) || num_frames <= 0) {
-    errors.push_back(fmt::format("--frames = '{}': must be an integer > 0", values["--frames"]));
+  if (!ParseInt(values.Value("--frames"), &num_frames) || num_frames <= 0) {
+    errors.push_back(
+        fmt::format("--frames = '{}': must be an integer > 0", values.Value("--frames")));
   }
   const std::map<std::string, int*> ints = {{"--width", &options.width},
                                             {"--height", &options.height},
@@ -211,37 +180,37 @@ static int Record(const std::vector<std::string>& args) {
                                             {"--offset-y", &options.offset_y},
                                             {"--buffers", &options.num_buffers}};
   for (const auto& [key, target] : ints) {
-    if (values.count(key) && !ParseInt(values[key], target)) {
-      errors.push_back(fmt::format("{} = '{}': must be an integer", key, values[key]));
+    if (values.Has(key) && !ParseInt(values.Value(key), target)) {
+      errors.push_back(fmt::format("{} = '{}': must be an integer", key, values.Value(key)));
     }
   }
   const std::map<std::string, double*> doubles = {{"--exposure-us", &options.exposure_us},
                                                   {"--gain-db", &options.gain_db},
                                                   {"--fps", &options.fps}};
   for (const auto& [key, target] : doubles) {
-    if (values.count(key) && !ParseDouble(values[key], target)) {
-      errors.push_back(fmt::format("{} = '{}': must be a number", key, values[key]));
+    if (values.Has(key) && !ParseDouble(values.Value(key), target)) {
+      errors.push_back(fmt::format("{} = '{}': must be a number", key, values.Value(key)));
     }
   }
-  if (values.count("--pixel-format")) options.pixel_format = values["--pixel-format"];
-  if (values.count("--packet-size") &&
-      !ParsePacketSize(values["--packet-size"], &options.packet_size_bytes)) {
+  if (values.Has("--pixel-format")) options.pixel_format = values.Value("--pixel-format");
+  if (values.Has("--packet-size") &&
+      !ParsePacketSize(values.Value("--packet-size"), &options.packet_size_bytes)) {
     errors.push_back(fmt::format(
         "--packet-size = '{}': must be 'auto' or a packet size in bytes such as 1500 or 8228",
-        values["--packet-size"]));
+        values.Value("--packet-size")));
   }
-  options.use_packet_socket = values.count("--packet-socket") > 0;
+  options.use_packet_socket = values.Has("--packet-socket");
   int num_writers = 2;
-  if (values.count("--writers") &&
-      (!ParseInt(values["--writers"], &num_writers) || num_writers < 1 || num_writers > 16)) {
+  if (values.Has("--writers") &&
+      (!ParseInt(values.Value("--writers"), &num_writers) || num_writers < 1 || num_writers > 16)) {
     errors.push_back(
-        fmt::format("--writers = '{}': must be an integer 1..16", values["--writers"]));
+        fmt::format("--writers = '{}': must be an integer 1..16", values.Value("--writers")));
   }
   double max_seconds = 0.0;
-  if (values.count("--max-seconds") &&
-      (!ParseDouble(values["--max-seconds"], &max_seconds) || !(max_seconds > 0.0))) {
+  if (values.Has("--max-seconds") &&
+      (!ParseDouble(values.Value("--max-seconds"), &max_seconds) || !(max_seconds > 0.0))) {
     errors.push_back(
-        fmt::format("--max-seconds = '{}': must be a number > 0", values["--max-seconds"]));
+        fmt::format("--max-seconds = '{}': must be a number > 0", values.Value("--max-seconds")));
   }
   for (const auto& e : options.Validate()) errors.push_back(e);
   if (!errors.empty()) {
@@ -249,7 +218,7 @@ static int Record(const std::vector<std::string>& args) {
     return 78;
   }
 
-  const std::filesystem::path out_dir(values["--out"]);
+  const std::filesystem::path out_dir(values.Value("--out"));
   std::error_code ec;
   std::filesystem::create_directories(out_dir, ec);
   if (ec) {

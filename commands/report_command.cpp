@@ -14,7 +14,6 @@
 // Exit status: 0 written, 1 runtime failure, 2 usage error.
 #include <cstdio>
 #include <filesystem>
-#include <map>
 #include <string>
 #include <vector>
 
@@ -22,11 +21,12 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "commands/arguments.h"
+#include "commands/commands.h"
 #include "core/board_detector.h"
 #include "core/calibration_document.h"
 #include "core/report.h"
 #include "runtime/atomic_file.h"
-#include "commands/commands.h"
 
 namespace calibd {
 namespace {
@@ -40,38 +40,18 @@ constexpr const char* kUsage =
     "                 undistorted sample view (without it: projected corners, no residuals,\n"
     "                 a distortion grid)\n";
 
-int UsageError(const std::string& message) {
-  std::fprintf(stderr, "calibd report: %s\n%s", message.c_str(), kUsage);
-  return 2;
-}
+const CommandLineSpec kSpec = {
+    "report", kUsage, {"--calibration", "--out", "--images"}, {}, {"--calibration", "--out"}};
 
-int Failure(const std::string& message) {
-  std::fprintf(stderr, "calibd report: %s\n", message.c_str());
-  return 1;
-}
+int Failure(const std::string& message) { return calibd::Failure(kSpec, message); }
 
 }  // namespace
 
 int RunReportCommand(const std::vector<std::string>& argv) {
-  if (argv.size() == 1 && (argv[0] == "--help" || argv[0] == "-h")) {
-    std::printf("%s", kUsage);
-    return 0;
-  }
-  std::map<std::string, std::string> values;
-  for (size_t i = 0; i < argv.size(); ++i) {
-    const std::string& a = argv[i];
-    if (a != "--calibration" && a != "--out" && a != "--images") {
-      return UsageError("unknown option '" + a + "'");
-    }
-    if (i + 1 >= argv.size()) return UsageError("option " + a + " needs a value");
-    if (values.count(a)) return UsageError("option " + a + " given twice");
-    values[a] = argv[++i];
-  }
-  for (const char* required : {"--calibration", "--out"}) {
-    if (!values.count(required)) return UsageError(std::string("missing ") + required);
-  }
-  const std::string& in_path = values["--calibration"];
-  const fs::path out_dir(values["--out"]);
+  CommandLine args;
+  if (const auto status = ParseCommandLine(kSpec, argv, &args)) return *status;
+  const std::string& in_path = args.Value("--calibration");
+  const fs::path out_dir(args.Value("--out"));
 
   CalibrationDocument document;
   std::string error;
@@ -86,8 +66,8 @@ int RunReportCommand(const std::vector<std::string>& argv) {
   cv::Mat sample;
   std::string sample_name;
   std::error_code ec;
-  if (values.count("--images")) {
-    const fs::path images(values["--images"]);
+  if (args.Has("--images")) {
+    const fs::path images(args.Value("--images"));
     if (!fs::is_directory(images, ec)) {
       return Failure("--images '" + images.string() + "': no such directory");
     }
@@ -105,8 +85,7 @@ int RunReportCommand(const std::vector<std::string>& argv) {
       }
       if (raw.channels() == 4) cv::cvtColor(raw, raw, cv::COLOR_BGRA2BGR);
       if (sample.empty() && raw.cols == input.image_size.width &&
-          raw.rows == input.image_size.height &&
-          (raw.depth() == CV_8U || raw.depth() == CV_16U)) {
+          raw.rows == input.image_size.height && (raw.depth() == CV_8U || raw.depth() == CV_16U)) {
         sample = raw;
         sample_name = view.name;
       }
@@ -121,9 +100,10 @@ int RunReportCommand(const std::vector<std::string>& argv) {
         ++not_found;
       }
     }
-    std::printf("%s: board detected in %d of %zu used views (%d images missing or unreadable, "
-                "%d without a board)\n",
-                images.string().c_str(), detected, input.views.size(), missing, not_found);
+    std::printf(
+        "%s: board detected in %d of %zu used views (%d images missing or unreadable, "
+        "%d without a board)\n",
+        images.string().c_str(), detected, input.views.size(), missing, not_found);
   }
 
   Report report;

@@ -18,7 +18,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <map>
 #include <optional>
 #include <string>
 #include <vector>
@@ -27,12 +26,13 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "commands/arguments.h"
+#include "commands/commands.h"
+#include "commands/image_folder.h"
 #include "core/board_detector.h"
 #include "core/calibration_document.h"
 #include "core/verification.h"
 #include "runtime/atomic_file.h"
-#include "commands/commands.h"
-#include "commands/image_folder.h"
 
 namespace calibd {
 namespace {
@@ -57,45 +57,29 @@ struct Args {
   bool quiet = false;
 };
 
-int UsageError(const std::string& message) {
-  std::fprintf(stderr, "calibd verify: %s\n%s", message.c_str(), kUsage);
-  return 2;
-}
+const CommandLineSpec kSpec = {"verify",
+                               kUsage,
+                               {"--images", "--calibration", "--out", "--board", "--square-mm"},
+                               {"--quiet"},
+                               {"--images", "--calibration"},
+                               /*last_wins=*/true};
 
-int Failure(const std::string& message) {
-  std::fprintf(stderr, "calibd verify: %s\n", message.c_str());
-  return 1;
-}
+int UsageError(const std::string& message) { return calibd::UsageError(kSpec, message); }
+int Failure(const std::string& message) { return calibd::Failure(kSpec, message); }
 
-std::optional<std::string> ParseArgs(const std::vector<std::string>& argv, Args* args) {
-  std::map<std::string, std::string> values;
-  for (size_t i = 0; i < argv.size(); ++i) {
-    const std::string& a = argv[i];
-    if (a == "--quiet") {
-      args->quiet = true;
-      continue;
-    }
-    static const char* kWithValue[] = {"--images", "--calibration", "--out", "--board",
-                                       "--square-mm"};
-    if (std::find(std::begin(kWithValue), std::end(kWithValue), a) == std::end(kWithValue)) {
-      return "unknown option '" + a + "'";
-    }
-    if (i + 1 >= argv.size()) return "option " + a + " needs a value";
-    values[a] = argv[++i];
-  }
-  for (const char* required : {"--images", "--calibration"}) {
-    if (!values.count(required)) return std::string("missing ") + required;
-  }
-  args->images = values["--images"];
-  args->calibration = values["--calibration"];
-  if (values.count("--out")) {
-    args->out = values["--out"];
+// Returns an error message, or nothing when the arguments hold together.
+std::optional<std::string> ReadArgs(const CommandLine& line, Args* args) {
+  args->quiet = line.Flag("--quiet");
+  args->images = line.Value("--images");
+  args->calibration = line.Value("--calibration");
+  if (line.Has("--out")) {
+    args->out = line.Value("--out");
     if (fs::path(args->out).extension() != ".json") {
       return "--out '" + args->out + "': must name a .json file";
     }
   }
-  if (values.count("--board")) args->board = values["--board"];
-  if (values.count("--square-mm")) args->square_mm = values["--square-mm"];
+  if (line.Has("--board")) args->board = line.Value("--board");
+  if (line.Has("--square-mm")) args->square_mm = line.Value("--square-mm");
   return std::nullopt;
 }
 
@@ -126,27 +110,29 @@ void PrintFigures(const VerificationResult& r) {
   const RefitCheck& b = r.refit;
   const VerificationOptions& o = r.options;
   std::printf("\nverdict: %s\n", VerdictName(r.verdict));
-  std::printf("residuals, intrinsics fixed (%d views, %d corners): RMS %.4f px, predicted %.4f px\n",
-              a.num_views, a.num_points, a.rms_px, a.predicted_rms_px);
+  std::printf(
+      "residuals, intrinsics fixed (%d views, %d corners): RMS %.4f px, predicted %.4f px\n",
+      a.num_views, a.num_points, a.rms_px, a.predicted_rms_px);
   std::printf("  ratio %.3g (measured / predicted variance; degraded at >= %g", a.residual_ratio,
               o.residual_ratio_degraded);
   if (!b.run) std::printf(", drifted at >= %g without a refit", o.residual_ratio_drifted);
   std::printf(")\n");
   if (b.run) {
-    std::printf("intrinsics refitted on the fresh views (RMS %.4f px), %s covariance:\n",
-                b.rms_px, b.covariance_source.c_str());
-    std::printf("  %-5s %14s %14s %12s %10s %8s\n", "", "active", "fresh", "difference",
-                "std", "z");
+    std::printf("intrinsics refitted on the fresh views (RMS %.4f px), %s covariance:\n", b.rms_px,
+                b.covariance_source.c_str());
+    std::printf("  %-5s %14s %14s %12s %10s %8s\n", "", "active", "fresh", "difference", "std",
+                "z");
     for (const auto& p : b.parameters) {
-      std::printf("  %-5s %14.6g %14.6g %12.4g %10.3g %8.2f\n", p.name.c_str(), p.active,
-                  p.fresh, p.difference, p.combined_std, p.z);
+      std::printf("  %-5s %14.6g %14.6g %12.4g %10.3g %8.2f\n", p.name.c_str(), p.active, p.fresh,
+                  p.difference, p.combined_std, p.z);
     }
     std::printf("  difference: %.3g sigma (chi2 %.4g, %d dof; degraded >= %g, drifted >= %g)\n",
                 b.significance_sigma, b.chi2, b.dof, o.degraded_sigma, o.drifted_sigma);
-    std::printf("  projection difference over the image: %.4f px RMS, %.4f px max "
-                "(degraded >= %g px, drifted >= %g px)\n",
-                b.projection_rms_px, b.projection_max_px, o.degraded_projection_px,
-                o.drifted_projection_px);
+    std::printf(
+        "  projection difference over the image: %.4f px RMS, %.4f px max "
+        "(degraded >= %g px, drifted >= %g px)\n",
+        b.projection_rms_px, b.projection_max_px, o.degraded_projection_px,
+        o.drifted_projection_px);
   } else {
     std::printf("no intrinsics refit: %s\n", b.not_run_reason.c_str());
   }
@@ -156,12 +142,10 @@ void PrintFigures(const VerificationResult& r) {
 }  // namespace
 
 int RunVerifyCommand(const std::vector<std::string>& argv) {
-  if (argv.size() == 1 && (argv[0] == "--help" || argv[0] == "-h")) {
-    std::printf("%s", kUsage);
-    return 0;
-  }
+  CommandLine line;
+  if (const auto status = ParseCommandLine(kSpec, argv, &line)) return *status;
   Args args;
-  if (auto error = ParseArgs(argv, &args)) return UsageError(*error);
+  if (auto error = ReadArgs(line, &args)) return UsageError(*error);
 
   CalibrationDocument active;
   std::string error;
@@ -217,9 +201,9 @@ int RunVerifyCommand(const std::vector<std::string>& argv) {
     if (!args.quiet) {
       std::printf("%-28s %s\n", name.c_str(), reason.empty() ? "board found" : reason.c_str());
     }
-    images.push_back(reason.empty() ? nlohmann::json{{"image", name}, {"used", true}}
-                                    : nlohmann::json{{"image", name}, {"used", false},
-                                                     {"reason", reason}});
+    images.push_back(reason.empty()
+                         ? nlohmann::json{{"image", name}, {"used", true}}
+                         : nlohmann::json{{"image", name}, {"used", false}, {"reason", reason}});
   }
   if (data.views.empty()) {
     return Failure("no board (" + std::to_string(board.cols) + "x" + std::to_string(board.rows) +

@@ -13,7 +13,8 @@
 // Each test case makes its kind and sends each of its documents through report (exit 0, the page
 // shows the verdict and every reason), export in each format (exit 0; mrcal refuses a skewed camera
 // by design) and verify against the views it was made from (exit 0, 10 or 11: a verdict, and the
-// document written).
+// document written). And the document codec (core/calibration_document.h) reads each one and
+// writes back the same JSON: nothing a program writes is lost when a document is loaded.
 #include <unistd.h>
 
 #include <filesystem>
@@ -27,6 +28,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "core/calibration_document.h"
 #include "core/quality_gate.h"
 #include "tests/commands/calibd_process.h"
 #include "tests/daemon/daemon_harness.h"
@@ -144,6 +146,16 @@ class ResultRoundTripTest : public ::testing::TestWithParam<std::string> {
     return m;
   }
 
+  // The codec: loads it, and writes back the JSON it read.
+  void Codec(const fs::path& document) {
+    const json before = json::parse(Read(document));
+    CalibrationDocument doc;
+    std::string error;
+    ASSERT_TRUE(CalibrationDocumentFromJson(before, &doc, &error)) << error;
+    const json after = json::parse(json(doc).dump());
+    EXPECT_EQ(after, before) << json::diff(before, after).dump(1);
+  }
+
   // report: exit 0, the page shows the verdict and every reason.
   void Report(const fs::path& document, const std::string& tag) {
     const json doc = json::parse(Read(document));
@@ -208,6 +220,7 @@ TEST_P(ResultRoundTripTest, ReportExportAndVerifyReadIt) {
     ASSERT_TRUE(fs::exists(document)) << made.output;
     EXPECT_EQ(json::parse(Read(document)).value("verdict", ""), passes ? "pass" : "fail");
     const std::string tag = "document" + std::to_string(i);
+    Codec(document);
     Report(document, tag);
     Export(document, tag);
     Verify(document, made.images, tag);
