@@ -7,3 +7,6 @@ calibd_add_tests(LABEL integration TIMEOUT 900 LIBS calibd_commands calibd_rende
   result_round_trip_test
   verify_command_test
 )
+calibd_add_tests(LABEL unit TIMEOUT 60 LIBS calibd_commands TESTS
+  arguments_test
+)
