@@ -11,7 +11,9 @@ add_library(calibd_commands STATIC
   verify_command.cpp
 )
 target_compile_options(calibd_commands PRIVATE ${CALIBD_WARNINGS})
-target_link_libraries(calibd_commands PUBLIC calibd_core calibd_drivers calibd_runtime)
+# probe and record log through spdlog (its fmt), which no public header exposes.
+target_link_libraries(calibd_commands PUBLIC calibd_core calibd_drivers calibd_runtime
+                      PRIVATE spdlog::spdlog)
 
 add_executable(calibd calibd_main.cpp)
 target_compile_options(calibd PRIVATE ${CALIBD_WARNINGS})
