@@ -2,6 +2,7 @@
 # and the `calibd` program, whose `run` is the daemon (daemon/run_command.h). probe and record
 # log through spdlog (PRIVATE).
 add_library(calibd_commands STATIC
+  arguments.cpp
   calibrate_command.cpp
   export_command.cpp
   image_folder.cpp
