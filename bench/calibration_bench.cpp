@@ -23,10 +23,10 @@ namespace {
 const CalibrationData& Data() {
   static const CalibrationData data = [] {
     const BoardSpec board;
-    const auto poses = testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(),
-                                               board, 15, 11);
-    return testing::SyntheticData(testing::SeedCamera(), testing::MantaSize(), board, poses,
-                                  0.1, 2);
+    const auto poses =
+        testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, 15, 11);
+    return testing::SyntheticData(testing::SeedCamera(), testing::MantaSize(), board, poses, 0.1,
+                                  2);
   }();
   return data;
 }
@@ -105,11 +105,10 @@ void BM_Calibrate(benchmark::State& state) {
   state.SetLabel(CalibrationMethodName(method));
 }
 BENCHMARK(BM_Calibrate)
-    ->ArgsProduct({{static_cast<int>(CalibrationMethod::kPaper),
-                    static_cast<int>(CalibrationMethod::kQpso),
-                    static_cast<int>(CalibrationMethod::kHybrid),
-                    static_cast<int>(CalibrationMethod::kLm)},
-                   {1, 2}})
+    ->ArgsProduct(
+        {{static_cast<int>(CalibrationMethod::kPaper), static_cast<int>(CalibrationMethod::kQpso),
+          static_cast<int>(CalibrationMethod::kHybrid), static_cast<int>(CalibrationMethod::kLm)},
+         {1, 2}})
     ->ArgNames({"method", "threads"})
     ->Unit(benchmark::kMillisecond)
     ->MinTime(2.0);

@@ -45,7 +45,9 @@ Percentiles Measure(calibd::ControlClient& client, int n) {
     us.push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
   }
   std::sort(us.begin(), us.end());
-  auto at = [&](double q) { return us.empty() ? 0.0 : us[std::min(us.size() - 1, size_t(q * us.size()))]; };
+  auto at = [&](double q) {
+    return us.empty() ? 0.0 : us[std::min(us.size() - 1, size_t(q * us.size()))];
+  };
   p.p50 = at(0.50);
   p.p90 = at(0.90);
   p.p99 = at(0.99);
@@ -54,11 +56,11 @@ Percentiles Measure(calibd::ControlClient& client, int n) {
 }
 
 void Print(const char* phase, const Percentiles& p, const json& status) {
-  std::printf("%-12s p50 %7.0f us  p90 %7.0f us  p99 %7.0f us  max %7.0f us  failures %d"
-              "  (state %s, fps %.1f, frames %d)\n",
-              phase, p.p50, p.p90, p.p99, p.max, p.failures,
-              status.value("state", "?").c_str(), status["camera"].value("fps", 0.0),
-              status["camera"].value("frames", 0));
+  std::printf(
+      "%-12s p50 %7.0f us  p90 %7.0f us  p99 %7.0f us  max %7.0f us  failures %d"
+      "  (state %s, fps %.1f, frames %d)\n",
+      phase, p.p50, p.p90, p.p99, p.max, p.failures, status.value("state", "?").c_str(),
+      status["camera"].value("fps", 0.0), status["camera"].value("frames", 0));
 }
 
 }  // namespace
@@ -71,8 +73,8 @@ int main(int argc, char** argv) {
   calibd::testing::TempDir dir("bench-status");
   json config = calibd::testing::ReplayConfig(dir.path());
   // A long optimisation, so that the calibrating phase is measured while QPSO runs.
-  config["calibration"] = {{"method", "qpso"}, {"particles", 50}, {"iterations", 100000},
-                           {"seed", 1}};
+  config["calibration"] = {
+      {"method", "qpso"}, {"particles", 50}, {"iterations", 100000}, {"seed", 1}};
   const std::string socket = config["control"]["socket"];
   calibd::testing::DaemonProcess daemon(calibd::testing::WriteConfig(dir.path(), config),
                                         dir / "daemon.log");
@@ -118,10 +120,10 @@ int main(int argc, char** argv) {
   // Cancellation: the reply comes once the worker has stopped (state idle).
   const auto t0 = std::chrono::steady_clock::now();
   const json cancelled = Call(*client, "cancel");
-  std::printf("cancel during QPSO: %.1f ms until the worker had stopped (reply %s)\n",
-              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
-                  .count(),
-              cancelled.value("state", "?").c_str());
+  std::printf(
+      "cancel during QPSO: %.1f ms until the worker had stopped (reply %s)\n",
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count(),
+      cancelled.value("state", "?").c_str());
   done = true;
   reader.join();
   daemon.Signal(SIGTERM);

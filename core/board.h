@@ -17,8 +17,8 @@ namespace calibd {
 // Canonical corner order: row-major, index = row * cols + col, so corner i sits at
 // (col * square_mm, row * square_mm, 0).
 struct BoardSpec {
-  int cols = 11;           // inner corners per row, >= 3
-  int rows = 8;            // inner corners per column, >= 3
+  int cols = 11;            // inner corners per row, >= 3
+  int rows = 8;             // inner corners per column, >= 3
   double square_mm = 30.0;  // side of one square, mm, > 0
 
   int NumCorners() const { return cols * rows; }

@@ -121,9 +121,11 @@ void RunPaper(const CalibrationData& data, const CalibrationOptions& options,
   const IntrinsicsMask mask = IntrinsicsMask::Paper9();
   const std::vector<int> free = mask.FreeIndices();
   // The training views (all, or the chosen subset).
-  const CalibrationData training = options.paper_views.empty() ? data : data.Subset(options.paper_views);
+  const CalibrationData training =
+      options.paper_views.empty() ? data : data.Subset(options.paper_views);
   const std::vector<Pose> training_poses =
-      options.paper_views.empty() ? poses : CalibrationData::SelectViews(poses, options.paper_views);
+      options.paper_views.empty() ? poses
+                                  : CalibrationData::SelectViews(poses, options.paper_views);
   result->training_views = options.paper_views;
   ReprojectionEvaluator evaluator;
   evaluator.Linearize(training, start, training_poses, ReprojectionEvaluator::Mode::kFixedPoses);
@@ -190,7 +192,8 @@ void RunPaper(const CalibrationData& data, const CalibrationOptions& options,
   }
   const Params best = to_params(s.best_x.data());
   result->intrinsics = CameraIntrinsics::FromArray(best.data());
-  result->training_rms_px = std::sqrt(evaluator.Sse(best.data()) / std::max(1, evaluator.NumPoints()));
+  result->training_rms_px =
+      std::sqrt(evaluator.Sse(best.data()) / std::max(1, evaluator.NumPoints()));
   result->sse_px2 = TotalSse(data, result->intrinsics, poses);
   FillViews(data, result->intrinsics, poses, result);
   result->usable = true;
@@ -340,7 +343,7 @@ std::vector<std::string> CalibrationOptions::Validate() const {
   c.InRange("box_gn_multiple", box_gn_multiple, 1e-9, 1e9, "must be > 0");
   c.InRange("box_floor_sigma", box_floor_sigma, 1e-9, 1e9, "must be > 0");
   c.InRange("paper_box.focal_fraction", paper_box.focal_fraction, 1e-9, 1 - 1e-9,
-             "must be in (0, 1)");
+            "must be in (0, 1)");
   c.InRange("paper_box.skew_px", paper_box.skew_px, 0, 1e9, "must be >= 0");
   c.InRange("paper_box.principal_px", paper_box.principal_px, 0, 1e9, "must be >= 0");
   c.InRange("paper_box.radial", paper_box.radial, 0, 1e9, "must be >= 0");
@@ -376,7 +379,8 @@ std::string CalibrationResult::BriefReport() const {
     out += buf;
   }
   if (outliers.run && (!outliers.corners.empty() || !outliers.views.empty())) {
-    std::snprintf(buf, sizeof(buf), "; %zu outlier corner(s) and %zu view(s) rejected (RMS %.4f px before)",
+    std::snprintf(buf, sizeof(buf),
+                  "; %zu outlier corner(s) and %zu view(s) rejected (RMS %.4f px before)",
                   outliers.corners.size(), outliers.views.size(), outliers.rms_before_px);
     out += buf;
   }
@@ -498,19 +502,19 @@ CalibrationResult CalibrateImpl(const CalibrationData& data, const CalibrationOp
 
   // LM: the whole of kLm, the polish of kHybrid.
   const auto tl = Clock::now();
-  const LmSummary lm = RefineLm(
-      data, options.FreeParameters(), options.lm, &current, &poses, stop,
-      [&](int iteration, double sse) {
-        const Params p = current.ToArray();
-        if (callback) {
-          callback({"lm", iteration, options.lm.max_iterations, sse, p, 0});
-        }
-      });
+  const LmSummary lm =
+      RefineLm(data, options.FreeParameters(), options.lm, &current, &poses, stop,
+               [&](int iteration, double sse) {
+                 const Params p = current.ToArray();
+                 if (callback) {
+                   callback({"lm", iteration, options.lm.max_iterations, sse, p, 0});
+                 }
+               });
   result.lm_wall_s = SecondsSince(tl);
   result.lm_report = lm.BriefReport();
   result.num_evaluations += lm.num_evaluations;
-  result.history.push_back({"lm", lm.iterations, lm.final_sse_px2, current.ToArray(),
-                            result.num_evaluations});
+  result.history.push_back(
+      {"lm", lm.iterations, lm.final_sse_px2, current.ToArray(), result.num_evaluations});
   result.termination = FromLm(lm.termination);
   if (!lm.usable) {
     result.error = "Levenberg-Marquardt failed: " + lm.error;
@@ -526,10 +530,10 @@ CalibrationResult CalibrateImpl(const CalibrationData& data, const CalibrationOp
 
 // What the steps after the fit work on: the data without outliers and the fit to them.
 struct Refined {
-  CalibrationData clean;           // used views and corners
-  std::vector<int> used_views;     // their indices into the data
-  IntrinsicsMask mask;             // estimated parameters (after fixing)
-  std::vector<Pose> poses;         // per used view
+  CalibrationData clean;        // used views and corners
+  std::vector<int> used_views;  // their indices into the data
+  IntrinsicsMask mask;          // estimated parameters (after fixing)
+  std::vector<Pose> poses;      // per used view
 };
 
 int ParamIndex(const std::string& name) {
@@ -570,8 +574,8 @@ void FixUndetermined(const CalibrationOptions& options, std::stop_token stop, Re
           index = i;
           char buf[240];
           std::snprintf(buf, sizeof(buf),
-                        "std %.3g > %g x |estimate %.3g|: the data cannot tell it from 0",
-                        sd, options.fixing.max_relative_std, est);
+                        "std %.3g > %g x |estimate %.3g|: the data cannot tell it from 0", sd,
+                        options.fixing.max_relative_std, est);
           fix = {name, 0.0, est, sd, buf};
         }
       }
@@ -585,7 +589,8 @@ void FixUndetermined(const CalibrationOptions& options, std::stop_token stop, Re
     std::vector<Pose> poses = w->poses;
     const LmSummary s = RefineLm(w->clean, mask, options.lm, &trial, &poses, stop);
     if (!s.usable) {
-      result->error = "refit with " + fix.name + " fixed failed (kept it estimated): " + s.BriefReport();
+      result->error =
+          "refit with " + fix.name + " fixed failed (kept it estimated): " + s.BriefReport();
       return;
     }
     result->fixed_parameters.push_back(fix);
@@ -604,7 +609,8 @@ void Refine(const CalibrationData& data, const CalibrationOptions& options, std:
   CameraIntrinsics k = result->intrinsics;
   if (options.outliers.enabled) {
     const auto t0 = Clock::now();
-    result->outliers = RejectOutliers(data, w->mask, options.outliers, options.lm, &k, &poses, stop);
+    result->outliers =
+        RejectOutliers(data, w->mask, options.outliers, options.lm, &k, &poses, stop);
     result->outliers_wall_s = SecondsSince(t0);
     if (!result->outliers.ok) {
       // Keep the fit to everything; the gate sees no rejection, the report says why.

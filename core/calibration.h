@@ -61,8 +61,8 @@ namespace calibd {
 enum class CalibrationMethod { kPaper, kQpso, kLm, kHybrid };
 inline constexpr internal::EnumName<CalibrationMethod> kCalibrationMethodNames[] = {
     {CalibrationMethod::kPaper, "paper"},
-                                                 {CalibrationMethod::kQpso, "qpso"},
-                                                 {CalibrationMethod::kLm, "lm"},
+    {CalibrationMethod::kQpso, "qpso"},
+    {CalibrationMethod::kLm, "lm"},
     {CalibrationMethod::kHybrid, "hybrid"}};
 CALIBD_ENUM_JSON(CalibrationMethod, kCalibrationMethodNames)
 const char* CalibrationMethodName(CalibrationMethod method);
@@ -198,8 +198,8 @@ struct ViewResult {
   // the final intrinsics and rms_px is over all its corners.
   bool used = true;
   std::string reason;
-  int num_points = 0;             // corners used (all of a rejected view's)
-  int num_corners_rejected = 0;   // rejected as outlier corners
+  int num_points = 0;            // corners used (all of a rejected view's)
+  int num_corners_rejected = 0;  // rejected as outlier corners
   double rms_px = 0.0;
   Pose pose;  // cam_from_board
   // The observed corners, canonical order, when the view holds every corner of the board
@@ -227,10 +227,10 @@ enum class CalibrationTermination {
 };
 inline constexpr internal::EnumName<CalibrationTermination> kCalibrationTerminationNames[] = {
     {CalibrationTermination::kNotRun, "not_run"},
-                              {CalibrationTermination::kConverged, "converged"},
-                              {CalibrationTermination::kMaxIterations, "max_iterations"},
-                              {CalibrationTermination::kCancelled, "cancelled"},
-                              {CalibrationTermination::kInvalidInput, "invalid_input"},
+    {CalibrationTermination::kConverged, "converged"},
+    {CalibrationTermination::kMaxIterations, "max_iterations"},
+    {CalibrationTermination::kCancelled, "cancelled"},
+    {CalibrationTermination::kInvalidInput, "invalid_input"},
     {CalibrationTermination::kFailed, "failed"}};
 CALIBD_ENUM_JSON(CalibrationTermination, kCalibrationTerminationNames)
 
@@ -294,11 +294,11 @@ struct CalibrationResult {
 // (core/calibration_document.h, which holds the one writer and reader of the schema).
 void to_json(nlohmann::json& j, const CalibrationResult& result);
 
-// Calibrates from `data` (see the file comment for the steps). Never throws or aborts on bad input: invalid options or data give
-// kInvalidInput with every reason in `error`. QPSO evaluations run on `executor` (nullptr:
-// inline); the result is bit-identical for any executor.
+// Calibrates from `data` (see the file comment for the steps). Never throws or aborts on bad input:
+// invalid options or data give kInvalidInput with every reason in `error`. QPSO evaluations run on
+// `executor` (nullptr: inline); the result is bit-identical for any executor.
 CalibrationResult Calibrate(const CalibrationData& data, const CalibrationOptions& options,
-                            Executor* executor = nullptr,
-                            const CalibrationCallback& callback = {}, std::stop_token stop = {});
+                            Executor* executor = nullptr, const CalibrationCallback& callback = {},
+                            std::stop_token stop = {});
 
 }  // namespace calibd

@@ -13,9 +13,9 @@ namespace calibd {
 
 // One view of the board: the board points observed and where they were seen.
 struct CalibrationView {
-  std::string name;                          // e.g. the image file name
-  std::vector<Eigen::Vector3d> p_in_board;   // mm, z = 0
-  std::vector<Eigen::Vector2d> corners_px;   // observed, same order as p_in_board
+  std::string name;                         // e.g. the image file name
+  std::vector<Eigen::Vector3d> p_in_board;  // mm, z = 0
+  std::vector<Eigen::Vector2d> corners_px;  // observed, same order as p_in_board
   int NumPoints() const { return static_cast<int>(p_in_board.size()); }
 };
 
@@ -31,7 +31,8 @@ struct CalibrationData {
   // order; SelectViews does the same for a parallel per-view vector such as the poses.
   CalibrationData Subset(const std::vector<int>& indices) const;
   template <typename T>
-  static std::vector<T> SelectViews(const std::vector<T>& per_view, const std::vector<int>& indices) {
+  static std::vector<T> SelectViews(const std::vector<T>& per_view,
+                                    const std::vector<int>& indices) {
     std::vector<T> out;
     out.reserve(indices.size());
     for (int i : indices) out.push_back(per_view[i]);

@@ -29,8 +29,7 @@ cv::Matx33d CameraIntrinsics::CameraMatrix() const {
 
 std::array<double, 5> CameraIntrinsics::Distortion() const { return {k1, k2, p1, p2, k3}; }
 
-CameraIntrinsics CameraIntrinsics::FromOpenCv(const cv::Matx33d& k,
-                                              const std::vector<double>& d) {
+CameraIntrinsics CameraIntrinsics::FromOpenCv(const cv::Matx33d& k, const std::vector<double>& d) {
   CameraIntrinsics c;
   c.fx_px = k(0, 0);
   c.skew_px = k(0, 1);
@@ -110,7 +109,7 @@ Eigen::Vector3d AngleAxisFromRotation(const Eigen::Matrix3d& rotation) {
 
 void to_json(nlohmann::json& j, const CameraIntrinsics& c) {
   j = nlohmann::json{{"fx", c.fx_px}, {"fy", c.fy_px}, {"skew", c.skew_px}, {"cx", c.cx_px},
-                     {"cy", c.cy_px}, {"k1", c.k1},    {"k2", c.k2},         {"p1", c.p1},
+                     {"cy", c.cy_px}, {"k1", c.k1},    {"k2", c.k2},        {"p1", c.p1},
                      {"p2", c.p2},    {"k3", c.k3}};
 }
 

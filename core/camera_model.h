@@ -44,11 +44,11 @@ struct CameraIntrinsics {
   // Indices into the packed vector.
   enum Index { kFx = 0, kFy, kSkew, kCx, kCy, kK1, kK2, kP1, kP2, kK3 };
 
-  double fx_px = 0.0;    // focal length along u (paper: alpha), px
-  double fy_px = 0.0;    // focal length along v (paper: beta), px
-  double skew_px = 0.0;  // u-shear per unit yd (paper: gamma), px
-  double cx_px = 0.0;    // principal point u (paper: u0), px
-  double cy_px = 0.0;    // principal point v (paper: v0), px
+  double fx_px = 0.0;                   // focal length along u (paper: alpha), px
+  double fy_px = 0.0;                   // focal length along v (paper: beta), px
+  double skew_px = 0.0;                 // u-shear per unit yd (paper: gamma), px
+  double cx_px = 0.0;                   // principal point u (paper: u0), px
+  double cy_px = 0.0;                   // principal point v (paper: v0), px
   double k1 = 0.0, k2 = 0.0, k3 = 0.0;  // radial distortion, dimensionless
   double p1 = 0.0, p2 = 0.0;            // tangential distortion, dimensionless
 

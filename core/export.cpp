@@ -64,8 +64,8 @@ ExportCalibration ExportCalibrationFromDocument(const CalibrationDocument& docum
 }
 
 std::string ToOpenCvYaml(const ExportCalibration& c) {
-  cv::FileStorage fs(".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY |
-                                  cv::FileStorage::FORMAT_YAML);
+  cv::FileStorage fs(
+      ".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY | cv::FileStorage::FORMAT_YAML);
   const auto d = c.intrinsics.Distortion();
   fs << "image_width" << c.image_size.width;
   fs << "image_height" << c.image_size.height;
@@ -80,13 +80,13 @@ bool ToRosCameraInfoYaml(const ExportCalibration& c, const std::string& camera_n
                          std::string* yaml, std::string* error) {
   bool name_ok = !camera_name.empty() && camera_name.size() <= 256;
   for (const char ch : camera_name) {
-    name_ok = name_ok && ((ch >= 'a' && ch <= 'z') || (ch >= 'A' && ch <= 'Z') ||
-                          (ch >= '0' && ch <= '9') || ch == '_' || ch == '-' || ch == '.' ||
-                          ch == '/');
+    name_ok =
+        name_ok && ((ch >= 'a' && ch <= 'z') || (ch >= 'A' && ch <= 'Z') ||
+                    (ch >= '0' && ch <= '9') || ch == '_' || ch == '-' || ch == '.' || ch == '/');
   }
   if (!name_ok) {
-    *error = "camera_name '" + camera_name +
-             "': must be 1 to 256 letters, digits, '_', '-', '.' or '/'";
+    *error =
+        "camera_name '" + camera_name + "': must be 1 to 256 letters, digits, '_', '-', '.' or '/'";
     return false;
   }
   const auto& k = c.intrinsics;
@@ -118,8 +118,8 @@ bool ToMrcalCameraModel(const ExportCalibration& c, std::string* model, std::str
   }
   std::string out;
   out += "# calibd export, from a calibd.calibration/1 result (method " +
-         (c.method.empty() ? std::string("unknown") : c.method) + ", RMS " +
-         FloatText(c.rms_px) + " px)\n";
+         (c.method.empty() ? std::string("unknown") : c.method) + ", RMS " + FloatText(c.rms_px) +
+         " px)\n";
   out += "{\n";
   out += "    'lensmodel':  'LENSMODEL_OPENCV5',\n\n";
   out += "    # intrinsics are fx,fy,cx,cy,k1,k2,p1,p2,k3\n";

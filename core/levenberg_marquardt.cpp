@@ -20,10 +20,10 @@ using Clock = std::chrono::steady_clock;
 
 // Normal equations J^T J and J^T r, blocked into intrinsics (theta) and one pose per view.
 struct NormalEquations {
-  Eigen::MatrixXd u;                       // nf x nf
-  Eigen::VectorXd g_theta;                 // nf
-  std::vector<Mat6> v;                     // per view
-  std::vector<Vec6> g_pose;                // per view
+  Eigen::MatrixXd u;                                        // nf x nf
+  Eigen::VectorXd g_theta;                                  // nf
+  std::vector<Mat6> v;                                      // per view
+  std::vector<Vec6> g_pose;                                 // per view
   std::vector<Eigen::Matrix<double, Eigen::Dynamic, 6>> w;  // per view, nf x 6
   double sse = 0.0;
 };
@@ -158,9 +158,10 @@ double LmSummary::FinalRmsPx() const {
 
 std::string LmSummary::BriefReport() const {
   char buf[256];
-  std::snprintf(buf, sizeof(buf), "LM: %s after %d iterations, SSE %.6g -> %.6g px^2 (%d corners, RMS %.4f px)",
-                internal::NameOf(kLmTerminationNames, termination), iterations,
-                initial_sse_px2, final_sse_px2, num_points, FinalRmsPx());
+  std::snprintf(buf, sizeof(buf),
+                "LM: %s after %d iterations, SSE %.6g -> %.6g px^2 (%d corners, RMS %.4f px)",
+                internal::NameOf(kLmTerminationNames, termination), iterations, initial_sse_px2,
+                final_sse_px2, num_points, FinalRmsPx());
   return buf;
 }
 
@@ -180,13 +181,14 @@ double ViewSse(const CalibrationView& view, const CameraIntrinsics& intrinsics, 
 double TotalSse(const CalibrationData& data, const CameraIntrinsics& intrinsics,
                 const std::vector<Pose>& poses) {
   double sse = 0.0;
-  for (size_t i = 0; i < data.views.size(); ++i) sse += ViewSse(data.views[i], intrinsics, poses[i]);
+  for (size_t i = 0; i < data.views.size(); ++i)
+    sse += ViewSse(data.views[i], intrinsics, poses[i]);
   return sse;
 }
 
 LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
-                   const LmOptions& options, CameraIntrinsics* intrinsics,
-                   std::vector<Pose>* poses, std::stop_token stop, const LmCallback& callback) {
+                   const LmOptions& options, CameraIntrinsics* intrinsics, std::vector<Pose>* poses,
+                   std::stop_token stop, const LmCallback& callback) {
   const auto start_time = Clock::now();
   LmSummary summary;
   summary.num_points = data.NumPoints();
@@ -213,7 +215,8 @@ LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
   const bool with_poses = options.optimize_poses;
   NormalEquations ne;
   if (!PointsInFront(data, *poses) || !BuildNormalEquations(data, free, *intrinsics, *poses, &ne)) {
-    return fail(LmTermination::kNumericalFailure, "the start puts board points behind the camera or gives a non-finite cost");
+    return fail(LmTermination::kNumericalFailure,
+                "the start puts board points behind the camera or gives a non-finite cost");
   }
   summary.initial_sse_px2 = summary.final_sse_px2 = ne.sse;
   summary.num_evaluations = 1;
@@ -272,7 +275,8 @@ LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
     ++summary.iterations;
     if (!solved) {
       lambda *= 10.0;
-      if (lambda > 1e16) return fail(LmTermination::kNumericalFailure, "damped normal equations are singular");
+      if (lambda > 1e16)
+        return fail(LmTermination::kNumericalFailure, "damped normal equations are singular");
       continue;
     }
 
@@ -306,7 +310,8 @@ LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
       lambda = std::max(lambda / 10.0, 1e-15);
       if (callback) callback(summary.iterations, ne.sse);
       if (decrease < options.function_tolerance ||
-          std::sqrt(step2) <= options.parameter_tolerance * (std::sqrt(norm2) + options.parameter_tolerance)) {
+          std::sqrt(step2) <=
+              options.parameter_tolerance * (std::sqrt(norm2) + options.parameter_tolerance)) {
         summary.termination = LmTermination::kConverged;
         break;
       }

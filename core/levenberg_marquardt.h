@@ -67,10 +67,10 @@ enum class LmTermination {
 };
 inline constexpr internal::EnumName<LmTermination> kLmTerminationNames[] = {
     {LmTermination::kNotRun, "not_run"},
-                                             {LmTermination::kConverged, "converged"},
-                                             {LmTermination::kMaxIterations, "max_iterations"},
-                                             {LmTermination::kCancelled, "cancelled"},
-                                             {LmTermination::kInvalidInput, "invalid_input"},
+    {LmTermination::kConverged, "converged"},
+    {LmTermination::kMaxIterations, "max_iterations"},
+    {LmTermination::kCancelled, "cancelled"},
+    {LmTermination::kInvalidInput, "invalid_input"},
     {LmTermination::kNumericalFailure, "numerical_failure"}};
 CALIBD_ENUM_JSON(LmTermination, kLmTerminationNames)
 

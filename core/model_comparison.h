@@ -15,7 +15,7 @@ namespace calibd {
 struct ProjectionDifference {
   double rms_px = 0.0;
   double max_px = 0.0;
-  int num_points = 0;                 // grid pixels compared (both models unproject them)
+  int num_points = 0;  // grid pixels compared (both models unproject them)
   Eigen::Matrix3d b_from_a = Eigen::Matrix3d::Identity();  // the absorbed rotation
 };
 

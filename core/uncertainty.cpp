@@ -11,9 +11,12 @@ namespace calibd {
 
 std::vector<std::string> ProjectionUncertaintyOptions::Validate() const {
   std::vector<std::string> e;
-  if (grid_cols < 2) e.push_back("uncertainty.grid_cols = " + std::to_string(grid_cols) + ": must be >= 2");
-  if (grid_rows < 2) e.push_back("uncertainty.grid_rows = " + std::to_string(grid_rows) + ": must be >= 2");
-  if (!(distance_mm > 0)) e.push_back("uncertainty.distance_mm = " + std::to_string(distance_mm) + ": must be > 0");
+  if (grid_cols < 2)
+    e.push_back("uncertainty.grid_cols = " + std::to_string(grid_cols) + ": must be >= 2");
+  if (grid_rows < 2)
+    e.push_back("uncertainty.grid_rows = " + std::to_string(grid_rows) + ": must be >= 2");
+  if (!(distance_mm > 0))
+    e.push_back("uncertainty.distance_mm = " + std::to_string(distance_mm) + ": must be > 0");
   return e;
 }
 
@@ -137,7 +140,8 @@ CalibrationUncertainty EstimateUncertainty(const CalibrationData& data, const In
   u.projection_std_mean_px = sum / u.projection_std_px.size();
   const int gc = options.grid_cols, gr = options.grid_rows;
   const int corners[4] = {0, gc - 1, (gr - 1) * gc, gr * gc - 1};
-  for (int i : corners) u.projection_std_corner_px = std::max(u.projection_std_corner_px, u.projection_std_px[i]);
+  for (int i : corners)
+    u.projection_std_corner_px = std::max(u.projection_std_corner_px, u.projection_std_px[i]);
   // Rotation absorbed: M = (I - B (B^T B)^-1 B^T) A maps a parameter error to what is left of
   // the grid's projection change once the best-fitting rotation is taken out.
   const Eigen::MatrixXd btb = b.transpose() * b;
@@ -153,7 +157,8 @@ CalibrationUncertainty EstimateUncertainty(const CalibrationData& data, const In
   }
   u.projection_std_aligned_mean_px = aligned_sum / num_grid;
   for (int i : corners) {
-    u.projection_std_aligned_corner_px = std::max(u.projection_std_aligned_corner_px, u.projection_std_aligned_px[i]);
+    u.projection_std_aligned_corner_px =
+        std::max(u.projection_std_aligned_corner_px, u.projection_std_aligned_px[i]);
   }
   u.ok = true;
   return u;

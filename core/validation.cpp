@@ -12,12 +12,14 @@ namespace calibd {
 void to_json(nlohmann::json& j, const ValidationResult& v) {
   nlohmann::json views = nlohmann::json::array();
   for (const auto& h : v.views) {
-    views.push_back({{"image", h.name}, {"num_corners", h.num_points}, {"held_out_rms_px", h.rms_px}});
+    views.push_back(
+        {{"image", h.name}, {"num_corners", h.num_points}, {"held_out_rms_px", h.rms_px}});
   }
   j = nlohmann::json{{"ok", v.ok},
                      {"training_rms_px", v.training_rms_px},
                      {"held_out_rms_px", v.held_out_rms_px},
-                     {"held_out_over_training", v.training_rms_px > 0 ? v.held_out_rms_px / v.training_rms_px : 0.0},
+                     {"held_out_over_training",
+                      v.training_rms_px > 0 ? v.held_out_rms_px / v.training_rms_px : 0.0},
                      {"leave_one_view_out", views}};
   if (v.split_half_run) {
     j["split_half"] = {{"difference_px", v.split_half_difference_px},
@@ -38,10 +40,12 @@ ValidationResult ValidateCalibration(const CalibrationData& data, const Intrinsi
     return result;
   }
   if (poses.size() != data.views.size()) {
-    result.error = "poses: " + std::to_string(poses.size()) + " given for " + std::to_string(n) + " views";
+    result.error =
+        "poses: " + std::to_string(poses.size()) + " given for " + std::to_string(n) + " views";
     return result;
   }
-  result.training_rms_px = std::sqrt(TotalSse(data, intrinsics, poses) / std::max(1, data.NumPoints()));
+  result.training_rms_px =
+      std::sqrt(TotalSse(data, intrinsics, poses) / std::max(1, data.NumPoints()));
 
   double held_sse = 0.0;
   int held_points = 0;
@@ -62,7 +66,8 @@ ValidationResult ValidateCalibration(const CalibrationData& data, const Intrinsi
     std::vector<Pose> held_pose = {poses[v]};
     const LmSummary ps = RefinePoses(held, refit, options.lm, &held_pose);
     if (!ps.usable) {
-      result.error = "pose of held-out view '" + data.views[v].name + "' failed: " + ps.BriefReport();
+      result.error =
+          "pose of held-out view '" + data.views[v].name + "' failed: " + ps.BriefReport();
       return result;
     }
     const int np = data.views[v].NumPoints();
@@ -109,8 +114,9 @@ ValidationResult ValidateCalibration(const CalibrationData& data, const Intrinsi
         const Eigen::VectorXd delta = l * z;
         auto p = model[h].ToArray();
         for (size_t f = 0; f < free.size(); ++f) p[free[f]] += delta[f];
-        const ProjectionDifference dk = CompareProjections(
-            CameraIntrinsics::FromArray(p.data()), model[h], data.image_size, grid.grid_cols, grid.grid_rows);
+        const ProjectionDifference dk =
+            CompareProjections(CameraIntrinsics::FromArray(p.data()), model[h], data.image_size,
+                               grid.grid_cols, grid.grid_rows);
         sum2 += dk.rms_px * dk.rms_px;
       }
       predicted2 += sum2 / options.num_samples;

@@ -24,7 +24,7 @@
 namespace calibd {
 
 struct ValidationOptions {
-  LmOptions lm;           // for the refits
+  LmOptions lm;            // for the refits
   bool split_half = true;  // also run the split-half cross-validation (needs >= 4 views)
   // Split-half: models drawn from each half's covariance to predict the difference, >= 1;
   // `seed` makes the prediction reproducible.
@@ -32,7 +32,8 @@ struct ValidationOptions {
   uint64_t seed = 1;
   std::vector<std::string> Validate() const {
     std::vector<std::string> e = lm.Validate();
-    if (num_samples < 1) e.push_back("validation.num_samples = " + std::to_string(num_samples) + ": must be >= 1");
+    if (num_samples < 1)
+      e.push_back("validation.num_samples = " + std::to_string(num_samples) + ": must be >= 1");
     return e;
   }
 };

@@ -8,9 +8,9 @@
 
 #include <Eigen/Cholesky>
 
+#include "core/internal/option_checks.h"
 #include "core/model_comparison.h"
 #include "core/uncertainty.h"
-#include "core/internal/option_checks.h"
 
 namespace calibd {
 namespace {

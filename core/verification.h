@@ -120,15 +120,15 @@ NLOHMANN_JSON_SERIALIZE_ENUM(VerificationTermination,
 struct ResidualCheck {
   int num_views = 0;
   int num_points = 0;
-  int degrees_of_freedom = 0;        // 2N - 6V
+  int degrees_of_freedom = 0;  // 2N - 6V
   double sse_px2 = 0.0;
-  double rms_px = 0.0;               // sqrt(sse / N), per corner
-  double calibration_sigma_px = 0.0; // the calibration's corner noise per coordinate
+  double rms_px = 0.0;                         // sqrt(sse / N), per corner
+  double calibration_sigma_px = 0.0;           // the calibration's corner noise per coordinate
   double predicted_noise_sse_px2 = 0.0;        // sigma^2 (2N - 6V)
   double predicted_calibration_sse_px2 = 0.0;  // trace(H C)
   double predicted_sse_px2 = 0.0;
-  double predicted_rms_px = 0.0;     // sqrt(predicted_sse / N)
-  double residual_ratio = 0.0;       // sse / predicted_sse
+  double predicted_rms_px = 0.0;  // sqrt(predicted_sse / N)
+  double residual_ratio = 0.0;    // sse / predicted_sse
   struct View {
     std::string name;
     int num_points = 0;
@@ -158,9 +158,9 @@ struct RefitCheck {
   // covariance); "none": it holds no uncertainty, the calibration's own error is taken as 0
   // (see the header).
   std::string covariance_source;
-  int dof = 0;                   // k, the number of free parameters
-  double chi2 = 0.0;             // D^2
-  double mahalanobis = 0.0;      // D
+  int dof = 0;                      // k, the number of free parameters
+  double chi2 = 0.0;                // D^2
+  double mahalanobis = 0.0;         // D
   double significance_sigma = 0.0;  // Gaussian-equivalent z (see header)
   double projection_rms_px = 0.0;   // active vs refit, over the image, rotation absorbed
   double projection_max_px = 0.0;

@@ -117,8 +117,9 @@ ZhangResult ZhangInitialEstimate(const CalibrationData& data, const ZhangOptions
     const double lambda = b33 - (b13 * b13 + v0 * (b12 * b13 - b11 * b23)) / b11;
     const double alpha2 = lambda / b11, beta2 = lambda * b11 / den;
     if (!(alpha2 > 0) || !(beta2 > 0) || !std::isfinite(alpha2) || !std::isfinite(beta2)) {
-      result.error = "Zhang's closed form failed: the views do not constrain the focal length "
-                     "(too few or too similar board tilts)";
+      result.error =
+          "Zhang's closed form failed: the views do not constrain the focal length "
+          "(too few or too similar board tilts)";
       return result;
     }
     const double alpha = std::sqrt(alpha2), beta = std::sqrt(beta2);

@@ -32,11 +32,11 @@ struct ZhangOptions {
 
 struct ZhangResult {
   bool ok = false;
-  std::string error;                  // why not, when !ok
-  CameraIntrinsics intrinsics;        // distortion is zero
-  std::vector<Pose> poses;            // one per view
-  double sse_px2 = 0.0;               // of the returned estimate
-  double closed_form_sse_px2 = 0.0;   // before step 4
+  std::string error;                 // why not, when !ok
+  CameraIntrinsics intrinsics;       // distortion is zero
+  std::vector<Pose> poses;           // one per view
+  double sse_px2 = 0.0;              // of the returned estimate
+  double closed_form_sse_px2 = 0.0;  // before step 4
 };
 
 ZhangResult ZhangInitialEstimate(const CalibrationData& data, const ZhangOptions& options);

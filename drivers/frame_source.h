@@ -46,9 +46,9 @@ enum class SourceState {
 };
 inline constexpr internal::EnumName<SourceState> kSourceStateNames[] = {
     {SourceState::kClosed, "closed"},
-                                           {SourceState::kOpen, "open"},
-                                           {SourceState::kStreaming, "streaming"},
-                                           {SourceState::kDisconnected, "disconnected"},
+    {SourceState::kOpen, "open"},
+    {SourceState::kStreaming, "streaming"},
+    {SourceState::kDisconnected, "disconnected"},
     {SourceState::kEnded, "ended"}};
 CALIBD_ENUM_JSON(SourceState, kSourceStateNames)
 const char* SourceStateName(SourceState state);

@@ -37,9 +37,9 @@ std::string TemporaryPath(const std::string& path) {
 
 }  // namespace
 
-bool WriteFileAtomicallyWith(
-    const std::string& path,
-    const std::function<bool(const std::string&, std::string*)>& write, std::string* error) {
+bool WriteFileAtomicallyWith(const std::string& path,
+                             const std::function<bool(const std::string&, std::string*)>& write,
+                             std::string* error) {
   const std::string tmp = TemporaryPath(path);
   if (!write(tmp, error) || !FsyncPath(tmp, O_RDONLY, error)) {
     ::unlink(tmp.c_str());
@@ -55,8 +55,7 @@ bool WriteFileAtomicallyWith(
   return FsyncPath(dir, O_RDONLY | O_DIRECTORY, error);
 }
 
-bool WriteFileAtomically(const std::string& path, const std::string& content,
-                         std::string* error) {
+bool WriteFileAtomically(const std::string& path, const std::string& content, std::string* error) {
   return WriteFileAtomicallyWith(
       path,
       [&](const std::string& tmp, std::string* err) {

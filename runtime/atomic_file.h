@@ -10,15 +10,14 @@ namespace calibd {
 // Writes `content` to `path` atomically: a temporary file in the same directory, fsync,
 // rename over `path`, fsync of the directory. Returns false with *error naming the path and
 // the system error; the temporary file is removed on failure.
-bool WriteFileAtomically(const std::string& path, const std::string& content,
-                         std::string* error);
+bool WriteFileAtomically(const std::string& path, const std::string& content, std::string* error);
 
 // As above, for content produced by a writer that needs a file name (e.g. cv::FileStorage):
 // `write(temporary_path)` must create the file and return false with *error on failure. The
 // temporary name keeps `path`'s extension, so format-by-extension writers work.
-bool WriteFileAtomicallyWith(const std::string& path,
-                             const std::function<bool(const std::string& temporary_path,
-                                                      std::string* error)>& write,
-                             std::string* error);
+bool WriteFileAtomicallyWith(
+    const std::string& path,
+    const std::function<bool(const std::string& temporary_path, std::string* error)>& write,
+    std::string* error);
 
 }  // namespace calibd

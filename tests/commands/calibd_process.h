@@ -10,8 +10,8 @@
 namespace calibd::testing {
 
 struct CommandRun {
-  int status = -1;      // exit status, -1 when the process did not exit normally
-  std::string output;   // stdout and stderr, interleaved
+  int status = -1;     // exit status, -1 when the process did not exit normally
+  std::string output;  // stdout and stderr, interleaved
 };
 
 // Runs `calibd <args>` (args are passed to the shell as written).

@@ -109,7 +109,8 @@ TEST_F(CalibrateCommandTest, WritesJsonAndYamlAndListsUnreadableImages) {
   EXPECT_EQ(static_cast<int>(fs_yaml["image_height"]), 1234);
   EXPECT_NEAR(k.at<double>(0, 0), j["camera_matrix"][0][0].get<double>(), 1e-9);
   EXPECT_EQ(d.total(), 5u);
-  EXPECT_NEAR(static_cast<double>(fs_yaml["avg_reprojection_error"]), j["rms_px"].get<double>(), 1e-12);
+  EXPECT_NEAR(static_cast<double>(fs_yaml["avg_reprojection_error"]), j["rms_px"].get<double>(),
+              1e-12);
 }
 
 TEST_F(CalibrateCommandTest, PrintsTheTableOneProgress) {
@@ -149,7 +150,7 @@ TEST_F(CalibrateCommandTest, ExitStatusSaysWhetherTheQualityGatePassed) {
 
 TEST_F(CalibrateCommandTest, MissingFolder) {
   const CommandRun r = Calibd("--images /nonexistent/dir --board 11x8 --square-mm 30 --out " +
-                       (dir_ / "out" / "r.json").string());
+                              (dir_ / "out" / "r.json").string());
   EXPECT_EQ(r.status, 1);
   EXPECT_EQ(r.output, "calibd calibrate: --images '/nonexistent/dir': no such directory\n");
   EXPECT_TRUE(OutFiles().empty());
@@ -175,8 +176,9 @@ TEST_F(CalibrateCommandTest, NoBoardInAnyImage) {
 
 TEST_F(CalibrateCommandTest, MalformedBoard) {
   CopyViews(1);
-  const CommandRun r = Calibd("--images " + (dir_ / "in").string() + " --board 11by8 --square-mm 30 --out " +
-                       (dir_ / "out" / "r.json").string());
+  const CommandRun r =
+      Calibd("--images " + (dir_ / "in").string() + " --board 11by8 --square-mm 30 --out " +
+             (dir_ / "out" / "r.json").string());
   EXPECT_EQ(r.status, 2);
   EXPECT_EQ(r.output.substr(0, r.output.find('\n')),
             "calibd calibrate: --board: board size '11by8' is malformed: expected COLSxROWS "
@@ -188,8 +190,9 @@ TEST_F(CalibrateCommandTest, BadNumbersAndMethod) {
   EXPECT_EQ(Calibd(Args("--method newton")).status, 2);
   EXPECT_EQ(Calibd(Args("--particles 0")).status, 2);
   EXPECT_EQ(Calibd(Args("--iterations x")).status, 2);
-  const CommandRun r = Calibd("--images " + (dir_ / "in").string() + " --board 11x8 --square-mm -3 --out " +
-                       (dir_ / "out" / "r.json").string());
+  const CommandRun r =
+      Calibd("--images " + (dir_ / "in").string() + " --board 11x8 --square-mm -3 --out " +
+             (dir_ / "out" / "r.json").string());
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.output.find("--square-mm '-3': must be a number > 0"), std::string::npos);
   EXPECT_TRUE(OutFiles().empty());

@@ -54,14 +54,14 @@ class CalibrateReplayTest : public ::testing::Test {
     ASSERT_TRUE(seq.error().empty()) << seq.error();
     truth_ = new std::vector<HandheldFrameTruth>(seq.frames());
     // The frames are rendered once for every case (tests/support/test_data_cache.h), read only.
-    in_ = new fs::path(calibd::testing::CachedTestData("calibrate_replay_frames",
-                                                        [&seq](const fs::path& in) {
-      for (int i = 0; i < seq.NumFrames(); ++i) {
-        char name[32];
-        std::snprintf(name, sizeof(name), "frame%04d.png", i);
-        cv::imwrite((in / name).string(), seq.Render(i));
-      }
-    }));
+    in_ = new fs::path(
+        calibd::testing::CachedTestData("calibrate_replay_frames", [&seq](const fs::path& in) {
+          for (int i = 0; i < seq.NumFrames(); ++i) {
+            char name[32];
+            std::snprintf(name, sizeof(name), "frame%04d.png", i);
+            cv::imwrite((in / name).string(), seq.Render(i));
+          }
+        }));
     ASSERT_FALSE(in_->empty());
   }
   static void TearDownTestSuite() {

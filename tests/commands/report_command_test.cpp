@@ -98,14 +98,15 @@ class ReportCommandTest : public ::testing::Test {
     delete data_;
   }
   void SetUp() override {
-    out_ = *root_ / ("out_" + std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()));
+    out_ = *root_ /
+           ("out_" + std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()));
     fs::remove_all(out_);
   }
   static std::string Calibration() { return (*data_ / "result.json").string(); }
   static std::string Images() { return (*data_ / "images").string(); }
   CommandRun Report(const std::string& extra = "") const {
-    return testing::RunCalibd("report --calibration " + Calibration() + " --out " +
-                              out_.string() + " " + extra);
+    return testing::RunCalibd("report --calibration " + Calibration() + " --out " + out_.string() +
+                              " " + extra);
   }
   static fs::path* root_;  // this process's outputs
   static fs::path* data_;  // the shared rendered input, read only
@@ -159,7 +160,8 @@ TEST_F(ReportCommandTest, WithImagesWritesEveryPictureAndThePage) {
   EXPECT_GT(CountRed(cv::imread((out_ / kReportResidualsFile).string())), 100);
   // The undistorted sample is the rendered image: mostly bright paper and dark squares, not
   // the grey frame of the distortion grid.
-  const cv::Mat undistorted = cv::imread((out_ / kReportUndistortedFile).string(), cv::IMREAD_GRAYSCALE);
+  const cv::Mat undistorted =
+      cv::imread((out_ / kReportUndistortedFile).string(), cv::IMREAD_GRAYSCALE);
   const cv::Rect frame = ImagePlotLayout(MantaG201ImageSize(), ReportOptions{}).frame;
   double lo, hi;
   cv::minMaxLoc(undistorted(frame), &lo, &hi);
@@ -201,8 +203,9 @@ TEST_F(ReportCommandTest, Errors) {
       << r.output;
   r = Report("--images " + (*root_ / "no_such_dir").string());
   EXPECT_EQ(r.status, 1);
-  EXPECT_NE(r.output.find("--images '" + (*root_ / "no_such_dir").string() + "': no such directory"),
-            std::string::npos)
+  EXPECT_NE(
+      r.output.find("--images '" + (*root_ / "no_such_dir").string() + "': no such directory"),
+      std::string::npos)
       << r.output;
   EXPECT_FALSE(fs::exists(out_));  // nothing written on failure
 }
@@ -229,8 +232,8 @@ cv::Mat Screenshot(const fs::path& html, const fs::path& work, int height, std::
                           " --headless --no-sandbox --disable-gpu --hide-scrollbars"
                           " --force-device-scale-factor=1 --user-data-dir=" +
                           (work / "profile").string() + " --window-size=1300," +
-                          std::to_string(height) + " --screenshot=" + shot.string() +
-                          " file://" + html.string() + " 2>&1";
+                          std::to_string(height) + " --screenshot=" + shot.string() + " file://" +
+                          html.string() + " 2>&1";
   FILE* p = ::popen(cmd.c_str(), "r");
   if (p == nullptr) return {};
   char buf[4096];
@@ -251,7 +254,8 @@ TEST_F(ReportCommandTest, PageOpensInHeadlessChromiumWithEveryPicture) {
   int height = 2500;
   for (const auto& [name, size] : pictures) height += size.height + 60;
   std::string log;
-  const cv::Mat shot = Screenshot(out_ / kReportHtmlFile, out_.parent_path() / "chromium", height, &log);
+  const cv::Mat shot =
+      Screenshot(out_ / kReportHtmlFile, out_.parent_path() / "chromium", height, &log);
   ASSERT_FALSE(shot.empty()) << "no screenshot; chromium said:\n" << log;
   EXPECT_EQ(log.find("ERR_FILE_NOT_FOUND"), std::string::npos) << log;
   EXPECT_EQ(log.find("Failed to load"), std::string::npos) << log;
@@ -269,7 +273,8 @@ TEST_F(ReportCommandTest, PageOpensInHeadlessChromiumWithEveryPicture) {
   // The check fails when a picture does not load.
   fs::remove(out_ / kReportUncertaintyFile);
   log.clear();
-  const cv::Mat broken = Screenshot(out_ / kReportHtmlFile, out_.parent_path() / "chromium", height, &log);
+  const cv::Mat broken =
+      Screenshot(out_ / kReportHtmlFile, out_.parent_path() / "chromium", height, &log);
   ASSERT_FALSE(broken.empty()) << log;
   EXPECT_EQ(DarkRegions(broken).size() + 1, DarkRegions(shot).size());
 }

@@ -45,7 +45,8 @@ CameraIntrinsics Drifted() {
   return k;
 }
 
-void RenderViews(const CameraIntrinsics& camera, int num_views, uint64_t seed, const fs::path& dir) {
+void RenderViews(const CameraIntrinsics& camera, int num_views, uint64_t seed,
+                 const fs::path& dir) {
   fs::create_directories(dir);
   const BoardSpec board;
   ViewGeneratorOptions vo;
@@ -54,8 +55,7 @@ void RenderViews(const CameraIntrinsics& camera, int num_views, uint64_t seed, c
   vo.image_margin_px = 10;  // the default 20 px at full resolution
   RenderOptions ro;
   std::string error;
-  const auto poses =
-      GenerateViews(camera, kSize, board, vo, ro.margin_squares, &error);
+  const auto poses = GenerateViews(camera, kSize, board, vo, ro.margin_squares, &error);
   ASSERT_EQ(static_cast<int>(poses.size()), num_views) << error;
   for (size_t i = 0; i < poses.size(); ++i) {
     ro.seed = ViewRenderSeed(seed, static_cast<int>(i));
@@ -82,10 +82,9 @@ class VerifyCommandTest : public ::testing::Test {
     RenderViews(HalfManta(), 6, 7, dir / "calibration_images");
     RenderViews(HalfManta(), 5, 21, dir / "same");
     RenderViews(Drifted(), 5, 21, dir / "drifted");
-    const CommandRun r =
-        RunCalibd("calibrate --images " + (dir / "calibration_images").string() +
-                  " --board 11x8 --square-mm 30 --method lm --quiet --out " +
-                  (dir / "calibration.json").string());
+    const CommandRun r = RunCalibd("calibrate --images " + (dir / "calibration_images").string() +
+                                   " --board 11x8 --square-mm 30 --method lm --quiet --out " +
+                                   (dir / "calibration.json").string());
     // 12: written, with the verdict "fail" (6 views, the gate wants 10): verify reads it all
     // the same.
     ASSERT_EQ(r.status, 12) << r.output;
@@ -140,8 +139,8 @@ TEST_F(VerifyCommandTest, SameCameraIsOkAndWritesTheDocument) {
 
 TEST_F(VerifyCommandTest, DriftedCameraExitsEleven) {
   const std::string out = (dir_ / "verification.json").string();
-  const CommandRun r = Verify("--images " + Images("drifted") + " --calibration " +
-                              Calibration() + " --quiet --out " + out);
+  const CommandRun r = Verify("--images " + Images("drifted") + " --calibration " + Calibration() +
+                              " --quiet --out " + out);
   ASSERT_EQ(r.status, 11) << r.output;
   EXPECT_EQ(r.output.rfind("drifted: ", 0), 0u) << r.output;  // --quiet: the brief line only
   const auto j = nlohmann::json::parse(std::ifstream(out));

@@ -22,7 +22,7 @@ const CalibrationData& FifteenViews() {
 }
 
 CalibrationResult RunMethod(CalibrationMethod method, Executor* executor = nullptr,
-                      std::optional<CameraIntrinsics> start = std::nullopt) {
+                            std::optional<CameraIntrinsics> start = std::nullopt) {
   CalibrationOptions o;
   o.method = method;
   o.initial_intrinsics = start;
@@ -36,7 +36,8 @@ TEST(Calibration, LmAndHybridAgreeAndRecoverTheTruth) {
   ASSERT_TRUE(lm.usable) << lm.error;
   ASSERT_TRUE(hybrid.usable) << hybrid.error;
   EXPECT_EQ(lm.termination, CalibrationTermination::kConverged);
-  EXPECT_NEAR(hybrid.rms_px / lm.rms_px, 1.0, 1e-6) << lm.BriefReport() << " / " << hybrid.BriefReport();
+  EXPECT_NEAR(hybrid.rms_px / lm.rms_px, 1.0, 1e-6)
+      << lm.BriefReport() << " / " << hybrid.BriefReport();
   const CameraIntrinsics truth = SeedCamera();
   for (const auto* r : {&lm, &hybrid}) {
     EXPECT_NEAR(r->intrinsics.fx_px, truth.fx_px, 1e-3 * truth.fx_px);

@@ -31,8 +31,7 @@ TEST(CameraModel, MatchesOpenCvProjectPoints) {
   const auto d = c.Distortion();
   cv::projectPoints(object, cv::Vec3d(pose.rvec.x(), pose.rvec.y(), pose.rvec.z()),
                     cv::Vec3d(pose.tvec_mm.x(), pose.tvec_mm.y(), pose.tvec_mm.z()),
-                    cv::Mat(c.CameraMatrix()), std::vector<double>(d.begin(), d.end()),
-                    expected);
+                    cv::Mat(c.CameraMatrix()), std::vector<double>(d.begin(), d.end()), expected);
   for (size_t i = 0; i < points.size(); ++i) {
     const Eigen::Vector2d uv = ProjectBoardPoint(c, pose, points[i]);
     EXPECT_NEAR(uv.x(), expected[i].x, 1e-9);
@@ -55,7 +54,7 @@ TEST(CameraModel, UnprojectInvertsProjectOverTheWholeImage) {
 
 TEST(CameraModel, AngleAxisAgreesWithEigenIncludingNearZero) {
   for (const Eigen::Vector3d& aa : {Eigen::Vector3d(0.5, -1.0, 2.0), Eigen::Vector3d(1e-20, 0, 0),
-                                   Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(3.0, 0.1, 0.0)}) {
+                                    Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(3.0, 0.1, 0.0)}) {
     const Eigen::Vector3d p(1.0, -2.0, 3.0);
     Eigen::Vector3d out;
     AngleAxisRotatePoint(aa.data(), p.data(), out.data());

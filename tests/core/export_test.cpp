@@ -5,8 +5,8 @@
 
 #include <gtest/gtest.h>
 
-#include <unistd.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <array>
 #include <cstdio>
@@ -162,7 +162,8 @@ print(json.dumps(typed(doc)))
   matrix("camera_matrix", 3, 3, {k.fx_px, 0.25, k.cx_px, 0, k.fy_px, k.cy_px, 0, 0, 1});
   matrix("distortion_coefficients", 1, 5, {k.k1, k.k2, k.p1, k.p2, k.k3});
   matrix("rectification_matrix", 3, 3, {1, 0, 0, 0, 1, 0, 0, 0, 1});
-  matrix("projection_matrix", 3, 4, {k.fx_px, 0.25, k.cx_px, 0, 0, k.fy_px, k.cy_px, 0, 0, 0, 1, 0});
+  matrix("projection_matrix", 3, 4,
+         {k.fx_px, 0.25, k.cx_px, 0, 0, k.fy_px, k.cy_px, 0, 0, 0, 1, 0});
   EXPECT_EQ(j.size(), 8u) << j.dump();
 }
 
@@ -210,8 +211,8 @@ print(json.dumps({"lensmodel": lensmodel, "intrinsics": intrinsics.tolist(),
   EXPECT_EQ(j["imagersize"], json::array({1624, 1234}));
   EXPECT_EQ(j["extrinsics"], json::array({0, 0, 0, 0, 0, 0}));
   const auto& k = c.intrinsics;
-  EXPECT_EQ(j["intrinsics"], json::array({k.fx_px, k.fy_px, k.cx_px, k.cy_px, k.k1, k.k2, k.p1,
-                                          k.p2, k.k3}));
+  EXPECT_EQ(j["intrinsics"],
+            json::array({k.fx_px, k.fy_px, k.cx_px, k.cy_px, k.k1, k.k2, k.p1, k.p2, k.k3}));
   ASSERT_EQ(j["q"].size(), ours.size());
   for (size_t i = 0; i < ours.size(); ++i) {
     EXPECT_NEAR(j["q"][i][0].get<double>(), ours[i].x(), 1e-6) << "point " << i;

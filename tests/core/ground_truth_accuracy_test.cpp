@@ -118,17 +118,18 @@ TEST(GroundTruthAccuracy, FifteenRenderedViewsBeatOpenCvAgainstTheTrueCamera) {
       "projection vs truth RMS %.4f px max %.4f px\n"
       "[ measured ] OpenCV (findChessboardCorners + cornerSubPix 11x11 + calibrateCamera): RMS "
       "%.4f px, fx %.3f fy %.3f cx %.3f cy %.3f, projection vs truth RMS %.4f px max %.4f px\n",
-      hybrid.rms_px, c.fx_px, c.fy_px, c.cx_px, c.cy_px, ours_vs_truth.rms_px,
-      ours_vs_truth.max_px, opencv_rms, opencv.fx_px, opencv.fy_px, opencv.cx_px, opencv.cy_px,
-      opencv_vs_truth.rms_px, opencv_vs_truth.max_px);
+      hybrid.rms_px, c.fx_px, c.fy_px, c.cx_px, c.cy_px, ours_vs_truth.rms_px, ours_vs_truth.max_px,
+      opencv_rms, opencv.fx_px, opencv.fy_px, opencv.cx_px, opencv.cy_px, opencv_vs_truth.rms_px,
+      opencv_vs_truth.max_px);
   EXPECT_LE(ours_vs_truth.rms_px, opencv_vs_truth.rms_px);
   EXPECT_LE(ours_vs_truth.max_px, opencv_vs_truth.max_px);
   // Held out, the calibration does about as well as on its training views.
   ASSERT_TRUE(hybrid.validation.ok) << hybrid.validation.error;
-  std::printf("[ measured ] held-out (leave-one-view-out) RMS %.4f px vs training %.4f px; "
-              "fx std %.4f px, projection std mean %.4f px max %.4f px\n",
-              hybrid.validation.held_out_rms_px, hybrid.rms_px, hybrid.uncertainty.StdOf("fx"),
-              hybrid.uncertainty.projection_std_mean_px, hybrid.uncertainty.projection_std_max_px);
+  std::printf(
+      "[ measured ] held-out (leave-one-view-out) RMS %.4f px vs training %.4f px; "
+      "fx std %.4f px, projection std mean %.4f px max %.4f px\n",
+      hybrid.validation.held_out_rms_px, hybrid.rms_px, hybrid.uncertainty.StdOf("fx"),
+      hybrid.uncertainty.projection_std_mean_px, hybrid.uncertainty.projection_std_max_px);
   EXPECT_LE(hybrid.validation.held_out_rms_px, 1.2 * hybrid.rms_px);
   // The truth is within 3 sigma of the estimate for the focal lengths.
   EXPECT_LE(std::abs(c.fx_px - t.fx_px), 3 * hybrid.uncertainty.StdOf("fx"));

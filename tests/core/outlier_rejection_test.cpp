@@ -43,7 +43,8 @@ Injected Contaminate(const CalibrationData& clean, int num_corners, int bad_view
   Injected in{clean, {}, bad_view};
   std::mt19937 rng(seed);
   std::uniform_real_distribution<double> len(2.0, 5.0), angle(0, 2 * 3.14159265358979);
-  std::uniform_int_distribution<int> pick_view(0, kViews - 1), pick_corner(0, clean.board.cols * clean.board.rows - 1);
+  std::uniform_int_distribution<int> pick_view(0, kViews - 1),
+      pick_corner(0, clean.board.cols * clean.board.rows - 1);
   while (static_cast<int>(in.corners.size()) < num_corners) {
     const int v = pick_view(rng), k = pick_corner(rng);
     if (v == bad_view || in.corners.count({v, k})) continue;
@@ -89,9 +90,11 @@ TEST(OutlierRejection, NothingRejectedInACleanSet) {
   const CalibrationResult r = Calibrate(clean, LmOptionsNoFixing());
   ASSERT_TRUE(r.usable) << r.error;
   ASSERT_TRUE(r.outliers.run && r.outliers.ok) << r.outliers.error;
-  std::printf("[ measured ] clean set: sigma %.4f px, threshold %.4f px, %zu corners / %zu views rejected\n",
-              r.outliers.sigma_px, r.outliers.threshold_px, r.outliers.corners.size(),
-              r.outliers.views.size());
+  std::printf(
+      "[ measured ] clean set: sigma %.4f px, threshold %.4f px, %zu corners / %zu views "
+      "rejected\n",
+      r.outliers.sigma_px, r.outliers.threshold_px, r.outliers.corners.size(),
+      r.outliers.views.size());
   EXPECT_TRUE(r.outliers.corners.empty());
   EXPECT_TRUE(r.outliers.views.empty());
   EXPECT_NEAR(r.outliers.sigma_px, 0.1, 0.01);
@@ -99,7 +102,8 @@ TEST(OutlierRejection, NothingRejectedInACleanSet) {
   EXPECT_DOUBLE_EQ(r.outliers.rms_before_px, r.rms_px);
 }
 
-TEST(OutlierRejection, InjectedCornersAndAForeignViewAreFoundAndTheResultStaysWithinItsUncertainty) {
+TEST(OutlierRejection,
+     InjectedCornersAndAForeignViewAreFoundAndTheResultStaysWithinItsUncertainty) {
   const CalibrationData clean = CleanSet();
   const CalibrationResult reference = Calibrate(clean, LmOptionsNoFixing());
   ASSERT_TRUE(reference.usable && reference.uncertainty.ok) << reference.error;
@@ -124,18 +128,20 @@ TEST(OutlierRejection, InjectedCornersAndAForeignViewAreFoundAndTheResultStaysWi
   ASSERT_TRUE(raw.usable);
   double max_z = 0.0, max_z_raw = 0.0;
   const auto& u = reference.uncertainty;
-  const auto ref = reference.intrinsics.ToArray(), got = r.intrinsics.ToArray(), bad = raw.intrinsics.ToArray();
+  const auto ref = reference.intrinsics.ToArray(), got = r.intrinsics.ToArray(),
+             bad = raw.intrinsics.ToArray();
   const auto free = IntrinsicsMask::Standard8().FreeIndices();
   for (size_t f = 0; f < free.size(); ++f) {
     max_z = std::max(max_z, std::abs(got[free[f]] - ref[free[f]]) / u.std[f]);
     max_z_raw = std::max(max_z_raw, std::abs(bad[free[f]] - ref[free[f]]) / u.std[f]);
   }
-  std::printf("[ measured ] %zu corners moved 2-5 px + view %d from another camera: corners "
-              "found %zu, missed %d, false alarms %d; view rejected '%s' (%s); RMS %.4f -> %.4f px "
-              "(clean %.4f); largest parameter shift %.2f sigma (without rejection %.1f sigma)\n",
-              in.corners.size(), in.bad_view, found.size(), missed, false_alarms,
-              r.outliers.views[0].image.c_str(), r.outliers.views[0].reason.c_str(),
-              r.outliers.rms_before_px, r.rms_px, reference.rms_px, max_z, max_z_raw);
+  std::printf(
+      "[ measured ] %zu corners moved 2-5 px + view %d from another camera: corners "
+      "found %zu, missed %d, false alarms %d; view rejected '%s' (%s); RMS %.4f -> %.4f px "
+      "(clean %.4f); largest parameter shift %.2f sigma (without rejection %.1f sigma)\n",
+      in.corners.size(), in.bad_view, found.size(), missed, false_alarms,
+      r.outliers.views[0].image.c_str(), r.outliers.views[0].reason.c_str(),
+      r.outliers.rms_before_px, r.rms_px, reference.rms_px, max_z, max_z_raw);
   EXPECT_EQ(missed, 0);
   EXPECT_EQ(false_alarms, 0);
   EXPECT_LE(max_z, 1.0);
@@ -146,8 +152,9 @@ TEST(OutlierRejection, InjectedCornersAndAForeignViewAreFoundAndTheResultStaysWi
   EXPECT_EQ(j["outliers"]["num_corners_rejected"], in.corners.size());
   EXPECT_EQ(j["outliers"]["views"][0]["image"], "view5");
   EXPECT_EQ(j["views"][in.bad_view]["used"], false);
-  EXPECT_NE(j["views"][in.bad_view]["reason"].get<std::string>().find("rejected as an outlier view"),
-            std::string::npos);
+  EXPECT_NE(
+      j["views"][in.bad_view]["reason"].get<std::string>().find("rejected as an outlier view"),
+      std::string::npos);
   // 8 of 15 x 88 corners is 0.6%: no alarm.
   EXPECT_EQ(r.verdict.pass, true) << j["verdict_reasons"].dump();
 }
@@ -196,10 +203,10 @@ TEST(OutlierRejection, InvalidOptionsAreNamed) {
   o.corner_k_sigma = 1;
   o.view_min_ratio = 0.5;
   o.max_rounds = 0;
-  EXPECT_EQ(o.Validate(), (std::vector<std::string>{
-                              "outliers.corner_k_sigma = 1: must be in [2, 100]",
-                              "outliers.view_min_ratio = 0.5: must be >= 1",
-                              "outliers.max_rounds = 0: must be in [1, 100]"}));
+  EXPECT_EQ(o.Validate(),
+            (std::vector<std::string>{"outliers.corner_k_sigma = 1: must be in [2, 100]",
+                                      "outliers.view_min_ratio = 0.5: must be >= 1",
+                                      "outliers.max_rounds = 0: must be in [1, 100]"}));
   CalibrationOptions c;
   c.outliers.max_rejected_view_fraction = 1.0;
   const CalibrationResult r = Calibrate(CleanSet(), c);

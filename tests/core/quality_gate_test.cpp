@@ -83,14 +83,13 @@ TEST(QualityGate, EveryFailedFigureIsAReasonWithValueAndLimit) {
   const QualityVerdict v = EvaluateQualityGate(f, {});
   EXPECT_FALSE(v.pass);
   EXPECT_STREQ(v.Name(), "fail");
-  EXPECT_EQ(Messages(v), (std::vector<std::string>{
-                             "views = 6: must be >= 10",
-                             "coverage = 0.4: must be >= 0.6",
-                             "held_out_rms_px = 1.4: must be <= 1",
-                             "held_out_over_training = 2.8: must be <= 1.3",
-                             "corner_projection_std_px = 1.2: must be <= 1",
-                             "outlier_corner_fraction = 0.03788: must be <= 0.03",
-                             "rejected_view_fraction = 0.25: must be <= 0.2"}));
+  EXPECT_EQ(Messages(v),
+            (std::vector<std::string>{"views = 6: must be >= 10", "coverage = 0.4: must be >= 0.6",
+                                      "held_out_rms_px = 1.4: must be <= 1",
+                                      "held_out_over_training = 2.8: must be <= 1.3",
+                                      "corner_projection_std_px = 1.2: must be <= 1",
+                                      "outlier_corner_fraction = 0.03788: must be <= 0.03",
+                                      "rejected_view_fraction = 0.25: must be <= 0.2"}));
   const auto reasons = v.Reasons();
   EXPECT_EQ(reasons[0].figure, "views");
   EXPECT_EQ(reasons[0].value, 6);
@@ -105,7 +104,8 @@ TEST(QualityGate, EveryFailedFigureIsAReasonWithValueAndLimit) {
   loose.max_corner_projection_std_px = 1.5;
   loose.max_outlier_corner_fraction = 0.05;
   loose.max_rejected_view_fraction = 0.25;
-  EXPECT_TRUE(EvaluateQualityGate(f, loose).pass) << ::testing::PrintToString(Messages(EvaluateQualityGate(f, loose)));
+  EXPECT_TRUE(EvaluateQualityGate(f, loose).pass)
+      << ::testing::PrintToString(Messages(EvaluateQualityGate(f, loose)));
 }
 
 // A result's reasons come in two forms (the gate's checks, a verification's strings); every
@@ -139,8 +139,9 @@ TEST(QualityGate, FiguresNotComputedFail) {
                 "held_out_over_training: not computed (not computed for the paper method)",
                 "corner_projection_std_px: not computed (singular)"}));
   f.usable = false;
-  EXPECT_EQ(Messages(EvaluateQualityGate(f, {})),
-            (std::vector<std::string>{"usable = false: the calibration produced no usable result"}));
+  EXPECT_EQ(
+      Messages(EvaluateQualityGate(f, {})),
+      (std::vector<std::string>{"usable = false: the calibration produced no usable result"}));
 }
 
 TEST(QualityGate, InvalidOptionsAreNamed) {
@@ -148,9 +149,10 @@ TEST(QualityGate, InvalidOptionsAreNamed) {
   o.min_coverage = 2;
   o.coverage_cols = 0;
   o.max_held_out_over_training = 0.9;
-  EXPECT_EQ(o.Validate(), (std::vector<std::string>{"gate.min_coverage = 2: must be in [0, 1]",
-                                                    "gate.coverage_cols = 0: must be in [1, 64]",
-                                                    "gate.max_held_out_over_training = 0.9: must be >= 1"}));
+  EXPECT_EQ(o.Validate(),
+            (std::vector<std::string>{"gate.min_coverage = 2: must be in [0, 1]",
+                                      "gate.coverage_cols = 0: must be in [1, 64]",
+                                      "gate.max_held_out_over_training = 0.9: must be >= 1"}));
 }
 
 CalibrationData Views(int num_views, unsigned seed, const CameraIntrinsics& camera = SeedCamera(),
@@ -166,12 +168,14 @@ TEST(QualityGate, CalibrateOnGoodDataPassesAndReportsHeldOutNextToTraining) {
   const CalibrationResult r = Calibrate(Views(15, 11), o);
   ASSERT_TRUE(r.usable) << r.error;
   const nlohmann::json j = r;
-  std::printf("[ measured ] 15 good views: training %.4f px, held-out %.4f px (x%.3f), coverage "
-              "%.2f, corner projection std %.3f px, fixed %zu, verdict %s\n",
-              r.validation.training_rms_px, r.validation.held_out_rms_px,
-              r.validation.held_out_rms_px / r.validation.training_rms_px, r.coverage,
-              r.verdict.checks[4].value, r.fixed_parameters.size(), r.verdict.Name());
-  for (const auto& f : r.fixed_parameters) std::printf("[ measured ] fixed %s: %s\n", f.name.c_str(), f.reason.c_str());
+  std::printf(
+      "[ measured ] 15 good views: training %.4f px, held-out %.4f px (x%.3f), coverage "
+      "%.2f, corner projection std %.3f px, fixed %zu, verdict %s\n",
+      r.validation.training_rms_px, r.validation.held_out_rms_px,
+      r.validation.held_out_rms_px / r.validation.training_rms_px, r.coverage,
+      r.verdict.checks[4].value, r.fixed_parameters.size(), r.verdict.Name());
+  for (const auto& f : r.fixed_parameters)
+    std::printf("[ measured ] fixed %s: %s\n", f.name.c_str(), f.reason.c_str());
   EXPECT_TRUE(r.verdict.pass) << j["verdict_reasons"].dump();
   EXPECT_EQ(j["verdict"], "pass");
   EXPECT_TRUE(j["verdict_reasons"].empty());
@@ -231,7 +235,8 @@ TEST(QualityGate, K3FromFewViewsIsFixedAndAStrongK3IsKept) {
   ASSERT_GE(k3, 0);
   EXPECT_EQ(std::count(few.free_parameters.begin(), few.free_parameters.end(), "k3"), 0);
   EXPECT_EQ(std::count(few.requested_parameters.begin(), few.requested_parameters.end(), "k3"), 1);
-  EXPECT_EQ(few.free_parameters.size() + few.fixed_parameters.size(), few.requested_parameters.size());
+  EXPECT_EQ(few.free_parameters.size() + few.fixed_parameters.size(),
+            few.requested_parameters.size());
   const nlohmann::json j = few;
   EXPECT_EQ(j["fixed_parameters"][k3]["name"], "k3");
   EXPECT_NE(j["fixed_parameters"][k3]["reason"].get<std::string>().find("cannot tell it from 0"),

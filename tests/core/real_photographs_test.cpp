@@ -3,8 +3,8 @@
 // same run.
 #include <gtest/gtest.h>
 
-#include <cstdio>
 #include <algorithm>
+#include <cstdio>
 #include <filesystem>
 #include <map>
 
@@ -55,11 +55,13 @@ const SampleData& Samples() {
     for (const auto& [name, image] : images) {
       const BoardDetection d = DetectBoard(image, board);
       EXPECT_TRUE(d.found) << name << ": " << d.BriefReport();
-      if (d.found) s.ours.views.push_back(CalibrationData::FullBoardView(board, name, d.corners_px));
+      if (d.found)
+        s.ours.views.push_back(CalibrationData::FullBoardView(board, name, d.corners_px));
       std::vector<cv::Point2f> corners;
       if (cv::findChessboardCorners(image, cv::Size(9, 6), corners)) {
-        cv::cornerSubPix(image, corners, cv::Size(11, 11), cv::Size(-1, -1),
-                         cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 30, 1e-3));
+        cv::cornerSubPix(
+            image, corners, cv::Size(11, 11), cv::Size(-1, -1),
+            cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 30, 1e-3));
         s.cv_object.push_back(board_points);
         s.cv_image.push_back(corners);
         CalibrationView v;
@@ -83,7 +85,8 @@ void PrintViews(const char* label, const CalibrationResult& r) {
   }
   std::printf("\n[ measured ] %s: %s\n", label, r.BriefReport().c_str());
   for (const auto& v : r.outliers.views) {
-    std::printf("[ measured ] %s: view %s rejected: %s\n", label, v.image.c_str(), v.reason.c_str());
+    std::printf("[ measured ] %s: view %s rejected: %s\n", label, v.image.c_str(),
+                v.reason.c_str());
   }
   for (const auto& c : r.outliers.corners) {
     std::printf("[ measured ] %s: corner %d of %s rejected: %.3f px\n", label, c.corner,
@@ -95,7 +98,8 @@ void PrintViews(const char* label, const CalibrationResult& r) {
 }
 
 TEST(RealPhotographs, OpenCvSampleViewsFitBetterThanOpenCvsOwnPipeline) {
-  if (SampleViews().empty()) GTEST_SKIP() << "opencv-doc is not installed (no " << kSampleDir << "/left*.jpg)";
+  if (SampleViews().empty())
+    GTEST_SKIP() << "opencv-doc is not installed (no " << kSampleDir << "/left*.jpg)";
   const SampleData& s = Samples();
   const CalibrationData& data = s.ours;
   ASSERT_EQ(data.views.size(), 13u);
@@ -105,14 +109,15 @@ TEST(RealPhotographs, OpenCvSampleViewsFitBetterThanOpenCvsOwnPipeline) {
   ASSERT_TRUE(ours.usable) << ours.error;
   cv::Mat k, dist;
   std::vector<cv::Mat> rvecs, tvecs;
-  const double opencv_rms = cv::calibrateCamera(s.cv_object, s.cv_image, cv::Size(640, 480), k, dist,
-                                                rvecs, tvecs);
-  std::printf("[ measured ] %zu views: ours (DetectBoard + hybrid) RMS %.4f px, fx %.2f fy %.2f "
-              "cx %.2f cy %.2f; OpenCV (findChessboardCorners + cornerSubPix 11x11 + "
-              "calibrateCamera, %zu views) RMS %.4f px, fx %.2f fy %.2f cx %.2f cy %.2f\n",
-              data.views.size(), ours.rms_px, ours.intrinsics.fx_px, ours.intrinsics.fy_px,
-              ours.intrinsics.cx_px, ours.intrinsics.cy_px, s.cv_image.size(), opencv_rms,
-              k.at<double>(0, 0), k.at<double>(1, 1), k.at<double>(0, 2), k.at<double>(1, 2));
+  const double opencv_rms =
+      cv::calibrateCamera(s.cv_object, s.cv_image, cv::Size(640, 480), k, dist, rvecs, tvecs);
+  std::printf(
+      "[ measured ] %zu views: ours (DetectBoard + hybrid) RMS %.4f px, fx %.2f fy %.2f "
+      "cx %.2f cy %.2f; OpenCV (findChessboardCorners + cornerSubPix 11x11 + "
+      "calibrateCamera, %zu views) RMS %.4f px, fx %.2f fy %.2f cx %.2f cy %.2f\n",
+      data.views.size(), ours.rms_px, ours.intrinsics.fx_px, ours.intrinsics.fy_px,
+      ours.intrinsics.cx_px, ours.intrinsics.cy_px, s.cv_image.size(), opencv_rms,
+      k.at<double>(0, 0), k.at<double>(1, 1), k.at<double>(0, 2), k.at<double>(1, 2));
   PrintViews("ours", ours);
   // With our corners no view fits much worse than the others (0.13-0.21 px) and nothing is
   // an outlier: the "one view fits several times worse" is a property of OpenCV's
@@ -128,7 +133,8 @@ TEST(RealPhotographs, OpenCvSampleViewsFitBetterThanOpenCvsOwnPipeline) {
 }
 
 TEST(RealPhotographs, OpenCvsCornersThroughOurOutlierHandling) {
-  if (SampleViews().empty()) GTEST_SKIP() << "opencv-doc is not installed (no " << kSampleDir << "/left*.jpg)";
+  if (SampleViews().empty())
+    GTEST_SKIP() << "opencv-doc is not installed (no " << kSampleDir << "/left*.jpg)";
   const SampleData& s = Samples();
   ASSERT_EQ(s.opencv.views.size(), 13u);
   ThreadPool pool(2);

@@ -33,8 +33,8 @@ TEST(ReprojectionEvaluator, FixedPosesEqualsTheModelsOwnProjection) {
   EXPECT_NEAR(e.Sse(p.data()), expected, 1e-10 * expected);
   const auto per_view = e.ViewSse(p.data());
   ASSERT_EQ(per_view.size(), f.data.views.size());
-  EXPECT_NEAR(per_view[2], ViewSse(f.data.views[2], CameraIntrinsics::FromArray(p.data()), f.poses[2]),
-              1e-9);
+  EXPECT_NEAR(per_view[2],
+              ViewSse(f.data.views[2], CameraIntrinsics::FromArray(p.data()), f.poses[2]), 1e-9);
 }
 
 TEST(ReprojectionEvaluator, PoseEliminationIsExactAtItsLinearizationPoint) {

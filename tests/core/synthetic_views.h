@@ -63,8 +63,7 @@ inline CalibrationData SyntheticData(const CameraIntrinsics& camera, ImageSize s
   for (size_t i = 0; i < poses.size(); ++i) {
     std::vector<Eigen::Vector2d> corners;
     for (const auto& c : board.CornersInBoard()) {
-      corners.push_back(ProjectBoardPoint(camera, poses[i], c) +
-                        Eigen::Vector2d(n(rng), n(rng)));
+      corners.push_back(ProjectBoardPoint(camera, poses[i], c) + Eigen::Vector2d(n(rng), n(rng)));
     }
     data.views.push_back(
         CalibrationData::FullBoardView(board, "view" + std::to_string(i), std::move(corners)));

@@ -42,9 +42,10 @@ TEST(Uncertainty, ReportedSigmasAreCalibratedOverManyDataSets) {
     }
   }
   const double f1 = static_cast<double>(within1) / total, f3 = static_cast<double>(within3) / total;
-  std::printf("[ measured ] %d data sets x 8 parameters: within 1 sigma %.3f, within 3 sigma %.4f, "
-              "mean estimated noise %.4f px (true 0.15)\n",
-              kSets, f1, f3, sigma_sum / kSets);
+  std::printf(
+      "[ measured ] %d data sets x 8 parameters: within 1 sigma %.3f, within 3 sigma %.4f, "
+      "mean estimated noise %.4f px (true 0.15)\n",
+      kSets, f1, f3, sigma_sum / kSets);
   // 1200 draws: the binomial standard error of 0.68 is 0.013.
   EXPECT_NEAR(f1, 0.683, 0.05);
   EXPECT_GE(f3, 0.985);
@@ -84,7 +85,8 @@ TEST(Uncertainty, TooFewCornersIsReportedNotComputed) {
   // Four corners of one view: 8 residuals for 8 intrinsics + 6 pose parameters.
   data.views[0].p_in_board.resize(4);
   data.views[0].corners_px.resize(4);
-  const CalibrationUncertainty u = EstimateUncertainty(data, IntrinsicsMask::Standard8(), truth, poses);
+  const CalibrationUncertainty u =
+      EstimateUncertainty(data, IntrinsicsMask::Standard8(), truth, poses);
   EXPECT_FALSE(u.ok);
   EXPECT_EQ(u.error, "no degrees of freedom left: 4 corners for 14 parameters");
 }

@@ -19,8 +19,8 @@ struct Fit {
 Fit FitSynthetic(int num_views, unsigned seed, double noise_px) {
   Fit f;
   const BoardSpec board;
-  const auto poses = testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board,
-                                             num_views, seed);
+  const auto poses =
+      testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, num_views, seed);
   f.data = testing::SyntheticData(testing::SeedCamera(), testing::MantaSize(), board, poses,
                                   noise_px, seed + 100);
   const ZhangResult z = ZhangInitialEstimate(f.data, {});
@@ -32,12 +32,14 @@ Fit FitSynthetic(int num_views, unsigned seed, double noise_px) {
 
 TEST(Validation, HeldOutErrorIsCloseToTrainingOnGoodData) {
   const Fit f = FitSynthetic(15, 11, 0.1);
-  const ValidationResult v = ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses);
+  const ValidationResult v =
+      ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses);
   ASSERT_TRUE(v.ok) << v.error;
-  std::printf("[ measured ] training %.4f px, held-out %.4f px (x%.3f), split-half %.4f px vs "
-              "predicted %.4f px (ratio %.2f)\n",
-              v.training_rms_px, v.held_out_rms_px, v.held_out_rms_px / v.training_rms_px,
-              v.split_half_difference_px, v.split_half_predicted_px, v.split_half_ratio);
+  std::printf(
+      "[ measured ] training %.4f px, held-out %.4f px (x%.3f), split-half %.4f px vs "
+      "predicted %.4f px (ratio %.2f)\n",
+      v.training_rms_px, v.held_out_rms_px, v.held_out_rms_px / v.training_rms_px,
+      v.split_half_difference_px, v.split_half_predicted_px, v.split_half_ratio);
   ASSERT_EQ(v.views.size(), 15u);
   EXPECT_GE(v.held_out_rms_px, v.training_rms_px);
   EXPECT_LE(v.held_out_rms_px, 1.2 * v.training_rms_px);
@@ -53,10 +55,12 @@ TEST(Validation, AViewFromAnotherCameraStandsOutWhenHeldOut) {
   other.k1 = -0.02;
   other.cx_px += 8.0;
   for (int k = 0; k < f.data.views[4].NumPoints(); ++k) {
-    f.data.views[4].corners_px[k] = ProjectBoardPoint(other, f.poses[4], f.data.views[4].p_in_board[k]);
+    f.data.views[4].corners_px[k] =
+        ProjectBoardPoint(other, f.poses[4], f.data.views[4].p_in_board[k]);
   }
   RefineLm(f.data, IntrinsicsMask::Standard8(), {}, &f.intrinsics, &f.poses);
-  const ValidationResult v = ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses);
+  const ValidationResult v =
+      ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses);
   ASSERT_TRUE(v.ok) << v.error;
   int worst = 0;
   for (int i = 1; i < static_cast<int>(v.views.size()); ++i) {
@@ -79,7 +83,8 @@ TEST(Validation, SplitHalfPredictionIsCalibratedOverManyDataSets) {
     const Fit f = FitSynthetic(16, s, 0.1);
     ValidationOptions o;
     o.num_samples = 32;
-    const ValidationResult v = ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses, o);
+    const ValidationResult v =
+        ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses, o);
     ASSERT_TRUE(v.ok) << v.error;
     sum2 += v.split_half_ratio * v.split_half_ratio;
   }
@@ -92,7 +97,8 @@ TEST(Validation, SplitHalfPredictionIsCalibratedOverManyDataSets) {
 
 TEST(Validation, TooFewViewsIsAnError) {
   const Fit f = FitSynthetic(1, 3, 0.1);
-  const ValidationResult v = ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses);
+  const ValidationResult v =
+      ValidateCalibration(f.data, IntrinsicsMask::Standard8(), f.intrinsics, f.poses);
   EXPECT_FALSE(v.ok);
   EXPECT_EQ(v.error, "held-out validation needs at least 2 views, got 1");
 }

@@ -85,9 +85,17 @@ std::string LineOf(const std::string& text, const std::string& label) {
 
 // Values of every JSON type, and some awkward ones, to put where a field should be.
 std::vector<json> OddValues() {
-  return {json(nullptr),    json("text"),  json(true),   json(-1),
-          json(1e308),      json(-0.5),    json::array(), json::array({1, "a", nullptr}),
-          json::object(),   json({{"k", {{"deep", 1}}}}), json(std::string("\xff\xfe")),
+  return {json(nullptr),
+          json("text"),
+          json(true),
+          json(-1),
+          json(1e308),
+          json(-0.5),
+          json::array(),
+          json::array({1, "a", nullptr}),
+          json::object(),
+          json({{"k", {{"deep", 1}}}}),
+          json(std::string("\xff\xfe")),
           json(18446744073709551615ull)};
 }
 
@@ -164,7 +172,8 @@ TEST(CalibctlFormatTest, StatusShowsEverySection) {
   const std::string active = LineOf(text, "active");
   EXPECT_TRUE(Contains(active, "20261213T181500.123Z")) << active;
   EXPECT_TRUE(Contains(active, "RMS 0.0101 px")) << active;
-  EXPECT_EQ(LineOf(text, "history"), "history    3 calibrations activated (the active one included)");
+  EXPECT_EQ(LineOf(text, "history"),
+            "history    3 calibrations activated (the active one included)");
   EXPECT_EQ(LineOf(text, "error"), "");
 }
 
@@ -342,12 +351,15 @@ TEST(CalibctlWatchTest, LinesWhenNotATerminal) {
   EXPECT_EQ(kept, "view frame 123 kept (13 kept, coverage 70%)\n" + watch.BarLine() + "\n");
   EXPECT_TRUE(Contains(watch.BarLine(), "13/20 views"));
 
-  EXPECT_EQ(watch.OnEvent({{"event", "view"}, {"frame", 124}, {"kept", false},
-                           {"reason", "moving"}}),
-            "view frame 124 rejected: moving\n");  // the bar did not change
+  EXPECT_EQ(
+      watch.OnEvent({{"event", "view"}, {"frame", 124}, {"kept", false}, {"reason", "moving"}}),
+      "view frame 124 rejected: moving\n");  // the bar did not change
 
-  const json progress = {{"event", "progress"}, {"phase", "lm"}, {"iteration", 300},
-                         {"iterations", 600},   {"best_fitness", 1.25}};
+  const json progress = {{"event", "progress"},
+                         {"phase", "lm"},
+                         {"iteration", 300},
+                         {"iterations", 600},
+                         {"best_fitness", 1.25}};
   const std::string drawn = watch.OnEvent(progress);
   EXPECT_EQ(drawn, watch.BarLine() + "\n");
   EXPECT_TRUE(Contains(watch.BarLine(), "optimizer lm " + ProgressBar(0.5, 12) + " 300/600"));
@@ -356,11 +368,10 @@ TEST(CalibctlWatchTest, LinesWhenNotATerminal) {
 
   json status = CannedStatus();
   status["state"] = "done";
-  EXPECT_TRUE(Contains(watch.OnEvent({{"event", "state"},
-                                      {"state", "done"},
-                                      {"previous", "calibrating"},
-                                      {"status", status}}),
-                       "state calibrating -> done\n"));
+  EXPECT_TRUE(Contains(
+      watch.OnEvent(
+          {{"event", "state"}, {"state", "done"}, {"previous", "calibrating"}, {"status", status}}),
+      "state calibrating -> done\n"));
   EXPECT_EQ(watch.state(), "done");
   EXPECT_EQ(watch.Finish(), "");
 }
@@ -378,8 +389,8 @@ TEST(CalibctlWatchTest, RedrawsInPlaceOnATerminal) {
       {{"event", "state"},
        {"state", "failed"},
        {"status", {{"state", "failed"}, {"failure", {{"message", "optimizer diverged"}}}}}});
-  EXPECT_EQ(failed, "\r\033[Kstate capturing -> failed: optimizer diverged\n\r\033[K" +
-                        watch.BarLine());
+  EXPECT_EQ(failed,
+            "\r\033[Kstate capturing -> failed: optimizer diverged\n\r\033[K" + watch.BarLine());
   EXPECT_EQ(watch.error(), "optimizer diverged");
   EXPECT_EQ(watch.Finish(), "\n");
 }
@@ -388,18 +399,28 @@ TEST(CalibctlWatchTest, OtherEventsAndDamagedEventsNeverThrow) {
   WatchRenderer watch(false);
   watch.Begin(nullptr);
   EXPECT_EQ(watch.state(), "-");
-  EXPECT_TRUE(Contains(watch.OnEvent({{"event", "drift"}, {"rms_px", 0.4}}),
-                       "drift {\"rms_px\":0.4}"));
-  EXPECT_TRUE(Contains(watch.OnEvent({{"event", "result"},
-                                      {"result", {{"rms_px", 0.0101}, {"verdict", "pass"}}}}),
-                       "result RMS 0.0101 px, verdict pass"));
+  EXPECT_TRUE(
+      Contains(watch.OnEvent({{"event", "drift"}, {"rms_px", 0.4}}), "drift {\"rms_px\":0.4}"));
+  EXPECT_TRUE(Contains(
+      watch.OnEvent({{"event", "result"}, {"result", {{"rms_px", 0.0101}, {"verdict", "pass"}}}}),
+      "result RMS 0.0101 px, verdict pass"));
   const std::vector<json> events = {
-      {{"event", "state"}, {"state", "calibrating"}, {"previous", "capturing"},
+      {{"event", "state"},
+       {"state", "calibrating"},
+       {"previous", "capturing"},
        {"status", CannedStatus()}},
-      {{"event", "view"}, {"frame", 1}, {"kept", true}, {"reason", "moving"},
-       {"kept_count", 5}, {"coverage", 0.4}},
-      {{"event", "progress"}, {"phase", "qpso"}, {"iteration", 100}, {"iterations", 600},
-       {"best_fitness", 1.2}, {"parameters", {{"fx", 1}}}},
+      {{"event", "view"},
+       {"frame", 1},
+       {"kept", true},
+       {"reason", "moving"},
+       {"kept_count", 5},
+       {"coverage", 0.4}},
+      {{"event", "progress"},
+       {"phase", "qpso"},
+       {"iteration", 100},
+       {"iterations", 600},
+       {"best_fitness", 1.2},
+       {"parameters", {{"fx", 1}}}},
       {{"event", "result"}, {"result", CannedResult()}},
   };
   int cases = 0;
@@ -486,9 +507,9 @@ TEST(CalibctlArgsTest, HelpAnywhere) {
   EXPECT_EQ(ParseArgs({"--help"}, nullptr, &options, &error), ParseOutcome::kHelp);
   EXPECT_EQ(ParseArgs({"status", "-h"}, nullptr, &options, &error), ParseOutcome::kHelp);
   const std::string usage = UsageText();
-  for (const char* word : {"status", "start", "stop", "calibrate", "cancel", "result", "save",
-                           "reset", "watch", "--socket", "--camera", "--json", "--timeout",
-                           "--until-done", "--force"}) {
+  for (const char* word :
+       {"status", "start", "stop", "calibrate", "cancel", "result", "save", "reset", "watch",
+        "--socket", "--camera", "--json", "--timeout", "--until-done", "--force"}) {
     EXPECT_TRUE(Contains(usage, word)) << word;
   }
 }
@@ -777,15 +798,15 @@ FakeServer::Handler Calibration(const std::string& final_state) {
     json final_status = status;
     final_status["state"] = final_state;
     if (final_state == "failed") final_status["failure"] = {{"message", "no convergence"}};
-    return {{OkReply(0, status),
-             EventMessage("progress", {{"phase", "qpso"},
-                                       {"iteration", 300},
-                                       {"iterations", 600},
-                                       {"best_fitness", 1.5}}),
-             EventMessage("result", {{"result", {{"rms_px", 0.0101}, {"verdict", "pass"}}}}),
-             EventMessage("state", {{"state", final_state},
-                                    {"previous", "calibrating"},
-                                    {"status", final_status}})}};
+    return {
+        {OkReply(0, status),
+         EventMessage(
+             "progress",
+             {{"phase", "qpso"}, {"iteration", 300}, {"iterations", 600}, {"best_fitness", 1.5}}),
+         EventMessage("result", {{"result", {{"rms_px", 0.0101}, {"verdict", "pass"}}}}),
+         EventMessage(
+             "state",
+             {{"state", final_state}, {"previous", "calibrating"}, {"status", final_status}})}};
   };
 }
 

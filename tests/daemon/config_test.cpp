@@ -473,12 +473,12 @@ TEST(ConfigTest, ToJsonParsesBackToTheSameConfig) {
 
 TEST(ConfigTest, CalibrationOutliersAndGate) {
   const std::string camera = R"({"source": "replay", "path": "p"})";
-  const ConfigLoadResult r = ParseConfig(
-      ReplayConfig(camera, R"(, "calibration": {"outliers": {"enabled": false,
+  const ConfigLoadResult r =
+      ParseConfig(ReplayConfig(camera, R"(, "calibration": {"outliers": {"enabled": false,
           "corner_k_sigma": 4, "max_rounds": 5, "reject_views": false},
           "gate": {"min_views": 12, "min_coverage": 0.7, "max_held_out_rms_px": 0.5,
                    "max_outlier_corner_fraction": 0.05}})"),
-      "test.json", "");
+                  "test.json", "");
   ASSERT_THAT(r.errors, IsEmpty());
   const CalibrationOptions& c = r.config.calibration;
   EXPECT_FALSE(c.outliers.enabled);

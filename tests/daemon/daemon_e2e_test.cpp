@@ -28,8 +28,8 @@ namespace {
 
 using nlohmann::json;
 using testing::Call;
-using testing::ExitCode;
 using testing::DaemonProcess;
+using testing::ExitCode;
 using testing::TempDir;
 using testing::WaitForStatus;
 using namespace std::chrono_literals;
@@ -227,8 +227,7 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
   // A second calibration of the resumed session, saved: history grows, the old one is kept.
   ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
   status = WaitForStatus(
-      *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; },
-      120s);
+      *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; }, 120s);
   ASSERT_EQ(status["state"], "done") << daemon.Log();
   const json saved = Call(*client, "save");
   ASSERT_TRUE(saved["ok"]) << saved.dump();
@@ -274,8 +273,7 @@ TEST(DaemonE2E, KillNineDuringSaveNeverLeavesABrokenActiveCalibration) {
     ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
     // A whole pass of the stream: enough views for the candidate to pass its quality gate.
     WaitForStatus(
-        *client, [](const json& s) { return s["capture"]["frames_seen"].get<int>() >= 130; },
-        60s);
+        *client, [](const json& s) { return s["capture"]["frames_seen"].get<int>() >= 130; }, 60s);
     ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
     const json status = WaitForStatus(
         *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; },
@@ -332,10 +330,10 @@ TEST(DaemonE2E, KillNineDuringSaveNeverLeavesABrokenActiveCalibration) {
     }
     previous_id = id;
   }
-  std::printf("kill -9 rounds: %d, killed before the save completed %d, after %d, "
-              "distinct active ids seen %zu, last window %lld us\n",
-              rounds, killed_before, killed_after, ids.size(),
-              static_cast<long long>(window.count()));
+  std::printf(
+      "kill -9 rounds: %d, killed before the save completed %d, after %d, "
+      "distinct active ids seen %zu, last window %lld us\n",
+      rounds, killed_before, killed_after, ids.size(), static_cast<long long>(window.count()));
   // Kills landed on both sides of a completed save, or the test proves nothing.
   EXPECT_GE(killed_before, kMinEachSide);
   EXPECT_GE(killed_after, kMinEachSide);
@@ -367,8 +365,8 @@ TEST(DaemonE2E, PeriodicVerificationPublishesDriftEventsAndKeepsTheTrend) {
   ASSERT_TRUE(events) << error;
   ASSERT_TRUE(Call(*events, "subscribe", {{"events", {"drift"}}})["ok"]);
   ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
-  WaitForStatus(*client, [](const json& s) { return s["capture"]["frames_seen"].get<int>() >= 130; },
-                60s);
+  WaitForStatus(
+      *client, [](const json& s) { return s["capture"]["frames_seen"].get<int>() >= 130; }, 60s);
   ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
   json status = WaitForStatus(
       *client, [](const json& s) { return s["state"] == "done" || s["state"] == "failed"; }, 120s);
@@ -396,8 +394,8 @@ TEST(DaemonE2E, SigtermDuringCalibrationStopsAndKeepsTheSession) {
   TempDir dir("e2e-term");
   json config = testing::ReplayConfig(dir.path());
   // A long optimisation, so SIGTERM surely lands while it runs.
-  config["calibration"] = {{"method", "qpso"}, {"particles", 200}, {"iterations", 100000},
-                           {"seed", 1}};
+  config["calibration"] = {
+      {"method", "qpso"}, {"particles", 200}, {"iterations", 100000}, {"seed", 1}};
   const std::string config_path = testing::WriteConfig(dir.path(), config);
   const std::string socket = config["control"]["socket"];
   std::string error;
@@ -410,8 +408,10 @@ TEST(DaemonE2E, SigtermDuringCalibrationStopsAndKeepsTheSession) {
   ASSERT_GE(status["capture"]["kept"].get<int>(), 4) << daemon.Log();
   ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
   status = WaitForStatus(
-      *client, [](const json& s) { return s["optimizer"]["iteration"].get<int>() > 0 &&
-                                          s["optimizer"]["phase"] == "qpso"; },
+      *client,
+      [](const json& s) {
+        return s["optimizer"]["iteration"].get<int>() > 0 && s["optimizer"]["phase"] == "qpso";
+      },
       30s);
   ASSERT_EQ(status["state"], "calibrating") << status.dump(2);
   const int kept = status["capture"]["kept"];
@@ -436,18 +436,19 @@ TEST(DaemonE2E, SigtermDuringCalibrationStopsAndKeepsTheSession) {
 TEST(DaemonE2E, CancelStopsACalibrationQuickly) {
   TempDir dir("e2e-cancel");
   json config = testing::ReplayConfig(dir.path());
-  config["calibration"] = {{"method", "qpso"}, {"particles", 200}, {"iterations", 100000},
-                           {"seed", 1}};
+  config["calibration"] = {
+      {"method", "qpso"}, {"particles", 200}, {"iterations", 100000}, {"seed", 1}};
   const std::string config_path = testing::WriteConfig(dir.path(), config);
   std::string error;
   DaemonProcess daemon(config_path, dir / "daemon.log");
   auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
   ASSERT_TRUE(client) << error;
   ASSERT_TRUE(Call(*client, "start_capture")["ok"]);
-  WaitForStatus(*client, [](const json& s) { return s["capture"]["kept"].get<int>() >= 4; }, 30s);
+  WaitForStatus(
+      *client, [](const json& s) { return s["capture"]["kept"].get<int>() >= 4; }, 30s);
   ASSERT_TRUE(Call(*client, "calibrate")["ok"]);
-  WaitForStatus(*client, [](const json& s) { return s["optimizer"]["iteration"].get<int>() > 5; },
-                30s);
+  WaitForStatus(
+      *client, [](const json& s) { return s["optimizer"]["iteration"].get<int>() > 5; }, 30s);
   // While the optimizer runs, status stays answerable.
   // (The timeout only bounds a failure; bench/daemon_status_bench measures the latency.)
   for (int i = 0; i < 20; ++i) ASSERT_TRUE(Call(*client, "status", {}, 30s)["ok"]);

@@ -102,8 +102,7 @@ class DaemonProcess {
 
   // Connects to the daemon's socket, retrying while it starts (up to `timeout`).
   std::unique_ptr<ControlClient> Connect(const std::string& socket_path,
-                                         std::chrono::milliseconds timeout,
-                                         std::string* error) {
+                                         std::chrono::milliseconds timeout, std::string* error) {
     const auto deadline = std::chrono::steady_clock::now() + timeout;
     while (true) {
       auto client = ControlClient::Connect(socket_path, std::chrono::milliseconds(1000), error);

@@ -415,8 +415,8 @@ TEST_F(SystemdListenTest, RefusesADatagramSocket) {
   Activate(1);
   std::string error;
   EXPECT_EQ(TakeListenSocket(Path("cam0.sock"), &error), -1);
-  EXPECT_THAT(error, HasSubstr("descriptor 3 is an AF_UNIX socket bound to " +
-                               Path("cam0.sock") + " that is not a stream socket"));
+  EXPECT_THAT(error, HasSubstr("descriptor 3 is an AF_UNIX socket bound to " + Path("cam0.sock") +
+                               " that is not a stream socket"));
 }
 
 TEST_F(SystemdListenTest, RefusesAnInternetSocketAndANonSocket) {

@@ -23,8 +23,8 @@
 
 #include <gtest/gtest.h>
 
-#include "protocol/control_protocol.h"
 #include "daemon/control_server.h"
+#include "protocol/control_protocol.h"
 
 namespace calibd {
 namespace {

@@ -7,11 +7,11 @@
 //       [](const std::filesystem::path& dir) { ...write the images into dir... });
 //
 // The data lives in <build>/test_data/<key>-<stamp>/, where <stamp> is the size and
-// modification time of the running test executable (and of any `inputs`): a rebuilt executable (its renderer or its
-// parameters changed) never reads data an older build made. The first caller makes it in a
-// temporary folder under an exclusive lock (flock) and renames it into place, so a concurrent
-// caller waits and then reads complete data, and an interrupted make leaves nothing that looks
-// complete. A fatal failure (ASSERT) inside `make` keeps nothing and returns an empty path.
+// modification time of the running test executable (and of any `inputs`): a rebuilt executable (its
+// renderer or its parameters changed) never reads data an older build made. The first caller makes
+// it in a temporary folder under an exclusive lock (flock) and renames it into place, so a
+// concurrent caller waits and then reads complete data, and an interrupted make leaves nothing that
+// looks complete. A fatal failure (ASSERT) inside `make` keeps nothing and returns an empty path.
 // Callers only read the folder; a test that changes files copies them first.
 #pragma once
 

@@ -231,15 +231,15 @@ std::vector<std::string> Words(const std::string& text) {
 // it is not one.
 std::optional<std::chrono::microseconds> ParseTimeSpan(const std::string& text) {
   static const std::map<std::string, double> kUnits = {
-      {"us", 1},        {"usec", 1},      {"ms", 1e3},        {"msec", 1e3},
-      {"", 1e6},        {"s", 1e6},       {"sec", 1e6},       {"second", 1e6},
-      {"seconds", 1e6}, {"m", 60e6},      {"min", 60e6},      {"minute", 60e6},
-      {"minutes", 60e6}, {"h", 3600e6},   {"hr", 3600e6},     {"hour", 3600e6}};
+      {"us", 1},         {"usec", 1},   {"ms", 1e3},    {"msec", 1e3},
+      {"", 1e6},         {"s", 1e6},    {"sec", 1e6},   {"second", 1e6},
+      {"seconds", 1e6},  {"m", 60e6},   {"min", 60e6},  {"minute", 60e6},
+      {"minutes", 60e6}, {"h", 3600e6}, {"hr", 3600e6}, {"hour", 3600e6}};
   const std::regex part(R"(\s*([0-9]+(?:\.[0-9]+)?)\s*([a-z]*))");
   double total = 0;
   size_t consumed = 0;
-  for (auto it = std::sregex_iterator(text.begin(), text.end(), part);
-       it != std::sregex_iterator(); ++it) {
+  for (auto it = std::sregex_iterator(text.begin(), text.end(), part); it != std::sregex_iterator();
+       ++it) {
     if (static_cast<size_t>(it->position()) != consumed) return std::nullopt;
     const auto unit = kUnits.find((*it)[2].str());
     if (unit == kUnits.end()) return std::nullopt;
@@ -284,8 +284,8 @@ class UnitsTest : public ::testing::Test {
                            const std::function<std::string(std::string)>& edit = nullptr) {
     const std::string dir = scratch_ + "/" + name;
     fs::create_directories(dir);
-    std::string service = ReplaceAll(service_text_, "ExecStart=/usr/bin/calibd ",
-                                     "ExecStart=" + kCalibdBinary + " ");
+    std::string service =
+        ReplaceAll(service_text_, "ExecStart=/usr/bin/calibd ", "ExecStart=" + kCalibdBinary + " ");
     if (edit) service = edit(service);
     WriteFile(dir + "/calibd@.service", service);
     WriteFile(dir + "/calibd@.socket", socket_text_);
@@ -305,20 +305,21 @@ class UnitsTest : public ::testing::Test {
   // verify puts the folders of the files it is given first in its unit search path.
   // --man=no: whether the host has the man pages in Documentation= is not ours to check.
   ProgramResult Verify(const std::string& analyze, const std::string& dir) {
-    return RunProgram({analyze, "verify", "--man=no", dir + "/calibd@cam0.service",
-                dir + "/calibd@cam0.socket"},
-               scratch_);
+    return RunProgram(
+        {analyze, "verify", "--man=no", dir + "/calibd@cam0.service", dir + "/calibd@cam0.socket"},
+        scratch_);
   }
 
   // The "Overall exposure level" of `systemd-analyze security --offline=true` for the
   // instance cam0 in `dir`, with the output in *result.
   std::optional<double> Exposure(const std::string& analyze, const std::string& dir,
                                  ProgramResult* result) {
-    *result = RunProgram({analyze, "security", "--offline=true", "--threshold=25",
-                   dir + "/calibd@cam0.service"},
-                  scratch_);
+    *result = RunProgram(
+        {analyze, "security", "--offline=true", "--threshold=25", dir + "/calibd@cam0.service"},
+        scratch_);
     std::smatch match;
-    static const std::regex overall(R"(Overall exposure level for calibd@cam0\.service: ([0-9.]+))");
+    static const std::regex overall(
+        R"(Overall exposure level for calibd@cam0\.service: ([0-9.]+))");
     if (!std::regex_search(result->out, match, overall)) return std::nullopt;
     return std::stod(match[1].str());
   }
@@ -328,8 +329,8 @@ class UnitsTest : public ::testing::Test {
   UnitFile service_, socket_;
 };
 
-#define REQUIRE_ANALYZER(var)                                                               \
-  const auto var = Analyzer();                                                              \
+#define REQUIRE_ANALYZER(var)                                                                \
+  const auto var = Analyzer();                                                               \
   if (!var) GTEST_SKIP() << "systemd-analyze not found in PATH: the units were not checked"; \
   ASSERT_EQ(::access(kCalibdBinary.c_str(), X_OK), 0)                                        \
       << kCalibdBinary << " is not built (build the calibd target first): verify needs an "  \
@@ -360,9 +361,9 @@ TEST_F(UnitsTest, VerifyAcceptsTheUnitsWithoutWarnings) {
 TEST_F(UnitsTest, VerifyCatchesABrokenUnit) {
   REQUIRE_ANALYZER(analyze);
   const ProgramResult r = Verify(*analyze, InstallUnits("broken", [](std::string s) {
-                                   s = ReplaceAll(s, "\nType=notify", "\nTpye=notify");
-                                   return ReplaceAll(s, "\nWatchdogSec=", "\nWatchdogSec=x");
-                                 }));
+    s = ReplaceAll(s, "\nType=notify", "\nTpye=notify");
+    return ReplaceAll(s, "\nWatchdogSec=", "\nWatchdogSec=x");
+  }));
   const std::vector<std::string> ours = OurLines(r);
   EXPECT_THAT(ours, Contains(HasSubstr("Unknown key 'Tpye'")));
   EXPECT_THAT(ours, Contains(HasSubstr("Failed to parse sec value")));
@@ -486,8 +487,8 @@ TEST_F(UnitsTest, SysusersCreatesTheUserAndGroup) {
   if (!sysusers) GTEST_SKIP() << "systemd-sysusers not found in PATH";
   const std::string root = scratch_ + "/root";
   fs::create_directories(root + "/etc");
-  const ProgramResult r =
-      RunProgram({*sysusers, "--root=" + root, "-"}, scratch_, kSourceDir + "/systemd/calibd.sysusers");
+  const ProgramResult r = RunProgram({*sysusers, "--root=" + root, "-"}, scratch_,
+                                     kSourceDir + "/systemd/calibd.sysusers");
   ASSERT_EQ(r.exit_status, 0) << r.out << r.err;
   // passwd: name:x:uid:gid:gecos:home:shell; group: name:x:gid:members.
   std::string user_gid, group_gid, shell;
@@ -521,7 +522,6 @@ TEST_F(UnitsTest, SocketPathAndStateDirMatchTheExampleConfig) {
   EXPECT_EQ(manta.config.state_dir,
             "/var/lib/" + ReplaceAll(*Value(service_, "Service", "StateDirectory"), "%i", "cam0"));
 }
-
 
 // ---------------------------------------------------------------------------------------------
 // The built daemon, socket-activated

@@ -41,8 +41,8 @@
 #include "core/camera_model.h"
 #include "daemon/calibration_service.h"
 #include "daemon/config.h"
-#include "protocol/control_protocol.h"
 #include "drivers/frame_source.h"
+#include "protocol/control_protocol.h"
 
 namespace calibd::fuzz {
 

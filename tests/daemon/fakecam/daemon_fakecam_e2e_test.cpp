@@ -19,8 +19,8 @@ namespace {
 
 using nlohmann::json;
 using testing::Call;
-using testing::ExitCode;
 using testing::DaemonProcess;
+using testing::ExitCode;
 using testing::TempDir;
 using testing::WaitForStatus;
 using namespace std::chrono_literals;
@@ -31,8 +31,8 @@ TEST(DaemonFakeCamera, CaptureCalibrateSaveRestartOverGigEVision) {
   std::vector<cv::Mat> served;
   for (int v = 0; v < 10; ++v) {
     char name[64];
-    std::snprintf(name, sizeof(name), "%s/replay_data/manta_seed15/view%02d.png",
-                  CALIBD_SOURCE_DIR, v);
+    std::snprintf(name, sizeof(name), "%s/replay_data/manta_seed15/view%02d.png", CALIBD_SOURCE_DIR,
+                  v);
     const cv::Mat image = cv::imread(name, cv::IMREAD_GRAYSCALE);
     ASSERT_FALSE(image.empty()) << name;
     for (int k = 0; k < 30; ++k) served.push_back(image);
@@ -43,7 +43,7 @@ TEST(DaemonFakeCamera, CaptureCalibrateSaveRestartOverGigEVision) {
 
   TempDir dir("e2e-gige");
   json config = testing::ReplayConfig(dir.path());
-  config["camera"] = {{"source", "aravis"}, {"id", "127.0.0.1"},   {"width", 1624},
+  config["camera"] = {{"source", "aravis"}, {"id", "127.0.0.1"},       {"width", 1624},
                       {"height", 1234},     {"pixel_format", "Mono8"}, {"fps", 30}};
   // Six views are enough for this test; the default gate asks for ten before a calibration
   // may become active.

@@ -167,9 +167,11 @@ TEST_F(RecordCommandTest, ProbeShowsIdentitySensorFormatsAndSettings) {
   std::printf("%s", text.c_str());
   for (const char* expected :
        {"camera        Aravis Fake", "serial        CALIBD-FAKE-0", "address       127.0.0.1",
-        "sensor        1624 x 1234 px", "pixel formats BayerBG8, BayerGB8, BayerGR8, BayerRG8, "
-        "Mono8, RGB8, Mono16", "exposure      10000.0 us", "gain          0.00 (raw units)",
-        "frame rate    25.000 Hz", "packet size   1400 bytes (negotiated: 1400 bytes)"}) {
+        "sensor        1624 x 1234 px",
+        "pixel formats BayerBG8, BayerGB8, BayerGR8, BayerRG8, "
+        "Mono8, RGB8, Mono16",
+        "exposure      10000.0 us", "gain          0.00 (raw units)", "frame rate    25.000 Hz",
+        "packet size   1400 bytes (negotiated: 1400 bytes)"}) {
     EXPECT_NE(text.find(expected), std::string::npos) << expected;
   }
 
