@@ -1,5 +1,7 @@
 #include "core/export.h"
 
+#include <optional>
+
 #include <charconv>
 #include <cmath>
 #include <vector>
@@ -30,28 +32,13 @@ std::string FloatList(const std::vector<double>& values) {
 }  // namespace
 
 bool ParseExportFormat(const std::string& text, ExportFormat* format) {
-  if (text == "opencv") {
-    *format = ExportFormat::kOpenCv;
-  } else if (text == "ros") {
-    *format = ExportFormat::kRos;
-  } else if (text == "mrcal") {
-    *format = ExportFormat::kMrcal;
-  } else {
-    return false;
-  }
-  return true;
+  const std::optional<ExportFormat> parsed = internal::ParseName(kExportFormatNames, text);
+  if (parsed) *format = *parsed;
+  return parsed.has_value();
 }
 
 const char* ExportFormatName(ExportFormat format) {
-  switch (format) {
-    case ExportFormat::kOpenCv:
-      return "opencv";
-    case ExportFormat::kRos:
-      return "ros";
-    case ExportFormat::kMrcal:
-      return "mrcal";
-  }
-  return "?";
+  return internal::NameOf(kExportFormatNames, format);
 }
 
 ExportCalibration ExportCalibrationFromDocument(const CalibrationDocument& document) {

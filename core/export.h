@@ -22,10 +22,15 @@
 
 #include "core/calibration_document.h"
 #include "core/camera_model.h"
+#include "core/internal/enum_names.h"
 
 namespace calibd {
 
 enum class ExportFormat { kOpenCv, kRos, kMrcal };
+inline constexpr internal::EnumName<ExportFormat> kExportFormatNames[] = {
+    {ExportFormat::kOpenCv, "opencv"},
+    {ExportFormat::kRos, "ros"},
+    {ExportFormat::kMrcal, "mrcal"}};
 // "opencv" | "ros" | "mrcal"; false for anything else.
 bool ParseExportFormat(const std::string& text, ExportFormat* format);
 const char* ExportFormatName(ExportFormat format);

@@ -70,17 +70,7 @@ double Trace(const Eigen::MatrixXd& a, const Eigen::MatrixXd& b) {
 
 }  // namespace
 
-const char* VerdictName(Verdict verdict) {
-  switch (verdict) {
-    case Verdict::kOk:
-      return "ok";
-    case Verdict::kDegraded:
-      return "degraded";
-    case Verdict::kDrifted:
-      return "drifted";
-  }
-  return "?";
-}
+const char* VerdictName(Verdict verdict) { return internal::NameOf(kVerdictNames, verdict); }
 
 std::vector<std::string> VerificationOptions::Validate() const {
   internal::OptionChecks c("verification.");

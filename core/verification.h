@@ -57,6 +57,7 @@
 #include "core/calibration_data.h"
 #include "core/calibration_document.h"
 #include "core/camera_model.h"
+#include "core/internal/enum_names.h"
 #include "core/levenberg_marquardt.h"
 
 namespace calibd {
@@ -99,9 +100,9 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(VerificationOptions, residual_ra
                                                 min_views_for_refit)
 
 enum class Verdict { kOk, kDegraded, kDrifted };
-NLOHMANN_JSON_SERIALIZE_ENUM(Verdict, {{Verdict::kOk, "ok"},
-                                       {Verdict::kDegraded, "degraded"},
-                                       {Verdict::kDrifted, "drifted"}})
+inline constexpr internal::EnumName<Verdict> kVerdictNames[] = {
+    {Verdict::kOk, "ok"}, {Verdict::kDegraded, "degraded"}, {Verdict::kDrifted, "drifted"}};
+CALIBD_ENUM_JSON(Verdict, kVerdictNames)
 const char* VerdictName(Verdict verdict);
 
 enum class VerificationTermination {
@@ -110,11 +111,12 @@ enum class VerificationTermination {
   kInvalidInput,  // bad options, data, or a calibration without uncertainty: see `error`
   kFailed,        // a fresh view has no pose under the active intrinsics: see `error`
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(VerificationTermination,
-                             {{VerificationTermination::kNotRun, "not_run"},
-                              {VerificationTermination::kDone, "done"},
-                              {VerificationTermination::kInvalidInput, "invalid_input"},
-                              {VerificationTermination::kFailed, "failed"}})
+inline constexpr internal::EnumName<VerificationTermination> kVerificationTerminationNames[] = {
+    {VerificationTermination::kNotRun, "not_run"},
+    {VerificationTermination::kDone, "done"},
+    {VerificationTermination::kInvalidInput, "invalid_input"},
+    {VerificationTermination::kFailed, "failed"}};
+CALIBD_ENUM_JSON(VerificationTermination, kVerificationTerminationNames)
 
 // (a) Fresh views' residuals with the intrinsics fixed.
 struct ResidualCheck {

@@ -134,19 +134,20 @@ bool CalibrationService::Open(std::string* error) {
     spdlog::error("state: {}; starting without a capture session", err);
   }
   err.clear();
-  if (auto candidate = store_->LoadCandidate(&err)) {
-    candidate_ = std::make_shared<const json>(std::move(*candidate));
+  if (auto candidate = store_->LoadCandidateDocument(&err)) {
+    candidate_ = std::make_shared<const CalibrationDocument>(std::move(*candidate));
   } else if (!err.empty()) {
     spdlog::error("state: {}; starting without a candidate", err);
   }
-  if (std::shared_ptr<const json> active = store_->Active()) {
+  if (std::shared_ptr<const CalibrationDocument> active = store_->Active()) {
     active_ = std::move(active);
-    spdlog::info("active calibration {} (RMS {} px)", StringOr(*active_, "id", "?"),
-                 NumberOr(*active_, "rms_px", 0.0));
+    spdlog::info("active calibration {} (RMS {} px)", active_->id, active_->rms_px);
   }
   err.clear();
   if (auto trend = store_->LoadVerificationTrend(&err)) {
-    verification_->RestoreLocked(std::move(*trend));
+    // The file's codec: the store checked every entry strictly; the protocol's reader types it.
+    std::vector<protocol::VerificationSummary> summaries(trend->begin(), trend->end());
+    verification_->RestoreLocked(std::move(summaries));
   } else if (!err.empty()) {
     spdlog::error("state: {}; a new verification trend starts", err);
   }
@@ -209,22 +210,14 @@ bool CalibrationService::WaitForCaptureComplete(std::chrono::milliseconds timeou
   return CaptureComplete();
 }
 
-json CalibrationService::Candidate() const {
-  std::shared_ptr<const json> candidate;
-  {
-    std::lock_guard lock(mu_);
-    candidate = candidate_;
-  }
-  return candidate ? *candidate : json(nullptr);
+std::shared_ptr<const CalibrationDocument> CalibrationService::Candidate() const {
+  std::lock_guard lock(mu_);
+  return candidate_;
 }
 
-json CalibrationService::Active() const {
-  std::shared_ptr<const json> active;
-  {
-    std::lock_guard lock(mu_);
-    active = active_;
-  }
-  return active ? *active : json(nullptr);
+std::shared_ptr<const CalibrationDocument> CalibrationService::Active() const {
+  std::lock_guard lock(mu_);
+  return active_;
 }
 
 void CalibrationService::SetVerifyEverySeconds(double every_s) {
@@ -246,7 +239,7 @@ void CalibrationService::SetStateLocked(ServiceState next, const std::string& wh
 // ---------------------------------------------------------------------------------------
 // Status.
 
-json CalibrationService::StatusLocked() const {
+protocol::Status CalibrationService::StatusLocked() const {
   StatusInputs in;
   in.state = state_;
   in.state_since = state_since_;
@@ -265,10 +258,12 @@ json CalibrationService::StatusLocked() const {
   return BuildStatus(in);
 }
 
-json CalibrationService::Status() const {
+protocol::Status CalibrationService::TypedStatus() const {
   std::lock_guard lock(mu_);
   return StatusLocked();
 }
+
+json CalibrationService::Status() const { return TypedStatus(); }
 
 // ---------------------------------------------------------------------------------------
 // The acquisition thread's calls (Acquisition::Listener) and the pipeline's (Host).
@@ -317,7 +312,7 @@ void CalibrationService::FeedVerificationLocked(const CaptureFrame& frame, const
                                                 bool moving, const BoardDetection& detection) {
   const bool requested = state_ == ServiceState::kVerifying;
   const bool finished =
-      verification_->FeedLocked(requested, active_.get(), frame, size, moving, detection);
+      verification_->FeedLocked(requested, active_, frame, size, moving, detection);
   if (finished && state_ == ServiceState::kVerifying) {
     SetStateLocked(state_before_verify_, "verification finished");
   }
@@ -345,8 +340,9 @@ void CalibrationService::OnAssessed(const CalibrationResult& result, uint64_t se
 
 void CalibrationService::OnCalibrationFinished(const CalibrationResult& result,
                                                bool stop_requested) {
-  json doc = result;
-  doc["finished_at"] = UtcNowIso();
+  // The candidate: the result's document (no JSON in between) and when it finished.
+  CalibrationDocument doc = DocumentFromResult(result);
+  doc.finished_at = UtcNowIso();
   {
     std::lock_guard lock(mu_);
     worker_->MarkFinished();
@@ -356,13 +352,13 @@ void CalibrationService::OnCalibrationFinished(const CalibrationResult& result,
       error_ = result.error.empty() ? "the calibration produced no usable result" : result.error;
       SetStateLocked(ServiceState::kFailed, error_);
     } else {
-      candidate_ = std::make_shared<const json>(std::move(doc));
+      candidate_ = std::make_shared<const CalibrationDocument>(std::move(doc));
       std::string error;
-      if (!store_->SaveCandidate(*candidate_, &error)) {
+      if (!store_->SaveCandidateDocument(*candidate_, &error)) {
         spdlog::error("cannot save the candidate calibration: {}", error);
       }
       spdlog::info("calibration finished: {}", result.BriefReport());
-      events_.Queue("result", {{"result", ResultSummary(*candidate_)}});
+      events_.Queue("result", ResultEventData(*candidate_));
       SetStateLocked(ServiceState::kDone, result.BriefReport());
     }
   }
@@ -426,14 +422,16 @@ json CalibrationService::ReadOnlyReply(const ControlRequest& request) {
     case ControlCommand::kGetResult: {
       // The documents are shared and never changed once made: the reply is built from them
       // without the service mutex.
-      std::shared_ptr<const json> candidate, active;
+      std::shared_ptr<const CalibrationDocument> candidate, active;
       {
         std::lock_guard lock(mu_);
         candidate = candidate_;
         active = active_;
       }
-      if (candidate) return OkReply(request.id, {{"source", "candidate"}, {"result", *candidate}});
-      if (active) return OkReply(request.id, {{"source", "active"}, {"result", *active}});
+      if (candidate) {
+        return OkReply(request.id, {{"source", "candidate"}, {"result", json(*candidate)}});
+      }
+      if (active) return OkReply(request.id, {{"source", "active"}, {"result", json(*active)}});
       return Error(request, ControlErrorCode::kInvalidState,
                    "no calibration yet: capture views (start_capture), then calibrate");
     }
@@ -441,7 +439,7 @@ json CalibrationService::ReadOnlyReply(const ControlRequest& request) {
     case ControlCommand::kGetActive: {
       // Not under mu_ (the frame path's lock), and no file is read: the store keeps the
       // active document and the history index in memory, under a lock of its own.
-      const std::shared_ptr<const json> active = store_->Active();
+      const std::shared_ptr<const CalibrationDocument> active = store_->Active();
       if (!active) {
         return Error(request, ControlErrorCode::kInvalidState,
                      "no active calibration: calibrate, then save");
@@ -456,8 +454,9 @@ json CalibrationService::ReadOnlyReply(const ControlRequest& request) {
       }
       // The folder holds calibration.{json,yaml} and, when saved with them, the views' images
       // (session_images/): what `calibctl report` reads when it can.
-      const std::string folder = store_->CalibrationFolder(StringOr(*active, "id", ""));
-      return OkReply(request.id, {{"result", *active}, {"history", history}, {"folder", folder}});
+      const std::string folder = store_->CalibrationFolder(active->id);
+      return OkReply(request.id,
+                     {{"result", json(*active)}, {"history", history}, {"folder", folder}});
     }
 
     default:
@@ -479,11 +478,7 @@ json CalibrationService::StateChangingReply(const ControlRequest& request) {
         return Error(request, ControlErrorCode::kInvalidState,
                      "no active calibration to verify: calibrate, then save");
       }
-      std::string error;
-      if (!verification_->BeginRequestLocked(*active_, &error)) {
-        return Error(request, ControlErrorCode::kInternal,
-                     "the active calibration cannot be read: " + error);
-      }
+      verification_->BeginRequestLocked(active_);
       state_before_verify_ = state_;
       SetStateLocked(
           ServiceState::kVerifying,
@@ -561,13 +556,15 @@ json CalibrationService::StateChangingReply(const ControlRequest& request) {
         }
       }
       worker_->RequestStop();
+      if (hooks_.after_stop_requested) hooks_.after_stop_requested();
       // The worker honours the stop within one optimizer iteration; reply once it has. This
-      // waits on the request thread only: the control server answers others meanwhile.
+      // waits on the request thread only: the control server answers others meanwhile. (The
+      // bound is for a worker that never stops, a bug: the reply then says "calibrating".)
       return OkReply(
           request.id,
           {{"state", ServiceStateName(WaitForState(
                          {ServiceState::kIdle, ServiceState::kDone, ServiceState::kFailed},
-                         std::chrono::seconds(5)))}});
+                         std::chrono::seconds(60)))}});
     }
 
     case ControlCommand::kSave:
@@ -600,7 +597,7 @@ json CalibrationService::Save(const ControlRequest& request) {
   // writes and fsyncs without it. Nothing else can change the candidate meanwhile: only the
   // requests (run one at a time on this thread) and a calibration (which needs `calibrate`)
   // do.
-  std::shared_ptr<const json> candidate;
+  std::shared_ptr<const CalibrationDocument> candidate;
   {
     std::lock_guard lock(mu_);
     if (state_ == ServiceState::kCalibrating) {
@@ -612,56 +609,50 @@ json CalibrationService::Save(const ControlRequest& request) {
     return Error(request, ControlErrorCode::kInvalidState,
                  "no candidate calibration to save: calibrate first");
   }
-  const bool passed = StringOr(*candidate, "verdict", "pass") == "pass";
+  // A document without a verdict (of an older version) counts as passed.
+  const bool passed = candidate->verdict.empty() || candidate->verdict == "pass";
   if (!passed && !request.force) {
     std::string reasons;
-    if (candidate->contains("verdict_reasons") && (*candidate)["verdict_reasons"].is_array()) {
-      for (const auto& r : (*candidate)["verdict_reasons"]) {
-        reasons += (reasons.empty() ? "" : "; ") + VerdictReasonText(r);
-      }
+    for (const VerdictReason& r : candidate->verdict_reasons) {
+      reasons += (reasons.empty() ? "" : "; ") + r.Message();
     }
     return Error(request, ControlErrorCode::kInvalidState,
                  "the candidate failed the quality gate (" + reasons +
                      "); the active calibration is unchanged. save with force to use it anyway");
   }
-  std::string error;
-  CalibrationDocument document;
-  if (!CalibrationDocumentFromJson(*candidate, &document, &error)) {
-    return Error(request, ControlErrorCode::kInternal,
-                 "the candidate calibration cannot be read: " + error);
-  }
-  const std::string yaml = ToOpenCvYaml(ExportCalibrationFromDocument(document));
-  json doc = *candidate;
-  if (request.force && !passed) doc["forced"] = true;
+  const std::string yaml = ToOpenCvYaml(ExportCalibrationFromDocument(*candidate));
+  CalibrationDocument doc = *candidate;
+  if (request.force && !passed) doc.forced = true;
   // The views' pictures go into the history folder with it (for later reports).
   std::vector<std::string> images;
   const std::string prefix = std::string(StateStore::kSessionImagesFolder) + "/";
-  for (const auto& v : doc.value("views", json::array())) {
-    const std::string image = StringOr(v, "image", "");
-    if (image.rfind(prefix, 0) != 0) continue;
-    const std::string name = image.substr(prefix.size());
+  for (const CalibrationDocumentView& v : doc.views) {
+    if (v.name.rfind(prefix, 0) != 0) continue;
+    const std::string name = v.name.substr(prefix.size());
     if (std::filesystem::is_regular_file(store_->SessionImagesPath() + "/" + name)) {
       images.push_back(name);
     } else {
-      spdlog::warn("activating without the image of view {}: {} is missing", image,
+      spdlog::warn("activating without the image of view {}: {} is missing", v.name,
                    store_->SessionImagesPath() + "/" + name);
     }
   }
   if (hooks_.before_activate) hooks_.before_activate();
+  std::string error;
   const auto id = store_->Activate(doc, yaml, &error, images);
   std::lock_guard lock(mu_);
   // The store's active document is what `active` names, even after a failed fsync.
-  if (std::shared_ptr<const json> active = store_->Active()) active_ = std::move(active);
+  if (std::shared_ptr<const CalibrationDocument> active = store_->Active()) {
+    active_ = std::move(active);
+  }
   history_size_ = static_cast<int>(store_->HistorySize());
   if (!id) return Error(request, ControlErrorCode::kInternal, error);
   if (!error.empty()) spdlog::warn("state: {}", error);  // the activation stands
-  spdlog::info("activated calibration {} (RMS {} px)", *id, NumberOr(*candidate, "rms_px", 0.0));
-  events_.Queue("result", {{"activated", *id}, {"result", ResultSummary(*candidate)}});
-  const json& active = active_ ? *active_ : json::object();
+  spdlog::info("activated calibration {} (RMS {} px)", *id, candidate->rms_px);
+  events_.Queue("result", ResultEventData(*candidate, *id));
   return OkReply(request.id, {{"active",
                                {{"id", *id},
-                                {"activated_at", StringOr(active, "activated_at", "")},
-                                {"rms_px", NumberOr(active, "rms_px", 0.0)}}},
+                                {"activated_at", active_ ? active_->activated_at : ""},
+                                {"rms_px", active_ ? active_->rms_px : 0.0}}},
                               {"history", history_size_}});
 }
 

@@ -71,6 +71,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
 #include "daemon/acquisition.h"
 #include "daemon/assess_worker.h"
@@ -83,6 +84,7 @@
 #include "daemon/verification_runner.h"
 #include "drivers/frame_source.h"
 #include "protocol/control_protocol.h"
+#include "protocol/status.h"
 
 namespace calibd {
 
@@ -104,6 +106,9 @@ struct ServiceHooks {
   // On the calibration worker, after Calibrate returned and before the state changes (a
   // `cancel` waits for that change).
   std::function<void()> after_calibrate;
+  // On the request thread, in `cancel`, after the worker was asked to stop and before the
+  // reply waits for it to have stopped.
+  std::function<void()> after_stop_requested;
 };
 
 class CalibrationService : private Acquisition::Listener, private CapturePipeline::Host {
@@ -139,7 +144,9 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   // thread.
   nlohmann::json HandleRequest(const ControlRequest& request);
 
-  // The status JSON (the `status` reply and the `status` member of `state` events).
+  // The status (the `status` reply and the `status` member of `state` events): typed, and as
+  // its JSON (to_json of the same, serialized once).
+  protocol::Status TypedStatus() const;
   nlohmann::json Status() const;
   ServiceState state() const;
 
@@ -152,9 +159,10 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   // Blocks until CaptureComplete() or the timeout; returns CaptureComplete().
   bool WaitForCaptureComplete(std::chrono::milliseconds timeout) const;
 
-  // The latest candidate and the active calibration documents (null when none).
-  nlohmann::json Candidate() const;
-  nlohmann::json Active() const;
+  // The latest candidate and the active calibration (null when none): shared, never changed
+  // once made.
+  std::shared_ptr<const CalibrationDocument> Candidate() const;
+  std::shared_ptr<const CalibrationDocument> Active() const;
 
   // SIGHUP (daemon/run_command.cpp): the period of the daemon's own verification
   // (VerifyConfig::every_s, s, 0 = only on request), in force from the next frame on.
@@ -183,7 +191,7 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
 
   // Under mu_: changes the state, logs, and queues the `state` event.
   void SetStateLocked(ServiceState next, const std::string& why);
-  nlohmann::json StatusLocked() const;
+  protocol::Status StatusLocked() const;
   bool PeriodicVerificationDueLocked() const;
 
   // The handlers: read-only ones (any thread) and state-changing ones (request thread).
@@ -209,8 +217,8 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   std::string error_;  // why the last calibration failed
   ServiceState state_before_verify_ = ServiceState::kIdle;
   // Results (guarded by mu_; shared so a reply is built from them without the lock).
-  std::shared_ptr<const nlohmann::json> candidate_;  // full result document, null when none
-  std::shared_ptr<const nlohmann::json> active_;     // the active calibration document
+  std::shared_ptr<const CalibrationDocument> candidate_;  // the latest result, null when none
+  std::shared_ptr<const CalibrationDocument> active_;     // the store's Active()
   int history_size_ = 0;
 
   // The pieces (declared after what they refer to; destroyed before it).

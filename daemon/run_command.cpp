@@ -47,7 +47,7 @@
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
-#include "core/quality_gate.h"
+#include "core/calibration_document.h"
 #include "daemon/calibration_service.h"
 #include "daemon/config.h"
 #include "daemon/control_server.h"
@@ -55,6 +55,8 @@
 #include "daemon/systemd_integration.h"
 #include "drivers/aravis_source.h"
 #include "drivers/replay_source.h"
+#include "protocol/replies.h"
+#include "protocol/status.h"
 #include "runtime/exit_codes.h"
 
 namespace calibd {
@@ -320,29 +322,28 @@ std::unique_ptr<FrameSource> MakeSource(const CameraConfig& camera) {
   return std::make_unique<ReplaySource>(camera.replay);
 }
 
-void PrintResult(const json& doc, const std::string& state_dir) {
-  const json k = doc.value("intrinsics", json::object());
-  std::printf("calibration: %s, %s, RMS %.4f px over %zu views\n", doc.value("method", "?").c_str(),
-              doc.value("termination", "?").c_str(), doc.value("rms_px", 0.0),
-              doc.contains("views") ? doc["views"].size() : size_t{0});
-  std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.value("fx", 0.0),
-              k.value("fy", 0.0), k.value("skew", 0.0), k.value("cx", 0.0), k.value("cy", 0.0));
-  std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.value("k1", 0.0),
-              k.value("k2", 0.0), k.value("p1", 0.0), k.value("p2", 0.0), k.value("k3", 0.0));
-  if (doc.contains("validation") && doc["validation"].is_object() &&
-      doc["validation"].contains("held_out_rms_px")) {
-    std::printf("held-out (leave one view out) RMS %.4f px\n",
-                doc["validation"]["held_out_rms_px"].get<double>());
+void PrintResult(const CalibrationDocument& doc) {
+  const CameraIntrinsics& k = doc.intrinsics;
+  std::printf("calibration: %s, %s, RMS %.4f px over %zu views\n", doc.method.c_str(),
+              doc.termination.c_str(), doc.rms_px, doc.views.size());
+  std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.fx_px, k.fy_px, k.skew_px,
+              k.cx_px, k.cy_px);
+  std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
+  // The document has a "validation" (with its held-out RMS) when it was run or refused.
+  if (doc.validation.ok || !doc.validation.error.empty()) {
+    std::printf("held-out (leave one view out) RMS %.4f px\n", doc.validation.held_out_rms_px);
   }
-  if (doc.contains("verdict")) {
-    std::printf("verdict: %s\n", doc["verdict"].get<std::string>().c_str());
-    if (doc.contains("verdict_reasons")) {
-      for (const auto& r : doc["verdict_reasons"]) {
-        std::printf("  - %s\n", VerdictReasonText(r).c_str());
-      }
-    }
+  if (!doc.verdict.empty()) {
+    std::printf("verdict: %s\n", doc.verdict.c_str());
+    for (const VerdictReason& r : doc.verdict_reasons) std::printf("  - %s\n", r.Message().c_str());
   }
-  (void)state_dir;
+}
+
+// The message of an error reply ("" when it has none).
+std::string ErrorMessageOf(const json& reply) {
+  const auto view = reply.get<protocol::ErrorReplyView>();
+  if (view.error && view.error->message) return *view.error->message;
+  return view.error_text.value_or("");
 }
 
 }  // namespace
@@ -478,19 +479,20 @@ int RunRunCommand(const std::vector<std::string>& args) {
     };
     status = 1;
     json reply = request(ControlCommand::kStartCapture);
-    if (!reply.value("ok", false)) spdlog::warn("start_capture: {}", reply.dump());
+    if (!protocol::IsOkReply(reply)) spdlog::warn("start_capture: {}", reply.dump());
     // Capture until complete, checking for signals between short waits.
     while (!stopped && !service->CaptureComplete() && time_left().count() > 0) {
       service->WaitForCaptureComplete(std::chrono::milliseconds(200));
       stopped = WaitForSignal(signals, std::chrono::milliseconds(1), reload);
     }
     if (!stopped && !service->CaptureComplete()) {
-      spdlog::error("--once: capture not complete after {} s: {}", run.timeout_s,
-                    service->Status()["capture"].dump());
+      spdlog::error(
+          "--once: capture not complete after {} s: {}", run.timeout_s,
+          json(service->TypedStatus().capture.value_or(protocol::CaptureStatus{})).dump());
     } else if (!stopped) {
       reply = request(ControlCommand::kCalibrate);
-      if (!reply.value("ok", false)) {
-        spdlog::error("calibrate: {}", reply["error"].value("message", ""));
+      if (!protocol::IsOkReply(reply)) {
+        spdlog::error("calibrate: {}", ErrorMessageOf(reply));
       } else {
         while (
             !stopped && time_left().count() > 0 &&
@@ -500,23 +502,26 @@ int RunRunCommand(const std::vector<std::string>& args) {
         }
         const ServiceState s = service->state();
         if (s == ServiceState::kDone) {
-          const json candidate = service->Candidate();
-          PrintResult(candidate, config.state_dir);
+          const std::shared_ptr<const CalibrationDocument> candidate = service->Candidate();
+          if (candidate) PrintResult(*candidate);
           reply = request(ControlCommand::kSave);
-          if (reply.value("ok", false)) {
-            std::printf("activated %s in %s/active/\n", reply["active"].value("id", "").c_str(),
-                        config.state_dir.c_str());
+          if (protocol::IsOkReply(reply)) {
+            const auto saved = reply.get<protocol::CommandReply>();
+            const std::string id =
+                saved.active && saved.active->id ? *saved.active->id : std::string();
+            std::printf("activated %s in %s/active/\n", id.c_str(), config.state_dir.c_str());
             status = 0;
           } else {
-            std::printf("not activated: %s\n", reply["error"].value("message", "").c_str());
+            std::printf("not activated: %s\n", ErrorMessageOf(reply).c_str());
             // A finished calibration the gate refused has its own status, as `calibd
             // calibrate` gives it, so a script can tell it from a failure to calibrate.
-            if (candidate.value("verdict", "") == "fail") status = kExitVerdictFail;
+            if (candidate && candidate->verdict == "fail") status = kExitVerdictFail;
           }
         } else if (s == ServiceState::kFailed) {
-          const json failure = service->Status().value("failure", json::object());
-          std::printf("calibration failed: %s\n",
-                      failure.value("message", std::string("?")).c_str());
+          const protocol::Status st = service->TypedStatus();
+          const std::string why =
+              st.failure && st.failure->message ? *st.failure->message : std::string("?");
+          std::printf("calibration failed: %s\n", why.c_str());
         } else if (!stopped) {
           spdlog::error("--once: calibration did not finish within {} s", run.timeout_s);
         }
@@ -526,11 +531,12 @@ int RunRunCommand(const std::vector<std::string>& args) {
     // `systemctl status` shows the state line, updated when it changes.
     std::string shown;
     while (!WaitForSignal(signals, std::chrono::seconds(1), reload)) {
-      const json st = service->Status();
-      std::string line = st.value("state", "?") + ", " +
-                         std::to_string(st["capture"].value("kept", 0)) + " views kept, camera " +
-                         (st["camera"].value("connected", false) ? "connected" : "not connected");
-      if (st["active"].is_object()) line += ", active " + st["active"].value("id", "?");
+      const protocol::Status st = service->TypedStatus();
+      std::string line =
+          st.state.value_or("?") + ", " +
+          std::to_string(st.capture ? st.capture->kept.value_or(0) : 0) + " views kept, camera " +
+          (st.camera && st.camera->connected.value_or(false) ? "connected" : "not connected");
+      if (st.active) line += ", active " + st.active->id.value_or("?");
       if (line != shown) NotifyStatus(shown = line);
     }
   }

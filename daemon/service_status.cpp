@@ -7,8 +7,6 @@
 
 namespace calibd {
 
-using nlohmann::json;
-
 const char* ServiceStateName(ServiceState state) {
   switch (state) {
     case ServiceState::kIdle:
@@ -40,188 +38,218 @@ std::string UtcNowIso() {
   return buf;
 }
 
-double NumberOr(const json& doc, const char* key, double fallback) {
-  if (!doc.is_object()) return fallback;
-  const auto it = doc.find(key);
-  return it != doc.end() && it->is_number() ? it->get<double>() : fallback;
-}
-
-std::string StringOr(const json& doc, const char* key, const std::string& fallback) {
-  if (!doc.is_object()) return fallback;
-  const auto it = doc.find(key);
-  return it != doc.end() && it->is_string() ? it->get<std::string>() : fallback;
-}
-
-bool BoolOr(const json& doc, const char* key, bool fallback) {
-  if (!doc.is_object()) return fallback;
-  const auto it = doc.find(key);
-  return it != doc.end() && it->is_boolean() ? it->get<bool>() : fallback;
-}
-
-json ResultSummary(const json& candidate) {
-  if (!candidate.is_object()) return nullptr;
-  const auto views = candidate.find("views");
-  json s = {{"rms_px", NumberOr(candidate, "rms_px", 0.0)},
-            {"method", StringOr(candidate, "method", "")},
-            {"termination", StringOr(candidate, "termination", "")},
-            {"finished_at", StringOr(candidate, "finished_at", "")},
-            {"views", views != candidate.end() && views->is_array() ? views->size() : 0}};
-  if (candidate.contains("verdict")) s["verdict"] = candidate["verdict"];
-  if (candidate.contains("verdict_reasons")) s["verdict_reasons"] = candidate["verdict_reasons"];
-  if (candidate.contains("validation") && candidate["validation"].is_object()) {
-    const json& v = candidate["validation"];
-    if (v.contains("held_out_rms_px")) s["held_out_rms_px"] = v["held_out_rms_px"];
+protocol::ResultSummary ResultSummaryOf(const CalibrationDocument& d) {
+  protocol::ResultSummary s;
+  s.rms_px = d.rms_px;
+  s.method = d.method;
+  s.termination = d.termination;
+  s.finished_at = d.finished_at;
+  s.views = d.views.size();
+  s.verdict = d.verdict;
+  s.verdict_reasons.emplace();
+  for (const VerdictReason& r : d.verdict_reasons) {
+    protocol::VerdictReason reason;
+    if (r.check) {
+      reason.figure = r.check->figure;
+      reason.value = r.check->value;
+      reason.limit = r.check->limit;
+      reason.rule = r.check->rule;
+      reason.passed = r.check->passed;
+      reason.message = r.check->message;
+    } else {
+      reason.text = r.text;
+    }
+    s.verdict_reasons->push_back(std::move(reason));
   }
-  if (candidate.contains("intrinsics")) s["intrinsics"] = candidate["intrinsics"];
+  // The document has a "validation" (with its held-out RMS) when it was run or refused.
+  if (d.validation.ok || !d.validation.error.empty()) {
+    s.held_out_rms_px = d.validation.held_out_rms_px;
+  }
+  const CameraIntrinsics& k = d.intrinsics;
+  s.intrinsics = protocol::Intrinsics{k.fx_px, k.fy_px, k.skew_px, k.cx_px, k.cy_px,
+                                      k.k1,    k.k2,    k.p1,      k.p2,    k.k3};
   return s;
 }
 
-json ActiveSummary(const json& active) {
-  if (!active.is_object()) return nullptr;
-  json a = {{"id", StringOr(active, "id", "")},
-            {"activated_at", StringOr(active, "activated_at", "")},
-            {"rms_px", NumberOr(active, "rms_px", 0.0)}};
-  if (active.contains("verdict")) a["verdict"] = active["verdict"];
+protocol::ActiveSummary ActiveSummaryOf(const CalibrationDocument& d) {
+  protocol::ActiveSummary a;
+  a.id = d.id;
+  a.activated_at = d.activated_at;
+  a.rms_px = d.rms_px;
+  a.verdict = d.verdict;
   return a;
 }
 
-json VerificationSummary(const json& v) {
-  if (!v.is_object()) return nullptr;
-  json s = {{"verdict", v.value("verdict", json(nullptr))},
-            {"verified_at", StringOr(v, "verified_at", "")},
-            {"calibration_id", StringOr(v, "calibration_id", "")}};
-  if (v.contains("error") && !v["error"].is_null() && v["error"] != "") s["error"] = v["error"];
-  if (v.contains("reasons")) s["reasons"] = v["reasons"];
-  if (v.contains("views")) s["views"] = v["views"];
-  if (v.contains("trigger")) s["trigger"] = v["trigger"];
-  if (v.contains("residuals") && v["residuals"].is_object()) {
-    s["residual_rms_px"] = NumberOr(v["residuals"], "rms_px", 0.0);
-    s["residual_ratio"] = NumberOr(v["residuals"], "residual_ratio", 0.0);
-  }
-  if (v.contains("refit") && BoolOr(v["refit"], "run", false)) {
-    s["significance_sigma"] = NumberOr(v["refit"], "significance_sigma", 0.0);
-    s["projection_rms_px"] = NumberOr(v["refit"], "projection_rms_px", 0.0);
+protocol::VerificationSummary VerificationSummaryOf(const VerificationResult& r,
+                                                    const std::string& verified_at, int views,
+                                                    const std::string& trigger) {
+  if (!r.usable) return FailedVerificationSummary(r.error, verified_at);
+  protocol::VerificationSummary s;
+  s.verdict = VerdictName(r.verdict);
+  s.verified_at = verified_at;
+  s.calibration_id = r.calibration_id;
+  if (!r.error.empty()) s.error = r.error;
+  s.reasons = r.reasons;
+  s.views = views;
+  s.trigger = trigger;
+  s.residual_rms_px = r.residuals.rms_px;
+  s.residual_ratio = r.residuals.residual_ratio;
+  if (r.refit.run) {
+    s.significance_sigma = r.refit.significance_sigma;
+    s.projection_rms_px = r.refit.projection_rms_px;
   }
   return s;
 }
 
-json BuildStatus(const StatusInputs& in) {
+protocol::VerificationSummary FailedVerificationSummary(const std::string& error,
+                                                        const std::string& verified_at) {
+  protocol::VerificationSummary s;  // verdict unset: null on the wire
+  s.verified_at = verified_at;
+  s.calibration_id = "";
+  if (!error.empty()) s.error = error;
+  return s;
+}
+
+protocol::Status BuildStatus(const StatusInputs& in) {
   const CameraFigures& cam = in.camera;
-  json camera = {{"source", CameraSourceName(in.source)},
-                 {"connected", cam.connected},
-                 {"state", SourceStateName(cam.state)},
-                 {"frames", cam.frames},
-                 {"incomplete", cam.stats.num_incomplete},
-                 {"skipped", cam.stats.num_skipped},
-                 {"underruns", cam.stats.num_underruns},
-                 {"unreadable", cam.stats.num_unreadable},
-                 {"invalid", cam.invalid},
-                 {"fps", std::round(cam.fps * 100.0) / 100.0}};
-  if (!cam.error.empty()) camera["error"] = cam.error;
-  if (!cam.stats.last_unreadable.empty()) camera["last_unreadable"] = cam.stats.last_unreadable;
-  if (!cam.last_invalid.empty()) camera["last_invalid"] = cam.last_invalid;
+  protocol::CameraStatus camera;
+  camera.source = CameraSourceName(in.source);
+  camera.connected = cam.connected;
+  camera.state = SourceStateName(cam.state);
+  camera.frames = cam.frames;
+  camera.incomplete = cam.stats.num_incomplete;
+  camera.skipped = cam.stats.num_skipped;
+  camera.underruns = cam.stats.num_underruns;
+  camera.unreadable = cam.stats.num_unreadable;
+  camera.invalid = cam.invalid;
+  camera.fps = std::round(cam.fps * 100.0) / 100.0;
+  if (!cam.error.empty()) camera.error = cam.error;
+  if (!cam.stats.last_unreadable.empty()) camera.last_unreadable = cam.stats.last_unreadable;
+  if (!cam.last_invalid.empty()) camera.last_invalid = cam.last_invalid;
 
   const CaptureSnapshot& cs = in.capture;
-  json capture = {{"kept", 0},
-                  {"target", cs.target},
-                  {"coverage", 0.0},
-                  {"border_coverage", 0.0},
-                  {"ready", false},
-                  {"missing", json::array()},
-                  {"rejected", json::object()},
-                  {"frames_seen", 0}};
+  protocol::CaptureStatus capture;
+  capture.target = cs.target;
   if (cs.guidance) {
     const CaptureGuidance& g = *cs.guidance;
-    capture["kept"] = g.num_kept;
-    capture["coverage"] = g.coverage;
-    capture["border_coverage"] = g.border_coverage;
-    capture["ready"] = g.ready;
-    capture["missing"] = g.missing;
-    capture["rejected"] = g.rejected;
-    capture["frames_seen"] = g.frames_seen;
-    if (g.next_pose.valid) capture["next_pose"] = g.next_pose.text;
+    capture.kept = g.num_kept;
+    capture.coverage = g.coverage;
+    capture.border_coverage = g.border_coverage;
+    capture.ready = g.ready;
+    capture.missing = g.missing;
+    capture.rejected = g.rejected;
+    capture.frames_seen = g.frames_seen;
+    if (g.next_pose.valid) capture.next_pose = g.next_pose.text;
     if (cs.has_uncertainty) {
-      capture["uncertainty"] = {{"views", cs.uncertainty_views},
-                                {"focal_std_fraction", cs.focal_std_fraction},
-                                {"principal_std_px", cs.principal_std_px}};
+      capture.uncertainty = protocol::CaptureUncertainty{
+          cs.uncertainty_views, cs.focal_std_fraction, cs.principal_std_px};
     }
   } else {
-    capture["missing"] = json::array({"no frame seen yet"});
+    capture.kept = 0;
+    capture.coverage = 0.0;
+    capture.border_coverage = 0.0;
+    capture.ready = false;
+    capture.missing = std::vector<std::string>{"no frame seen yet"};
+    capture.rejected = std::map<std::string, int>{};
+    capture.frames_seen = 0;
   }
-  capture["frames_wrong_size"] = cs.frames_wrong_size;
-  if (!cs.error.empty()) capture["error"] = cs.error;
-  if (!cs.session_save_error.empty()) capture["session_save_error"] = cs.session_save_error;
+  capture.frames_wrong_size = cs.frames_wrong_size;
+  if (!cs.error.empty()) capture.error = cs.error;
+  if (!cs.session_save_error.empty()) capture.session_save_error = cs.session_save_error;
 
   const CalibrationProgress& p = in.optimizer.progress;
-  json optimizer = {{"method", CalibrationMethodName(in.method)},
-                    {"running", in.optimizer.running},
-                    {"phase", p.phase},
-                    {"iteration", p.iteration},
-                    {"iterations", p.iterations},
-                    {"best_fitness", p.best_sse_px2},
-                    {"evaluations", p.num_evaluations}};
+  protocol::OptimizerStatus optimizer;
+  optimizer.method = CalibrationMethodName(in.method);
+  optimizer.running = in.optimizer.running;
+  optimizer.phase = p.phase;
+  optimizer.iteration = p.iteration;
+  optimizer.iterations = p.iterations;
+  optimizer.best_fitness = p.best_sse_px2;
+  optimizer.evaluations = p.num_evaluations;
 
-  json status = {{"state", ServiceStateName(in.state)},
-                 {"state_since", in.state_since},
-                 {"camera", camera},
-                 {"capture", capture},
-                 {"optimizer", optimizer},
-                 {"result", in.candidate ? ResultSummary(*in.candidate) : json(nullptr)},
-                 {"active", in.active ? ActiveSummary(*in.active) : json(nullptr)},
-                 {"history", in.history},
-                 {"verification", in.verification}};
+  protocol::Status status;
+  status.state = ServiceStateName(in.state);
+  status.state_since = in.state_since;
+  status.camera = std::move(camera);
+  status.capture = std::move(capture);
+  status.optimizer = std::move(optimizer);
+  if (in.candidate) status.result = ResultSummaryOf(*in.candidate);  // else null
+  if (in.active) status.active = ActiveSummaryOf(*in.active);        // else null
+  status.history = in.history;
+  status.verification = in.verification;  // null when none
   if (in.verification_progress) {
-    status["verification_progress"] = {{"kept", in.verification_progress->first},
-                                       {"target", in.verification_progress->second}};
+    status.verification_progress = protocol::VerificationProgress{
+        static_cast<uint64_t>(in.verification_progress->first), in.verification_progress->second};
   }
   // Not "error": a reply reserves it for failures, and status is an ok reply.
   if (in.state == ServiceState::kFailed && !in.failure.empty()) {
-    status["failure"] = {{"message", in.failure}};
+    status.failure = protocol::Failure{in.failure};
   }
   return status;
 }
 
-json StateEventData(ServiceState next, ServiceState previous, const std::string& why, json status) {
-  return {{"state", ServiceStateName(next)},
-          {"previous", ServiceStateName(previous)},
-          {"reason", why},
-          {"status", std::move(status)}};
+protocol::StateEvent StateEventData(ServiceState next, ServiceState previous,
+                                    const std::string& why, protocol::Status status) {
+  protocol::StateEvent e;
+  e.state = ServiceStateName(next);
+  e.previous = ServiceStateName(previous);
+  e.reason = why;
+  e.status = std::move(status);
+  return e;
 }
 
-json ProgressEventData(const CalibrationProgress& p) {
-  static const char* const kParamNames[CameraIntrinsics::kNumParams] = {
-      "fx", "fy", "skew", "cx", "cy", "k1", "k2", "p1", "p2", "k3"};
-  json params = json::object();
-  for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) params[kParamNames[i]] = p.params[i];
-  return {{"phase", p.phase},
-          {"iteration", p.iteration},
-          {"iterations", p.iterations},
-          {"best_fitness", p.best_sse_px2},
-          {"evaluations", p.num_evaluations},
-          {"parameters", params}};
+protocol::ProgressEvent ProgressEventData(const CalibrationProgress& p) {
+  static_assert(CameraIntrinsics::kNumParams == 10, "the event names ten parameters");
+  protocol::ProgressEvent e;
+  e.phase = p.phase;
+  e.iteration = p.iteration;
+  e.iterations = p.iterations;
+  e.best_fitness = p.best_sse_px2;
+  e.evaluations = p.num_evaluations;
+  const auto& q = p.params;
+  e.parameters = protocol::Intrinsics{q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9]};
+  return e;
 }
 
-json RejectedViewEventData(uint64_t frame_id, RejectReason reason, int kept_count,
-                           double coverage) {
-  return {{"frame", frame_id},
-          {"kept", false},
-          {"reason", RejectReasonName(reason)},
-          {"kept_count", kept_count},
-          {"coverage", coverage}};
+protocol::ViewEvent RejectedViewEventData(uint64_t frame_id, RejectReason reason, int kept_count,
+                                          double coverage) {
+  protocol::ViewEvent e;
+  e.frame = frame_id;
+  e.kept = false;
+  e.reason = RejectReasonName(reason);
+  e.kept_count = kept_count;
+  e.coverage = coverage;
+  return e;
 }
 
-json KeptViewEventData(const CapturedView& view, const CaptureGuidance& g) {
-  return {{"frame", view.frame_id},   {"kept", true},           {"reason", view.reason},
-          {"kept_count", g.num_kept}, {"coverage", g.coverage}, {"ready", g.ready},
-          {"missing", g.missing}};
+protocol::ViewEvent KeptViewEventData(const CapturedView& view, const CaptureGuidance& g) {
+  protocol::ViewEvent e;
+  e.frame = view.frame_id;
+  e.kept = true;
+  e.reason = view.reason;
+  e.kept_count = g.num_kept;
+  e.coverage = g.coverage;
+  e.ready = g.ready;
+  e.missing = g.missing;
+  return e;
 }
 
-json VerificationViewEventData(const CapturedView& view, int kept_count) {
-  return {{"frame", view.frame_id},
-          {"kept", true},
-          {"verification", true},
-          {"reason", view.reason},
-          {"kept_count", kept_count}};
+protocol::ViewEvent VerificationViewEventData(const CapturedView& view, int kept_count) {
+  protocol::ViewEvent e;
+  e.frame = view.frame_id;
+  e.kept = true;
+  e.verification = true;
+  e.reason = view.reason;
+  e.kept_count = kept_count;
+  return e;
+}
+
+protocol::ResultEvent ResultEventData(const CalibrationDocument& candidate,
+                                      const std::string& activated) {
+  protocol::ResultEvent e;
+  if (!activated.empty()) e.activated = activated;
+  e.result = ResultSummaryOf(candidate);
+  return e;
 }
 
 }  // namespace calibd

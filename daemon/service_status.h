@@ -21,9 +21,12 @@
 #include <nlohmann/json.hpp>
 
 #include "core/calibration.h"
+#include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
+#include "core/verification.h"
 #include "daemon/config.h"
 #include "drivers/frame_source.h"
+#include "protocol/status.h"
 
 namespace calibd {
 
@@ -71,44 +74,50 @@ struct StatusInputs {
   CaptureSnapshot capture;
   CalibrationMethod method = CalibrationMethod::kHybrid;
   OptimizerSnapshot optimizer;
-  const nlohmann::json* candidate = nullptr;  // the candidate document, null/none when absent
-  const nlohmann::json* active = nullptr;     // the active document, null/none when absent
+  const CalibrationDocument* candidate = nullptr;  // the candidate, null when none
+  const CalibrationDocument* active = nullptr;     // the active calibration, null when none
   int history = 0;
-  nlohmann::json verification;  // VerificationSummary of the latest, null when none
+  // The latest verification's summary (VerificationRunner::SummaryLocked), none before one.
+  std::optional<protocol::VerificationSummary> verification;
   std::optional<std::pair<int, int>> verification_progress;  // kept, target while verifying
 };
 
-// The status object.
-nlohmann::json BuildStatus(const StatusInputs& in);
+// The status object, filled as protocol/status.h documents it (serialized once, by the caller).
+protocol::Status BuildStatus(const StatusInputs& in);
 
-// status.result and the `result` event's "result": the candidate's summary (null when none).
-nlohmann::json ResultSummary(const nlohmann::json& candidate);
-// status.active: id, activated_at, rms_px, verdict of the active document (null when none).
-nlohmann::json ActiveSummary(const nlohmann::json& active);
-// status.verification, a `drift` event and a verification trend entry: the summary of one
-// verification document (null when none).
-nlohmann::json VerificationSummary(const nlohmann::json& verification);
+// status.result and the `result` event's "result": the candidate's summary, from its members
+// (the fields protocol/status.h documents; "verdict", "verdict_reasons" and "intrinsics" are
+// always set, as a document to_json wrote always has them).
+protocol::ResultSummary ResultSummaryOf(const CalibrationDocument& candidate);
+// status.active: id, activated_at, rms_px, verdict of the active calibration.
+protocol::ActiveSummary ActiveSummaryOf(const CalibrationDocument& active);
+// status.verification, a `drift` event and a verification trend entry: the summary of a
+// verification that decided (`result.usable`) or could not (verdict null, `error` set), from
+// the result's members and what the runner knows of it.
+protocol::VerificationSummary VerificationSummaryOf(const VerificationResult& result,
+                                                    const std::string& verified_at, int views,
+                                                    const std::string& trigger);
+// The summary of a verification that could not run (frames of another size, ...).
+protocol::VerificationSummary FailedVerificationSummary(const std::string& error,
+                                                        const std::string& verified_at);
 
 // Event payloads.
-nlohmann::json StateEventData(ServiceState next, ServiceState previous, const std::string& why,
-                              nlohmann::json status);
-nlohmann::json ProgressEventData(const CalibrationProgress& progress);
+protocol::StateEvent StateEventData(ServiceState next, ServiceState previous,
+                                    const std::string& why, protocol::Status status);
+protocol::ProgressEvent ProgressEventData(const CalibrationProgress& progress);
 // A `view` event for a frame the scheduler rejected (kept false).
-nlohmann::json RejectedViewEventData(uint64_t frame_id, RejectReason reason, int kept_count,
-                                     double coverage);
+protocol::ViewEvent RejectedViewEventData(uint64_t frame_id, RejectReason reason, int kept_count,
+                                          double coverage);
 // A `view` event for a kept view of the capture session.
-nlohmann::json KeptViewEventData(const CapturedView& view, const CaptureGuidance& guidance);
+protocol::ViewEvent KeptViewEventData(const CapturedView& view, const CaptureGuidance& guidance);
 // A `view` event for a fresh view kept by a verification.
-nlohmann::json VerificationViewEventData(const CapturedView& view, int kept_count);
+protocol::ViewEvent VerificationViewEventData(const CapturedView& view, int kept_count);
+// A `result` event: a calibration finished (activated empty) or was activated.
+protocol::ResultEvent ResultEventData(const CalibrationDocument& candidate,
+                                      const std::string& activated = "");
 
 // Now in UTC, ISO 8601 with milliseconds ("2026-12-13T18:15:00.123Z"): state_since,
 // finished_at, verified_at.
 std::string UtcNowIso();
-
-// Reading a document that came from a file or a peer: the member `key`, or `fallback` when it
-// is missing or of another type (json::value throws on a type mismatch).
-double NumberOr(const nlohmann::json& doc, const char* key, double fallback);
-std::string StringOr(const nlohmann::json& doc, const char* key, const std::string& fallback);
-bool BoolOr(const nlohmann::json& doc, const char* key, bool fallback);
 
 }  // namespace calibd

@@ -564,9 +564,9 @@ bool StampsMatch(const std::string& history, const IndexEntry& e) {
 
 struct StateStore::Shared {
   mutable std::mutex mu;
-  std::vector<IndexEntry> entries;  // intact calibrations, newest first
-  std::string active_id;            // "" when nothing is active
-  std::shared_ptr<const json> active;
+  std::vector<IndexEntry> entries;                    // intact calibrations, newest first
+  std::string active_id;                              // "" when nothing is active
+  std::shared_ptr<const CalibrationDocument> active;  // null when nothing is active
 };
 
 std::vector<std::string> StateStoreOptions::Validate() const {
@@ -877,11 +877,22 @@ bool StateStore::Recover(std::string* error) {
     }
   }
 
+  // The active document typed, once: CheckFolder has just checked it with the same codec.
+  std::shared_ptr<const CalibrationDocument> active_typed;
+  if (target) {
+    auto typed = std::make_shared<CalibrationDocument>();
+    std::string why;
+    if (!CalibrationDocumentFromJson(active_document, typed.get(), &why)) {
+      *error = "the active calibration " + *target + " cannot be read: " + why;  // not expected
+      return false;
+    }
+    active_typed = std::move(typed);
+  }
   {
     std::lock_guard lock(shared_->mu);
     shared_->entries = std::move(intact);
     shared_->active_id = target.value_or("");
-    shared_->active = target ? std::make_shared<const json>(std::move(active_document)) : nullptr;
+    shared_->active = target ? std::move(active_typed) : nullptr;
   }
   // The retention and the index are redone at every Open: a failure of either leaves a usable
   // state and is reported, not fatal.
@@ -1044,6 +1055,18 @@ std::optional<json> StateStore::LoadCandidate(std::string* error) {
 }
 bool StateStore::ClearCandidate(std::string* error) { return RemoveFile(CandidatePath(), error); }
 
+bool StateStore::SaveCandidateDocument(const CalibrationDocument& candidate, std::string* error) {
+  return SaveCandidate(json(candidate), error);
+}
+
+std::optional<CalibrationDocument> StateStore::LoadCandidateDocument(std::string* error) {
+  const std::optional<json> j = LoadCandidate(error);
+  if (!j) return std::nullopt;
+  CalibrationDocument document;
+  if (!CalibrationDocumentFromJson(*j, &document, error)) return std::nullopt;  // checked
+  return document;
+}
+
 std::optional<std::vector<json>> StateStore::LoadVerificationTrend(std::string* error) {
   std::vector<json> entries;
   const std::optional<json> j = LoadFileOrSetAside(
@@ -1082,6 +1105,25 @@ std::optional<std::string> StateStore::Activate(const json& calibration,
                                                 const std::string& opencv_yaml, std::string* error,
                                                 const std::vector<std::string>& session_images) {
   error->clear();
+  if (!calibration.is_object()) {
+    *error = std::string("Activate: the calibration must be a JSON object, got ") +
+             calibration.type_name();
+    return std::nullopt;
+  }
+  return Commit(calibration, nullptr, opencv_yaml, error, session_images);
+}
+
+std::optional<std::string> StateStore::Activate(const CalibrationDocument& calibration,
+                                                const std::string& opencv_yaml, std::string* error,
+                                                const std::vector<std::string>& session_images) {
+  error->clear();
+  return Commit(json(), &calibration, opencv_yaml, error, session_images);
+}
+
+std::optional<std::string> StateStore::Commit(const json& calibration,
+                                              const CalibrationDocument* typed,
+                                              const std::string& opencv_yaml, std::string* error,
+                                              const std::vector<std::string>& session_images) {
   for (const auto& name : session_images) {
     if (!IsPlainFileName(name) || !fs::is_regular_file(Join(SessionImagesPath(), name))) {
       *error = "Activate: session image '" + EscapeForMessage(name) + "': no such file in " +
@@ -1089,24 +1131,37 @@ std::optional<std::string> StateStore::Activate(const json& calibration,
       return std::nullopt;
     }
   }
-  if (!calibration.is_object()) {
-    *error = std::string("Activate: the calibration must be a JSON object, got ") +
-             calibration.type_name();
-    return std::nullopt;
-  }
   if (opencv_yaml.empty()) {
     *error = "Activate: the OpenCV YAML text is empty";
     return std::nullopt;
   }
 
   const auto now = Now();
-  json stored = calibration;
-  stored["activated_at"] = FormatUtc(now, /*compact=*/false);
+  // The active calibration: the daemon's document, or the given JSON's, typed below.
+  auto active = std::make_shared<CalibrationDocument>();
+  json stored;  // the file: the codec's JSON of the typed document, or the JSON as given
+  if (typed != nullptr) {
+    *active = *typed;
+    active->activated_at = FormatUtc(now, /*compact=*/false);
+    stored = *active;
+  } else {
+    stored = calibration;
+    stored["activated_at"] = FormatUtc(now, /*compact=*/false);
+  }
   stored["id"] = "20000101T000000.000Z";  // a placeholder of the right type for the check
-  // Never store what the next Open would set aside as damaged.
+  // Never store what the next Open would set aside as damaged: the file is checked as Open
+  // checks it (for the daemon's document this catches what its codec writes but refuses, such
+  // as a non-finite figure; the document kept is the typed one, not this reading of it).
   if (std::string why; !CheckCalibrationDocument(stored, &why)) {
     *error = "Activate: not a calibration: " + why;
     return std::nullopt;
+  }
+  if (typed == nullptr) {
+    std::string why;
+    if (!CalibrationDocumentFromJson(stored, active.get(), &why)) {  // checked just above
+      *error = "Activate: not a calibration: " + why;
+      return std::nullopt;
+    }
   }
 
   const std::string history = HistoryPath();
@@ -1140,6 +1195,7 @@ std::optional<std::string> StateStore::Activate(const json& calibration,
   };
 
   stored["id"] = id;
+  active->id = id;
   std::string json_text;
   const std::string json_path = Join(folder, kJsonName);
   if (!DumpJson(stored, 2, json_path, &json_text, error)) return fail();
@@ -1190,9 +1246,9 @@ std::optional<std::string> StateStore::Activate(const json& calibration,
   }
   IndexEntry entry;
   entry.record.id = id;
-  entry.record.activated_at = stored["activated_at"].get<std::string>();
-  entry.record.rms_px = stored["rms_px"].get<double>();  // checked above: a number
-  if (stored.contains("verdict")) entry.record.verdict = stored["verdict"];
+  entry.record.activated_at = active->activated_at;
+  entry.record.rms_px = active->rms_px;
+  if (!active->verdict.empty()) entry.record.verdict = active->verdict;
   // Not expected to fail just after the writes; a zero stamp only makes the next Open check
   // the folder again.
   entry.json_stamp = StatFile(json_path).value_or(FileStamp{});
@@ -1205,7 +1261,7 @@ std::optional<std::string> StateStore::Activate(const json& calibration,
     std::lock_guard lock(shared_->mu);
     shared_->entries.insert(shared_->entries.begin(), std::move(entry));  // the newest id
     shared_->active_id = id;
-    shared_->active = std::make_shared<const json>(std::move(stored));
+    shared_->active = std::move(active);
   }
   if (!switch_ok) {
     *error = "activated " + id + ", but it may not survive a power loss: " + *error;
@@ -1282,7 +1338,7 @@ bool StateStore::WriteIndex(std::string* error) {
   return true;
 }
 
-std::shared_ptr<const json> StateStore::Active() const {
+std::shared_ptr<const CalibrationDocument> StateStore::Active() const {
   std::lock_guard lock(shared_->mu);
   return shared_->active;
 }

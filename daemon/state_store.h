@@ -113,6 +113,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/calibration_document.h"
+
 namespace calibd {
 
 // Size limits per file kind, bytes: what Load...() and Open read at most. Each is far above
@@ -228,6 +230,10 @@ class StateStore {
   bool SaveCandidate(const nlohmann::json& candidate, std::string* error);
   std::optional<nlohmann::json> LoadCandidate(std::string* error);
   bool ClearCandidate(std::string* error);
+  // The same for the daemon's typed candidate: written as to_json of it (the same bytes as
+  // SaveCandidate of that JSON), read back through CalibrationDocumentFromJson.
+  bool SaveCandidateDocument(const CalibrationDocument& candidate, std::string* error);
+  std::optional<CalibrationDocument> LoadCandidateDocument(std::string* error);
 
   // The verification trend: {"schema": "calibd.verification_trend/1", "verifications":
   // [summary, ...]} (oldest first), each summary an object whose known fields have their
@@ -259,11 +265,17 @@ class StateStore {
   std::optional<std::string> Activate(const nlohmann::json& calibration,
                                       const std::string& opencv_yaml, std::string* error,
                                       const std::vector<std::string>& session_images = {});
+  // The same for a typed document (what the daemon activates): written as the codec's JSON
+  // of it with "id" and "activated_at" set; Active() then holds that document.
+  std::optional<std::string> Activate(const CalibrationDocument& calibration,
+                                      const std::string& opencv_yaml, std::string* error,
+                                      const std::vector<std::string>& session_images = {});
   std::string CalibrationFolder(const std::string& id) const;  // DIR/history/<id>
 
-  // The active calibration's JSON as Open or Activate checked it (null when nothing is
-  // active): no file is read. Shared, so a caller may keep it while another is activated.
-  std::shared_ptr<const nlohmann::json> Active() const;
+  // The active calibration as Open read it or Activate wrote it (null when nothing is active),
+  // typed: no file is read, nothing is parsed. Shared, so a caller may keep it while another
+  // is activated.
+  std::shared_ptr<const CalibrationDocument> Active() const;
   // The id `active` names; nullopt with an empty *error when nothing was ever activated.
   std::optional<std::string> ActiveId(std::string* error) const;
   // The active calibration's JSON read from disk now (resolving the link once, checked as at
@@ -286,6 +298,12 @@ class StateStore {
   StateStore(std::string dir, StateStoreOptions options, int lock_fd);
   std::chrono::system_clock::time_point Now() const;
   bool Recover(std::string* error);
+  // Both Activate()s: `typed` is the daemon's document (written as its codec's JSON), or null
+  // for a document given as JSON (written as given, and typed once, here).
+  std::optional<std::string> Commit(const nlohmann::json& calibration,
+                                    const CalibrationDocument* typed,
+                                    const std::string& opencv_yaml, std::string* error,
+                                    const std::vector<std::string>& session_images);
   // Removes the atomic-write temporaries in `folder` (and "active.tmp-*" links when
   // active_links), recording them in recovery_; *removed is set when any was. No fsync.
   bool RemoveLeftovers(const std::string& folder, bool active_links, bool* removed,

@@ -14,21 +14,20 @@ VerificationRunner::VerificationRunner(const Options& options, StateStore* store
                                        EventQueue* events)
     : options_(options), store_(store), events_(events) {}
 
-void VerificationRunner::RestoreLocked(std::vector<json> trend) {
+void VerificationRunner::RestoreLocked(std::vector<protocol::VerificationSummary> trend) {
   trend_ = std::move(trend);
   if (!trend_.empty()) latest_ = trend_.back();
 }
 
-bool VerificationRunner::BeginRequestLocked(const json& active, std::string* error) {
-  if (!CalibrationDocumentFromJson(active, &active_document_, error)) return false;
-  active_size_ = active_document_.image_size;
+void VerificationRunner::BeginRequestLocked(std::shared_ptr<const CalibrationDocument> active) {
+  active_ = std::move(active);
   scheduler_.reset();
   trigger_ = "request";
-  return true;
 }
 
 void VerificationRunner::CancelLocked() {
   scheduler_.reset();
+  active_.reset();
   trigger_.clear();
 }
 
@@ -39,28 +38,33 @@ bool VerificationRunner::PeriodicDueLocked(bool state_allows, bool has_active) c
              std::chrono::duration<double>(options_.every_s);
 }
 
-bool VerificationRunner::FeedLocked(bool requested, const json* active, const CaptureFrame& frame,
-                                    const ImageSize& size, bool moving,
+bool VerificationRunner::FeedLocked(bool requested,
+                                    std::shared_ptr<const CalibrationDocument> active,
+                                    const CaptureFrame& frame, const ImageSize& size, bool moving,
                                     const BoardDetection& detection) {
   if (!requested && trigger_ != "periodic") {
-    // A periodic verification starts: it reads the active calibration as `verify` does.
-    std::string error;
-    if (active == nullptr || !CalibrationDocumentFromJson(*active, &active_document_, &error)) {
-      if (error.empty()) error = "no calibration is active";
-      spdlog::error("periodic verification: the active calibration cannot be read: {}", error);
+    // A periodic verification starts, on the active calibration as `verify` does.
+    if (!active) {
+      spdlog::error("periodic verification: no calibration is active");
       last_ = std::chrono::steady_clock::now();
       return false;
     }
-    active_size_ = active_document_.image_size;
+    active_ = std::move(active);
     scheduler_.reset();
     trigger_ = "periodic";
   }
+  if (!active_) {  // not expected: a verification runs only with a calibration
+    FinishLocked(FailedVerificationSummary("no calibration is active", UtcNowIso()));
+    return true;
+  }
+  const ImageSize active_size = active_->image_size;
   if (!scheduler_) {
-    if (!(size == active_size_)) {
-      FinishLocked(nullptr,
-                   "frames are " + std::to_string(size.width) + "x" + std::to_string(size.height) +
-                       " but the active calibration is for " + std::to_string(active_size_.width) +
-                       "x" + std::to_string(active_size_.height));
+    if (!(size == active_size)) {
+      FinishLocked(FailedVerificationSummary(
+          "frames are " + std::to_string(size.width) + "x" + std::to_string(size.height) +
+              " but the active calibration is for " + std::to_string(active_size.width) + "x" +
+              std::to_string(active_size.height),
+          UtcNowIso()));
       return true;
     }
     scheduler_.emplace(options_.board, size, options_.capture);
@@ -73,42 +77,36 @@ bool VerificationRunner::FeedLocked(bool requested, const json* active, const Ca
   events_->Queue("view", VerificationViewEventData(*d.kept, kept));
   if (kept < options_.views) return false;
   const CalibrationData fresh = scheduler_->ToCalibrationData();
-  const VerificationResult r = VerifyCalibration(active_document_, fresh, VerificationOptions{});
-  json doc = r;
-  doc["verified_at"] = UtcNowIso();
-  doc["views"] = kept;
-  doc["trigger"] = trigger_;
-  FinishLocked(doc, r.usable ? "" : r.error);
+  const VerificationResult r = VerifyCalibration(*active_, fresh, VerificationOptions{});
+  FinishLocked(VerificationSummaryOf(r, UtcNowIso(), kept, trigger_));
   return true;
 }
 
-void VerificationRunner::FinishLocked(const json& result, const std::string& error) {
+void VerificationRunner::FinishLocked(protocol::VerificationSummary summary) {
   scheduler_.reset();
+  active_.reset();
   trigger_.clear();
   last_ = std::chrono::steady_clock::now();
-  if (!error.empty() || result.is_null()) {
-    latest_ = {{"verdict", nullptr}, {"error", error}, {"verified_at", UtcNowIso()}};
-    spdlog::error("verification failed: {}", error);
+  if (!summary.verdict) {  // it could not decide
+    spdlog::error("verification failed: {}", summary.error.value_or(""));
   } else {
-    latest_ = result;
-    spdlog::info("verification: {} ({} fresh views)", StringOr(result, "verdict", "?"),
-                 static_cast<int>(NumberOr(result, "views", 0)));
+    spdlog::info("verification: {} ({} fresh views)", *summary.verdict, summary.views.value_or(0));
     // The trend: every verification's summary, newest last, kept by the state store.
-    trend_.push_back(VerificationSummary(result));
+    trend_.push_back(summary);
     if (trend_.size() > kMaxVerificationTrendEntries) {
       trend_.erase(
           trend_.begin(),
           trend_.begin() + static_cast<long>(trend_.size() - kMaxVerificationTrendEntries));
     }
+    std::vector<json> entries(trend_.begin(), trend_.end());  // the file's codec
     std::string write_error;
-    if (!store_->SaveVerificationTrend(trend_, &write_error)) {
+    if (!store_->SaveVerificationTrend(entries, &write_error)) {
       spdlog::error("cannot save the verification trend: {}", write_error);
     }
   }
-  events_->Queue("drift", VerificationSummary(latest_));
+  events_->Queue("drift", summary);
+  latest_ = std::move(summary);
 }
-
-json VerificationRunner::SummaryLocked() const { return VerificationSummary(latest_); }
 
 std::optional<std::pair<int, int>> VerificationRunner::ProgressLocked() const {
   if (!scheduler_) return std::nullopt;

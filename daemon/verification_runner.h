@@ -3,9 +3,11 @@
 // enough fresh views are kept) or on its own every verify.every_s while the service is idle,
 // done or failed, from the frames in which the board is in view (no state change). Fresh
 // views are chosen by a CaptureScheduler of their own; the frames come from the capture
-// pipeline (FeedLocked). Each finished verification is summarised (VerificationSummary,
-// daemon/service_status.h) into the `drift` event and the trend, which StateStore keeps as
-// verification_trend.json (SaveVerificationTrend: atomic, bounded, checked as Load checks it).
+// pipeline (FeedLocked). Each finished verification is summarised (VerificationSummaryOf,
+// daemon/service_status.h: from the VerificationResult's members, typed) into the `drift`
+// event and the trend, which StateStore keeps as verification_trend.json
+// (SaveVerificationTrend: atomic, bounded, checked as Load checks it). The calibration checked
+// is the store's typed document, shared: no JSON between it and VerifyCalibration.
 //
 // No threads of its own. Locking: all its state is guarded by the SERVICE mutex (see
 // daemon/calibration_service.h); every method but the constructor is called with it held.
@@ -14,16 +16,16 @@
 #pragma once
 
 #include <chrono>
+#include <memory>
 #include <optional>
 #include <string>
 #include <utility>
 #include <vector>
 
-#include <nlohmann/json.hpp>
-
 #include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
 #include "daemon/service_events.h"
+#include "protocol/status.h"
 
 namespace calibd {
 
@@ -40,14 +42,14 @@ class VerificationRunner {
   VerificationRunner(const Options& options, StateStore* store, EventQueue* events);
 
   // The trend restored from the state directory (oldest first).
-  void RestoreLocked(std::vector<nlohmann::json> trend);
+  void RestoreLocked(std::vector<protocol::VerificationSummary> trend);
   // SIGHUP: the period, in force from the next frame on.
   void SetEverySecondsLocked(double every_s) { options_.every_s = every_s; }
   int views() const { return options_.views; }
 
-  // `verify`: starts a requested verification of `active` (the active calibration's
-  // document). False with *error when the document cannot be read.
-  bool BeginRequestLocked(const nlohmann::json& active, std::string* error);
+  // `verify`: starts a requested verification of `active`, the active calibration (typed:
+  // the state store parsed it once; kept, not copied, while the verification runs).
+  void BeginRequestLocked(std::shared_ptr<const CalibrationDocument> active);
   // start_capture, cancel: drops a verification in progress (requested or periodic).
   void CancelLocked();
   // A periodic verification is due: a period is set, a calibration is active, and the period
@@ -56,30 +58,32 @@ class VerificationRunner {
   // One frame for the verification in progress (`requested`: the service is verifying),
   // starting a periodic one when none is. True when a verification finished with this frame
   // (the service then leaves state verifying).
-  // `active`: the active calibration's document (null pointer when none).
-  bool FeedLocked(bool requested, const nlohmann::json* active, const CaptureFrame& frame,
-                  const ImageSize& size, bool moving, const BoardDetection& detection);
+  // `active`: the active calibration (null when none).
+  bool FeedLocked(bool requested, std::shared_ptr<const CalibrationDocument> active,
+                  const CaptureFrame& frame, const ImageSize& size, bool moving,
+                  const BoardDetection& detection);
 
-  // status.verification: the latest verification's summary, null when none.
-  nlohmann::json SummaryLocked() const;
+  // status.verification: the latest verification's summary, none before the first.
+  const std::optional<protocol::VerificationSummary>& SummaryLocked() const { return latest_; }
   // status.verification_progress while one runs: kept fresh views and the target.
   std::optional<std::pair<int, int>> ProgressLocked() const;
-  const std::vector<nlohmann::json>& trend() const { return trend_; }
+  const std::vector<protocol::VerificationSummary>& trend() const { return trend_; }
 
  private:
-  void FinishLocked(const nlohmann::json& result, const std::string& error);
+  // Ends the one in progress: `summary` becomes the latest (and, when it decided, a trend
+  // entry), and the `drift` event carries it.
+  void FinishLocked(protocol::VerificationSummary summary);
 
   Options options_;
   StateStore* const store_;
   EventQueue* const events_;
 
-  std::optional<CaptureScheduler> scheduler_;  // fresh views of the one in progress
-  CalibrationDocument active_document_;        // what the one in progress checks
-  ImageSize active_size_;
-  nlohmann::json latest_;  // the latest verification document, null when none
-  std::string trigger_;    // "request" or "periodic" while one runs
+  std::optional<CaptureScheduler> scheduler_;            // fresh views of the one in progress
+  std::shared_ptr<const CalibrationDocument> active_;    // what the one in progress checks
+  std::optional<protocol::VerificationSummary> latest_;  // none before the first
+  std::string trigger_;                                  // "request" or "periodic" while one runs
   std::chrono::steady_clock::time_point last_{};
-  std::vector<nlohmann::json> trend_;  // summaries, oldest first
+  std::vector<protocol::VerificationSummary> trend_;  // summaries, oldest first
 };
 
 }  // namespace calibd

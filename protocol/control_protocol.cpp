@@ -238,33 +238,36 @@ int JsonNestingDepth(std::string_view text, int limit) {
   return max_depth;
 }
 
+namespace {
+
+struct ErrorCodeName {
+  ControlErrorCode code;
+  const char* name;
+};
+constexpr ErrorCodeName kErrorCodeNames[] = {
+    {ControlErrorCode::kInvalidJson, "invalid_json"},
+    {ControlErrorCode::kNotAnObject, "not_an_object"},
+    {ControlErrorCode::kMissingCmd, "missing_cmd"},
+    {ControlErrorCode::kUnknownCmd, "unknown_cmd"},
+    {ControlErrorCode::kBadArgument, "bad_argument"},
+    {ControlErrorCode::kLineTooLong, "line_too_long"},
+    {ControlErrorCode::kPermissionDenied, "permission_denied"},
+    {ControlErrorCode::kInvalidState, "invalid_state"},
+    {ControlErrorCode::kTooManyClients, "too_many_clients"},
+    {ControlErrorCode::kIdleTimeout, "idle_timeout"},
+    {ControlErrorCode::kInternal, "internal"},
+};
+
+}  // namespace
+
 const char* ControlErrorCodeName(ControlErrorCode code) {
-  switch (code) {
-    case ControlErrorCode::kInvalidJson:
-      return "invalid_json";
-    case ControlErrorCode::kNotAnObject:
-      return "not_an_object";
-    case ControlErrorCode::kMissingCmd:
-      return "missing_cmd";
-    case ControlErrorCode::kUnknownCmd:
-      return "unknown_cmd";
-    case ControlErrorCode::kBadArgument:
-      return "bad_argument";
-    case ControlErrorCode::kLineTooLong:
-      return "line_too_long";
-    case ControlErrorCode::kPermissionDenied:
-      return "permission_denied";
-    case ControlErrorCode::kInvalidState:
-      return "invalid_state";
-    case ControlErrorCode::kTooManyClients:
-      return "too_many_clients";
-    case ControlErrorCode::kIdleTimeout:
-      return "idle_timeout";
-    case ControlErrorCode::kInternal:
-      return "internal";
+  for (const ErrorCodeName& e : kErrorCodeNames) {
+    if (e.code == code) return e.name;
   }
   return "internal";
 }
+
+void to_json(json& j, const ControlErrorCode& code) { j = ControlErrorCodeName(code); }
 
 const char* ControlCommandName(ControlCommand command) { return SpecOf(command).name; }
 

@@ -82,19 +82,9 @@ enum class ControlErrorCode {
   kIdleTimeout,       // a connection sent no request for idle_timeout_s; then closed
   kInternal,          // the daemon failed (e.g. could not write a file); the message says how
 };
-NLOHMANN_JSON_SERIALIZE_ENUM(ControlErrorCode,
-                             {{ControlErrorCode::kInvalidJson, "invalid_json"},
-                              {ControlErrorCode::kNotAnObject, "not_an_object"},
-                              {ControlErrorCode::kMissingCmd, "missing_cmd"},
-                              {ControlErrorCode::kUnknownCmd, "unknown_cmd"},
-                              {ControlErrorCode::kBadArgument, "bad_argument"},
-                              {ControlErrorCode::kLineTooLong, "line_too_long"},
-                              {ControlErrorCode::kPermissionDenied, "permission_denied"},
-                              {ControlErrorCode::kInvalidState, "invalid_state"},
-                              {ControlErrorCode::kTooManyClients, "too_many_clients"},
-                              {ControlErrorCode::kIdleTimeout, "idle_timeout"},
-                              {ControlErrorCode::kInternal, "internal"}})
+// Its wire names: ControlErrorCodeName and to_json, both from one table in control_protocol.cpp.
 const char* ControlErrorCodeName(ControlErrorCode code);
+void to_json(nlohmann::json& j, const ControlErrorCode& code);
 
 struct ControlError {
   ControlErrorCode code = ControlErrorCode::kInternal;

@@ -430,8 +430,8 @@ std::vector<std::pair<std::string, CalibrationResult>> GoldenResults() {
   add("lm_bare", data, bare);  // no uncertainty, no validation, no outlier rejection
   CalibrationOptions qpso;
   qpso.method = CalibrationMethod::kQpso;
-  qpso.particles = 8;
-  qpso.iterations = 30;
+  qpso.qpso.num_particles = 8;
+  qpso.qpso.max_iterations = 30;
   qpso.history_every = 10;
   qpso.validate = false;
   add("qpso", data, qpso);
@@ -459,7 +459,7 @@ std::vector<std::pair<std::string, CalibrationResult>> GoldenResults() {
   }
   add("lm_outliers", outliers, lm);
   CalibrationOptions invalid = lm;
-  invalid.particles = 0;
+  invalid.qpso.num_particles = 0;
   invalid.history_every = 0;
   add("failed_invalid", data, invalid);
   add("failed_one_view", GoldenData(1), lm);

@@ -173,9 +173,12 @@ TEST_F(ServiceRequestsTest, StatusIsAnsweredWhileASaveIsWritingAndTheSaveThenRep
 
 TEST_F(ServiceRequestsTest, StatusIsAnsweredWhileACancelWaitsForTheWorkerAndTheCancelThenReplies) {
   Write("session.json", SessionWithViews(4));
-  Gate gate;
+  Gate gate, stop_requested;
   ServiceHooks hooks;
   hooks.after_calibrate = [&] { gate.Wait(); };
+  // The worker is held until the cancel has asked it to stop, so the calibration ends as
+  // cancelled whether or not Calibrate had returned by then (these views make it fail fast).
+  hooks.after_stop_requested = [&] { stop_requested.Wait(); };
   ASSERT_NO_FATAL_FAILURE(Start(std::move(hooks)));
   auto controller = Connect();
   auto watcher = Connect();
@@ -189,6 +192,8 @@ TEST_F(ServiceRequestsTest, StatusIsAnsweredWhileACancelWaitsForTheWorkerAndTheC
     cancel_reply = Call(*controller, "cancel", json::object(), 60s);
     cancelled = true;
   });
+  ASSERT_TRUE(stop_requested.WaitReached(60s)) << "the cancel never asked the worker to stop";
+  stop_requested.Open();
   ASSERT_TRUE(gate.WaitReached(60s)) << "the worker never finished its Calibrate";
   const json status = Call(*watcher, "status", json::object(), 60s);
   EXPECT_TRUE(status.value("ok", false)) << status.dump();

@@ -1,6 +1,6 @@
 // Status and event assembly from hand-made snapshots: every field the protocol documents is
-// present with its type, the optional ones exactly when their condition holds, and documents
-// of the wrong shape (from a file or a peer) give their fallbacks, never a throw. Also the
+// present with its type, the optional ones exactly when their condition holds, and the
+// summaries are those of the typed documents' members. Also the
 // event queue: events leave in the order they were queued, whichever threads queue them.
 #include "daemon/service_status.h"
 
@@ -69,40 +69,78 @@ TEST(ServiceStatusTest, OptionalFieldsAppearExactlyWithTheirCondition) {
   EXPECT_EQ(s["capture"]["session_save_error"], "disk full");
   EXPECT_EQ(s["verification_progress"], json({{"kept", 2}, {"target", 5}}));
   in.state = ServiceState::kIdle;  // failure only in state failed
-  EXPECT_FALSE(BuildStatus(in).contains("failure"));
+  EXPECT_FALSE(json(BuildStatus(in)).contains("failure"));
 }
 
-TEST(ServiceStatusTest, SummariesOfDocumentsOfTheWrongShapeGiveFallbacksNotThrows) {
-  EXPECT_TRUE(ResultSummary(json(nullptr)).is_null());
-  EXPECT_TRUE(ResultSummary(json::array()).is_null());
-  const json r = ResultSummary({{"rms_px", "high"}, {"method", 3}, {"views", {1, 2, 3}}});
-  EXPECT_EQ(r["rms_px"], 0.0);
-  EXPECT_EQ(r["method"], "");
+TEST(ServiceStatusTest, SummariesComeFromTheTypedDocumentsMembers) {
+  CalibrationDocument d;
+  d.rms_px = 0.3;
+  d.method = "hybrid";
+  d.views.resize(3);
+  d.verdict = "fail";
+  VerdictReason reason;
+  reason.text = "too few views";
+  d.verdict_reasons.push_back(reason);
+  const json r = ResultSummaryOf(d);
+  EXPECT_EQ(r["rms_px"], 0.3);
+  EXPECT_EQ(r["method"], "hybrid");
   EXPECT_EQ(r["views"], 3);
-  const json a =
-      ActiveSummary({{"id", "20261217T120000.000Z"}, {"rms_px", 0.3}, {"verdict", "pass"}});
-  EXPECT_EQ(a, json({{"id", "20261217T120000.000Z"},
-                     {"activated_at", ""},
-                     {"rms_px", 0.3},
-                     {"verdict", "pass"}}));
-  const json v = VerificationSummary({{"verdict", "drift"},
-                                      {"residuals", {{"rms_px", 0.5}, {"residual_ratio", 2.0}}},
-                                      {"refit", {{"run", false}}},
-                                      {"error", ""}});
-  EXPECT_EQ(v["verdict"], "drift");
+  EXPECT_EQ(r["verdict"], "fail");
+  EXPECT_EQ(r["verdict_reasons"], json::array({"too few views"}));
+  EXPECT_FALSE(r.contains("held_out_rms_px"));  // not validated
+  EXPECT_EQ(r["intrinsics"].size(), static_cast<size_t>(CameraIntrinsics::kNumParams));
+  d.validation.ok = true;
+  d.validation.held_out_rms_px = 0.4;
+  EXPECT_EQ(json(ResultSummaryOf(d))["held_out_rms_px"], 0.4);
+
+  d.id = "20261217T120000.000Z";
+  d.verdict = "pass";
+  EXPECT_EQ(json(ActiveSummaryOf(d)), json({{"id", "20261217T120000.000Z"},
+                                            {"activated_at", ""},
+                                            {"rms_px", 0.3},
+                                            {"verdict", "pass"}}));
+}
+
+TEST(ServiceStatusTest, AVerificationSummaryHasTheRefitFiguresOnlyWhenARefitRan) {
+  VerificationResult r;
+  r.usable = true;
+  r.verdict = Verdict::kDegraded;
+  r.reasons = {"residuals 2.0x predicted"};
+  r.calibration_id = "20261217T120000.000Z";
+  r.residuals.rms_px = 0.5;
+  r.residuals.residual_ratio = 2.0;
+  json v = VerificationSummaryOf(r, "2026-12-17T12:00:00.000Z", 5, "request");
+  EXPECT_EQ(v["verdict"], "degraded");
+  EXPECT_EQ(v["views"], 5);
+  EXPECT_EQ(v["trigger"], "request");
   EXPECT_EQ(v["residual_rms_px"], 0.5);
   EXPECT_EQ(v["residual_ratio"], 2.0);
   EXPECT_FALSE(v.contains("significance_sigma"));  // no refit was run
   EXPECT_FALSE(v.contains("error"));               // an empty error is none
+  r.refit.run = true;
+  r.refit.significance_sigma = 3.5;
+  v = VerificationSummaryOf(r, "t", 5, "periodic");
+  EXPECT_EQ(v["significance_sigma"], 3.5);
+  EXPECT_TRUE(v.contains("projection_rms_px"));
+  // One that could not decide: verdict null, the error, nothing of a decision.
+  r.usable = false;
+  r.error = "too few corners";
+  v = VerificationSummaryOf(r, "t", 5, "request");
+  EXPECT_TRUE(v["verdict"].is_null());
+  EXPECT_EQ(v["error"], "too few corners");
+  EXPECT_EQ(v["calibration_id"], "");
+  EXPECT_FALSE(v.contains("views"));
+  EXPECT_FALSE(v.contains("residual_rms_px"));
 }
 
 TEST(ServiceStatusTest, EventPayloadsCarryTheirFields) {
-  const json state =
-      StateEventData(ServiceState::kDone, ServiceState::kCalibrating, "why", json::object());
-  EXPECT_EQ(state, json({{"state", "done"},
-                         {"previous", "calibrating"},
-                         {"reason", "why"},
-                         {"status", json::object()}}));
+  protocol::Status status;
+  status.state = "done";
+  const json state = StateEventData(ServiceState::kDone, ServiceState::kCalibrating, "why", status);
+  EXPECT_EQ(state["state"], "done");
+  EXPECT_EQ(state["previous"], "calibrating");
+  EXPECT_EQ(state["reason"], "why");
+  EXPECT_EQ(state["status"]["state"], "done");
   CalibrationProgress p;
   p.phase = "qpso";
   const json progress = ProgressEventData(p);
@@ -111,8 +149,14 @@ TEST(ServiceStatusTest, EventPayloadsCarryTheirFields) {
   CapturedView view;
   view.frame_id = 9;
   view.reason = "first view";
-  EXPECT_EQ(VerificationViewEventData(view, 1)["verification"], true);
-  EXPECT_EQ(RejectedViewEventData(4, RejectReason::kNoBoard, 0, 0.0)["kept"], false);
+  EXPECT_EQ(json(VerificationViewEventData(view, 1))["verification"], true);
+  const json rejected = RejectedViewEventData(4, RejectReason::kNoBoard, 0, 0.0);
+  EXPECT_EQ(rejected["kept"], false);
+  EXPECT_FALSE(rejected.contains("missing"));
+  CalibrationDocument d;
+  const json result = ResultEventData(d);
+  EXPECT_FALSE(result.contains("activated"));
+  EXPECT_EQ(json(ResultEventData(d, "20261217T120000.000Z"))["activated"], "20261217T120000.000Z");
 }
 
 TEST(ServiceEventsTest, EventsLeaveInTheOrderTheyWereQueuedFromManyThreads) {

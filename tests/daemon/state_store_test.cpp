@@ -1015,7 +1015,7 @@ TEST_F(StateStoreTest, DamagedActiveIsReplacedByTheNewestIntactOneAtOpen) {
       std::string error;
       for (int i = 0; i < 3; ++i) {
         ids.push_back(*store.Activate(Calibration(0.1 * (i + 1), "pass"), Yaml(i + 1), &error));
-        if (i == 1) second = *store.Active();
+        if (i == 1) second = *store.LoadActive(&error);  // the second one's file
         clock.t += std::chrono::seconds(1);
       }
     }
@@ -1027,7 +1027,8 @@ TEST_F(StateStoreTest, DamagedActiveIsReplacedByTheNewestIntactOneAtOpen) {
     std::string error;
     EXPECT_EQ(store.ActiveId(&error), ids[1]);  // by the same atomic switch as Activate
     ASSERT_TRUE(store.Active());
-    EXPECT_EQ(*store.Active(), second);
+    EXPECT_EQ(store.Active()->id, ids[1]);
+    EXPECT_EQ(store.Active()->rms_px, 0.2);
     EXPECT_EQ(*store.LoadActive(&error), second) << error;
     EXPECT_EQ(ReadAll(store.ActiveYamlPath()),
               Yaml(2) + "# calibd calibration id: " + ids[1] + "\n");

@@ -1,7 +1,7 @@
-// The verification runner without a camera: when a periodic verification is due; a request
-// on a document the codec refuses is an error naming it; frames of another size than the
-// active calibration's end the verification with an error summary and a `drift` event (and
-// leave the trend alone); the restored trend's newest entry is the latest verification.
+// The verification runner without a camera: when a periodic verification is due; frames of
+// another size than the active calibration's end the verification with an error summary and
+// a `drift` event (and leave the trend alone); without a calibration a periodic one does not
+// start; the restored trend's newest entry is the latest verification.
 #include "daemon/verification_runner.h"
 
 #include <cstdlib>
@@ -19,7 +19,7 @@ namespace {
 
 using json = nlohmann::json;
 
-json ActiveDocument() {
+json ActiveJson() {
   return {{"schema", "calibd.calibration/1"},
           {"usable", true},
           {"method", "lm"},
@@ -33,6 +33,14 @@ json ActiveDocument() {
           {"activated_at", "2026-12-17T12:00:00.000Z"},
           {"verdict", "pass"},
           {"verdict_reasons", json::array()}};
+}
+
+// The store's typed form of it (what the service hands the runner).
+std::shared_ptr<const CalibrationDocument> ActiveDocument() {
+  auto document = std::make_shared<CalibrationDocument>();
+  std::string error;
+  EXPECT_TRUE(CalibrationDocumentFromJson(ActiveJson(), document.get(), &error)) << error;
+  return document;
 }
 
 class VerificationRunnerTest : public ::testing::Test {
@@ -64,25 +72,25 @@ TEST_F(VerificationRunnerTest, APeriodicVerificationIsDueOnlyWithAPeriodAnActive
   EXPECT_TRUE(Runner(60.0).PeriodicDueLocked(true, true));  // none ran yet
 }
 
-TEST_F(VerificationRunnerTest, ARequestOnADocumentTheCodecRefusesNamesWhatIsWrong) {
-  VerificationRunner runner = Runner(0.0);
-  std::string error;
-  json bad = ActiveDocument();
-  bad.erase("image_size");
-  EXPECT_FALSE(runner.BeginRequestLocked(bad, &error));
-  EXPECT_NE(error.find("image_size"), std::string::npos) << error;
-  EXPECT_TRUE(runner.BeginRequestLocked(ActiveDocument(), &error)) << error;
+TEST_F(VerificationRunnerTest, WithoutACalibrationAPeriodicVerificationDoesNotStart) {
+  VerificationRunner runner = Runner(60.0);
+  const CaptureFrame frame{1, 0.0, ""};
+  EXPECT_FALSE(
+      runner.FeedLocked(false, nullptr, frame, ImageSize{1624, 1234}, false, BoardDetection{}));
+  EXPECT_FALSE(runner.ProgressLocked());
+  EXPECT_FALSE(runner.SummaryLocked());
+  events_.Flush();
+  EXPECT_TRUE(published_.empty());
 }
 
 TEST_F(VerificationRunnerTest, FramesOfAnotherSizeEndTheVerificationWithAnErrorAndADriftEvent) {
   VerificationRunner runner = Runner(0.0);
-  std::string error;
-  ASSERT_TRUE(runner.BeginRequestLocked(ActiveDocument(), &error)) << error;
+  runner.BeginRequestLocked(ActiveDocument());
   const CaptureFrame frame{1, 0.0, ""};
-  const json active = ActiveDocument();
-  EXPECT_TRUE(
-      runner.FeedLocked(true, &active, frame, ImageSize{640, 480}, false, BoardDetection{}));
-  const json summary = runner.SummaryLocked();
+  EXPECT_TRUE(runner.FeedLocked(true, ActiveDocument(), frame, ImageSize{640, 480}, false,
+                                BoardDetection{}));
+  ASSERT_TRUE(runner.SummaryLocked());
+  const json summary = *runner.SummaryLocked();
   EXPECT_TRUE(summary["verdict"].is_null());
   EXPECT_NE(summary.value("error", "").find("640x480"), std::string::npos) << summary.dump();
   EXPECT_FALSE(runner.ProgressLocked());
@@ -95,10 +103,15 @@ TEST_F(VerificationRunnerTest, FramesOfAnotherSizeEndTheVerificationWithAnErrorA
 
 TEST_F(VerificationRunnerTest, TheRestoredTrendsNewestEntryIsTheLatestVerification) {
   VerificationRunner runner = Runner(0.0);
-  runner.RestoreLocked(
-      {{{"verdict", "pass"}, {"verified_at", "a"}}, {{"verdict", "drift"}, {"verified_at", "b"}}});
-  EXPECT_EQ(runner.SummaryLocked()["verdict"], "drift");
-  EXPECT_EQ(runner.SummaryLocked()["verified_at"], "b");
+  protocol::VerificationSummary a, b;
+  a.verdict = "ok";
+  a.verified_at = "a";
+  b.verdict = "drifted";
+  b.verified_at = "b";
+  runner.RestoreLocked({a, b});
+  ASSERT_TRUE(runner.SummaryLocked());
+  EXPECT_EQ(runner.SummaryLocked()->verdict, "drifted");
+  EXPECT_EQ(runner.SummaryLocked()->verified_at, "b");
 }
 
 }  // namespace

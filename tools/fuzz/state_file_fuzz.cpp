@@ -161,10 +161,9 @@ inline std::string CheckKind(char kind, const std::string& dir, std::string_view
       return "";
     }
     case 'a': {
-      const std::shared_ptr<const json> active = store->Active();
+      const std::shared_ptr<const CalibrationDocument> active = store->Active();
       if (!active) return "nothing active although an intact calibration exists";
-      CalibrationDocument doc;
-      if (!CalibrationDocumentFromJson(*active, &doc, &error)) return "active is bad: " + error;
+      const CalibrationDocument& doc = *active;
       if (doc.id == kActive) {  // the input was an intact calibration of that id
         if (!recovery.damaged_active.empty()) return "an intact active one was replaced";
         return store->HistorySize() == 2 ? "" : "history is not both calibrations";
