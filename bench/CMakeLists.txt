@@ -9,6 +9,7 @@ set(benchmarks
   daemon_status_bench
   detection_bench
   qpso_bench
+  service_latency_bench
 )
 set(libs calibd_core calibd_daemon calibd_render)
 foreach(name ${benchmarks})

@@ -126,7 +126,7 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
                                                     std::unique_ptr<FrameSource> source,
                                                     EventSink sink, std::string* error,
                                                     ServiceHooks hooks = {});
-  ~CalibrationService();
+  ~CalibrationService() override;
   CalibrationService(const CalibrationService&) = delete;
   CalibrationService& operator=(const CalibrationService&) = delete;
 

@@ -8,7 +8,7 @@ include(GoogleTest)
 # starts programs, sockets or the fake camera; slow renders or calibrates at length) and the
 # TIMEOUT in seconds, which bounds a hang, never a measurement.
 function(calibd_add_tests)
-  cmake_parse_arguments(ARG "" "LABEL;TIMEOUT;DIR" "LIBS;TESTS;PROPERTIES" ${ARGN})
+  cmake_parse_arguments(ARG "" "LABEL;TIMEOUT;DIR;FILTER" "LIBS;TESTS;PROPERTIES" ${ARGN})
   if(NOT ARG_LABEL MATCHES "^(unit|integration|slow)$" OR NOT ARG_TIMEOUT)
     message(FATAL_ERROR "calibd_add_tests: LABEL (unit, integration or slow) and TIMEOUT are required")
   endif()
@@ -24,7 +24,12 @@ function(calibd_add_tests)
     target_link_libraries(${target} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gtest_main GTest::gmock)
     target_compile_definitions(${target} PRIVATE CALIBD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                CALIBD_BINARY_DIR="${PROJECT_BINARY_DIR}")
-    gtest_discover_tests(${target} TEST_PREFIX "${layer}." DISCOVERY_TIMEOUT 60
+    if(ARG_FILTER)  # only the test cases matching this gtest filter are discovered
+      set(filter TEST_FILTER ${ARG_FILTER})
+    else()
+      set(filter)
+    endif()
+    gtest_discover_tests(${target} TEST_PREFIX "${layer}." DISCOVERY_TIMEOUT 60 ${filter}
                          PROPERTIES LABELS ${ARG_LABEL} TIMEOUT ${ARG_TIMEOUT} ${ARG_PROPERTIES})
   endforeach()
 endfunction()

@@ -19,7 +19,6 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
 calibd_add_tests(LABEL slow TIMEOUT 900 LIBS ${libs} TESTS
   calibration_test
   capture_scheduler_test
-  capture_sequence_test
   ground_truth_accuracy_test
   qpso_test
   real_photographs_test
@@ -27,3 +26,15 @@ calibd_add_tests(LABEL slow TIMEOUT 900 LIBS ${libs} TESTS
   validation_test
   verification_test
 )
+
+# The rendered capture sequences: one case per sequence (a CTest fixture, so they run side by
+# side and first), then the claim over the three, which reads their figures from the test
+# data cache (the same executable, so the same cache stamp).
+calibd_add_tests(LABEL slow TIMEOUT 900 LIBS ${libs} TESTS capture_sequence_test
+  FILTER "-*OverTheSequences"
+  PROPERTIES FIXTURES_SETUP capture_sequences)
+set(over_the_sequences CaptureSchedulerOnRenderedSequence.KeptViewsCalibrateBetterOverTheSequences)
+add_test(NAME core.${over_the_sequences}
+         COMMAND core_capture_sequence_test --gtest_filter=${over_the_sequences})
+set_tests_properties(core.${over_the_sequences} PROPERTIES
+  LABELS slow TIMEOUT 900 FIXTURES_REQUIRED capture_sequences)
