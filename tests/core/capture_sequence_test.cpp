@@ -169,6 +169,10 @@ SequenceFigures CheckSequence(std::uint64_t seed) {
   CalibrationOptions lm;  // what a view set is worth on its own: plain LM, no outlier rejection
   lm.method = CalibrationMethod::kLm;
   lm.outliers.enabled = false;
+  // Only the intrinsics are compared: the uncertainty and the held-out validation (about one
+  // LM refit per view, after the fit) would not change them.
+  lm.estimate_uncertainty = false;
+  lm.validate = false;
   auto error_px = [&](const CalibrationData& data) {
     const CalibrationResult r = Calibrate(data, lm);
     EXPECT_TRUE(r.usable) << r.error;
@@ -233,6 +237,8 @@ SequenceFigures CheckSequence(std::uint64_t seed) {
     const double every_px = error_px(e.every);
     CalibrationOptions robust;
     robust.method = CalibrationMethod::kLm;
+    robust.estimate_uncertainty = false;
+    robust.validate = false;
     const CalibrationResult every_robust = Calibrate(e.every, robust);
     std::printf(
         "seed %d, corners vs truth (rms px): kept %.4f, stillest %.4f, middle %.4f; projection "
