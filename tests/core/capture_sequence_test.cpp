@@ -170,7 +170,9 @@ SequenceFigures CheckSequence(std::uint64_t seed) {
   lm.method = CalibrationMethod::kLm;
   lm.outliers.enabled = false;
   // Only the intrinsics are compared: the uncertainty and the held-out validation (about one
-  // LM refit per view, after the fit) would not change them.
+  // LM refit per view, after the fit) would not change them. (Every frame fitted with outlier
+  // rejection is bench/capture_accuracy_bench's figure, over 12 sequences: up to 35 s for one
+  // of these sequences' 97 views, too long for a test that asserts nothing of it.)
   lm.estimate_uncertainty = false;
   lm.validate = false;
   auto error_px = [&](const CalibrationData& data) {
@@ -235,20 +237,14 @@ SequenceFigures CheckSequence(std::uint64_t seed) {
     const double stillest_px = error_px(e.hand_stillest);
     const double middle_px = error_px(e.hand_middle);
     const double every_px = error_px(e.every);
-    CalibrationOptions robust;
-    robust.method = CalibrationMethod::kLm;
-    robust.estimate_uncertainty = false;
-    robust.validate = false;
-    const CalibrationResult every_robust = Calibrate(e.every, robust);
     std::printf(
         "seed %d, corners vs truth (rms px): kept %.4f, stillest %.4f, middle %.4f; projection "
         "difference vs truth (rms px): kept %zu views %.4f; hand-picked %zu views: stillest "
-        "%.4f, middle %.4f; every detected frame (%zu views, %d moving, %d defocused) %.4f, "
-        "with outlier rejection %.4f\n",
+        "%.4f, middle %.4f; every detected frame (%zu views, %d moving, %d defocused) %.4f\n",
         static_cast<int>(seed), e.kept_corner_rms_px, e.stillest_corner_rms_px,
         e.middle_corner_rms_px, scheduler.kept().size(), kept_px, e.hand_stillest.views.size(),
         stillest_px, middle_px, e.every.views.size(), e.num_every_moving, e.num_every_defocused,
-        every_px, CompareProjections(every_robust.intrinsics, truth, size).rms_px);
+        every_px);
     // With 6-10 views a calibration's error varies by 2-4x with the noise draw alone, so one
     // sequence cannot rank two sets of the same poses: per sequence only a loose bound, the
     // claim is over the sequences (below).
