@@ -177,6 +177,11 @@ struct ReplaySource::Impl {
   int64_t rate_first_ns = 0, rate_last_ns = 0;
   uint64_t rate_count = 0;
   size_t unreadable_in_a_row = 0;
+  // The last file decoded, as read and as decoded: a recording holds each pose for several
+  // frames of one file, and decoding a PNG costs far more than reading and comparing it. A
+  // frame whose bytes are the same is a copy of the decoded image (the frame's own pixels).
+  std::vector<uchar> last_bytes;
+  cv::Mat last_image;
 
   Status ReadManifest(const fs::path& manifest_path);
   std::chrono::nanoseconds IntervalBefore(size_t index) const;
@@ -350,7 +355,13 @@ WaitStatus ReplaySource::WaitForFrame(std::chrono::milliseconds timeout, Frame* 
     std::vector<uchar> bytes;
     cv::Mat image;
     if (ReadFrameFile(entry.path, m.options.max_file_bytes, &bytes, &why)) {
-      image = DecodeFrame(bytes, &why);
+      if (!m.last_image.empty() && bytes == m.last_bytes) {
+        image = m.last_image.clone();
+      } else {
+        image = DecodeFrame(bytes, &why);
+        m.last_bytes = image.empty() ? std::vector<uchar>{} : std::move(bytes);
+        m.last_image = image.empty() ? cv::Mat() : image.clone();
+      }
     }
     bytes = {};
     ++m.next;

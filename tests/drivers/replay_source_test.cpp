@@ -160,6 +160,31 @@ TEST(ReplaySourceTest, ReadsAManifestWithTimestampsAndPixelFormats) {
   EXPECT_EQ(source.Statistics().num_unreadable, 1u);
 }
 
+// A manifest that shows one file for several frames (as a held pose does) gives each frame
+// pixels of its own, and a file rewritten between two frames is read anew.
+TEST(ReplaySourceTest, RepeatedFramesOfOneFileAreIndependentCopiesOfItsCurrentContent) {
+  const fs::path dir = FreshDir("calibd_replay_repeated");
+  cv::imwrite((dir / "a.png").string(), Flat(10));
+  const nlohmann::json manifest = {
+      {"frames", {{{"file", "a.png"}}, {{"file", "a.png"}}, {{"file", "a.png"}}}}};
+  std::ofstream(dir / "manifest.json") << manifest.dump();
+  ReplaySourceOptions options = OptionsFor(dir);
+  options.pacing = ReplaySourceOptions::Pacing::kAsFastAsPossible;
+  ReplaySource source(options);
+  ASSERT_TRUE(source.Open().ok());
+  ASSERT_TRUE(source.Start().ok());
+  Frame first, second, third;
+  ASSERT_EQ(source.WaitForFrame(milliseconds(500), &first), WaitStatus::kFrame);
+  first.image.setTo(cv::Scalar(99));  // a consumer writing into its frame
+  ASSERT_EQ(source.WaitForFrame(milliseconds(500), &second), WaitStatus::kFrame);
+  EXPECT_EQ(ValueOf(second), 10);
+  EXPECT_NE(first.image.data, second.image.data);
+  cv::imwrite((dir / "a.png").string(), Flat(30));
+  ASSERT_EQ(source.WaitForFrame(milliseconds(500), &third), WaitStatus::kFrame);
+  EXPECT_EQ(ValueOf(third), 30);
+  EXPECT_EQ(ValueOf(second), 10);
+}
+
 TEST(ReplaySourceTest, BadPathsAndOptionsGiveErrorsNamingTheSetting) {
   const fs::path dir = FreshDir("calibd_replay_errors");
   {
