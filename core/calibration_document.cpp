@@ -834,7 +834,7 @@ void to_json(json& j, const CalibrationDocument& d) {
              {"lm_wall_s", o.lm_wall_s}}}};
   const CalibrationUncertainty& u = d.uncertainty;
   if (u.ok || !u.error.empty()) j["uncertainty"] = u;
-  if (d.validation.ok || !d.validation.error.empty()) {
+  if (d.HasValidation()) {
     j["validation"] = d.validation;
     j["validation"]["wall_s"] = d.validation_wall_s;
   }

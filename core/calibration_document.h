@@ -206,6 +206,8 @@ struct CalibrationDocument {
   CalibrationUncertainty uncertainty;
   ValidationResult validation;
   double validation_wall_s = 0.0;
+  // The document has a "validation" section (with its held-out RMS): it was run or refused.
+  bool HasValidation() const { return validation.ok || !validation.error.empty(); }
   // The outlier rejection as written: `ok`, `view_used` and `corner_used` are not in the
   // document (read back as false and empty).
   OutlierResult outliers;

@@ -92,7 +92,8 @@ struct Frame {
   uint64_t frame_id = 0;
   // The camera's own clock at exposure, ns; 0 when the source does not know it.
   uint64_t camera_timestamp_ns = 0;
-  // Host std::chrono::steady_clock time when the frame was received (time_since_epoch, ns).
+  // Host std::chrono::steady_clock time when the frame was received (time_since_epoch, ns);
+  // for a paced replay, when it was due.
   int64_t host_timestamp_ns = 0;
   // Exposure and gain in effect, as read back from the camera when it was configured; NaN when
   // not known. gain_db is in dB when the camera exposes Gain in dB, otherwise the camera's raw

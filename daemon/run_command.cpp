@@ -329,8 +329,7 @@ void PrintResult(const CalibrationDocument& doc) {
   std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.fx_px, k.fy_px, k.skew_px,
               k.cx_px, k.cy_px);
   std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
-  // The document has a "validation" (with its held-out RMS) when it was run or refused.
-  if (doc.validation.ok || !doc.validation.error.empty()) {
+  if (doc.HasValidation()) {
     std::printf("held-out (leave one view out) RMS %.4f px\n", doc.validation.held_out_rms_px);
   }
   if (!doc.verdict.empty()) {

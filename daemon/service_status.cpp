@@ -61,10 +61,7 @@ protocol::ResultSummary ResultSummaryOf(const CalibrationDocument& d) {
     }
     s.verdict_reasons->push_back(std::move(reason));
   }
-  // The document has a "validation" (with its held-out RMS) when it was run or refused.
-  if (d.validation.ok || !d.validation.error.empty()) {
-    s.held_out_rms_px = d.validation.held_out_rms_px;
-  }
+  if (d.HasValidation()) s.held_out_rms_px = d.validation.held_out_rms_px;
   const CameraIntrinsics& k = d.intrinsics;
   s.intrinsics = protocol::Intrinsics{k.fx_px, k.fy_px, k.skew_px, k.cx_px, k.cy_px,
                                       k.k1,    k.k2,    k.p1,      k.p2,    k.k3};

@@ -483,9 +483,10 @@ bool ParseHistoryIndex(const json& j, std::vector<IndexEntry>* out, std::string*
 // A full check of history/<id>: its marker, calibration.json (within its limit, through the
 // codec, carrying the id) and calibration.yaml (within its limit, ending with its id line).
 // Its index entry, or nullopt with *error naming the file and what is wrong. *document gets
-// the JSON when not null.
+// the JSON and *typed the codec's reading of it, each when not null.
 std::optional<IndexEntry> CheckFolder(const std::string& history, const std::string& id,
-                                      json* document, std::string* error) {
+                                      json* document, std::string* error,
+                                      CalibrationDocument* typed = nullptr) {
   const std::string folder = Join(history, id);
   if (!Exists(Join(folder, kMarkerName))) {
     *error = "'" + folder + "' has no '" + kMarkerName + "' marker";
@@ -511,7 +512,8 @@ std::optional<IndexEntry> CheckFolder(const std::string& history, const std::str
   json value;
   if (!ParseJson(text, json_path, &value, error)) return std::nullopt;
   std::string why;
-  if (!CheckCalibrationDocument(value, &why)) {
+  CalibrationDocument checked;
+  if (!CalibrationDocumentFromJson(value, typed != nullptr ? typed : &checked, &why)) {
     *error = "'" + json_path + "' is not a calibration: " + why;
     return std::nullopt;
   }
@@ -823,11 +825,11 @@ bool StateStore::Recover(std::string* error) {
 
   // The active calibration: the newest intact one, read whole (its JSON is kept in memory).
   // Checked again even when the index vouches for it, since it is what the daemon will use.
-  json active_document;
+  auto active_typed = std::make_shared<CalibrationDocument>();
   while (!intact.empty()) {
     std::string why;
     std::optional<IndexEntry> entry =
-        CheckFolder(history, intact.front().record.id, &active_document, &why);
+        CheckFolder(history, intact.front().record.id, nullptr, &why, active_typed.get());
     if (entry) {
       if (!(entry->json_stamp == intact.front().json_stamp &&
             entry->yaml_stamp == intact.front().yaml_stamp)) {
@@ -877,22 +879,15 @@ bool StateStore::Recover(std::string* error) {
     }
   }
 
-  // The active document typed, once: CheckFolder has just checked it with the same codec.
-  std::shared_ptr<const CalibrationDocument> active_typed;
-  if (target) {
-    auto typed = std::make_shared<CalibrationDocument>();
-    std::string why;
-    if (!CalibrationDocumentFromJson(active_document, typed.get(), &why)) {
-      *error = "the active calibration " + *target + " cannot be read: " + why;  // not expected
-      return false;
-    }
-    active_typed = std::move(typed);
-  }
   {
     std::lock_guard lock(shared_->mu);
     shared_->entries = std::move(intact);
     shared_->active_id = target.value_or("");
-    shared_->active = target ? std::move(active_typed) : nullptr;
+    if (target) {
+      shared_->active = std::move(active_typed);
+    } else {
+      shared_->active = nullptr;
+    }
   }
   // The retention and the index are redone at every Open: a failure of either leaves a usable
   // state and is reported, not fatal.
@@ -1060,10 +1055,14 @@ bool StateStore::SaveCandidateDocument(const CalibrationDocument& candidate, std
 }
 
 std::optional<CalibrationDocument> StateStore::LoadCandidateDocument(std::string* error) {
-  const std::optional<json> j = LoadCandidate(error);
+  CalibrationDocument document;  // read by the check itself: the file is parsed once
+  const std::optional<json> j = LoadFileOrSetAside(
+      CandidatePath(), kMaxCandidateBytes, "a calibration",
+      [&](const json& value, std::string* why) {
+        return CalibrationDocumentFromJson(value, &document, why);
+      },
+      error);
   if (!j) return std::nullopt;
-  CalibrationDocument document;
-  if (!CalibrationDocumentFromJson(*j, &document, error)) return std::nullopt;  // checked
   return document;
 }
 
@@ -1152,16 +1151,12 @@ std::optional<std::string> StateStore::Commit(const json& calibration,
   // Never store what the next Open would set aside as damaged: the file is checked as Open
   // checks it (for the daemon's document this catches what its codec writes but refuses, such
   // as a non-finite figure; the document kept is the typed one, not this reading of it).
-  if (std::string why; !CheckCalibrationDocument(stored, &why)) {
+  // A document given as JSON is typed by this same reading.
+  CalibrationDocument checked;
+  if (std::string why;
+      !CalibrationDocumentFromJson(stored, typed == nullptr ? active.get() : &checked, &why)) {
     *error = "Activate: not a calibration: " + why;
     return std::nullopt;
-  }
-  if (typed == nullptr) {
-    std::string why;
-    if (!CalibrationDocumentFromJson(stored, active.get(), &why)) {  // checked just above
-      *error = "Activate: not a calibration: " + why;
-      return std::nullopt;
-    }
   }
 
   const std::string history = HistoryPath();

@@ -350,6 +350,13 @@ WaitStatus ReplaySource::WaitForFrame(std::chrono::milliseconds timeout, Frame* 
       }
       std::this_thread::sleep_until(m.next_due);
     }
+    // When the frame arrives: at its due time when paced, as a camera's frame arrives on its
+    // own clock however late the consumer takes it (AravisSource stamps it on arrival, on
+    // Aravis's thread); a consumer that lags then sees the recording's spacing, not its own.
+    const int64_t arrived_ns =
+        paced ? std::chrono::duration_cast<std::chrono::nanoseconds>(m.next_due.time_since_epoch())
+                    .count()
+              : SteadyNowNs();
     const Entry& entry = m.entries[m.next];
     std::string why;
     std::vector<uchar> bytes;
@@ -399,7 +406,7 @@ WaitStatus ReplaySource::WaitForFrame(std::chrono::milliseconds timeout, Frame* 
     }
     frame->frame_id = entry.frame_id;
     frame->camera_timestamp_ns = entry.camera_timestamp_ns;
-    frame->host_timestamp_ns = SteadyNowNs();
+    frame->host_timestamp_ns = arrived_ns;
     frame->exposure_us = entry.exposure_us;
     frame->gain_db = entry.gain_db;
     std::lock_guard lock(m.mutex);

@@ -120,6 +120,31 @@ TEST(ReplaySourceTest, FixedRateHoldsTheNextFrameUntilItIsDue) {
   EXPECT_EQ(ValueOf(frame), 2);
 }
 
+// A paced frame arrives at its due time, as a camera's does: a consumer that takes frames late
+// (here it takes none for 0.3 s, so three are overdue) still sees them 1/fps apart, not
+// bunched at the moment it asked.
+TEST(ReplaySourceTest, APacedFrameIsStampedWhenItWasDueNotWhenItWasTaken) {
+  const fs::path dir = FreshDir("calibd_replay_stamps");
+  for (int i = 0; i < 4; ++i) cv::imwrite((dir / (std::to_string(i) + ".png")).string(), Flat(i));
+  ReplaySourceOptions options = OptionsFor(dir);
+  options.pacing = ReplaySourceOptions::Pacing::kFixedRate;
+  options.fps = 20.0;
+  ReplaySource source(options);
+  ASSERT_TRUE(source.Open().ok());
+  ASSERT_TRUE(source.Start().ok());
+  Frame first;
+  ASSERT_EQ(source.WaitForFrame(milliseconds(10000), &first), WaitStatus::kFrame);
+  std::this_thread::sleep_for(milliseconds(300));  // a lagging consumer (longer is the same)
+  int64_t previous = first.host_timestamp_ns;
+  for (int i = 1; i < 4; ++i) {
+    Frame frame;
+    ASSERT_EQ(source.WaitForFrame(milliseconds(10000), &frame), WaitStatus::kFrame);
+    EXPECT_EQ(frame.host_timestamp_ns - previous, 50'000'000) << "frame " << i;
+    EXPECT_LE(frame.host_timestamp_ns, SteadyNowNs());
+    previous = frame.host_timestamp_ns;
+  }
+}
+
 TEST(ReplaySourceTest, ReadsAManifestWithTimestampsAndPixelFormats) {
   const fs::path dir = FreshDir("calibd_replay_manifest");
   cv::Mat deep(6, 8, CV_16UC1, cv::Scalar(40000));
