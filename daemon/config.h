@@ -34,7 +34,7 @@
 #include "core/internal/enum_names.h"
 #include "core/internal/fields.h"
 #include "drivers/aravis_options.h"
-#include "drivers/replay_source.h"
+#include "drivers/replay_options.h"
 
 namespace calibd {
 

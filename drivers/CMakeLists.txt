@@ -8,6 +8,7 @@ add_library(calibd_drivers STATIC
   fake_gige_camera.cpp
   frame_source.cpp
   pixel_conversion.cpp
+  replay_options.cpp
   replay_source.cpp
 )
 target_compile_options(calibd_drivers PRIVATE ${CALIBD_WARNINGS})

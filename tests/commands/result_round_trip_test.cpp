@@ -131,6 +131,9 @@ class ResultRoundTripTest : public ::testing::TestWithParam<std::string> {
     // The daemon on the bundled stream, `run --once`: a passing result is both the candidate
     // and the active calibration; a gate that cannot pass leaves the candidate only.
     json config = testing::ReplayConfig(dir_.string());
+    // One pass: capture is complete when the recording ends (DaemonE2E's --once test loops,
+    // and completes after a pass that kept nothing new).
+    config["camera"]["loop"] = false;
     config["calibration"] = {{"method", "lm"}};
     if (kind == "daemon_fail") config["calibration"]["gate"] = {{"min_views", 1000}};
     const std::string path = testing::WriteConfig(dir_.string(), config);

@@ -182,6 +182,10 @@ TEST_F(VerifyCommandTest, BadInputGetsOneLineAndNoFile) {
   fs::create_directories(dir_ / "blank");
   cv::imwrite((dir_ / "blank" / "a.png").string(), cv::Mat(617, 812, CV_8UC1, cv::Scalar(128)));
   fs::create_directories(dir_ / "empty");
+  // One view of the board is enough to show that no 9x7 board is in it (OpenCV takes about a
+  // second to give up on an image).
+  fs::create_directories(dir_ / "one");
+  fs::copy_file(Images("same") + "/view00.png", dir_ / "one" / "view00.png");
   const std::string missing = (dir_ / "missing.json").string();
   const Case cases[] = {
       {"--calibration " + Calibration(), 2, "calibd verify: missing --images"},
@@ -213,8 +217,8 @@ TEST_F(VerifyCommandTest, BadInputGetsOneLineAndNoFile) {
       {"--images " + (dir_ / "blank").string() + " --calibration " + Calibration(), 1,
        "calibd verify: no board (11x8) found in any of 1 images"},
       // --board overrides the calibration's board: no 9x7 board in these images.
-      {same + " --calibration " + Calibration() + " --board 9x7", 1,
-       "calibd verify: no board (9x7) found in any of 5 images"},
+      {"--images " + (dir_ / "one").string() + " --calibration " + Calibration() + " --board 9x7",
+       1, "calibd verify: no board (9x7) found in any of 1 images"},
   };
   for (const auto& c : cases) {
     // The case's own options come last and win (as --out does in the .txt case).

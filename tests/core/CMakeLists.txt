@@ -37,4 +37,4 @@ set(over_the_sequences CaptureSchedulerOnRenderedSequence.KeptViewsCalibrateBett
 add_test(NAME core.${over_the_sequences}
          COMMAND core_capture_sequence_test --gtest_filter=${over_the_sequences})
 set_tests_properties(core.${over_the_sequences} PROPERTIES
-  LABELS slow TIMEOUT 900 FIXTURES_REQUIRED capture_sequences)
+  LABELS slow TIMEOUT 900 FIXTURES_REQUIRED capture_sequences COST ${CALIBD_TEST_COST_slow})

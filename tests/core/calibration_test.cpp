@@ -29,6 +29,18 @@ CalibrationResult RunMethod(CalibrationMethod method, Executor* executor = nullp
   return Calibrate(FifteenViews(), o, executor);
 }
 
+// The fit alone: the uncertainty and the held-out validation run after it and cannot change
+// it (ResultJsonCarriesTheSchema checks them), so the tests that compare fits skip them.
+CalibrationResult FitOnly(CalibrationMethod method, Executor* executor = nullptr,
+                          std::optional<CameraIntrinsics> start = std::nullopt) {
+  CalibrationOptions o;
+  o.method = method;
+  o.initial_intrinsics = start;
+  o.estimate_uncertainty = false;
+  o.validate = false;
+  return Calibrate(FifteenViews(), o, executor);
+}
+
 TEST(Calibration, LmAndHybridAgreeAndRecoverTheTruth) {
   ThreadPool pool(2);
   const CalibrationResult lm = RunMethod(CalibrationMethod::kLm);
@@ -53,8 +65,8 @@ TEST(Calibration, LmAndHybridAgreeAndRecoverTheTruth) {
 
 TEST(Calibration, QpsoAloneReachesTheLeastSquaresOptimumWithinThePapersBudget) {
   ThreadPool pool(2);
-  const CalibrationResult lm = RunMethod(CalibrationMethod::kLm);
-  const CalibrationResult qpso = RunMethod(CalibrationMethod::kQpso, &pool);
+  const CalibrationResult lm = FitOnly(CalibrationMethod::kLm);
+  const CalibrationResult qpso = FitOnly(CalibrationMethod::kQpso, &pool);
   ASSERT_TRUE(qpso.usable) << qpso.error;
   EXPECT_EQ(qpso.particles, 50);
   EXPECT_EQ(qpso.iterations, 600);
@@ -65,7 +77,7 @@ TEST(Calibration, QpsoAloneReachesTheLeastSquaresOptimumWithinThePapersBudget) {
 
 TEST(Calibration, HybridReachesTheOptimumFromABadStart) {
   ThreadPool pool(2);
-  const CalibrationResult lm = RunMethod(CalibrationMethod::kLm);
+  const CalibrationResult lm = FitOnly(CalibrationMethod::kLm);
   for (double focal : {1.3, 0.7}) {
     for (double pp : {100.0, -100.0}) {
       CameraIntrinsics bad = SeedCamera();
@@ -74,8 +86,8 @@ TEST(Calibration, HybridReachesTheOptimumFromABadStart) {
       bad.cx_px += pp;
       bad.cy_px += pp;
       bad.k1 = bad.k2 = bad.p1 = bad.p2 = 0.0;
-      const CalibrationResult qpso = RunMethod(CalibrationMethod::kQpso, &pool, bad);
-      const CalibrationResult hybrid = RunMethod(CalibrationMethod::kHybrid, &pool, bad);
+      const CalibrationResult qpso = FitOnly(CalibrationMethod::kQpso, &pool, bad);
+      const CalibrationResult hybrid = FitOnly(CalibrationMethod::kHybrid, &pool, bad);
       EXPECT_GT(hybrid.initial_rms_px, 10 * lm.rms_px);
       EXPECT_NEAR(hybrid.rms_px / lm.rms_px, 1.0, 1e-6) << "focal x" << focal << " pp " << pp;
       EXPECT_LE(qpso.rms_px, 1.02 * lm.rms_px) << "focal x" << focal << " pp " << pp;
