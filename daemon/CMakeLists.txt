@@ -1,6 +1,6 @@
 # daemon: `calibd run`, the long-running service for one camera. The only layer that owns
-# threads, sockets, the state directory, logging and systemd notification. spdlog and
-# libsystemd are used by .cpp files only (PRIVATE).
+# threads, sockets, the state directory, logging and systemd notification. spdlog,
+# libsystemd and libmicrohttpd are used by .cpp files only (PRIVATE).
 add_library(calibd_daemon STATIC
   acquisition.cpp
   assess_worker.cpp
@@ -9,6 +9,7 @@ add_library(calibd_daemon STATIC
   capture_pipeline.cpp
   config.cpp
   control_server.cpp
+  http_server.cpp
   request_thread.cpp
   run_command.cpp
   service_events.cpp
@@ -19,5 +20,5 @@ add_library(calibd_daemon STATIC
 )
 target_compile_options(calibd_daemon PRIVATE ${CALIBD_WARNINGS})
 target_link_libraries(calibd_daemon PUBLIC calibd_core calibd_drivers calibd_protocol calibd_runtime
-                      PRIVATE spdlog::spdlog PkgConfig::SYSTEMD)
+                      PRIVATE spdlog::spdlog PkgConfig::SYSTEMD PkgConfig::MICROHTTPD)
 target_compile_definitions(calibd_daemon PRIVATE CALIBD_VERSION="${PROJECT_VERSION}")
