@@ -174,6 +174,8 @@ const std::vector<CommandWord>& CommandWords() {
        "                        [--camera-name NAME]"},
       {"report", ControlCommand::kGetActive,
        "draw the active calibration's pictures and HTML page: --out DIR"},
+      {"ui", ControlCommand::kStatus,
+       "print the address of the daemon's page, with the token its buttons need"},
   };
   return words;
 }
@@ -712,6 +714,24 @@ std::string WatchRenderer::Finish() {
     return "\n";
   }
   return "";
+}
+
+std::string PageUrl(const protocol::Status& status, const std::string& token_file_text,
+                    std::string* error) {
+  if (!status.http || !status.http->url) {
+    *error = "the daemon serves no page: set http.listen in its configuration";
+    return "";
+  }
+  std::string token = token_file_text;
+  while (!token.empty() && (token.back() == '\n' || token.back() == '\r')) token.pop_back();
+  const bool hex = !token.empty() && token.size() <= 256 &&
+                   token.find_first_not_of("0123456789abcdef") == std::string::npos;
+  if (!hex) {
+    *error = "the token file '" + status.http->token_file.value_or("") +
+             "' does not hold a token (hex digits)";
+    return "";
+  }
+  return *status.http->url + "?token=" + token;
 }
 
 }  // namespace calibd::ctl

@@ -127,4 +127,10 @@ class WatchRenderer {
   std::optional<double> best_fitness_;
 };
 
+// `calibctl ui`: the page's address with the token (`token_file_text`: the token file's
+// content, as read). Empty with *error when the daemon serves no page or the text holds no
+// token.
+std::string PageUrl(const protocol::Status& status, const std::string& token_file_text,
+                    std::string* error);
+
 }  // namespace calibd::ctl

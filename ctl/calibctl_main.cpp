@@ -290,7 +290,29 @@ int Run(int argc, char** argv) {
   json reply;
   const int status = CallOrReport(client.get(), options.request, timeout, options.json, &reply);
   if (status != ctl::kExitOk || options.json) return status;
-  if (options.command == "status") {
+  if (options.command == "ui") {
+    const auto status = ctl::StatusOf(reply).get<calibd::protocol::Status>();
+    std::string text;
+    if (status.http && status.http->token_file) {
+      // The daemon's own file, readable by its group (as the socket is): at most a line.
+      std::ifstream in(*status.http->token_file);
+      if (!in) {
+        Write(stderr, "calibctl: cannot read the token file '" + *status.http->token_file +
+                          "': " + std::strerror(errno) +
+                          " (it is readable by the daemon's user and group)\n");
+        return ctl::kExitDaemonError;
+      }
+      char buf[512];
+      in.read(buf, sizeof(buf));
+      text.assign(buf, static_cast<size_t>(in.gcount()));
+    }
+    const std::string url = ctl::PageUrl(status, text, &error);
+    if (url.empty()) {
+      Write(stderr, "calibctl: " + error + "\n");
+      return ctl::kExitDaemonError;
+    }
+    Write(stdout, url + "\n");
+  } else if (options.command == "status") {
     Write(stdout, ctl::FormatStatus(ctl::StatusOf(reply)));
   } else if (options.command == "result") {
     Write(stdout, ctl::FormatResult(ctl::ResultOf(reply)));

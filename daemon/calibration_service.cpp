@@ -255,7 +255,13 @@ protocol::Status CalibrationService::StatusLocked() const {
   in.verification = verification_->SummaryLocked();
   if (state_ == ServiceState::kVerifying)
     in.verification_progress = verification_->ProgressLocked();
+  in.http = http_;
   return BuildStatus(in);
+}
+
+void CalibrationService::SetHttpStatus(protocol::HttpStatus http) {
+  std::lock_guard lock(mu_);
+  http_ = std::move(http);
 }
 
 protocol::Status CalibrationService::TypedStatus() const {

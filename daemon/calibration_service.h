@@ -167,6 +167,9 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   // SIGHUP (daemon/run_command.cpp): the period of the daemon's own verification
   // (VerifyConfig::every_s, s, 0 = only on request), in force from the next frame on.
   void SetVerifyEverySeconds(double every_s);
+  // The HTTP server's page and token file, shown in status (daemon/run_command.cpp, once it
+  // listens).
+  void SetHttpStatus(protocol::HttpStatus http);
 
  private:
   CalibrationService(const Config& config, std::unique_ptr<FrameSource> source, EventSink sink,
@@ -220,6 +223,7 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   std::shared_ptr<const CalibrationDocument> candidate_;  // the latest result, null when none
   std::shared_ptr<const CalibrationDocument> active_;     // the store's Active()
   int history_size_ = 0;
+  std::optional<protocol::HttpStatus> http_;  // guarded by mu_
 
   // The pieces (declared after what they refer to; destroyed before it).
   std::unique_ptr<CapturePipeline> pipeline_;         // state under mu_

@@ -15,6 +15,7 @@
 #include <sstream>
 #include <type_traits>
 
+#include "daemon/http_server.h"
 #include "daemon/state_store.h"
 
 namespace calibd {
@@ -567,7 +568,7 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   }
   const Section top(root, "", &errors);
   top.CheckKeys({"camera", "board", "capture", "calibration", "control", "state_dir", "state",
-                 "log", "verify"});
+                 "log", "verify", "http"});
 
   top.Required("camera");
   if (const json* camera = top.Object("camera")) {
@@ -737,6 +738,48 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
           }}});
   }
 
+  if (const json* http = top.Object("http")) {
+    const Section s(*http, "http", &errors);
+    HttpConfig& h = c.http;
+    s.ReadFields(&h, {}, {"listen"},
+                 {{"listen",
+                   [&] {
+                     HttpListenAddress address;
+                     std::string why;
+                     if (!ParseHttpListenAddress(h.listen, &address, &why)) {
+                       errors.Add("http.listen", "http.listen = " + why);
+                       return false;
+                     }
+                     return true;
+                   }},
+                  {"max_connections",
+                   [&] {
+                     const bool ok = h.max_connections >= 1 && h.max_connections <= 1024;
+                     s.Check(ok, "max_connections", "must be in [1, 1024]");
+                     return ok;
+                   }},
+                  {"max_connections_per_address",
+                   [&] {
+                     const bool ok = h.max_connections_per_address >= 1 &&
+                                     h.max_connections_per_address <= h.max_connections;
+                     s.Check(ok, "max_connections_per_address",
+                             "must be in [1, http.max_connections = " +
+                                 std::to_string(h.max_connections) + "]");
+                     return ok;
+                   }},
+                  {"max_subscribers",
+                   [&] {
+                     s.Check(h.max_subscribers >= 1 && h.max_subscribers <= 256, "max_subscribers",
+                             "must be in [1, 256]");
+                     return true;
+                   }},
+                  {"connection_timeout_s", [&] {
+                     s.Check(h.connection_timeout_s >= 1 && h.connection_timeout_s <= 3600,
+                             "connection_timeout_s", "must be in [1, 3600]");
+                     return true;
+                   }}});
+  }
+
   result.errors = std::move(errors.list());
   return result;
 }
@@ -796,15 +839,17 @@ json ConfigToJson(const Config& c) {
     camera = WriteFields(c.camera.replay);
   }
   camera["source"] = CameraSourceName(c.camera.source);
-  return {{"camera", camera},
-          {"board", WriteFields(c.board)},
-          {"capture", c.capture},
-          {"calibration", WriteFields(c.calibration)},
-          {"control", WriteFields(c.control)},
-          {"state_dir", c.state_dir},
-          {"state", WriteFields(c.state)},
-          {"log", WriteFields(c.log)},
-          {"verify", WriteFields(c.verify)}};
+  json out = {{"camera", camera},
+              {"board", WriteFields(c.board)},
+              {"capture", c.capture},
+              {"calibration", WriteFields(c.calibration)},
+              {"control", WriteFields(c.control)},
+              {"state_dir", c.state_dir},
+              {"state", WriteFields(c.state)},
+              {"log", WriteFields(c.log)},
+              {"verify", WriteFields(c.verify)}};
+  if (!c.http.listen.empty()) out["http"] = WriteFields(c.http);  // absent: off
+  return out;
 }
 
 }  // namespace calibd

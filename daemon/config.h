@@ -106,6 +106,22 @@ struct StateConfig {
 };
 CALIBD_FIELDS(StateConfig, history_keep)
 
+// The HTTP server (daemon/http_server.h): off unless `http.listen` is given. A non-loopback
+// address serves the page and the API to the network: only when written so.
+struct HttpConfig {
+  // "127.0.0.1:8090", "[::1]:8090" (numeric; port 0 = any free port); empty = off.
+  std::string listen;
+  // Connections at once, in [1, 1024]; from one client address, in [1, max_connections].
+  int max_connections = 64;
+  int max_connections_per_address = 16;
+  // Event streams (pages open) at once, in [1, 256].
+  int max_subscribers = 16;
+  // A connection that sends or takes nothing for this long is closed, s; in [1, 3600].
+  int connection_timeout_s = 10;
+};
+CALIBD_FIELDS(HttpConfig, listen, max_connections, max_connections_per_address, max_subscribers,
+              connection_timeout_s)
+
 struct Config {
   CameraConfig camera;
   BoardSpec board;
@@ -122,6 +138,7 @@ struct Config {
   StateConfig state;
   LogConfig log;
   VerifyConfig verify;
+  HttpConfig http;
 };
 
 struct ConfigLoadResult {

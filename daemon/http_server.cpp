@@ -101,7 +101,8 @@ bool ParseHttpListenAddress(const std::string& text, HttpListenAddress* address,
     a.ipv6 = true;
     in6_addr addr{};
     if (::inet_pton(AF_INET6, a.host.c_str(), &addr) != 1) {
-      *error = "'" + text.substr(0, 64) + "': '" + a.host.substr(0, 64) + "' is not an IPv6 address";
+      *error =
+          "'" + text.substr(0, 64) + "': '" + a.host.substr(0, 64) + "' is not an IPv6 address";
       return false;
     }
   } else {
@@ -122,7 +123,8 @@ bool ParseHttpListenAddress(const std::string& text, HttpListenAddress* address,
   unsigned value = 0;
   const auto [end, ec] = std::from_chars(port.data(), port.data() + port.size(), value);
   if (port.empty() || ec != std::errc() || end != port.data() + port.size() || value > 65535) {
-    *error = "'" + text.substr(0, 64) + "': port '" + port.substr(0, 16) + "' must be in [0, 65535]";
+    *error =
+        "'" + text.substr(0, 64) + "': port '" + port.substr(0, 16) + "' must be in [0, 65535]";
     return false;
   }
   a.port = static_cast<uint16_t>(value);
@@ -138,8 +140,9 @@ std::vector<std::string> HttpServerOptions::Validate() const {
   if (!ParseHttpListenAddress(listen, &a, &why)) e.push_back("http.listen = " + why);
   if (token.size() < 16) e.push_back("http token: must be at least 16 characters");
   auto at_least = [&](const char* name, size_t v, size_t lo) {
-    if (v < lo) e.push_back(std::string("http.") + name + " = " + std::to_string(v) +
-                            ": must be >= " + std::to_string(lo));
+    if (v < lo)
+      e.push_back(std::string("http.") + name + " = " + std::to_string(v) +
+                  ": must be >= " + std::to_string(lo));
   };
   at_least("max_connections", max_connections, 1);
   at_least("max_connections_per_address", max_connections_per_address, 1);
@@ -268,14 +271,14 @@ struct HttpServer::Impl {
       }
     }
     if (!refused.empty()) {
-      return Queue(connection, MHD_HTTP_SERVICE_UNAVAILABLE,
-                   ToControlReplyLine(HttpError(ControlErrorCode::kTooManyClients, refused),
-                                      "null"));
+      return Queue(
+          connection, MHD_HTTP_SERVICE_UNAVAILABLE,
+          ToControlReplyLine(HttpError(ControlErrorCode::kTooManyClients, refused), "null"));
     }
     s->pending = "retry: 2000\n\n";
     x->subscriber = s;
-    MHD_Response* r =
-        MHD_create_response_from_callback(MHD_SIZE_UNKNOWN, 4096, &ReadEvents, s.get(), &FreeEvents);
+    MHD_Response* r = MHD_create_response_from_callback(MHD_SIZE_UNKNOWN, 4096, &ReadEvents,
+                                                        s.get(), &FreeEvents);
     if (r == nullptr) return MHD_NO;
     MHD_add_response_header(r, "Content-Type", "text/event-stream");
     MHD_add_response_header(r, "Cache-Control", "no-store");
@@ -427,8 +430,8 @@ struct HttpServer::Impl {
   static MHD_Result AccessCallback(void* cls, MHD_Connection* connection, const char* url,
                                    const char* method, const char*, const char* upload_data,
                                    size_t* upload_data_size, void** con_cls) {
-    return static_cast<Impl*>(cls)->Access(connection, url, method, upload_data,
-                                           upload_data_size, con_cls);
+    return static_cast<Impl*>(cls)->Access(connection, url, method, upload_data, upload_data_size,
+                                           con_cls);
   }
   static void CompletedCallback(void* cls, MHD_Connection*, void** con_cls,
                                 MHD_RequestTerminationCode) {
@@ -492,13 +495,14 @@ std::unique_ptr<HttpServer> HttpServer::Start(const HttpServerOptions& options, 
   errno = 0;
   impl->daemon = MHD_start_daemon(
       flags, address.port, nullptr, nullptr, &Impl::AccessCallback, impl.get(),  //
-      MHD_OPTION_SOCK_ADDR, reinterpret_cast<sockaddr*>(&storage),         //
+      MHD_OPTION_SOCK_ADDR, reinterpret_cast<sockaddr*>(&storage),               //
       MHD_OPTION_CONNECTION_LIMIT, static_cast<unsigned>(options.max_connections),
-      MHD_OPTION_PER_IP_CONNECTION_LIMIT, static_cast<unsigned>(options.max_connections_per_address),
-      MHD_OPTION_CONNECTION_TIMEOUT, static_cast<unsigned>(options.connection_timeout_s),
-      MHD_OPTION_CONNECTION_MEMORY_LIMIT, options.connection_memory_bytes,
-      MHD_OPTION_NOTIFY_COMPLETED, &Impl::CompletedCallback, impl.get(),  //
-      MHD_OPTION_EXTERNAL_LOGGER, &LogCallback, nullptr,             //
+      MHD_OPTION_PER_IP_CONNECTION_LIMIT,
+      static_cast<unsigned>(options.max_connections_per_address), MHD_OPTION_CONNECTION_TIMEOUT,
+      static_cast<unsigned>(options.connection_timeout_s), MHD_OPTION_CONNECTION_MEMORY_LIMIT,
+      options.connection_memory_bytes, MHD_OPTION_NOTIFY_COMPLETED, &Impl::CompletedCallback,
+      impl.get(),                                         //
+      MHD_OPTION_EXTERNAL_LOGGER, &LogCallback, nullptr,  //
       MHD_OPTION_END);
   if (impl->daemon == nullptr) {
     *error = "http.listen = '" + options.listen + "': cannot listen there" +

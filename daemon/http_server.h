@@ -87,11 +87,11 @@ class HttpServer {
   using Handler = std::function<void(const ControlRequest& request, Respond respond)>;
 
   struct Stats {
-    uint64_t requests = 0;           // requests answered, refusals included
-    uint64_t actions_refused = 0;    // 403: no or a wrong token
-    uint64_t bodies_too_large = 0;   // 413
-    uint64_t not_found = 0;          // 404
-    uint64_t subscribers_now = 0;    // event streams open
+    uint64_t requests = 0;          // requests answered, refusals included
+    uint64_t actions_refused = 0;   // 403: no or a wrong token
+    uint64_t bodies_too_large = 0;  // 413
+    uint64_t not_found = 0;         // 404
+    uint64_t subscribers_now = 0;   // event streams open
     uint64_t subscribers_dropped_slow = 0;
     uint64_t events_published = 0;
   };

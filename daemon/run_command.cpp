@@ -29,6 +29,7 @@
 // failed the quality gate (kept as the candidate, not activated), 1 otherwise. The control
 // socket serves meanwhile, so `calibctl watch` can follow it.
 #include <signal.h>
+#include <sys/random.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -51,12 +52,14 @@
 #include "daemon/calibration_service.h"
 #include "daemon/config.h"
 #include "daemon/control_server.h"
+#include "daemon/http_server.h"
 #include "daemon/run_command.h"
 #include "daemon/systemd_integration.h"
 #include "drivers/aravis_source.h"
 #include "drivers/replay_source.h"
 #include "protocol/replies.h"
 #include "protocol/status.h"
+#include "runtime/atomic_file.h"
 #include "runtime/exit_codes.h"
 
 namespace calibd {
@@ -347,6 +350,66 @@ std::string ErrorMessageOf(const json& reply) {
 
 }  // namespace
 
+namespace {
+
+// 32 random bytes as hex: the HTTP actions' token, new at every start.
+std::string RandomToken(std::string* error) {
+  unsigned char bytes[32];
+  size_t got = 0;
+  while (got < sizeof(bytes)) {
+    const ssize_t n = ::getrandom(bytes + got, sizeof(bytes) - got, 0);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      *error = std::string("cannot draw the token: getrandom: ") + std::strerror(errno);
+      return "";
+    }
+    got += static_cast<size_t>(n);
+  }
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::string token;
+  for (unsigned char b : bytes) {
+    token += kHex[b >> 4];
+    token += kHex[b & 15];
+  }
+  return token;
+}
+
+// The HTTP server in front of the service: a new token in STATE_DIR/http_token (0640: the
+// daemon's user and group), then the server; the service shows its page and token file in
+// status (for `calibctl ui`).
+std::unique_ptr<HttpServer> StartHttp(const Config& config, CalibrationService* svc,
+                                      std::string* error) {
+  const std::string token = RandomToken(error);
+  if (token.empty()) return nullptr;
+  const std::string token_file = config.state_dir + "/http_token";
+  if (!WriteFileAtomically(token_file, token + "\n", 0640, error)) return nullptr;
+  HttpServerOptions o;
+  o.listen = config.http.listen;
+  o.token = token;
+  o.max_connections = static_cast<size_t>(config.http.max_connections);
+  o.max_connections_per_address = static_cast<size_t>(config.http.max_connections_per_address);
+  o.max_subscribers = static_cast<size_t>(config.http.max_subscribers);
+  o.connection_timeout_s = config.http.connection_timeout_s;
+  auto http = HttpServer::Start(
+      o,
+      // As the control socket's: read-only requests answered at once, the others later.
+      [svc](const ControlRequest& request, HttpServer::Respond respond) {
+        svc->HandleRequest(request, [respond](nlohmann::json reply) { respond(std::move(reply)); });
+      },
+      error);
+  if (!http) return nullptr;
+  HttpListenAddress address;
+  std::string ignored;
+  ParseHttpListenAddress(config.http.listen, &address, &ignored);
+  const std::string host = address.ipv6 ? "[" + address.host + "]" : address.host;
+  const std::string url = "http://" + host + ":" + std::to_string(http->port()) + "/";
+  svc->SetHttpStatus(protocol::HttpStatus{url, token_file});
+  spdlog::info("http {} (the actions' token in {})", url, token_file);
+  return http;
+}
+
+}  // namespace
+
 int RunRunCommand(const std::vector<std::string>& args) {
   RunArgs run;
   for (const auto& a : args) {
@@ -413,10 +476,12 @@ int RunRunCommand(const std::vector<std::string>& args) {
                CameraSourceName(config.camera.source), config.state_dir);
 
   std::atomic<ControlServer*> server_ptr{nullptr};
+  std::atomic<HttpServer*> http_ptr{nullptr};
   auto service = CalibrationService::Create(
       config, MakeSource(config.camera),
-      [&server_ptr](const std::string& kind, const json& data) {
+      [&server_ptr, &http_ptr](const std::string& kind, const json& data) {
         if (ControlServer* s = server_ptr.load()) s->Publish(kind, data);
+        if (HttpServer* h = http_ptr.load()) h->Publish(kind, data);
       },
       &error);
   if (!service) {
@@ -456,6 +521,17 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server_ptr.store(server.get());
   spdlog::info("control socket {}{}", server->socket_path(),
                server_options.listen_fd >= 0 ? " (from systemd)" : "");
+  std::unique_ptr<HttpServer> http;
+  if (!config.http.listen.empty()) {
+    http = StartHttp(config, svc, &error);
+    if (!http) {
+      // A port taken by another program, a full disk for the token: may pass, so a restart
+      // is worth it (the address itself was checked with the configuration).
+      spdlog::critical("http: {}", error);
+      return 1;
+    }
+    http_ptr.store(http.get());
+  }
   const auto reload = [&] { ReloadConfig(run.config, &config, svc); };
 
   service->Start();
@@ -545,6 +621,8 @@ int RunRunCommand(const std::vector<std::string>& args) {
   service->Shutdown();
   server_ptr.store(nullptr);
   server->Stop();
+  http_ptr.store(nullptr);
+  if (http) http->Stop();
   spdlog::info("stopped in {:.2f} s",
                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   std::fflush(stdout);

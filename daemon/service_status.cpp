@@ -182,6 +182,7 @@ protocol::Status BuildStatus(const StatusInputs& in) {
   if (in.state == ServiceState::kFailed && !in.failure.empty()) {
     status.failure = protocol::Failure{in.failure};
   }
+  status.http = in.http;
   return status;
 }
 

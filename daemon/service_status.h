@@ -80,6 +80,7 @@ struct StatusInputs {
   // The latest verification's summary (VerificationRunner::SummaryLocked), none before one.
   std::optional<protocol::VerificationSummary> verification;
   std::optional<std::pair<int, int>> verification_progress;  // kept, target while verifying
+  std::optional<protocol::HttpStatus> http;  // the HTTP server, when the daemon runs one
 };
 
 // The status object, filled as protocol/status.h documents it (serialized once, by the caller).

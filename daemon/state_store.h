@@ -12,6 +12,8 @@
 //   session_images/<name>         the kept views' images (SaveSessionImage), until ClearSession
 //   candidate.json                the latest finished calibration, pass or fail
 //   verification_trend.json       the daemon's verification summaries (LoadVerificationTrend)
+//   http_token                    the HTTP actions' token (0640), written by `calibd run` at
+//                                 each start when http.listen is set (daemon/run_command.cpp)
 //   history/<id>/calibration.json one folder per activated calibration: the caller's JSON plus
 //   history/<id>/calibration.yaml   "id" and "activated_at", and the caller's OpenCV YAML plus
 //   history/<id>/complete           a last comment line "# calibd calibration id: <id>";

@@ -266,6 +266,18 @@ void from_json(const json& j, VerificationProgress& v) {
   Read(j, "target", v.target);
 }
 
+void to_json(json& j, const HttpStatus& v) {
+  j = json::object();
+  Write(j, "url", v.url);
+  Write(j, "token_file", v.token_file);
+}
+
+void from_json(const json& j, HttpStatus& v) {
+  v = {};
+  Read(j, "url", v.url);
+  Read(j, "token_file", v.token_file);
+}
+
 void to_json(json& j, const Failure& v) {
   j = json::object();
   Write(j, "message", v.message);
@@ -295,6 +307,7 @@ void to_json(json& j, const Status& v) {
   WriteNullable(j, "verification", v.verification);
   Write(j, "verification_progress", v.verification_progress);
   Write(j, "failure", v.failure);
+  Write(j, "http", v.http);
   Write(j, "error", v.error);
 }
 
@@ -312,6 +325,7 @@ void from_json(const json& j, Status& v) {
   Read(j, "verification_progress", v.verification_progress);
   // Any non-null "failure" says something failed, even when it cannot be read.
   if (const json* failure = Find(j, "failure")) v.failure = failure->get<Failure>();
+  Read(j, "http", v.http);
   Read(j, "error", v.error);
 }
 

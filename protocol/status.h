@@ -174,6 +174,12 @@ struct Failure {
 };
 
 // The status object: the `status` reply's data, the status event, a state event's "status".
+// The daemon's HTTP server (config http.listen), when it runs one.
+struct HttpStatus {
+  std::optional<std::string> url;         // the page: "http://127.0.0.1:8090/"
+  std::optional<std::string> token_file;  // holds the actions' token (the daemon's group reads it)
+};
+
 struct Status {
   std::optional<std::string> state;          // always: "idle", "capturing", "calibrating",
                                              // "done", "failed", "verifying"
@@ -187,6 +193,7 @@ struct Status {
   std::optional<VerificationSummary> verification;  // nullable, always: null before the first
   std::optional<VerificationProgress> verification_progress;  // in state verifying
   std::optional<Failure> failure;  // in state failed, when the failure has a message
+  std::optional<HttpStatus> http;  // when the daemon serves HTTP
   // Read from a daemon before "failure" existed (a reply reserves "error" for errors, so the
   // daemon never sets it today). Written when set.
   std::optional<std::string> error;
@@ -263,6 +270,8 @@ void to_json(nlohmann::json& j, const VerificationSummary& v);
 void from_json(const nlohmann::json& j, VerificationSummary& v);
 void to_json(nlohmann::json& j, const VerificationProgress& v);
 void from_json(const nlohmann::json& j, VerificationProgress& v);
+void to_json(nlohmann::json& j, const HttpStatus& v);
+void from_json(const nlohmann::json& j, HttpStatus& v);
 void to_json(nlohmann::json& j, const Failure& v);
 void from_json(const nlohmann::json& j, Failure& v);
 void to_json(nlohmann::json& j, const Status& v);

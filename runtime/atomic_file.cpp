@@ -1,6 +1,7 @@
 #include "runtime/atomic_file.h"
 
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -55,13 +56,23 @@ bool WriteFileAtomicallyWith(const std::string& path,
   return FsyncPath(dir, O_RDONLY | O_DIRECTORY, error);
 }
 
-bool WriteFileAtomically(const std::string& path, const std::string& content, std::string* error) {
+namespace {
+
+// `exact`: the file gets exactly `mode` (fchmod); else `mode` narrowed by the umask.
+bool WriteContentAtomically(const std::string& path, const std::string& content, mode_t mode,
+                            bool exact, std::string* error) {
   return WriteFileAtomicallyWith(
       path,
       [&](const std::string& tmp, std::string* err) {
-        const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+        const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, mode);
         if (fd < 0) {
           *err = SysError("cannot create", tmp);
+          return false;
+        }
+        // Exactly `mode` before a byte is written, whatever a left-over temporary had.
+        if (exact && ::fchmod(fd, mode) != 0) {
+          *err = SysError("cannot chmod", tmp);
+          ::close(fd);
           return false;
         }
         size_t done = 0;
@@ -82,6 +93,17 @@ bool WriteFileAtomically(const std::string& path, const std::string& content, st
         return true;
       },
       error);
+}
+
+}  // namespace
+
+bool WriteFileAtomically(const std::string& path, const std::string& content, std::string* error) {
+  return WriteContentAtomically(path, content, 0644, /*exact=*/false, error);
+}
+
+bool WriteFileAtomically(const std::string& path, const std::string& content, mode_t mode,
+                         std::string* error) {
+  return WriteContentAtomically(path, content, mode, /*exact=*/true, error);
 }
 
 }  // namespace calibd

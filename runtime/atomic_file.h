@@ -2,6 +2,8 @@
 // old file or the new one, never a partial one.
 #pragma once
 
+#include <sys/types.h>
+
 #include <functional>
 #include <string>
 
@@ -11,6 +13,10 @@ namespace calibd {
 // rename over `path`, fsync of the directory. Returns false with *error naming the path and
 // the system error; the temporary file is removed on failure.
 bool WriteFileAtomically(const std::string& path, const std::string& content, std::string* error);
+// The same with the file's permission bits (0644 above, narrowed by the umask), set exactly
+// (fchmod) on the temporary file before any content is written, e.g. 0640 for a secret.
+bool WriteFileAtomically(const std::string& path, const std::string& content, mode_t mode,
+                         std::string* error);
 
 // As above, for content produced by a writer that needs a file name (e.g. cv::FileStorage):
 // `write(temporary_path)` must create the file and return false with *error on failure. The

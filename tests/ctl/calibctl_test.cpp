@@ -860,5 +860,18 @@ TEST_F(CalibctlBinaryTest, WatchExitsThreeWhenTheDaemonGoesAway) {
   EXPECT_TRUE(Contains(r.err, "closed the connection")) << r.err;
 }
 
+TEST(CalibctlUiTest, PageUrlCarriesTheTokenOrSaysWhyNot) {
+  protocol::Status status;
+  std::string error;
+  EXPECT_EQ(PageUrl(status, "", &error), "");
+  EXPECT_EQ(error, "the daemon serves no page: set http.listen in its configuration");
+  status.http = protocol::HttpStatus{"http://127.0.0.1:8090/", "/var/lib/calibd/cam0/http_token"};
+  EXPECT_EQ(PageUrl(status, "00ff\n", &error), "http://127.0.0.1:8090/?token=00ff");
+  EXPECT_EQ(PageUrl(status, "", &error), "");
+  EXPECT_EQ(error,
+            "the token file '/var/lib/calibd/cam0/http_token' does not hold a token (hex digits)");
+  EXPECT_EQ(PageUrl(status, "00ff&x=<script>", &error), "");
+}
+
 }  // namespace
 }  // namespace calibd::ctl

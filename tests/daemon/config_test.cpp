@@ -347,7 +347,7 @@ TEST(ConfigTest, UnknownKeysListTheAllowedOnes) {
                           "bayer_output)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})", R"(, "stat_dir": 1)")),
               ElementsAre("stat_dir: unknown key (allowed: camera, board, capture, calibration, "
-                          "control, state_dir, state, log, verify)"));
+                          "control, state_dir, state, log, verify, http)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})",
                                   R"(, "calibration": {"paper_box": {"skew": 1}})")),
               ElementsAre("calibration.paper_box.skew: unknown key (allowed: focal_fraction, "
@@ -469,6 +469,46 @@ TEST(ConfigTest, ToJsonParsesBackToTheSameConfig) {
     ASSERT_THAT(b.errors, IsEmpty()) << file;
     EXPECT_EQ(ConfigToJson(b.config), j) << file;
   }
+}
+
+TEST(ConfigTest, HttpIsOffUnlessListenIsGivenAndEveryKeyIsChecked) {
+  ConfigLoadResult r = ParseConfig(ReplayConfig(), "t.json", "");
+  ASSERT_THAT(r.errors, IsEmpty());
+  EXPECT_TRUE(r.config.http.listen.empty());
+  EXPECT_FALSE(ConfigToJson(r.config).contains("http"));
+
+  r = ParseConfig(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                               R"(, "http": {"listen": "[::1]:8090", "max_subscribers": 4})"),
+                  "t.json", "");
+  ASSERT_THAT(r.errors, IsEmpty());
+  EXPECT_EQ(r.config.http.listen, "[::1]:8090");
+  EXPECT_EQ(r.config.http.max_subscribers, 4);
+  EXPECT_EQ(r.config.http.max_connections, 64);
+  const nlohmann::json j = ConfigToJson(r.config);
+  EXPECT_EQ(j["http"]["listen"], "[::1]:8090");
+  EXPECT_EQ(ConfigToJson(ParseConfig(j.dump(), "round-trip", "").config), j);
+
+  EXPECT_THAT(
+      Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                          R"(, "http": {"listen": "localhost:80", "max_connections": 0,
+                                        "max_connections_per_address": 100,
+                                        "max_subscribers": 1000, "connection_timeout_s": 0,
+                                        "port": 1})")),
+      ElementsAre("http.port: unknown key (allowed: listen, max_connections, "
+                  "max_connections_per_address, max_subscribers, connection_timeout_s)",
+                  "http.listen = 'localhost:80': 'localhost' is not an IPv4 address (names are "
+                  "not resolved)",
+                  "http.max_connections = 0: must be in [1, 1024]",
+                  "http.max_connections_per_address = 100: must be in [1, "
+                  "http.max_connections = 64]",
+                  "http.max_subscribers = 1000: must be in [1, 256]",
+                  "http.connection_timeout_s = 0: must be in [1, 3600]"));
+  EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                  R"(, "http": {"max_subscribers": 2})")),
+              ElementsAre("http.listen: required key missing"));
+  EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                  R"(, "http": {"listen": "127.0.0.1:99999"})")),
+              ElementsAre("http.listen = '127.0.0.1:99999': port '99999' must be in [0, 65535]"));
 }
 
 TEST(ConfigTest, CalibrationOutliersAndGate) {

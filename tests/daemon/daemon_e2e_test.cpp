@@ -22,6 +22,7 @@
 
 #include "core/board_detector.h"
 #include "tests/daemon/daemon_harness.h"
+#include "tests/support/http_client.h"
 
 namespace calibd {
 namespace {
@@ -709,6 +710,67 @@ TEST(DaemonE2E, ASessionThatCannotBeSavedIsShownInStatusUntilASaveSucceeds) {
   EXPECT_THAT(log, ::testing::Not(::testing::HasSubstr(" of 10 (frame")));
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(30s)), 0) << daemon.Log();
+}
+
+// Issue 14's HTTP interface on the real daemon: the read commands answer as the socket does,
+// an action needs the token from the file status names (0640), and the event stream carries
+// the socket's events.
+TEST(DaemonE2E, HttpAnswersAsTheSocketAndItsActionsNeedTheToken) {
+  TempDir dir("e2e-http");
+  json config = testing::ReplayConfig(dir.path());
+  config["http"] = {{"listen", "127.0.0.1:0"}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error << daemon.Log();
+  const json status = Call(*client, "status");
+  ASSERT_TRUE(status.contains("http")) << status.dump();
+  const std::string url = status["http"]["url"];
+  const std::string token_file = status["http"]["token_file"];
+  ASSERT_EQ(url.rfind("http://127.0.0.1:", 0), 0u) << url;
+  const auto port = static_cast<uint16_t>(std::stoi(url.substr(17)));
+  struct stat st {};
+  ASSERT_EQ(::stat(token_file.c_str(), &st), 0) << token_file;
+  EXPECT_EQ(st.st_mode & 0777, 0640u);
+  std::string token;
+  std::getline(std::ifstream(token_file), token);
+  EXPECT_EQ(token.size(), 64u);
+
+  testing::Response r = testing::Request(port, "GET", "/api/status");
+  ASSERT_EQ(r.status, 200) << r.body;
+  const json over_http = json::parse(r.body);
+  EXPECT_EQ(over_http["state"], "idle");
+  for (const auto& [key, value] : status.items()) {
+    EXPECT_TRUE(over_http.contains(key)) << key << " missing over HTTP";
+  }
+  // The event stream, opened before the action.
+  const int events = testing::Connect(port);
+  ASSERT_GE(events, 0);
+  ASSERT_TRUE(testing::SendAll(events, "GET /api/events HTTP/1.1\r\nHost: x\r\n\r\n"));
+  testing::ReadUntil(events, [](const std::string& s) { return s.find("retry:") != s.npos; });
+
+  r = testing::Request(port, "POST", "/api/start_capture");
+  EXPECT_EQ(r.status, 403) << r.body;
+  r = testing::Request(port, "POST", "/api/start_capture", "",
+                       "Authorization: Bearer " + std::string(64, '0') + "\r\n");
+  EXPECT_EQ(r.status, 403) << r.body;
+  EXPECT_EQ(Call(*client, "status")["state"], "idle") << "a refused action changed the state";
+  r = testing::Request(port, "POST", "/api/start_capture", "",
+                       "Authorization: Bearer " + token + "\r\n");
+  EXPECT_EQ(r.status, 200) << r.body;
+  EXPECT_EQ(json::parse(r.body)["state"], "capturing");
+  const std::string got = testing::ReadUntil(
+      events, [](const std::string& s) { return s.find("\"state\":\"capturing\"") != s.npos; });
+  EXPECT_THAT(got, ::testing::HasSubstr("event: state\n"));
+  ::close(events);
+  // Calling an action twice in a row is refused as on the socket, with the socket's code.
+  r = testing::Request(port, "POST", "/api/start_capture", "",
+                       "Authorization: Bearer " + token + "\r\n");
+  EXPECT_EQ(r.status, 409) << r.body;
+  EXPECT_EQ(json::parse(r.body)["error"]["code"], "invalid_state");
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
 }
 
 }  // namespace

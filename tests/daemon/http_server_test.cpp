@@ -4,10 +4,6 @@
 // a slowloris client, a stop with parked connections).
 #include "daemon/http_server.h"
 
-#include <arpa/inet.h>
-#include <netinet/in.h>
-#include <poll.h>
-#include <sys/socket.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -22,6 +18,8 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include "tests/support/http_client.h"
+
 namespace calibd {
 namespace {
 
@@ -31,79 +29,11 @@ using namespace std::chrono_literals;
 
 constexpr const char kToken[] = "0123456789abcdef0123456789abcdef";
 
-int Connect(uint16_t port) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(port);
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  if (::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof(a)) != 0) {
-    ::close(fd);
-    return -1;
-  }
-  return fd;
-}
-
-bool SendAll(int fd, const std::string& bytes) {
-  size_t sent = 0;
-  while (sent < bytes.size()) {
-    const ssize_t n = ::send(fd, bytes.data() + sent, bytes.size() - sent, MSG_NOSIGNAL);
-    if (n <= 0) return false;
-    sent += static_cast<size_t>(n);
-  }
-  return true;
-}
-
-// Reads until `done(received)` or EOF or the deadline (a hang guard, never a measurement).
-std::string ReadUntil(int fd, const std::function<bool(const std::string&)>& done,
-                      std::chrono::milliseconds deadline = 30s, bool* eof = nullptr) {
-  std::string got;
-  const auto end = std::chrono::steady_clock::now() + deadline;
-  if (eof) *eof = false;
-  while (!done(got) && std::chrono::steady_clock::now() < end) {
-    pollfd p{fd, POLLIN, 0};
-    if (::poll(&p, 1, 100) <= 0) continue;
-    char buf[8192];
-    const ssize_t n = ::recv(fd, buf, sizeof(buf), 0);
-    if (n <= 0) {
-      if (eof) *eof = true;
-      break;
-    }
-    got.append(buf, static_cast<size_t>(n));
-  }
-  return got;
-}
-
-struct Response {
-  int status = 0;
-  std::string headers;
-  std::string body;
-};
-
-// One request on a new connection ("Connection: close"), the whole response.
-Response Request(uint16_t port, const std::string& method, const std::string& path,
-                 const std::string& body = "", const std::string& extra_headers = "") {
-  Response r;
-  const int fd = Connect(port);
-  if (fd < 0) return r;
-  std::string req = method + " " + path + " HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n" +
-                    extra_headers;
-  if (!body.empty() || method == "POST") {
-    req += "Content-Type: application/json\r\nContent-Length: " + std::to_string(body.size()) +
-           "\r\n";
-  }
-  req += "\r\n" + body;
-  SendAll(fd, req);
-  bool eof = false;
-  const std::string got = ReadUntil(fd, [](const std::string&) { return false; }, 30s, &eof);
-  ::close(fd);
-  const size_t split = got.find("\r\n\r\n");
-  if (got.rfind("HTTP/1.", 0) != 0 || split == std::string::npos) return r;
-  r.status = std::stoi(got.substr(9, 3));
-  r.headers = got.substr(0, split);
-  r.body = got.substr(split + 4);
-  return r;
-}
+using testing::Connect;
+using testing::ReadUntil;
+using testing::Request;
+using testing::Response;
+using testing::SendAll;
 
 std::string Auth() { return std::string("Authorization: Bearer ") + kToken + "\r\n"; }
 
@@ -240,7 +170,8 @@ TEST_F(HttpServerTest, WrongPathsMethodsAndBodiesAreRefusedNamingWhy) {
   r = Request(port, "POST", "/api/save", R"({"cmd": "reset"})", Auth());
   EXPECT_EQ(r.status, 400);
   EXPECT_THAT(r.body, HasSubstr("the command is the path"));
-  r = Request(port, "POST", "/api/save", "{\"force\": \"" + std::string(20000, 'x') + "\"}", Auth());
+  r = Request(port, "POST", "/api/save", "{\"force\": \"" + std::string(20000, 'x') + "\"}",
+              Auth());
   EXPECT_EQ(r.status, 413);
   EXPECT_THAT(r.body, HasSubstr("http.max_body_bytes = 16384"));
   EXPECT_TRUE(Requests().empty());
@@ -282,7 +213,8 @@ TEST_F(HttpServerTest, EventsArriveAsServerSentEvents) {
     got += ReadUntil(
         fd, [](const std::string& s) { return s.find("event: state") != s.npos; }, 100ms);
   }
-  EXPECT_THAT(got, HasSubstr("event: state\ndata: {\"event\":\"state\",\"state\":\"capturing\"}\n\n"));
+  EXPECT_THAT(got,
+              HasSubstr("event: state\ndata: {\"event\":\"state\",\"state\":\"capturing\"}\n\n"));
   EXPECT_EQ(server_->stats().subscribers_now, 1u);
   ::close(fd);
 }
@@ -302,7 +234,8 @@ TEST_F(HttpServerTest, StopEndsStreamsAndAnswersParkedRequests) {
   ASSERT_TRUE(parked);
   EXPECT_EQ(parked->status, 503);
   bool eof = false;
-  ReadUntil(fd, [](const std::string&) { return false; }, 30s, &eof);
+  ReadUntil(
+      fd, [](const std::string&) { return false; }, 30s, &eof);
   EXPECT_TRUE(eof);
   ::close(fd);
   // A reply after the stop goes nowhere, and does not crash.
@@ -326,7 +259,8 @@ TEST_F(HttpServerTest, HostileClientsAreRefusedAndTheServerGoesOn) {
       if (!SendAll(fd, chunk)) break;  // the server may close before it is all sent
     }
     bool eof = false;
-    const std::string got = ReadUntil(fd, [](const std::string&) { return false; }, 30s, &eof);
+    const std::string got = ReadUntil(
+        fd, [](const std::string&) { return false; }, 30s, &eof);
     // libmicrohttpd answers once the connection's memory (connection_memory_bytes) is full.
     EXPECT_EQ(got.rfind("HTTP/1.1 431 Request Header Fields Too Large", 0), 0u)
         << got.substr(0, 200);
@@ -363,7 +297,8 @@ TEST_F(HttpServerTest, AThousandConnectionsAndASlowlorisClientDoNotLockItUp) {
   }
   // The slowloris connection is closed by the server (after connection_timeout_s).
   bool eof = false;
-  ReadUntil(slow, [](const std::string&) { return false; }, 60s, &eof);
+  ReadUntil(
+      slow, [](const std::string&) { return false; }, 60s, &eof);
   EXPECT_TRUE(eof) << "the stalled connection was not closed";
   ::close(slow);
   // The idle connections are closed too, and a new client is served (bounded retries).
