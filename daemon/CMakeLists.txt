@@ -18,6 +18,15 @@ add_library(calibd_daemon STATIC
   systemd_integration.cpp
   verification_runner.cpp
 )
+# The operator's page, compiled in from daemon/page/index.html.
+add_custom_command(
+  OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/operator_page.cpp
+  COMMAND ${CMAKE_COMMAND} -DINPUT=${CMAKE_CURRENT_SOURCE_DIR}/page/index.html
+          -DOUTPUT=${CMAKE_CURRENT_BINARY_DIR}/operator_page.cpp
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/page/embed.cmake
+  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/page/index.html ${CMAKE_CURRENT_SOURCE_DIR}/page/embed.cmake
+  COMMENT "Embedding the operator's page")
+target_sources(calibd_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/operator_page.cpp)
 target_compile_options(calibd_daemon PRIVATE ${CALIBD_WARNINGS})
 target_link_libraries(calibd_daemon PUBLIC calibd_core calibd_drivers calibd_protocol calibd_runtime
                       PRIVATE spdlog::spdlog PkgConfig::SYSTEMD PkgConfig::MICROHTTPD)

@@ -3,6 +3,7 @@
 #include <arpa/inet.h>
 #include <microhttpd.h>
 #include <netinet/in.h>
+#include <sys/random.h>
 #include <sys/socket.h>
 
 #include <algorithm>
@@ -16,6 +17,7 @@
 #include <mutex>
 #include <optional>
 #include <set>
+#include <string_view>
 #include <thread>
 
 #include <spdlog/spdlog.h>
@@ -250,6 +252,47 @@ struct HttpServer::Impl {
     return ret;
   }
 
+  // The page, with a nonce of its own: the only script and style the browser will run.
+  MHD_Result QueuePage(MHD_Connection* connection) {
+    unsigned char bytes[16];
+    if (::getrandom(bytes, sizeof(bytes), 0) != static_cast<ssize_t>(sizeof(bytes))) {
+      return Queue(
+          connection, MHD_HTTP_INTERNAL_SERVER_ERROR,
+          ToControlReplyLine(
+              HttpError(ControlErrorCode::kInternal, "cannot draw a nonce for the page"), "null"));
+    }
+    static constexpr char kHex[] = "0123456789abcdef";
+    std::string nonce;
+    for (unsigned char b : bytes) {
+      nonce += kHex[b >> 4];
+      nonce += kHex[b & 15];
+    }
+    std::string page = options.page_html;
+    static constexpr std::string_view kPlaceholder = "{{NONCE}}";
+    for (size_t at = page.find(kPlaceholder); at != std::string::npos;
+         at = page.find(kPlaceholder, at + nonce.size())) {
+      page.replace(at, kPlaceholder.size(), nonce);
+    }
+    MHD_Response* r =
+        MHD_create_response_from_buffer(page.size(), page.data(), MHD_RESPMEM_MUST_COPY);
+    if (r == nullptr) return MHD_NO;
+    const std::string csp = "default-src 'none'; script-src 'nonce-" + nonce +
+                            "'; style-src 'nonce-" + nonce +
+                            "'; connect-src 'self'; img-src 'self' data:; base-uri 'none'; "
+                            "form-action 'none'; frame-ancestors 'none'";
+    MHD_add_response_header(r, "Content-Type", "text/html; charset=utf-8");
+    MHD_add_response_header(r, "Content-Security-Policy", csp.c_str());
+    MHD_add_response_header(r, "Cache-Control", "no-store");
+    MHD_add_response_header(r, "X-Content-Type-Options", "nosniff");
+    // The address carries the token (calibctl ui): never send it on.
+    MHD_add_response_header(r, "Referrer-Policy", "no-referrer");
+    const MHD_Result ret = MHD_queue_response(connection, MHD_HTTP_OK, r);
+    MHD_destroy_response(r);
+    std::lock_guard<std::mutex> lock(mu);
+    ++stats.requests;
+    return ret;
+  }
+
   MHD_Result QueueReply(MHD_Connection* connection, const json& reply) {
     return Queue(connection, HttpStatusOf(reply), ToControlReplyLine(reply, "null"));
   }
@@ -319,6 +362,10 @@ struct HttpServer::Impl {
     }
     const std::string path = url != nullptr ? url : "";
     const std::string verb = method != nullptr ? method : "";
+    if (path == "/" && !options.page_html.empty()) {
+      if (verb != "GET") return Queue(connection, MHD_HTTP_METHOD_NOT_ALLOWED, "{}", "GET");
+      return QueuePage(connection);
+    }
     if (path.rfind(kApiPrefix, 0) != 0) {
       return Queue(connection, MHD_HTTP_NOT_FOUND,
                    ToControlReplyLine(HttpError(ControlErrorCode::kUnknownCmd,

@@ -7,6 +7,9 @@
 //                         arguments (empty or {} for none); needs the token
 //   GET  /api/events      the event stream (Server-Sent Events): every event the control
 //                         socket's subscribers get, as "event: <kind>" and "data: <json>"
+//   GET  /                the operator's page (HttpServerOptions::page_html), with a
+//                         Content-Security-Policy that allows only its own script and style
+//                         (a nonce drawn per response) and connections to this server
 //
 // The replies are the control socket's, byte for byte the same JSON ({"id": null, "ok": ...}),
 // made by the same handler: one source of truth. HTTP status: 200 for an ok reply, else by the
@@ -75,6 +78,9 @@ struct HttpServerOptions {
   size_t max_queued_event_bytes = size_t{1} << 20;
   // Interval of the keep-alive comment to subscribers, s. In (0, 3600].
   double keepalive_s = 15.0;
+  // The page served at GET /, each "{{NONCE}}" replaced by the response's nonce; empty = no
+  // page (404).
+  std::string page_html;
 
   std::vector<std::string> Validate() const;
 };

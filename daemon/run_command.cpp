@@ -53,6 +53,7 @@
 #include "daemon/config.h"
 #include "daemon/control_server.h"
 #include "daemon/http_server.h"
+#include "daemon/operator_page.h"
 #include "daemon/run_command.h"
 #include "daemon/systemd_integration.h"
 #include "drivers/aravis_source.h"
@@ -390,6 +391,7 @@ std::unique_ptr<HttpServer> StartHttp(const Config& config, CalibrationService* 
   o.max_connections_per_address = static_cast<size_t>(config.http.max_connections_per_address);
   o.max_subscribers = static_cast<size_t>(config.http.max_subscribers);
   o.connection_timeout_s = config.http.connection_timeout_s;
+  o.page_html = OperatorPageHtml();
   auto http = HttpServer::Start(
       o,
       // As the control socket's: read-only requests answered at once, the others later.

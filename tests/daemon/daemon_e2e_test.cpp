@@ -773,5 +773,124 @@ TEST(DaemonE2E, HttpAnswersAsTheSocketAndItsActionsNeedTheToken) {
   EXPECT_EQ(ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
 }
 
+// Issue 14: the operator's page in headless Chromium, driven over the DevTools protocol
+// (tools/cdp_page.py): the status and the guidance appear, a button pressed with the token
+// starts a capture, the bars move as views are kept, the same request without the token is
+// refused, and after `calibrate` the verdict and the parameters appear.
+json RunPage(const std::string& url, const json& steps, const std::string& dir) {
+  const std::string script = dir + "/steps.json";
+  std::ofstream(script) << steps.dump();
+  const std::string cmd = "timeout 120 python3 " + std::string(CALIBD_SOURCE_DIR) +
+                          "/tools/cdp_page.py '" + url + "' " + script + " 2>&1";
+  FILE* p = ::popen(cmd.c_str(), "r");
+  if (p == nullptr) return json{{"ok", false}, {"error", "popen"}};
+  std::string out;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof(buf), p)) > 0) out.append(buf, n);
+  ::pclose(p);
+  const json j = json::parse(out, nullptr, false);
+  return j.is_object() ? j : json{{"ok", false}, {"error", out}};
+}
+
+TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) {
+  if (::access("/usr/bin/chromium", X_OK) != 0) {
+    GTEST_SKIP() << "/usr/bin/chromium is not installed (Debian package chromium)";
+  }
+  TempDir dir("e2e-page");
+  json config = testing::ReplayConfig(dir.path());
+  config["http"] = {{"listen", "127.0.0.1:0"}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error << daemon.Log();
+  const json status = Call(*client, "status");
+  const std::string url = status["http"]["url"];
+  std::string token;
+  std::getline(std::ifstream(status["http"]["token_file"].get<std::string>()), token);
+  const auto port = static_cast<uint16_t>(std::stoi(url.substr(17)));
+
+  // The page and its policy: only its own script and style run (the nonce of this response).
+  const testing::Response page = testing::Request(port, "GET", "/");
+  ASSERT_EQ(page.status, 200);
+  const size_t at = page.headers.find("script-src 'nonce-");
+  ASSERT_NE(at, std::string::npos) << page.headers;
+  const std::string nonce = page.headers.substr(at + 18, 32);
+  EXPECT_THAT(page.headers, ::testing::HasSubstr("default-src 'none'"));
+  EXPECT_THAT(page.headers, ::testing::HasSubstr("Referrer-Policy: no-referrer"));
+  EXPECT_THAT(page.body, ::testing::HasSubstr("<script nonce=\"" + nonce + "\">"));
+  EXPECT_EQ(page.body.find("{{NONCE}}"), std::string::npos);
+  EXPECT_EQ(page.body.find("http://"), std::string::npos)
+      << "the page loads nothing from elsewhere";
+
+  const auto text = [](const char* id) {
+    return std::string("document.getElementById('") + id + "').textContent";
+  };
+  const std::string kept = "parseInt(document.querySelector('#bar-views .value').textContent)";
+  const std::string width = "document.querySelector('#bar-views .fill').style.width";
+  // A kept count and the bar's width, read together; the second waits for a count beyond the
+  // first.
+  const std::string first = "(() => { const k = " + kept + "; if (!(k >= 2)) return null; " +
+                            "window.k1 = k; return k + ' ' + " + width + "; })()";
+  const std::string second = "(() => { const k = " + kept +
+                             "; if (!(k > window.k1)) return null; " + "return k + ' ' + " + width +
+                             "; })()";
+  const json steps = json::array({
+      {{"wait", text("stream") + " === 'live' && " + text("state")}},
+      {{"eval", "document.querySelector('button[data-cmd=start_capture]').disabled"}},
+      {{"eval", "document.querySelector('button[data-cmd=start_capture]').click(), true"}},
+      {{"wait", text("state") + " === 'capturing' && " + text("message")}},
+      {{"wait", first}, {"timeout_s", 30}},
+      {{"screenshot", dir / "capturing.png"}},
+      // The page's own request without the token: refused.
+      {{"eval", "fetch('/api/stop_capture', {method: 'POST'}).then(r => r.status)"}},
+      {{"wait", second}, {"timeout_s", 30}},
+      {{"eval", "document.querySelectorAll('#missing li').length"}},
+      {{"eval", "document.querySelector('button[data-cmd=calibrate]').click(), true"}},
+      {{"wait", text("verdict") + ".includes('RMS') && " + text("verdict")}, {"timeout_s", 60}},
+      {{"eval", "document.querySelector('#params').textContent"}},
+      {{"screenshot", dir / "result.png"}},
+  });
+  const json run = RunPage(url + "?token=" + token, steps, dir.path());
+  ASSERT_TRUE(run["ok"]) << run.dump(2);
+  const json& r = run["results"];
+  EXPECT_EQ(r[0], "idle");
+  EXPECT_EQ(r[1], false) << "with the token the buttons are enabled";
+  EXPECT_EQ(r[3], "Start capture: done");
+  EXPECT_EQ(r[6], 403) << "an action without the token";
+  // The views bar moves with the views kept (10 wanted: k views fill 10k %).
+  int k1 = 0, k2 = 0;
+  double w1 = 0, w2 = 0;
+  ASSERT_EQ(std::sscanf(r[4].get<std::string>().c_str(), "%d %lf%%", &k1, &w1), 2) << r[4];
+  ASSERT_EQ(std::sscanf(r[7].get<std::string>().c_str(), "%d %lf%%", &k2, &w2), 2) << r[7];
+  EXPECT_GT(k2, k1);
+  EXPECT_NEAR(w1, 10.0 * k1, 1e-6);
+  EXPECT_NEAR(w2, 10.0 * k2, 1e-6);
+  EXPECT_GT(r[8].get<int>(), 0) << "the missing regions are listed";
+  EXPECT_THAT(r[10].get<std::string>(), ::testing::HasSubstr("RMS"));
+  EXPECT_THAT(r[11].get<std::string>(), ::testing::HasSubstr("fx"));
+  EXPECT_TRUE(fs::exists(dir / "capturing.png"));
+  EXPECT_TRUE(fs::exists(dir / "result.png"));
+  // The refused stop_capture changed nothing; the button's calibrate did.
+  const json after = Call(*client, "status");
+  EXPECT_TRUE(after["state"] == "calibrating" || after["state"] == "done" ||
+              after["state"] == "failed")
+      << after["state"];
+
+  // Without the token the page reads, and its buttons are off.
+  const json read_only =
+      RunPage(url,
+              json::array({{{"wait", text("stream") + " === 'live' && " + text("state")}},
+                           {{"eval", "document.querySelector('button[data-cmd=reset]').disabled"}},
+                           {{"eval", text("token-note")}}}),
+              dir.path());
+  ASSERT_TRUE(read_only["ok"]) << read_only.dump(2);
+  EXPECT_EQ(read_only["results"][1], true);
+  EXPECT_THAT(read_only["results"][2].get<std::string>(), ::testing::HasSubstr("read-only"));
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
+}
+
 }  // namespace
 }  // namespace calibd

@@ -249,6 +249,27 @@ TEST_F(HttpServerTest, StopEndsStreamsAndAnswersParkedRequests) {
   respond(OkReply(nullptr));
 }
 
+TEST_F(HttpServerTest, ThePageGetsAFreshNonceAndAPolicyThatAllowsOnlyIt) {
+  EXPECT_EQ(Request(server_->port(), "GET", "/").status, 404) << "no page configured";
+  server_.reset();
+  HttpServerOptions o;
+  o.page_html = "<script nonce=\"{{NONCE}}\">1</script><style nonce=\"{{NONCE}}\"></style>";
+  StartServer(o);
+  const Response a = Request(server_->port(), "GET", "/");
+  const Response b = Request(server_->port(), "GET", "/");
+  ASSERT_EQ(a.status, 200);
+  EXPECT_THAT(a.headers, HasSubstr("Content-Type: text/html; charset=utf-8"));
+  const size_t at = a.headers.find("script-src 'nonce-");
+  ASSERT_NE(at, std::string::npos) << a.headers;
+  const std::string nonce = a.headers.substr(at + 18, 32);
+  EXPECT_EQ(a.body,
+            "<script nonce=\"" + nonce + "\">1</script><style nonce=\"" + nonce + "\"></style>");
+  EXPECT_THAT(a.headers, HasSubstr("style-src 'nonce-" + nonce + "'"));
+  EXPECT_THAT(a.headers, HasSubstr("frame-ancestors 'none'"));
+  EXPECT_NE(a.body, b.body) << "the nonce is drawn per response";
+  EXPECT_EQ(Request(server_->port(), "POST", "/", "", Auth()).status, 405);
+}
+
 TEST_F(HttpServerTest, HostileClientsAreRefusedAndTheServerGoesOn) {
   const uint16_t port = server_->port();
   // A 10 MB header.
