@@ -849,7 +849,10 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
       {{"eval", "document.querySelectorAll('#missing li').length"}},
       {{"eval", "document.querySelector('button[data-cmd=calibrate]').click(), true"}},
       {{"wait", text("verdict") + ".includes('RMS') && " + text("verdict")}, {"timeout_s", 60}},
-      {{"eval", "document.querySelector('#params').textContent"}},
+      {{"wait",
+        "document.querySelector('#params').textContent.includes('\u00b1') && "
+        "document.querySelector('#params').textContent"},
+       {"timeout_s", 30}},
       {{"screenshot", dir / "result.png"}},
   });
   const json run = RunPage(url + "?token=" + token, steps, dir.path());
@@ -870,6 +873,8 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   EXPECT_GT(r[8].get<int>(), 0) << "the missing regions are listed";
   EXPECT_THAT(r[10].get<std::string>(), ::testing::HasSubstr("RMS"));
   EXPECT_THAT(r[11].get<std::string>(), ::testing::HasSubstr("fx"));
+  EXPECT_THAT(r[11].get<std::string>(), ::testing::HasSubstr("\u00b1"))
+      << "the parameters with their uncertainty";
   EXPECT_TRUE(fs::exists(dir / "capturing.png"));
   EXPECT_TRUE(fs::exists(dir / "result.png"));
   // The refused stop_capture changed nothing; the button's calibrate did.
