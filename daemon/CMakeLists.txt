@@ -10,6 +10,7 @@ add_library(calibd_daemon STATIC
   config.cpp
   control_server.cpp
   http_server.cpp
+  live_view.cpp
   request_thread.cpp
   run_command.cpp
   service_events.cpp

@@ -98,6 +98,7 @@ bool CalibrationService::Open(std::string* error) {
   pipeline_ = std::make_unique<CapturePipeline>(config_.board, config_.capture_options, mu_,
                                                 changed_, store_.get(), &events_,
                                                 static_cast<CapturePipeline::Host*>(this));
+  pipeline_->SetLiveView(&live_);
   VerificationRunner::Options verify;
   verify.board = config_.board;
   verify.capture = config_.capture_options;
@@ -257,6 +258,12 @@ protocol::Status CalibrationService::StatusLocked() const {
     in.verification_progress = verification_->ProgressLocked();
   in.http = http_;
   return BuildStatus(in);
+}
+
+std::string CalibrationService::LiveViewJson() {
+  return live_.Json(std::chrono::duration_cast<std::chrono::nanoseconds>(
+                        std::chrono::steady_clock::now().time_since_epoch())
+                        .count());
 }
 
 void CalibrationService::SetHttpStatus(protocol::HttpStatus http) {

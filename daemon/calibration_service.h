@@ -170,6 +170,9 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   // The HTTP server's page and token file, shown in status (daemon/run_command.cpp, once it
   // listens).
   void SetHttpStatus(protocol::HttpStatus http);
+  // The operator page's live view (daemon/live_view.h): the latest frame as JSON; marks it
+  // watched, so that frames are offered for the next 2 s. Any thread.
+  std::string LiveViewJson();
 
  private:
   CalibrationService(const Config& config, std::unique_ptr<FrameSource> source, EventSink sink,
@@ -224,6 +227,7 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   std::shared_ptr<const CalibrationDocument> active_;     // the store's Active()
   int history_size_ = 0;
   std::optional<protocol::HttpStatus> http_;  // guarded by mu_
+  LiveView live_;                             // its own lock
 
   // The pieces (declared after what they refer to; destroyed before it).
   std::unique_ptr<CapturePipeline> pipeline_;         // state under mu_

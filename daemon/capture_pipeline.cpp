@@ -1,5 +1,7 @@
 #include "daemon/capture_pipeline.h"
 
+#include <chrono>
+
 #include <set>
 #include <vector>
 
@@ -162,6 +164,10 @@ std::string CapturePipeline::Process(const Frame& frame) {
   // refused here, before anything that would abort or throw on it.
   const std::string invalid = CheckFrameImage(frame.image, frame.pixel_format);
   if (!invalid.empty()) return invalid;
+  const int64_t now_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                             std::chrono::steady_clock::now().time_since_epoch())
+                             .count();
+  const bool live = live_ != nullptr && live_->Wanted(now_ns);
   Use use;
   {
     std::lock_guard lock(mu_);
@@ -169,11 +175,28 @@ std::string CapturePipeline::Process(const Frame& frame) {
   }
   if (use == Use::kNone) {
     prefilter_.Reset();
-    return "";
+    if (!live) return "";
   }
   const cv::Mat gray = (IsBayer(frame.pixel_format) || frame.pixel_format == PixelFormat::kBgr8)
                            ? ToGray8(frame.image, frame.pixel_format)
                            : frame.image;
+  // The live view's frame, offered when this function returns: after the service mutex is
+  // released (the guard is destroyed after the locks below).
+  struct LiveOffer {
+    LiveView* view;
+    const cv::Mat& image;
+    int64_t now_ns;
+    std::optional<LiveFrameInfo> info;
+    ~LiveOffer() {
+      if (view != nullptr && info && image.type() == CV_8UC1) view->Offer(image, *info, now_ns);
+    }
+  } offer{live ? live_ : nullptr, gray, now_ns, std::nullopt};
+  if (use == Use::kNone) {
+    offer.info.emplace();
+    offer.info->frame_id = frame.frame_id;
+    offer.info->state = "not capturing";
+    return "";
+  }
   const ImageSize size{gray.cols, gray.rows};
   const CaptureFrame cf{
       frame.frame_id, static_cast<double>(frame.host_timestamp_ns) * 1e-9,
@@ -183,13 +206,32 @@ std::string CapturePipeline::Process(const Frame& frame) {
   BoardDetection detection;
   if (!moving) detection = DetectBoard(gray, board_, DetectorOptions{});
 
+  // What the live view shows of this frame: its state, the corners, the board's outline.
+  auto describe = [&](const std::string& state) {
+    if (!live) return;
+    LiveFrameInfo& info = offer.info.emplace();
+    info.frame_id = frame.frame_id;
+    info.state = state;
+    if (detection.found) {
+      info.corners_px = detection.corners_px;
+      const int nx = board_.cols, ny = board_.rows;
+      if (static_cast<int>(detection.corners_px.size()) == nx * ny) {
+        info.outline_px = {detection.corners_px[0], detection.corners_px[nx - 1],
+                           detection.corners_px[nx * ny - 1], detection.corners_px[nx * (ny - 1)]};
+      }
+    }
+  };
   std::unique_lock lock(mu_);
   use = host_->FrameUseLocked();  // the state may have changed while detecting
   if (use == Use::kVerify) {
     host_->FeedVerificationLocked(cf, size, moving, detection);
+    describe(moving ? "moving" : "verifying");
     return "";
   }
-  if (use != Use::kCapture) return "";  // stopped while detecting
+  if (use != Use::kCapture) {  // stopped while detecting
+    describe("not capturing");
+    return "";
+  }
   if (!scheduler_) {
     scheduler_.emplace(board_, size, options_);
     session_size_ = size;
@@ -210,6 +252,28 @@ std::string CapturePipeline::Process(const Frame& frame) {
   }
   capture_error_.clear();  // a frame of the session's size: the mismatch is over
   const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
+  if (live) {
+    describe(d.kept                              ? "kept"
+             : moving                            ? "moving"
+             : d.pending                         ? "holding still"
+             : d.rejected != RejectReason::kNone ? RejectReasonName(d.rejected)
+                                                 : "");
+    const CaptureGuidance g = scheduler_->Guidance();
+    for (const auto& r : g.missing_regions) {
+      offer.info->missing.push_back({r.u0, r.v0, r.u1, r.v1, r.name});
+    }
+    if (g.next_pose.valid) {
+      offer.info->has_next_pose = true;
+      offer.info->next_u_px = g.next_pose.center_u_px;
+      offer.info->next_v_px = g.next_pose.center_v_px;
+      offer.info->next_size = g.next_pose.size;
+      offer.info->next_tilt_x_deg = g.next_pose.tilt_x_deg;
+      offer.info->next_tilt_y_deg = g.next_pose.tilt_y_deg;
+      offer.info->next_text = g.next_pose.text;
+    }
+    offer.info->kept = g.num_kept;
+    offer.info->target = g.min_views;
+  }
   ++frames_since_kept_;
   // The images of frames the scheduler may still keep (at most MaxPendingFrames()), until it
   // settles them; the kept one is written below.

@@ -35,6 +35,7 @@
 
 #include "core/board_detector.h"
 #include "core/capture_scheduler.h"
+#include "daemon/live_view.h"
 #include "daemon/service_events.h"
 #include "daemon/service_status.h"
 #include "drivers/frame_source.h"
@@ -70,6 +71,8 @@ class CapturePipeline {
   // The acquisition thread: one frame. Returns "" or why the frame was refused before
   // detection (CheckFrameImage: empty, too large, a type its pixel format contradicts).
   std::string Process(const Frame& frame);
+  // The operator page's live view, offered a frame when it wants one (before Process() runs).
+  void SetLiveView(LiveView* live) { live_ = live; }
 
   // --- With the service mutex held. ---
   // A session restored from the state directory (before the first frame).
@@ -117,6 +120,7 @@ class CapturePipeline {
   StateStore* const store_;
   EventQueue* const events_;
   Host* const host_;
+  LiveView* live_ = nullptr;
 
   // With the service mutex held: the outcome of the session write of snapshot `seq` (an
   // older one than already recorded is ignored).

@@ -373,6 +373,10 @@ struct HttpServer::Impl {
                                       "null"));
     }
     const std::string name = path.substr(sizeof(kApiPrefix) - 1);
+    if (verb == "GET" && options.resources) {
+      std::string body;
+      if (options.resources(path, &body)) return Queue(connection, MHD_HTTP_OK, body);
+    }
     if (name == "events") {
       if (verb != "GET") return Queue(connection, MHD_HTTP_METHOD_NOT_ALLOWED, "{}", "GET");
       return StartEvents(connection, &e);

@@ -7,6 +7,7 @@
 //                         arguments (empty or {} for none); needs the token
 //   GET  /api/events      the event stream (Server-Sent Events): every event the control
 //                         socket's subscribers get, as "event: <kind>" and "data: <json>"
+//   GET  /api/live        the live view (HttpServerOptions::resources; daemon/live_view.h)
 //   GET  /                the operator's page (HttpServerOptions::page_html), with a
 //                         Content-Security-Policy that allows only its own script and style
 //                         (a nonce drawn per response) and connections to this server
@@ -81,6 +82,9 @@ struct HttpServerOptions {
   // The page served at GET /, each "{{NONCE}}" replaced by the response's nonce; empty = no
   // page (404).
   std::string page_html;
+  // Other GET paths (the live view, /api/live): false when it does not serve `path`, else
+  // the JSON body. Called on the polling thread: must be quick.
+  std::function<bool(const std::string& path, std::string* body)> resources;
 
   std::vector<std::string> Validate() const;
 };

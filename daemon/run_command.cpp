@@ -392,6 +392,11 @@ std::unique_ptr<HttpServer> StartHttp(const Config& config, CalibrationService* 
   o.max_subscribers = static_cast<size_t>(config.http.max_subscribers);
   o.connection_timeout_s = config.http.connection_timeout_s;
   o.page_html = OperatorPageHtml();
+  o.resources = [svc](const std::string& path, std::string* body) {
+    if (path != "/api/live") return false;
+    *body = svc->LiveViewJson();
+    return true;
+  };
   auto http = HttpServer::Start(
       o,
       // As the control socket's: read-only requests answered at once, the others later.

@@ -776,7 +776,8 @@ TEST(DaemonE2E, HttpAnswersAsTheSocketAndItsActionsNeedTheToken) {
 // Issue 14: the operator's page in headless Chromium, driven over the DevTools protocol
 // (tools/cdp_page.py): the status and the guidance appear, a button pressed with the token
 // starts a capture, the bars move as views are kept, the same request without the token is
-// refused, and after `calibrate` the verdict and the parameters appear.
+// refused, the live view shows the frames with their corners and the guidance and changes as
+// the stream plays, and after `calibrate` the verdict and the parameters appear.
 json RunPage(const std::string& url, const json& steps, const std::string& dir) {
   const std::string script = dir + "/steps.json";
   std::ofstream(script) << steps.dump();
@@ -847,6 +848,23 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
       {{"eval", "fetch('/api/stop_capture', {method: 'POST'}).then(r => r.status)"}},
       {{"wait", second}, {"timeout_s", 30}},
       {{"eval", "document.querySelectorAll('#missing li').length"}},
+      // The live view: a frame with its 88 corners, the board's outline, the missing regions
+      // and the next pose; then it changes as the stream plays; and it is drawn.
+      {{"wait",
+        "(() => { const l = window.calibdLive; if (!l || l.corners.length !== 88 || "
+        "!l.missing.length || !l.next_pose) return null; window.seq1 = l.seq; "
+        "window.img1 = document.getElementById('view').toDataURL(); return JSON.stringify("
+        "{width: l.width, height: l.height, outline: l.outline.length, state: l.state}); })()"},
+       {"timeout_s", 30}},
+      {{"wait",
+        "window.calibdLive.seq >= window.seq1 + 3 && "
+        "document.getElementById('view').toDataURL() !== window.img1 && window.calibdLive.frame"},
+       {"timeout_s", 30}},
+      {{"eval",
+        "(() => { const c = document.getElementById('view'); const d = c.getContext('2d')"
+        ".getImageData(0, 0, c.width, c.height).data; let lit = 0; for (let i = 0; i < d.length;"
+        " i += 4 * 97) if (d[i] + d[i + 1] + d[i + 2] > 60) ++lit; return lit; })()"}},
+      {{"screenshot", dir / "live.png"}},
       {{"eval", "document.querySelector('button[data-cmd=calibrate]').click(), true"}},
       {{"wait", text("verdict") + ".includes('RMS') && " + text("verdict")}, {"timeout_s", 60}},
       {{"wait",
@@ -871,10 +889,18 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   EXPECT_NEAR(w1, 10.0 * k1, 1e-6);
   EXPECT_NEAR(w2, 10.0 * k2, 1e-6);
   EXPECT_GT(r[8].get<int>(), 0) << "the missing regions are listed";
-  EXPECT_THAT(r[10].get<std::string>(), ::testing::HasSubstr("RMS"));
-  EXPECT_THAT(r[11].get<std::string>(), ::testing::HasSubstr("fx"));
-  EXPECT_THAT(r[11].get<std::string>(), ::testing::HasSubstr("\u00b1"))
+  ASSERT_TRUE(r[9].is_string()) << "no live frame with the corners and the guidance: " << r[9];
+  const json frame = json::parse(r[9].get<std::string>());
+  EXPECT_EQ(frame["width"], 960) << "1624 px downscaled to at most 960";
+  EXPECT_EQ(frame["height"], 729);
+  EXPECT_EQ(frame["outline"], 4);
+  EXPECT_GT(r[10].get<int>(), 0) << "the live view did not change as the stream played";
+  EXPECT_GT(r[11].get<int>(), 100) << "the live view is not drawn";
+  EXPECT_THAT(r[14].get<std::string>(), ::testing::HasSubstr("RMS"));
+  EXPECT_THAT(r[15].get<std::string>(), ::testing::HasSubstr("fx"));
+  EXPECT_THAT(r[15].get<std::string>(), ::testing::HasSubstr("\u00b1"))
       << "the parameters with their uncertainty";
+  EXPECT_TRUE(fs::exists(dir / "live.png"));
   EXPECT_TRUE(fs::exists(dir / "capturing.png"));
   EXPECT_TRUE(fs::exists(dir / "result.png"));
   // The refused stop_capture changed nothing; the button's calibrate did.
