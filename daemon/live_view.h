@@ -14,6 +14,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <mutex>
 #include <optional>
 #include <string>
@@ -64,7 +65,7 @@ class LiveView {
  private:
   mutable std::mutex mu_;
   int64_t watched_until_ns_ = 0;
-  int64_t last_offer_ns_ = 0;
+  int64_t last_offer_ns_ = std::numeric_limits<int64_t>::min() / 2;  // none yet
   uint64_t seq_ = 0;
   cv::Mat image_;  // downscaled
   double scale_ = 1.0;
