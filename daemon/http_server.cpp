@@ -631,12 +631,13 @@ void HttpServer::Stop() {
 }
 
 void HttpServer::Publish(const std::string& kind, const nlohmann::json& data) {
-  const std::string message = EventMessage(kind, data).dump();
   {
     std::lock_guard<std::mutex> lock(impl_->mu);
     if (impl_->stopping) return;
     ++impl_->stats.events_published;
+    if (impl_->subscribers.empty()) return;  // no page open: nothing to format
   }
+  const std::string message = EventMessage(kind, data).dump();
   impl_->Broadcast("event: " + kind + "\ndata: " + message + "\n\n");
 }
 

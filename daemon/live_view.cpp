@@ -54,10 +54,12 @@ bool LiveView::Wanted(int64_t now_ns) const {
 
 void LiveView::Offer(const cv::Mat& gray, const LiveFrameInfo& info, int64_t now_ns) {
   if (gray.empty() || gray.type() != CV_8UC1) return;
-  const double scale = std::min(1.0, static_cast<double>(kMaxWidth) / gray.cols);
+  // An integer factor: OpenCV's fast path for INTER_AREA (1624 px -> 812).
+  const int factor = (gray.cols + kMaxWidth - 1) / kMaxWidth;
+  const double scale = 1.0 / factor;
   cv::Mat small;
-  if (scale < 1.0) {
-    cv::resize(gray, small, cv::Size(), scale, scale, cv::INTER_AREA);
+  if (factor > 1) {
+    cv::resize(gray, small, cv::Size(gray.cols / factor, gray.rows / factor), 0, 0, cv::INTER_AREA);
   } else {
     small = gray.clone();  // the source's buffer is not ours to keep
   }
@@ -85,7 +87,7 @@ std::string LiveView::Json(int64_t now_ns) {
     s = scale_;
   }
   std::vector<uchar> jpeg;
-  cv::imencode(".jpg", image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 80});
+  cv::imencode(".jpg", image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 75});
   json corners = json::array(), outline = json::array(), missing = json::array();
   for (const auto& c : info.corners_px) corners.push_back(Scaled(c, s));
   for (const auto& c : info.outline_px) outline.push_back(Scaled(c, s));

@@ -1,7 +1,7 @@
-// The operator page's live view (issue 14): the latest frame, downscaled to at most 960 px
-// wide, with what the capture made of it (its state, the detected corners and the board's
-// outline) and the guidance (the image regions still missing corners, the next pose), at most
-// 5 frames a second and only while a page asks for them.
+// The operator page's live view (issue 14): the latest frame, downscaled by an integer factor
+// to at most 960 px wide, with what the capture made of it (its state, the detected corners and the
+// board's outline) and the guidance (the image regions still missing corners, the next pose), at
+// most 5 frames a second and only while a page asks for them.
 //
 // The acquisition thread asks Wanted() for each frame (a page asked within the last 2 s, and
 // 200 ms passed since the last frame offered) and, only then, converts and offers one

@@ -7,7 +7,7 @@ null-terminated JSON on the browser's fds 3 and 4; the standard library only), f
 SCRIPT is a list of steps, run in order:
     {"eval": "JS expression"}                  evaluate it, record its value
     {"wait": "JS expression", "timeout_s": 20}  evaluate it until truthy (bounded), record it
-    {"screenshot": "out.png"}                  write a PNG of the viewport
+    {"screenshot": "out.png"}                  write a PNG (or, for .jpg, a JPEG) of the viewport
 Prints one JSON object: {"ok": true, "results": [...]} or {"ok": false, "error": "..."}.
 """
 import base64
@@ -108,7 +108,10 @@ def main():
                     time.sleep(0.1)
                 results.append(value)
             elif "screenshot" in step:
-                shot = browser.call("Page.captureScreenshot", {"format": "png"}, session=session)
+                jpeg = step["screenshot"].endswith(".jpg")
+                shot = browser.call("Page.captureScreenshot",
+                                    {"format": "jpeg", "quality": 70} if jpeg else {"format": "png"},
+                                    session=session)
                 with open(step["screenshot"], "wb") as f:
                     f.write(base64.b64decode(shot["data"]))
                 results.append(step["screenshot"])

@@ -891,8 +891,8 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   EXPECT_GT(r[8].get<int>(), 0) << "the missing regions are listed";
   ASSERT_TRUE(r[9].is_string()) << "no live frame with the corners and the guidance: " << r[9];
   const json frame = json::parse(r[9].get<std::string>());
-  EXPECT_EQ(frame["width"], 960) << "1624 px downscaled to at most 960";
-  EXPECT_EQ(frame["height"], 729);
+  EXPECT_EQ(frame["width"], 812) << "1624 px halved: at most 960";
+  EXPECT_EQ(frame["height"], 617);
   EXPECT_EQ(frame["outline"], 4);
   EXPECT_GT(r[10].get<int>(), 0) << "the live view did not change as the stream played";
   EXPECT_GT(r[11].get<int>(), 100) << "the live view is not drawn";

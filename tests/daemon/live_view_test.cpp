@@ -1,6 +1,6 @@
 // The live view (daemon/live_view.h) with explicit clock values: frames are offered only while
-// a page asks and at most 5 a second, downscaled to at most 960 px wide, and the overlay's
-// figures follow the pixel convention into the downscaled image.
+// a page asks and at most 5 a second, downscaled by an integer factor to at most 960 px wide, and
+// the overlay's figures follow the pixel convention into the downscaled image.
 #include "daemon/live_view.h"
 
 #include <cmath>
@@ -58,18 +58,18 @@ TEST(LiveViewTest, DownscaledWithTheOverlayInTheSmallImagesPixels) {
   EXPECT_EQ(j["seq"], 1);
   EXPECT_EQ(j["frame"], 42);
   EXPECT_EQ(j["state"], "holding still");
-  EXPECT_EQ(j["width"], 960);
-  EXPECT_EQ(j["height"], 729);
+  EXPECT_EQ(j["width"], 812) << "halved: the integer factor that fits 960 px";
+  EXPECT_EQ(j["height"], 617);
   const double s = j["scale"];
-  EXPECT_DOUBLE_EQ(s, 960.0 / 1624);
+  EXPECT_DOUBLE_EQ(s, 0.5);
   // The image's outer edges map onto the small image's.
   EXPECT_NEAR(j["corners"][0][0].get<double>(), -0.5, 1e-12);
-  EXPECT_NEAR(j["corners"][1][0].get<double>(), 959.5, 1e-9);
+  EXPECT_NEAR(j["corners"][1][0].get<double>(), 811.5, 1e-9);
   EXPECT_EQ(j["outline"].size(), 4u);
   EXPECT_NEAR(j["missing"][0]["u1"].get<double>(), 203 * s, 1e-9);
   EXPECT_EQ(j["missing"][0]["name"], "top-left corner");
   EXPECT_NEAR(j["next_pose"]["u"].get<double>(), 101.5 * s - 0.5, 1e-9);
-  EXPECT_NEAR(j["next_pose"]["side"].get<double>(), 0.25 * std::sqrt(960.0 * 729), 1e-9);
+  EXPECT_NEAR(j["next_pose"]["side"].get<double>(), 0.25 * std::sqrt(812.0 * 617), 1e-9);
   EXPECT_EQ(j["next_pose"]["tilt_x_deg"], 40);
   EXPECT_EQ(j["kept"], 3);
   // The JPEG decodes to the small image, the bright square where it was.
@@ -89,8 +89,8 @@ TEST(LiveViewTest, DownscaledWithTheOverlayInTheSmallImagesPixels) {
     }
   }
   const cv::Mat small = cv::imdecode(bytes, cv::IMREAD_GRAYSCALE);
-  ASSERT_EQ(small.cols, 960);
-  ASSERT_EQ(small.rows, 729);
+  ASSERT_EQ(small.cols, 812);
+  ASSERT_EQ(small.rows, 617);
   EXPECT_GT(small.at<uchar>(static_cast<int>(612 * s), static_cast<int>(812 * s)), 200);
   EXPECT_LT(small.at<uchar>(100, 100), 20);
   // Asked again before a new frame: the same JSON (encoded once).
