@@ -3,9 +3,11 @@
 // calibration, its history and the session are still there. Plus SIGTERM during a
 // calibration, bad requests on a live daemon, and a configuration it refuses.
 #include <fcntl.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -14,6 +16,8 @@
 #include <set>
 #include <sstream>
 #include <string>
+#include <thread>
+#include <vector>
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
@@ -919,6 +923,70 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   ASSERT_TRUE(read_only["ok"]) << read_only.dump(2);
   EXPECT_EQ(read_only["results"][1], true);
   EXPECT_THAT(read_only["results"][2].get<std::string>(), ::testing::HasSubstr("read-only"));
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
+}
+
+// Issue 14's hostile HTTP input on the real daemon: a 10 MB header, garbage, a path outside
+// the page and a thousand connections at once; the control socket answers meanwhile, and the
+// HTTP server serves again once they are gone.
+TEST(DaemonE2E, AFloodOfHttpConnectionsLeavesTheSocketAndThePageServing) {
+  TempDir dir("e2e-http-flood");
+  json config = testing::ReplayConfig(dir.path());
+  config["http"] = {{"listen", "127.0.0.1:0"}, {"connection_timeout_s", 1}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  std::string error;
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error << daemon.Log();
+  const std::string url = Call(*client, "status")["http"]["url"];
+  const auto port = static_cast<uint16_t>(std::stoi(url.substr(17)));
+
+  EXPECT_EQ(testing::Request(port, "GET", "/../../etc/passwd").status, 404);
+  {
+    const int fd = testing::Connect(port);
+    ASSERT_GE(fd, 0);
+    testing::SendAll(fd, "GET / HTTP/1.1\r\nHost: x\r\nX-Big: ");
+    const std::string chunk(1 << 16, 'a');
+    for (int i = 0; i < 160 && testing::SendAll(fd, chunk); ++i) {
+    }
+    const std::string got = testing::ReadUntil(fd, [](const std::string&) { return false; });
+    EXPECT_EQ(got.rfind("HTTP/1.1 431", 0), 0u) << got.substr(0, 100);
+    ::close(fd);
+  }
+  {
+    const int fd = testing::Connect(port);
+    ASSERT_GE(fd, 0);
+    testing::SendAll(fd, "\x01\x02 garbage\r\n\r\n");
+    const std::string got = testing::ReadUntil(fd, [](const std::string&) { return false; });
+    EXPECT_EQ(got.rfind("HTTP/1.1 400", 0), 0u) << got.substr(0, 100);
+    ::close(fd);
+  }
+  rlimit limit{};  // 1000 sockets in this process: as far as the hard limit allows
+  ASSERT_EQ(::getrlimit(RLIMIT_NOFILE, &limit), 0);
+  if (limit.rlim_cur < 4096) {
+    limit.rlim_cur = std::min<rlim_t>(4096, limit.rlim_max);
+    ::setrlimit(RLIMIT_NOFILE, &limit);
+  }
+  std::vector<int> fds;
+  for (int i = 0; i < 1000; ++i) {
+    const int fd = testing::Connect(port);
+    if (fd >= 0) fds.push_back(fd);
+  }
+  EXPECT_EQ(fds.size(), 1000u);
+  // The control socket is served meanwhile, by its own thread.
+  const json status = Call(*client, "status");
+  EXPECT_EQ(status["ok"], true) << status.dump();
+  EXPECT_EQ(Call(*client, "start_capture")["ok"], true);
+  // The idle connections are dropped after connection_timeout_s; then HTTP serves again.
+  int code = 0;
+  for (int i = 0; i < 600 && code != 200; ++i) {
+    code = testing::Request(port, "GET", "/api/status").status;
+    if (code != 200) std::this_thread::sleep_for(100ms);
+  }
+  EXPECT_EQ(code, 200);
+  for (const int fd : fds) ::close(fd);
+  EXPECT_EQ(testing::Request(port, "GET", "/").status, 200);
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
 }
