@@ -122,6 +122,8 @@ CaptureSnapshot CapturePipeline::SnapshotLocked() const {
       s.uncertainty_views = assessed_views_;
       s.focal_std_fraction = scheduler_->focal_std_fraction();
       s.principal_std_px = scheduler_->principal_std_px();
+      s.max_focal_std_fraction = options_.max_focal_std_fraction;
+      s.max_principal_std_px = options_.max_principal_std_px;
     }
   }
   s.frames_wrong_size = frames_wrong_size_;

@@ -138,8 +138,15 @@ protocol::Status BuildStatus(const StatusInputs& in) {
     capture.frames_seen = g.frames_seen;
     if (g.next_pose.valid) capture.next_pose = g.next_pose.text;
     if (cs.has_uncertainty) {
-      capture.uncertainty = protocol::CaptureUncertainty{
-          cs.uncertainty_views, cs.focal_std_fraction, cs.principal_std_px};
+      capture.uncertainty =
+          protocol::CaptureUncertainty{cs.uncertainty_views, cs.focal_std_fraction,
+                                       cs.principal_std_px, std::nullopt, std::nullopt};
+      if (cs.max_focal_std_fraction > 0) {
+        capture.uncertainty->max_focal_std_fraction = cs.max_focal_std_fraction;
+      }
+      if (cs.max_principal_std_px > 0) {
+        capture.uncertainty->max_principal_std_px = cs.max_principal_std_px;
+      }
     }
   } else {
     capture.kept = 0;

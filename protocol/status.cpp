@@ -110,6 +110,8 @@ void to_json(json& j, const CaptureUncertainty& v) {
   Write(j, "views", v.views);
   Write(j, "focal_std_fraction", v.focal_std_fraction);
   Write(j, "principal_std_px", v.principal_std_px);
+  Write(j, "max_focal_std_fraction", v.max_focal_std_fraction);
+  Write(j, "max_principal_std_px", v.max_principal_std_px);
 }
 
 void from_json(const json& j, CaptureUncertainty& v) {
@@ -117,6 +119,8 @@ void from_json(const json& j, CaptureUncertainty& v) {
   Read(j, "views", v.views);
   Read(j, "focal_std_fraction", v.focal_std_fraction);
   Read(j, "principal_std_px", v.principal_std_px);
+  Read(j, "max_focal_std_fraction", v.max_focal_std_fraction);
+  Read(j, "max_principal_std_px", v.max_principal_std_px);
 }
 
 void to_json(json& j, const CaptureStatus& v) {

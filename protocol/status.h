@@ -90,6 +90,10 @@ struct CaptureUncertainty {
   std::optional<int> views;                  // kept views it was computed on
   std::optional<double> focal_std_fraction;  // std of fx, fy over their value
   std::optional<double> principal_std_px;    // std of cx, cy
+  // The readiness bounds they are held to (capture.max_focal_std_fraction,
+  // max_principal_std_px), when set (> 0).
+  std::optional<double> max_focal_std_fraction;
+  std::optional<double> max_principal_std_px;
 };
 
 // status.capture: the capture session's guidance (core/capture_scheduler.h CaptureGuidance).
