@@ -27,8 +27,10 @@ add_custom_command(
           -P ${CMAKE_CURRENT_SOURCE_DIR}/page/embed.cmake
   DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/page/index.html ${CMAKE_CURRENT_SOURCE_DIR}/page/embed.cmake
   COMMENT "Embedding the operator's page")
-target_sources(calibd_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/operator_page.cpp)
+add_library(calibd_operator_page STATIC ${CMAKE_CURRENT_BINARY_DIR}/operator_page.cpp)
+target_include_directories(calibd_operator_page PRIVATE ${PROJECT_SOURCE_DIR})
 target_compile_options(calibd_daemon PRIVATE ${CALIBD_WARNINGS})
 target_link_libraries(calibd_daemon PUBLIC calibd_core calibd_drivers calibd_protocol calibd_runtime
-                      PRIVATE spdlog::spdlog PkgConfig::SYSTEMD PkgConfig::MICROHTTPD)
+                      PRIVATE spdlog::spdlog PkgConfig::SYSTEMD PkgConfig::MICROHTTPD
+                              calibd_operator_page)
 target_compile_definitions(calibd_daemon PRIVATE CALIBD_VERSION="${PROJECT_VERSION}")

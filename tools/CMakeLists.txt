@@ -60,5 +60,17 @@ if(CALIBD_BUILD_FUZZ)
                          -fno-omit-frame-pointer)
   target_link_options(daemon_request_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
   target_link_libraries(daemon_request_fuzz PRIVATE calibd_core calibd_drivers spdlog::spdlog
-                        PkgConfig::SYSTEMD Threads::Threads)
+                        PkgConfig::SYSTEMD PkgConfig::MICROHTTPD calibd_operator_page
+                        Threads::Threads)
+  # The HTTP server, fed one client's bytes over loopback (tools/fuzz/http_request_fuzz.cpp):
+  #   ... && cmake --build build-fuzz --target http_request_fuzz
+  add_executable(http_request_fuzz fuzz/http_request_fuzz.cpp
+                 ${PROJECT_SOURCE_DIR}/daemon/http_server.cpp
+                 ${PROJECT_SOURCE_DIR}/protocol/control_protocol.cpp)
+  target_include_directories(http_request_fuzz PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_options(http_request_fuzz PRIVATE -fsanitize=fuzzer,address,undefined -g -O1
+                         -fno-omit-frame-pointer)
+  target_link_options(http_request_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
+  target_link_libraries(http_request_fuzz PRIVATE nlohmann_json::nlohmann_json spdlog::spdlog
+                        PkgConfig::MICROHTTPD Threads::Threads)
 endif()

@@ -18,6 +18,7 @@ calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD T
   calibration_service_state_test
   control_server_test
   daemon_e2e_test
+  http_request_corpus_test
   http_server_test
   run_command_test
   state_store_crash_test
