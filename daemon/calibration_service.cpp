@@ -468,8 +468,19 @@ json CalibrationService::ReadOnlyReply(const ControlRequest& request) {
       // The folder holds calibration.{json,yaml} and, when saved with them, the views' images
       // (session_images/): what `calibctl report` reads when it can.
       const std::string folder = store_->CalibrationFolder(active->id);
-      return OkReply(request.id,
-                     {{"result", json(*active)}, {"history", history}, {"folder", folder}});
+      // The verification trend (the latest 100, oldest first), for the page's chart.
+      json trend = json::array();
+      {
+        std::lock_guard lock(mu_);
+        const auto& all = verification_->trend();
+        for (size_t i = all.size() > 100 ? all.size() - 100 : 0; i < all.size(); ++i) {
+          trend.push_back(all[i]);
+        }
+      }
+      return OkReply(request.id, {{"result", json(*active)},
+                                  {"history", history},
+                                  {"folder", folder},
+                                  {"verification_trend", trend}});
     }
 
     default:

@@ -63,7 +63,8 @@ struct HistoryEntry {
 };
 void from_json(const nlohmann::json& j, HistoryEntry& v);
 
-// get_active's reply: {"result": document, "history": [...], "folder": "..."}.
+// get_active's reply: {"result": document, "history": [...], "folder": "...",
+// "verification_trend": [VerificationSummary, ...] (the latest 100, oldest first)}.
 struct ActiveReply {
   nlohmann::json document;                  // "result" as sent: the document (null if absent)
   std::optional<std::string> id;            // the document's "id"

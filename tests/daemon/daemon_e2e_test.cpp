@@ -391,6 +391,11 @@ TEST(DaemonE2E, PeriodicVerificationPublishesDriftEventsAndKeepsTheTrend) {
   json trend;
   ASSERT_NO_THROW(in >> trend);
   EXPECT_GE(trend["verifications"].size(), 2u);
+  // get_active carries the trend too (the operator page's chart), oldest first.
+  const json active = Call(*client, "get_active");
+  ASSERT_TRUE(active["verification_trend"].is_array()) << active.dump().substr(0, 200);
+  EXPECT_GE(active["verification_trend"].size(), 2u);
+  EXPECT_EQ(active["verification_trend"].back()["trigger"], "periodic");
   daemon.Signal(SIGTERM);
   EXPECT_EQ(ExitCode(daemon.Wait(5s)), 0) << daemon.Log();
 }
