@@ -510,6 +510,18 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server_options.idle_timeout_s = config.control.idle_timeout_s;
   server_options.daemon_version = CALIBD_VERSION;
   CalibrationService* svc = service.get();
+  // HTTP first: a client of the control socket sees the page's address in its first status.
+  std::unique_ptr<HttpServer> http;
+  if (!config.http.listen.empty()) {
+    http = StartHttp(config, svc, &error);
+    if (!http) {
+      // A port taken by another program, a full disk for the token: may pass, so a restart
+      // is worth it (the address itself was checked with the configuration).
+      spdlog::critical("http: {}", error);
+      return 1;
+    }
+    http_ptr.store(http.get());
+  }
   auto server = ControlServer::StartAsync(
       server_options,
       // Read-only requests are answered on the server thread; the others on the service's
@@ -528,17 +540,6 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server_ptr.store(server.get());
   spdlog::info("control socket {}{}", server->socket_path(),
                server_options.listen_fd >= 0 ? " (from systemd)" : "");
-  std::unique_ptr<HttpServer> http;
-  if (!config.http.listen.empty()) {
-    http = StartHttp(config, svc, &error);
-    if (!http) {
-      // A port taken by another program, a full disk for the token: may pass, so a restart
-      // is worth it (the address itself was checked with the configuration).
-      spdlog::critical("http: {}", error);
-      return 1;
-    }
-    http_ptr.store(http.get());
-  }
   const auto reload = [&] { ReloadConfig(run.config, &config, svc); };
 
   service->Start();

@@ -816,6 +816,7 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
   ASSERT_TRUE(client) << error << daemon.Log();
   const json status = Call(*client, "status");
+  ASSERT_TRUE(status.contains("http") && status["http"].is_object()) << status.dump();
   const std::string url = status["http"]["url"];
   std::string token;
   std::getline(std::ifstream(status["http"]["token_file"].get<std::string>()), token);
@@ -847,7 +848,8 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
                              "; if (!(k > window.k1)) return null; " + "return k + ' ' + " + width +
                              "; })()";
   const json steps = json::array({
-      {{"wait", text("stream") + " === 'live' && " + text("state")}},
+      {{"wait", text("stream") + " === 'live' && " + text("state") + " !== 'connecting' && " +
+                    text("state")}},
       {{"eval", "document.querySelector('button[data-cmd=start_capture]').disabled"}},
       {{"eval", "document.querySelector('button[data-cmd=start_capture]').click(), true"}},
       {{"wait", text("state") + " === 'capturing' && " + text("message")}},
@@ -873,6 +875,20 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
         "(() => { const c = document.getElementById('view'); const d = c.getContext('2d')"
         ".getImageData(0, 0, c.width, c.height).data; let lit = 0; for (let i = 0; i < d.length;"
         " i += 4 * 97) if (d[i] + d[i + 1] + d[i + 2] > 60) ++lit; return lit; })()"}},
+      // On the canvas (the camera's frames are grey, so colour is the overlay): the first
+      // missing region's centre is shaded orange, the first corner has its state's colour, and
+      // the next pose's dashed target is drawn in cyan somewhere.
+      {{"wait",
+        "(() => { const c = document.getElementById('view'), g = c.getContext('2d'), "
+        "l = window.calibdLive; if (!l.corners.length || !l.missing.length || !l.next_pose) "
+        "return null; const at = (x, y) => g.getImageData(Math.round(x), Math.round(y), 1, "
+        "1).data, m = l.missing[0], r = at((m.u0 + m.u1) / 2, (m.v0 + m.v1) / 2), k = "
+        "at(l.corners[0][0], l.corners[0][1]), all = g.getImageData(0, 0, c.width, c.height)"
+        ".data; let cyan = 0; for (let i = 0; i < all.length; i += 4) if (all[i + 2] - all[i] > "
+        "100) ++cyan; return JSON.stringify({region: r[0] - r[2], corner: Math.max(Math.abs(k[0] "
+        "- k[1]), Math.abs(k[1] - k[2]), Math.abs(k[0] - k[2])), cyan: cyan, state: l.state}); "
+        "})()"},
+       {"timeout_s", 30}},
       {{"screenshot", dir / "live.png"}},
       {{"eval", "document.querySelector('button[data-cmd=calibrate]').click(), true"}},
       {{"wait", text("verdict") + ".includes('RMS') && " + text("verdict")}, {"timeout_s", 60}},
@@ -905,9 +921,13 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   EXPECT_EQ(frame["outline"], 4);
   EXPECT_GT(r[10].get<int>(), 0) << "the live view did not change as the stream played";
   EXPECT_GT(r[11].get<int>(), 100) << "the live view is not drawn";
-  EXPECT_THAT(r[14].get<std::string>(), ::testing::HasSubstr("RMS"));
-  EXPECT_THAT(r[15].get<std::string>(), ::testing::HasSubstr("fx"));
-  EXPECT_THAT(r[15].get<std::string>(), ::testing::HasSubstr("\u00b1"))
+  const json drawn = json::parse(r[12].get<std::string>());
+  EXPECT_GT(drawn["region"].get<int>(), 20) << "the missing region is not shaded: " << drawn;
+  EXPECT_GT(drawn["corner"].get<int>(), 20) << "the corner is not drawn: " << drawn;
+  EXPECT_GT(drawn["cyan"].get<int>(), 50) << "the next pose's target is not drawn: " << drawn;
+  EXPECT_THAT(r[15].get<std::string>(), ::testing::HasSubstr("RMS"));
+  EXPECT_THAT(r[16].get<std::string>(), ::testing::HasSubstr("fx"));
+  EXPECT_THAT(r[16].get<std::string>(), ::testing::HasSubstr("\u00b1"))
       << "the parameters with their uncertainty";
   EXPECT_TRUE(fs::exists(dir / "live.png"));
   EXPECT_TRUE(fs::exists(dir / "capturing.png"));
@@ -921,7 +941,8 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   // Without the token the page reads, and its buttons are off.
   const json read_only =
       RunPage(url,
-              json::array({{{"wait", text("stream") + " === 'live' && " + text("state")}},
+              json::array({{{"wait", text("stream") + " === 'live' && " + text("state") +
+                                         " !== 'connecting' && " + text("state")}},
                            {{"eval", "document.querySelector('button[data-cmd=reset]').disabled"}},
                            {{"eval", text("token-note")}}}),
               dir.path());
