@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cerrno>
 #include <charconv>
 #include <chrono>
 #include <condition_variable>
@@ -19,6 +20,7 @@
 #include <set>
 #include <string_view>
 #include <thread>
+#include <vector>
 
 #include <spdlog/spdlog.h>
 
@@ -87,6 +89,27 @@ struct Exchange {
 };
 
 }  // namespace
+
+std::string RandomHex(size_t num_bytes, std::string* error) {
+  std::vector<unsigned char> bytes(num_bytes);
+  size_t got = 0;
+  while (got < num_bytes) {
+    const ssize_t n = ::getrandom(bytes.data() + got, num_bytes - got, 0);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      *error = std::string("getrandom: ") + std::strerror(errno);
+      return "";
+    }
+    got += static_cast<size_t>(n);
+  }
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::string hex;
+  for (const unsigned char b : bytes) {
+    hex += kHex[b >> 4];
+    hex += kHex[b & 15];
+  }
+  return hex;
+}
 
 bool ParseHttpListenAddress(const std::string& text, HttpListenAddress* address,
                             std::string* error) {
@@ -173,6 +196,7 @@ struct HttpServer::Impl {
   Handler handler;
   MHD_Daemon* daemon = nullptr;
   uint16_t port = 0;
+  std::string url;
 
   std::mutex mu;  // guards the sets, stats and stopping
   std::set<std::shared_ptr<Subscriber>> subscribers;
@@ -254,18 +278,13 @@ struct HttpServer::Impl {
 
   // The page, with a nonce of its own: the only script and style the browser will run.
   MHD_Result QueuePage(MHD_Connection* connection) {
-    unsigned char bytes[16];
-    if (::getrandom(bytes, sizeof(bytes), 0) != static_cast<ssize_t>(sizeof(bytes))) {
-      return Queue(
-          connection, MHD_HTTP_INTERNAL_SERVER_ERROR,
-          ToControlReplyLine(
-              HttpError(ControlErrorCode::kInternal, "cannot draw a nonce for the page"), "null"));
-    }
-    static constexpr char kHex[] = "0123456789abcdef";
-    std::string nonce;
-    for (unsigned char b : bytes) {
-      nonce += kHex[b >> 4];
-      nonce += kHex[b & 15];
+    std::string why;
+    const std::string nonce = RandomHex(16, &why);
+    if (nonce.empty()) {
+      return Queue(connection, MHD_HTTP_INTERNAL_SERVER_ERROR,
+                   ToControlReplyLine(HttpError(ControlErrorCode::kInternal,
+                                                "cannot draw a nonce for the page: " + why),
+                                      "null"));
     }
     std::string page = options.page_html;
     static constexpr std::string_view kPlaceholder = "{{NONCE}}";
@@ -562,6 +581,8 @@ std::unique_ptr<HttpServer> HttpServer::Start(const HttpServerOptions& options, 
   }
   const MHD_DaemonInfo* info = MHD_get_daemon_info(impl->daemon, MHD_DAEMON_INFO_BIND_PORT);
   impl->port = info != nullptr ? info->port : address.port;
+  impl->url = "http://" + (address.ipv6 ? "[" + address.host + "]" : address.host) + ":" +
+              std::to_string(impl->port) + "/";
   Impl* raw = impl.get();
   impl->keepalive = std::thread([raw] {
     std::unique_lock<std::mutex> lock(raw->mu);
@@ -642,6 +663,7 @@ void HttpServer::Publish(const std::string& kind, const nlohmann::json& data) {
 }
 
 uint16_t HttpServer::port() const { return impl_->port; }
+std::string HttpServer::url() const { return impl_->url; }
 
 HttpServer::Stats HttpServer::stats() const {
   std::lock_guard<std::mutex> lock(impl_->mu);

@@ -60,6 +60,10 @@ struct HttpListenAddress {
 bool ParseHttpListenAddress(const std::string& text, HttpListenAddress* address,
                             std::string* error);
 
+// `num_bytes` random bytes (getrandom) as lowercase hex: the actions' token, the page's
+// nonces. "" with *error when the kernel gives none.
+std::string RandomHex(size_t num_bytes, std::string* error);
+
 struct HttpServerOptions {
   std::string listen = "127.0.0.1:8090";
   // What an action's Authorization header must carry. >= 16 characters.
@@ -121,7 +125,8 @@ class HttpServer {
   // waits for a client.
   void Publish(const std::string& kind, const nlohmann::json& data);
 
-  uint16_t port() const;  // the bound port
+  uint16_t port() const;    // the bound port
+  std::string url() const;  // the page: "http://127.0.0.1:8090/", "http://[::1]:8090/"
   Stats stats() const;
 
  private:

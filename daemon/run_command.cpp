@@ -29,7 +29,6 @@
 // failed the quality gate (kept as the candidate, not activated), 1 otherwise. The control
 // socket serves meanwhile, so `calibctl watch` can follow it.
 #include <signal.h>
-#include <sys/random.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -349,39 +348,16 @@ std::string ErrorMessageOf(const json& reply) {
   return view.error_text.value_or("");
 }
 
-}  // namespace
-
-namespace {
-
-// 32 random bytes as hex: the HTTP actions' token, new at every start.
-std::string RandomToken(std::string* error) {
-  unsigned char bytes[32];
-  size_t got = 0;
-  while (got < sizeof(bytes)) {
-    const ssize_t n = ::getrandom(bytes + got, sizeof(bytes) - got, 0);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      *error = std::string("cannot draw the token: getrandom: ") + std::strerror(errno);
-      return "";
-    }
-    got += static_cast<size_t>(n);
-  }
-  static constexpr char kHex[] = "0123456789abcdef";
-  std::string token;
-  for (unsigned char b : bytes) {
-    token += kHex[b >> 4];
-    token += kHex[b & 15];
-  }
-  return token;
-}
-
 // The HTTP server in front of the service: a new token in STATE_DIR/http_token (0640: the
 // daemon's user and group), then the server; the service shows its page and token file in
 // status (for `calibctl ui`).
 std::unique_ptr<HttpServer> StartHttp(const Config& config, CalibrationService* svc,
                                       std::string* error) {
-  const std::string token = RandomToken(error);
-  if (token.empty()) return nullptr;
+  const std::string token = RandomHex(32, error);
+  if (token.empty()) {
+    *error = "cannot draw the token: " + *error;
+    return nullptr;
+  }
   const std::string token_file = config.state_dir + "/http_token";
   if (!WriteFileAtomically(token_file, token + "\n", 0640, error)) return nullptr;
   HttpServerOptions o;
@@ -405,11 +381,7 @@ std::unique_ptr<HttpServer> StartHttp(const Config& config, CalibrationService* 
       },
       error);
   if (!http) return nullptr;
-  HttpListenAddress address;
-  std::string ignored;
-  ParseHttpListenAddress(config.http.listen, &address, &ignored);
-  const std::string host = address.ipv6 ? "[" + address.host + "]" : address.host;
-  const std::string url = "http://" + host + ":" + std::to_string(http->port()) + "/";
+  const std::string url = http->url();
   svc->SetHttpStatus(protocol::HttpStatus{url, token_file});
   spdlog::info("http {} (the actions' token in {})", url, token_file);
   return http;

@@ -3,7 +3,6 @@
 // calibration, its history and the session are still there. Plus SIGTERM during a
 // calibration, bad requests on a live daemon, and a configuration it refuses.
 #include <fcntl.h>
-#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -988,12 +987,7 @@ TEST(DaemonE2E, AFloodOfHttpConnectionsLeavesTheSocketAndThePageServing) {
     EXPECT_EQ(got.rfind("HTTP/1.1 400", 0), 0u) << got.substr(0, 100);
     ::close(fd);
   }
-  rlimit limit{};  // 1000 sockets in this process: as far as the hard limit allows
-  ASSERT_EQ(::getrlimit(RLIMIT_NOFILE, &limit), 0);
-  if (limit.rlim_cur < 4096) {
-    limit.rlim_cur = std::min<rlim_t>(4096, limit.rlim_max);
-    ::setrlimit(RLIMIT_NOFILE, &limit);
-  }
+  testing::RaiseDescriptorLimit();  // 1000 client sockets in this process
   std::vector<int> fds;
   for (int i = 0; i < 1000; ++i) {
     const int fd = testing::Connect(port);

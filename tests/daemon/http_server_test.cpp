@@ -4,10 +4,8 @@
 // a slowloris client, a stop with parked connections).
 #include "daemon/http_server.h"
 
-#include <sys/resource.h>
 #include <unistd.h>
 
-#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <functional>
@@ -313,14 +311,7 @@ TEST_F(HttpServerTest, AThousandConnectionsAndASlowlorisClientDoNotLockItUp) {
   const int slow = Connect(port);
   ASSERT_GE(slow, 0);
   SendAll(slow, "GET /api/status HTTP/1.1\r\nHost: x\r\n");
-  // 1000 client sockets and the server's own in this one process: raise the soft limit on
-  // descriptors as far as the hard one allows (1024 is a common default).
-  rlimit limit{};
-  ASSERT_EQ(::getrlimit(RLIMIT_NOFILE, &limit), 0);
-  if (limit.rlim_cur < 4096) {
-    limit.rlim_cur = std::min<rlim_t>(4096, limit.rlim_max);
-    ::setrlimit(RLIMIT_NOFILE, &limit);
-  }
+  testing::RaiseDescriptorLimit();  // 1000 client sockets in this process
   std::vector<int> fds;
   for (int i = 0; i < 1000; ++i) {
     const int fd = Connect(port);

@@ -5,9 +5,11 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <functional>
 #include <string>
@@ -89,6 +91,16 @@ inline Response Request(uint16_t port, const std::string& method, const std::str
   r.headers = got.substr(0, split);
   r.body = got.substr(split + 4);
   return r;
+}
+
+// Raises this process's soft limit on descriptors to 4096, or as far as the hard limit
+// allows (1024 is a common default): for tests that open 1000 client sockets.
+inline void RaiseDescriptorLimit() {
+  rlimit limit{};
+  if (::getrlimit(RLIMIT_NOFILE, &limit) == 0 && limit.rlim_cur < 4096) {
+    limit.rlim_cur = std::min<rlim_t>(4096, limit.rlim_max);
+    ::setrlimit(RLIMIT_NOFILE, &limit);
+  }
 }
 
 }  // namespace calibd::testing
