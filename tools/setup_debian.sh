@@ -7,6 +7,9 @@ packages=(
   libaravis-dev libusb-1.0-0-dev   # aravis-0.8.pc requires libusb-1.0.pc
   libsystemd-dev systemd            # sd_notify; systemd-analyze checks the units in tests
   libmicrohttpd-dev                 # the daemon's HTTP server (daemon/http_server.h)
+  libmosquitto-dev                  # the daemon's MQTT client (daemon/mqtt_publisher.h)
+  mosquitto                         # tests publish to a real broker on loopback
+  prometheus                        # tests check /metrics with its promtool
   libgtest-dev libgmock-dev libbenchmark-dev
   opencv-doc                        # OpenCV's sample views left01..14.jpg, real-photo tests
   python3-yaml python3-mrcal        # tests parse the exported ROS YAML and load the mrcal model
