@@ -71,6 +71,26 @@ void from_json(const json& j, VerdictReason& v) {
   Read(j, "message", v.message);
 }
 
+void to_json(json& j, const FrameLatency& v) {
+  j = json::object();
+  Write(j, "samples", v.samples);
+  Write(j, "p50_ms", v.p50_ms);
+  Write(j, "p99_ms", v.p99_ms);
+  Write(j, "max_ms", v.max_ms);
+  Write(j, "frames", v.frames);
+  Write(j, "total_ms", v.total_ms);
+}
+
+void from_json(const json& j, FrameLatency& v) {
+  v = {};
+  Read(j, "samples", v.samples);
+  Read(j, "p50_ms", v.p50_ms);
+  Read(j, "p99_ms", v.p99_ms);
+  Read(j, "max_ms", v.max_ms);
+  Read(j, "frames", v.frames);
+  Read(j, "total_ms", v.total_ms);
+}
+
 void to_json(json& j, const CameraStatus& v) {
   j = json::object();
   Write(j, "source", v.source);
@@ -86,6 +106,7 @@ void to_json(json& j, const CameraStatus& v) {
   Write(j, "error", v.error);
   Write(j, "last_unreadable", v.last_unreadable);
   Write(j, "last_invalid", v.last_invalid);
+  Write(j, "latency", v.latency);
 }
 
 void from_json(const json& j, CameraStatus& v) {
@@ -103,6 +124,7 @@ void from_json(const json& j, CameraStatus& v) {
   Read(j, "error", v.error);
   Read(j, "last_unreadable", v.last_unreadable);
   Read(j, "last_invalid", v.last_invalid);
+  Read(j, "latency", v.latency);
 }
 
 void to_json(json& j, const CaptureUncertainty& v) {
@@ -282,6 +304,24 @@ void from_json(const json& j, HttpStatus& v) {
   Read(j, "token_file", v.token_file);
 }
 
+void to_json(json& j, const Counters& v) {
+  j = json::object();
+  Write(j, "views_kept", v.views_kept);
+  Write(j, "views_rejected", v.views_rejected);
+  Write(j, "calibrations", v.calibrations);
+  Write(j, "activations", v.activations);
+  Write(j, "verifications", v.verifications);
+}
+
+void from_json(const json& j, Counters& v) {
+  v = {};
+  Read(j, "views_kept", v.views_kept);
+  ReadMap(j, "views_rejected", v.views_rejected);
+  ReadMap(j, "calibrations", v.calibrations);
+  Read(j, "activations", v.activations);
+  ReadMap(j, "verifications", v.verifications);
+}
+
 void to_json(json& j, const Failure& v) {
   j = json::object();
   Write(j, "message", v.message);
@@ -312,6 +352,7 @@ void to_json(json& j, const Status& v) {
   Write(j, "verification_progress", v.verification_progress);
   Write(j, "failure", v.failure);
   Write(j, "http", v.http);
+  Write(j, "counters", v.counters);
   Write(j, "error", v.error);
 }
 
@@ -330,6 +371,7 @@ void from_json(const json& j, Status& v) {
   // Any non-null "failure" says something failed, even when it cannot be read.
   if (const json* failure = Find(j, "failure")) v.failure = failure->get<Failure>();
   Read(j, "http", v.http);
+  Read(j, "counters", v.counters);
   Read(j, "error", v.error);
 }
 

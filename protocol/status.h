@@ -66,6 +66,20 @@ struct VerdictReason {
   std::optional<std::string> message;  // "coverage = 0.42: must be >= 0.6"
 };
 
+// status.camera.latency: how long the daemon takes over each frame, from the moment the
+// acquisition thread hands it over (CapturePipeline::Process) to the end of its processing:
+// the checks, the prefilter, detection, the capture scheduler or the verification, and for a
+// kept view its PNG and the session's writes. Over the latest 300 frames processed, in every
+// state (an idle daemon only checks its frames, in microseconds). Quantiles by nearest rank.
+struct FrameLatency {
+  std::optional<int> samples;      // frames the figures below are over, in [1, 300]
+  std::optional<double> p50_ms;    // their median, ms
+  std::optional<double> p99_ms;    // their 99th percentile, ms
+  std::optional<double> max_ms;    // the slowest of them, ms
+  std::optional<uint64_t> frames;  // frames processed since the daemon started
+  std::optional<double> total_ms;  // the processing time of all of those, ms
+};
+
 // status.camera: the frame source.
 struct CameraStatus {
   std::optional<std::string> source;           // always: "replay", "aravis", ... (camera.source)
@@ -81,6 +95,7 @@ struct CameraStatus {
   std::optional<std::string> error;            // when the camera cannot be opened or started
   std::optional<std::string> last_unreadable;  // when a frame was unreadable: the last one
   std::optional<std::string> last_invalid;     // when a frame was invalid: "frame N: why"
+  std::optional<FrameLatency> latency;         // once a frame was processed (see above)
 };
 
 // status.capture.uncertainty: the intermediate calibration's parameter uncertainty, when the
@@ -177,13 +192,33 @@ struct Failure {
   std::optional<std::string> message;
 };
 
-// The status object: the `status` reply's data, the status event, a state event's "status".
 // The daemon's HTTP server (config http.listen), when it runs one.
 struct HttpStatus {
   std::optional<std::string> url;         // the page: "http://127.0.0.1:8090/"
   std::optional<std::string> token_file;  // holds the actions' token (the daemon's group reads it)
 };
 
+// status.counters: totals since the daemon started, what GET /metrics exposes as Prometheus
+// counters. They never go down while the daemon runs and start from 0 at each start (a
+// restored session's earlier views are not counted again); status.capture's kept and
+// rejected are the current session's and start afresh with it. Every map has all its keys,
+// 0 included, so a series exists before its first event.
+struct Counters {
+  std::optional<uint64_t> views_kept;  // always: views kept by the capture, every session
+  // always: frames the capture rejected, by reason: capture.rejected's names ("moving",
+  // "blurred", "duplicate", "no_board", "border", "detection_failed").
+  std::optional<std::map<std::string, uint64_t>> views_rejected;
+  // always: calibrations that ended, by outcome: "pass" and "fail" (a result, by its quality
+  // gate's verdict), "failed" (no usable result: state failed) and "cancelled" (`cancel`, or
+  // the daemon stopping; not a failure, so a failure-rate alert does not fire on it).
+  std::optional<std::map<std::string, uint64_t>> calibrations;
+  std::optional<uint64_t> activations;  // always: candidates activated by `save`
+  // always: verifications that ended (requested or periodic), by verdict: "ok", "degraded",
+  // "drifted", and "undecided" for one that could not decide (its verdict is null).
+  std::optional<std::map<std::string, uint64_t>> verifications;
+};
+
+// The status object: the `status` reply's data, the status event, a state event's "status".
 struct Status {
   std::optional<std::string> state;          // always: "idle", "capturing", "calibrating",
                                              // "done", "failed", "verifying"
@@ -196,8 +231,9 @@ struct Status {
   std::optional<int> history;                // always: calibrations in the history
   std::optional<VerificationSummary> verification;  // nullable, always: null before the first
   std::optional<VerificationProgress> verification_progress;  // in state verifying
-  std::optional<Failure> failure;  // in state failed, when the failure has a message
-  std::optional<HttpStatus> http;  // when the daemon serves HTTP
+  std::optional<Failure> failure;    // in state failed, when the failure has a message
+  std::optional<HttpStatus> http;    // when the daemon serves HTTP
+  std::optional<Counters> counters;  // always: totals since the daemon started (above)
   // Read from a daemon before "failure" existed (a reply reserves "error" for errors, so the
   // daemon never sets it today). Written when set.
   std::optional<std::string> error;
@@ -258,6 +294,8 @@ void to_json(nlohmann::json& j, const Intrinsics& v);
 void from_json(const nlohmann::json& j, Intrinsics& v);
 void to_json(nlohmann::json& j, const VerdictReason& v);
 void from_json(const nlohmann::json& j, VerdictReason& v);
+void to_json(nlohmann::json& j, const FrameLatency& v);
+void from_json(const nlohmann::json& j, FrameLatency& v);
 void to_json(nlohmann::json& j, const CameraStatus& v);
 void from_json(const nlohmann::json& j, CameraStatus& v);
 void to_json(nlohmann::json& j, const CaptureUncertainty& v);
@@ -276,6 +314,8 @@ void to_json(nlohmann::json& j, const VerificationProgress& v);
 void from_json(const nlohmann::json& j, VerificationProgress& v);
 void to_json(nlohmann::json& j, const HttpStatus& v);
 void from_json(const nlohmann::json& j, HttpStatus& v);
+void to_json(nlohmann::json& j, const Counters& v);
+void from_json(const nlohmann::json& j, Counters& v);
 void to_json(nlohmann::json& j, const Failure& v);
 void from_json(const nlohmann::json& j, Failure& v);
 void to_json(nlohmann::json& j, const Status& v);

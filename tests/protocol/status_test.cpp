@@ -223,14 +223,17 @@ TEST(StatusGoldenTest, EveryVerificationSummaryOfTheTrendComesBackExactly) {
 
 // Every optional member of the status, set as the daemon sets it (daemon/ StatusLocked: the
 // camera's error and last frames, a capture error, an unsaved session, the uncertainty, the
-// verification's progress, a failure, a verification that could not decide).
+// verification's progress, a failure, a verification that could not decide, the frames'
+// latency) and the counters.
 TEST(StatusGoldenTest, AStatusWithEveryOptionalMemberComesBackExactly) {
   const json status = json::parse(R"json({
     "state": "failed", "state_since": "2026-12-13T18:15:00.000Z",
     "camera": {"source": "aravis", "connected": false, "state": "disconnected", "frames": 10,
                "incomplete": 1, "skipped": 2, "underruns": 3, "unreadable": 4, "invalid": 5,
                "fps": 0.0, "error": "no camera", "last_unreadable": "frame1.png: empty",
-               "last_invalid": "frame 9: empty image"},
+               "last_invalid": "frame 9: empty image",
+               "latency": {"samples": 300, "p50_ms": 7.5, "p99_ms": 31.0, "max_ms": 88.25,
+                           "frames": 12000, "total_ms": 98765.5}},
     "capture": {"kept": 3, "target": 15, "coverage": 0.25, "border_coverage": 0.125,
                 "ready": false, "missing": ["cell r0c0 (top-left corner)", "tilt left"],
                 "rejected": {"blurred": 0, "moving": 12}, "frames_seen": 40,
@@ -254,7 +257,10 @@ TEST(StatusGoldenTest, AStatusWithEveryOptionalMemberComesBackExactly) {
     "verification": {"verdict": null, "error": "frames are 64x48 but the active ...",
                      "verified_at": "2026-12-13T18:00:00.000Z", "calibration_id": ""},
     "verification_progress": {"kept": 1, "target": 5},
-    "failure": {"message": "no board in any view"}})json");
+    "failure": {"message": "no board in any view"},
+    "counters": {"views_kept": 29, "views_rejected": {"moving": 400, "no_board": 0},
+                 "calibrations": {"pass": 2, "cancelled": 1}, "activations": 2,
+                 "verifications": {"ok": 5, "undecided": 1}}})json");
   EXPECT_EQ(RoundTrip<Status>(status).dump(), status.dump());
 }
 
