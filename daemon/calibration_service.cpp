@@ -257,6 +257,12 @@ protocol::Status CalibrationService::StatusLocked() const {
   if (state_ == ServiceState::kVerifying)
     in.verification_progress = verification_->ProgressLocked();
   in.http = http_;
+  in.counters.views_kept = pipeline_->ViewsKeptTotalLocked();
+  in.counters.views_rejected = pipeline_->ViewsRejectedTotalLocked();
+  in.counters.calibrations = calibrations_;
+  in.counters.activations = activations_;
+  in.counters.verifications = verification_->CountsLocked();
+  in.latency = pipeline_->LatencyLocked();
   return BuildStatus(in);
 }
 
@@ -360,11 +366,14 @@ void CalibrationService::OnCalibrationFinished(const CalibrationResult& result,
     std::lock_guard lock(mu_);
     worker_->MarkFinished();
     if (stop_requested || result.termination == CalibrationTermination::kCancelled) {
+      ++calibrations_["cancelled"];
       SetStateLocked(ServiceState::kIdle, "calibration cancelled");
     } else if (!result.usable) {
+      ++calibrations_["failed"];
       error_ = result.error.empty() ? "the calibration produced no usable result" : result.error;
       SetStateLocked(ServiceState::kFailed, error_);
     } else {
+      ++calibrations_[doc.verdict];  // the quality gate's "pass" or "fail"
       candidate_ = std::make_shared<const CalibrationDocument>(std::move(doc));
       std::string error;
       if (!store_->SaveCandidateDocument(*candidate_, &error)) {
@@ -670,6 +679,7 @@ json CalibrationService::Save(const ControlRequest& request) {
   }
   history_size_ = static_cast<int>(store_->HistorySize());
   if (!id) return Error(request, ControlErrorCode::kInternal, error);
+  ++activations_;
   if (!error.empty()) spdlog::warn("state: {}", error);  // the activation stands
   spdlog::info("activated calibration {} (RMS {} px)", *id, candidate->rms_px);
   events_.Queue("result", ResultEventData(*candidate, *id));

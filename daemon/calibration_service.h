@@ -64,6 +64,7 @@
 #include <chrono>
 #include <condition_variable>
 #include <functional>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -226,6 +227,10 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   std::shared_ptr<const CalibrationDocument> candidate_;  // the latest result, null when none
   std::shared_ptr<const CalibrationDocument> active_;     // the store's Active()
   int history_size_ = 0;
+  // status.counters' calibrations (by outcome: kCalibrationOutcomes) and activations since
+  // the start (guarded by mu_).
+  std::map<std::string, uint64_t> calibrations_;
+  uint64_t activations_ = 0;
   std::optional<protocol::HttpStatus> http_;  // guarded by mu_
   LiveView live_;                             // its own lock
 

@@ -43,7 +43,40 @@ void CapturePipeline::StartCaptureLocked() {
 }
 
 void CapturePipeline::FlushLocked() {
-  if (scheduler_ && scheduler_->Flush().kept) SaveSessionLocked();
+  if (!scheduler_) return;
+  const std::map<RejectReason, int> rejected_before = scheduler_->rejected();
+  const size_t kept_before = scheduler_->kept().size();
+  const bool kept = scheduler_->Flush().kept.has_value();
+  CountLocked(rejected_before, kept_before);
+  if (kept) SaveSessionLocked();
+}
+
+void CapturePipeline::CountLocked(const std::map<RejectReason, int>& rejected_before,
+                                  size_t kept_before) {
+  const size_t kept = scheduler_->kept().size();
+  if (kept > kept_before) views_kept_total_ += kept - kept_before;
+  for (const auto& [reason, count] : scheduler_->rejected()) {
+    const auto it = rejected_before.find(reason);
+    const int before = it == rejected_before.end() ? 0 : it->second;
+    if (count > before) views_rejected_total_[RejectReasonName(reason)] += count - before;
+  }
+}
+
+void CapturePipeline::RecordLatency(std::chrono::steady_clock::duration took) {
+  const double ms = std::chrono::duration<double, std::milli>(took).count();
+  std::lock_guard lock(mu_);
+  if (latency_ms_.size() < kLatencyWindow) {
+    latency_ms_.push_back(ms);
+  } else {
+    latency_ms_[latency_next_] = ms;
+    latency_next_ = (latency_next_ + 1) % kLatencyWindow;
+  }
+  ++frames_processed_;
+  processing_total_ms_ += ms;
+}
+
+std::optional<protocol::FrameLatency> CapturePipeline::LatencyLocked() const {
+  return FrameLatencyOf(latency_ms_, frames_processed_, processing_total_ms_);
 }
 
 void CapturePipeline::RecordingEndedLocked(bool capturing) {
@@ -162,6 +195,14 @@ void CapturePipeline::ApplyAssessmentLocked(const CalibrationResult& r, uint64_t
 }
 
 std::string CapturePipeline::Process(const Frame& frame) {
+  // The frame's processing time (status.camera.latency), recorded however this returns:
+  // declared first, so it is destroyed last, once every lock below is released and the live
+  // view has had its frame.
+  struct LatencyRecorder {
+    CapturePipeline* pipeline;
+    std::chrono::steady_clock::time_point started;
+    ~LatencyRecorder() { pipeline->RecordLatency(std::chrono::steady_clock::now() - started); }
+  } recorder{this, std::chrono::steady_clock::now()};
   // What no camera should deliver (empty, huge, a type its pixel format contradicts) is
   // refused here, before anything that would abort or throw on it.
   const std::string invalid = CheckFrameImage(frame.image, frame.pixel_format);
@@ -253,7 +294,10 @@ std::string CapturePipeline::Process(const Frame& frame) {
     return "";
   }
   capture_error_.clear();  // a frame of the session's size: the mismatch is over
+  const std::map<RejectReason, int> rejected_before = scheduler_->rejected();
+  const size_t kept_before = scheduler_->kept().size();
   const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
+  CountLocked(rejected_before, kept_before);
   if (live) {
     describe(d.kept                              ? "kept"
              : moving                            ? "moving"

@@ -24,12 +24,14 @@
 // cleared them.
 #pragma once
 
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <map>
 #include <mutex>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <opencv2/core.hpp>
 
@@ -102,6 +104,18 @@ class CapturePipeline {
   // for. Needs at least `min_views` kept views in the second case.
   bool CaptureCompleteLocked(int min_views) const;
   CaptureSnapshot SnapshotLocked() const;
+  // Totals since the daemon started (status.counters): the views every session's scheduler
+  // kept and the frames it rejected, by reason, counted from what each of its calls changed
+  // (so they agree with capture.kept and capture.rejected; a restored session's earlier ones
+  // are not counted again, and `reset` does not lower them).
+  uint64_t ViewsKeptTotalLocked() const { return views_kept_total_; }
+  const std::map<std::string, uint64_t>& ViewsRejectedTotalLocked() const {
+    return views_rejected_total_;
+  }
+  // status.camera.latency: Process()'s time over the latest kLatencyWindow frames; none
+  // before the first frame.
+  std::optional<protocol::FrameLatency> LatencyLocked() const;
+  static constexpr size_t kLatencyWindow = 300;
 
   // Readiness by uncertainty: true (with the data, the session serial and the number of
   // views) when an intermediate calibration should start now: the scheduler needs one, at
@@ -121,6 +135,12 @@ class CapturePipeline {
   EventQueue* const events_;
   Host* const host_;
   LiveView* live_ = nullptr;
+
+  // With the service mutex held: adds what one scheduler call changed since `rejected_before`
+  // and `kept_before` (the scheduler's counts before it) to the daemon's totals.
+  void CountLocked(const std::map<RejectReason, int>& rejected_before, size_t kept_before);
+  // Takes the service mutex: one frame's processing time.
+  void RecordLatency(std::chrono::steady_clock::duration took);
 
   // With the service mutex held: the outcome of the session write of snapshot `seq` (an
   // older one than already recorded is ignored).
@@ -145,6 +165,12 @@ class CapturePipeline {
   std::map<uint64_t, cv::Mat> pending_images_;  // frames the scheduler may still keep
   bool assessing_ = false;                      // an intermediate calibration is running
   int assessed_views_ = 0;                      // kept views the last one saw (0: none yet)
+  uint64_t views_kept_total_ = 0;               // see ViewsKeptTotalLocked
+  std::map<std::string, uint64_t> views_rejected_total_;
+  std::vector<double> latency_ms_;  // a ring of the latest kLatencyWindow processing times
+  size_t latency_next_ = 0;         // where the next one goes once the ring is full
+  uint64_t frames_processed_ = 0;
+  double processing_total_ms_ = 0.0;
 };
 
 }  // namespace calibd

@@ -1,5 +1,6 @@
 #include "daemon/service_status.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -107,6 +108,26 @@ protocol::VerificationSummary FailedVerificationSummary(const std::string& error
   return s;
 }
 
+std::optional<protocol::FrameLatency> FrameLatencyOf(std::vector<double> window_ms, uint64_t frames,
+                                                     double total_ms) {
+  if (window_ms.empty()) return std::nullopt;
+  std::sort(window_ms.begin(), window_ms.end());
+  const size_t n = window_ms.size();
+  // Nearest rank: the smallest value with at least q of the samples at or below it.
+  auto quantile = [&](double q) {
+    const auto rank = static_cast<size_t>(std::ceil(q * static_cast<double>(n)));
+    return window_ms[std::clamp<size_t>(rank, 1, n) - 1];
+  };
+  protocol::FrameLatency l;
+  l.samples = static_cast<int>(n);
+  l.p50_ms = quantile(0.50);
+  l.p99_ms = quantile(0.99);
+  l.max_ms = window_ms.back();
+  l.frames = frames;
+  l.total_ms = total_ms;
+  return l;
+}
+
 protocol::Status BuildStatus(const StatusInputs& in) {
   const CameraFigures& cam = in.camera;
   protocol::CameraStatus camera;
@@ -123,6 +144,7 @@ protocol::Status BuildStatus(const StatusInputs& in) {
   if (!cam.error.empty()) camera.error = cam.error;
   if (!cam.stats.last_unreadable.empty()) camera.last_unreadable = cam.stats.last_unreadable;
   if (!cam.last_invalid.empty()) camera.last_invalid = cam.last_invalid;
+  camera.latency = in.latency;
 
   const CaptureSnapshot& cs = in.capture;
   protocol::CaptureStatus capture;
@@ -190,6 +212,23 @@ protocol::Status BuildStatus(const StatusInputs& in) {
     status.failure = protocol::Failure{in.failure};
   }
   status.http = in.http;
+
+  // Every key of every map, 0 until counted, so that a Prometheus series exists from the
+  // start (a rate over a series that appears late misses its first increase).
+  const ServiceCounters& c = in.counters;
+  protocol::Counters counters;
+  counters.views_kept = c.views_kept;
+  counters.views_rejected = c.views_rejected;
+  for (const auto& [reason, name] : kRejectReasonNames) {
+    if (reason != RejectReason::kNone) counters.views_rejected->emplace(name, 0);
+  }
+  counters.calibrations = c.calibrations;
+  for (const char* outcome : kCalibrationOutcomes) counters.calibrations->emplace(outcome, 0);
+  counters.activations = c.activations;
+  counters.verifications = c.verifications;
+  for (const auto& [verdict, name] : kVerdictNames) counters.verifications->emplace(name, 0);
+  counters.verifications->emplace(kUndecidedVerification, 0);
+  status.counters = std::move(counters);
   return status;
 }
 

@@ -10,10 +10,13 @@
 //   - verification_progress {kept, target} while verifying;
 //   - camera.error, camera.last_unreadable, camera.last_invalid when there is one;
 //   - capture.next_pose, capture.uncertainty, capture.error, capture.session_save_error when
-//     there is one. Never "error" at the top level: an ok reply reserves it for failures.
+//     there is one;
+//   - counters (always: totals since the start) and camera.latency (once a frame was
+//     processed). Never "error" at the top level: an ok reply reserves it for failures.
 #pragma once
 
 #include <cstdint>
+#include <map>
 #include <optional>
 #include <string>
 #include <vector>
@@ -67,6 +70,28 @@ struct OptimizerSnapshot {
   CalibrationProgress progress;
 };
 
+// status.counters' outcomes of a calibration (protocol/status.h Counters::calibrations).
+inline constexpr const char* kCalibrationOutcomes[] = {"pass", "fail", "failed", "cancelled"};
+// status.counters' key for a verification that could not decide.
+inline constexpr char kUndecidedVerification[] = "undecided";
+
+// Totals since the daemon started (status.counters), each counted under the service mutex
+// where it happens: views by the capture pipeline, calibrations and activations by the
+// service, verifications by the verification runner. A map holds only what was counted;
+// BuildStatus adds the missing keys as 0.
+struct ServiceCounters {
+  uint64_t views_kept = 0;
+  std::map<std::string, uint64_t> views_rejected;  // by RejectReasonName
+  std::map<std::string, uint64_t> calibrations;    // by kCalibrationOutcomes
+  uint64_t activations = 0;
+  std::map<std::string, uint64_t> verifications;  // by VerdictName, or kUndecidedVerification
+};
+
+// status.camera.latency from the latest frames' processing times (`window_ms`, any order)
+// and the totals since the start; none when no frame was processed.
+std::optional<protocol::FrameLatency> FrameLatencyOf(std::vector<double> window_ms, uint64_t frames,
+                                                     double total_ms);
+
 struct StatusInputs {
   ServiceState state = ServiceState::kIdle;
   std::string state_since;  // UTC, ISO 8601 with ms
@@ -83,6 +108,8 @@ struct StatusInputs {
   std::optional<protocol::VerificationSummary> verification;
   std::optional<std::pair<int, int>> verification_progress;  // kept, target while verifying
   std::optional<protocol::HttpStatus> http;  // the HTTP server, when the daemon runs one
+  ServiceCounters counters;
+  std::optional<protocol::FrameLatency> latency;  // none before the first frame
 };
 
 // The status object, filled as protocol/status.h documents it (serialized once, by the caller).

@@ -87,6 +87,7 @@ void VerificationRunner::FinishLocked(protocol::VerificationSummary summary) {
   active_.reset();
   trigger_.clear();
   last_ = std::chrono::steady_clock::now();
+  ++counts_[summary.verdict.value_or(kUndecidedVerification)];
   if (!summary.verdict) {  // it could not decide
     spdlog::error("verification failed: {}", summary.error.value_or(""));
   } else {

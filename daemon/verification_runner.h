@@ -16,6 +16,8 @@
 #pragma once
 
 #include <chrono>
+#include <cstdint>
+#include <map>
 #include <memory>
 #include <optional>
 #include <string>
@@ -68,6 +70,9 @@ class VerificationRunner {
   // status.verification_progress while one runs: kept fresh views and the target.
   std::optional<std::pair<int, int>> ProgressLocked() const;
   const std::vector<protocol::VerificationSummary>& trend() const { return trend_; }
+  // status.counters.verifications: the verifications that ended since the daemon started, by
+  // verdict ("undecided" when it could not decide); the restored trend is not counted.
+  const std::map<std::string, uint64_t>& CountsLocked() const { return counts_; }
 
  private:
   // Ends the one in progress: `summary` becomes the latest (and, when it decided, a trend
@@ -84,6 +89,7 @@ class VerificationRunner {
   std::string trigger_;                                  // "request" or "periodic" while one runs
   std::chrono::steady_clock::time_point last_{};
   std::vector<protocol::VerificationSummary> trend_;  // summaries, oldest first
+  std::map<std::string, uint64_t> counts_;            // see CountsLocked
 };
 
 }  // namespace calibd

@@ -2,10 +2,11 @@
 // session; a frame no camera should deliver is refused with its reason; a frame of the
 // session's size feeds the scheduler (a board-less one is a `view` event, rejected no_board);
 // frames of another size are counted and named in the snapshot, until one of the session's
-// size comes; reset drops the session.
+// size comes; reset drops the session but not the daemon's totals; every frame is timed.
 #include "daemon/capture_pipeline.h"
 
 #include <condition_variable>
+#include <map>
 #include <mutex>
 #include <string>
 #include <vector>
@@ -111,6 +112,49 @@ TEST_F(CapturePipelineTest,
   EXPECT_TRUE(pipeline_->ResetLocked(&error)) << error;
   EXPECT_FALSE(pipeline_->SnapshotLocked().guidance);
   EXPECT_EQ(pipeline_->NumKeptLocked(), 0);
+}
+
+// status.counters' views and camera.latency: the rejections the session's scheduler counts
+// are added to the daemon's totals, which a reset (a new session) does not lower; every frame
+// handed over is timed, refused and unwanted ones included.
+TEST_F(CapturePipelineTest, TheTotalsFollowTheSessionsCountsAndOutliveAReset) {
+  {
+    std::lock_guard lock(mu_);
+    EXPECT_FALSE(pipeline_->LatencyLocked().has_value()) << "no frame yet";
+  }
+  host_.use = CapturePipeline::Use::kCapture;
+  for (uint64_t id = 1; id <= 3; ++id) EXPECT_EQ(pipeline_->Process(GrayFrame(id, 320, 240)), "");
+  std::map<std::string, int> session;
+  {
+    std::lock_guard lock(mu_);
+    session = pipeline_->SnapshotLocked().guidance->rejected;
+    EXPECT_EQ(pipeline_->ViewsKeptTotalLocked(), 0u);
+    const auto& totals = pipeline_->ViewsRejectedTotalLocked();
+    int counted = 0;
+    for (const auto& [reason, n] : session) {
+      const auto it = totals.find(reason);
+      EXPECT_EQ(it == totals.end() ? 0 : static_cast<int>(it->second), n) << reason;
+      counted += n;
+    }
+    EXPECT_EQ(counted, 3) << "each board-less frame is rejected once";
+    std::string error;
+    ASSERT_TRUE(pipeline_->ResetLocked(&error)) << error;
+  }
+  EXPECT_EQ(pipeline_->Process(GrayFrame(4, 320, 240)), "");
+  Frame empty;
+  empty.pixel_format = PixelFormat::kMono8;
+  EXPECT_FALSE(pipeline_->Process(empty).empty());
+  host_.use = CapturePipeline::Use::kNone;
+  EXPECT_EQ(pipeline_->Process(GrayFrame(5, 320, 240)), "");
+  std::lock_guard lock(mu_);
+  EXPECT_EQ(pipeline_->SnapshotLocked().guidance->frames_seen, 1) << "a new session";
+  EXPECT_EQ(pipeline_->ViewsRejectedTotalLocked().at("no_board"), 4u);
+  const auto latency = pipeline_->LatencyLocked();
+  ASSERT_TRUE(latency.has_value());
+  EXPECT_EQ(latency->samples, 6);
+  EXPECT_EQ(latency->frames, 6u);
+  EXPECT_GE(latency->max_ms.value(), latency->p50_ms.value());
+  EXPECT_GT(latency->total_ms.value(), 0.0);
 }
 
 TEST_F(CapturePipelineTest, VerificationFramesGoToTheHost) {

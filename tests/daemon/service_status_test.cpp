@@ -22,9 +22,10 @@ TEST(ServiceStatusTest, TheStatusOfAFreshServiceHasEveryFieldAndNoOptionalOne) {
   in.capture.target = 12;
   const json s = BuildStatus(in);
   for (const char* key : {"state", "state_since", "camera", "capture", "optimizer", "result",
-                          "active", "history", "verification"}) {
+                          "active", "history", "verification", "counters"}) {
     EXPECT_TRUE(s.contains(key)) << key;
   }
+  EXPECT_FALSE(s["camera"].contains("latency")) << "no frame processed yet";
   EXPECT_FALSE(s.contains("error"));  // an ok reply reserves it
   EXPECT_FALSE(s.contains("failure"));
   EXPECT_FALSE(s.contains("verification_progress"));
@@ -70,6 +71,77 @@ TEST(ServiceStatusTest, OptionalFieldsAppearExactlyWithTheirCondition) {
   EXPECT_EQ(s["verification_progress"], json({{"kept", 2}, {"target", 5}}));
   in.state = ServiceState::kIdle;  // failure only in state failed
   EXPECT_FALSE(json(BuildStatus(in)).contains("failure"));
+}
+
+// Prometheus needs every series from the start: each map of status.counters has all its
+// keys, 0 until counted, and what was counted comes through (an unknown key included).
+TEST(ServiceStatusTest, CountersHaveEveryKeyFromTheStartAndCarryWhatWasCounted) {
+  StatusInputs in;
+  json c = json(BuildStatus(in))["counters"];
+  EXPECT_EQ(c["views_kept"], 0);
+  EXPECT_EQ(c["activations"], 0);
+  EXPECT_EQ(c["views_rejected"], json({{"blurred", 0},
+                                       {"border", 0},
+                                       {"detection_failed", 0},
+                                       {"duplicate", 0},
+                                       {"moving", 0},
+                                       {"no_board", 0}}));
+  EXPECT_EQ(c["calibrations"], json({{"cancelled", 0}, {"fail", 0}, {"failed", 0}, {"pass", 0}}));
+  EXPECT_EQ(c["verifications"],
+            json({{"degraded", 0}, {"drifted", 0}, {"ok", 0}, {"undecided", 0}}));
+
+  in.counters.views_kept = 7;
+  in.counters.views_rejected = {{"moving", 40}};
+  in.counters.calibrations = {{"pass", 2}, {"cancelled", 1}};
+  in.counters.activations = 2;
+  in.counters.verifications = {{"undecided", 3}, {"a newer verdict", 1}};
+  c = json(BuildStatus(in))["counters"];
+  EXPECT_EQ(c["views_kept"], 7);
+  EXPECT_EQ(c["views_rejected"]["moving"], 40);
+  EXPECT_EQ(c["views_rejected"]["blurred"], 0);
+  EXPECT_EQ(c["calibrations"]["pass"], 2);
+  EXPECT_EQ(c["calibrations"]["cancelled"], 1);
+  EXPECT_EQ(c["calibrations"]["failed"], 0);
+  EXPECT_EQ(c["activations"], 2);
+  EXPECT_EQ(c["verifications"]["undecided"], 3);
+  EXPECT_EQ(c["verifications"]["a newer verdict"], 1);
+  EXPECT_EQ(c["verifications"]["ok"], 0);
+}
+
+TEST(ServiceStatusTest, FrameLatencyIsTheNearestRankQuantilesOfTheWindow) {
+  EXPECT_FALSE(FrameLatencyOf({}, 0, 0.0).has_value());
+  // 1..100 ms, not in order: the median is the 50th value, the 99th percentile the 99th.
+  std::vector<double> window;
+  for (int i = 1; i <= 100; ++i) window.push_back((i * 37) % 100 + 1);  // 37 is prime to 100
+  const auto l = FrameLatencyOf(window, 1234, 5678.5);
+  ASSERT_TRUE(l.has_value());
+  EXPECT_EQ(l->samples, 100);
+  EXPECT_EQ(l->p50_ms, 50.0);
+  EXPECT_EQ(l->p99_ms, 99.0);
+  EXPECT_EQ(l->max_ms, 100.0);
+  EXPECT_EQ(l->frames, 1234u);
+  EXPECT_EQ(l->total_ms, 5678.5);
+  // One frame: every figure is that frame's.
+  const auto one = FrameLatencyOf({3.25}, 1, 3.25);
+  EXPECT_EQ(one->p50_ms, 3.25);
+  EXPECT_EQ(one->p99_ms, 3.25);
+  EXPECT_EQ(one->max_ms, 3.25);
+  // 300 frames, one slow: the median and p99 do not see it (3 frames above p99's rank), the
+  // maximum does.
+  std::vector<double> mostly_fast(300, 2.0);
+  mostly_fast[123] = 80.0;
+  const auto slow = FrameLatencyOf(mostly_fast, 300, 678.0);
+  EXPECT_EQ(slow->p99_ms, 2.0);
+  EXPECT_EQ(slow->max_ms, 80.0);
+
+  StatusInputs in;
+  in.latency = one;
+  EXPECT_EQ(json(BuildStatus(in))["camera"]["latency"], json({{"samples", 1},
+                                                              {"p50_ms", 3.25},
+                                                              {"p99_ms", 3.25},
+                                                              {"max_ms", 3.25},
+                                                              {"frames", 1},
+                                                              {"total_ms", 3.25}}));
 }
 
 TEST(ServiceStatusTest, SummariesComeFromTheTypedDocumentsMembers) {
