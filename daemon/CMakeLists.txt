@@ -11,6 +11,7 @@ add_library(calibd_daemon STATIC
   control_server.cpp
   http_server.cpp
   live_view.cpp
+  metrics.cpp
   request_thread.cpp
   run_command.cpp
   service_events.cpp

@@ -6,6 +6,7 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
   config_test
   daemon_request_corpus_test
   live_view_test
+  metrics_test
   request_thread_test
   service_status_test
   state_file_corpus_test
