@@ -257,11 +257,11 @@ struct HttpServer::Impl {
   static void FreeEvents(void*) {}
 
   MHD_Result Queue(MHD_Connection* connection, unsigned status, const std::string& body,
-                   const char* allow = nullptr) {
+                   const char* allow = nullptr, const char* content_type = "application/json") {
     MHD_Response* r = MHD_create_response_from_buffer(body.size(), const_cast<char*>(body.data()),
                                                       MHD_RESPMEM_MUST_COPY);
     if (r == nullptr) return MHD_NO;
-    MHD_add_response_header(r, "Content-Type", "application/json");
+    MHD_add_response_header(r, "Content-Type", content_type);
     MHD_add_response_header(r, "Cache-Control", "no-store");
     MHD_add_response_header(r, "X-Content-Type-Options", "nosniff");
     MHD_add_response_header(r, "Content-Security-Policy", "default-src 'none'");
@@ -385,6 +385,13 @@ struct HttpServer::Impl {
       if (verb != "GET") return Queue(connection, MHD_HTTP_METHOD_NOT_ALLOWED, "{}", "GET");
       return QueuePage(connection);
     }
+    if (verb == "GET" && options.resources) {
+      HttpResource resource;
+      if (options.resources(path, &resource)) {
+        return Queue(connection, MHD_HTTP_OK, resource.body, nullptr,
+                     resource.content_type.c_str());
+      }
+    }
     if (path.rfind(kApiPrefix, 0) != 0) {
       return Queue(connection, MHD_HTTP_NOT_FOUND,
                    ToControlReplyLine(HttpError(ControlErrorCode::kUnknownCmd,
@@ -392,10 +399,6 @@ struct HttpServer::Impl {
                                       "null"));
     }
     const std::string name = path.substr(sizeof(kApiPrefix) - 1);
-    if (verb == "GET" && options.resources) {
-      std::string body;
-      if (options.resources(path, &body)) return Queue(connection, MHD_HTTP_OK, body);
-    }
     if (name == "events") {
       if (verb != "GET") return Queue(connection, MHD_HTTP_METHOD_NOT_ALLOWED, "{}", "GET");
       return StartEvents(connection, &e);

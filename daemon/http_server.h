@@ -8,6 +8,7 @@
 //   GET  /api/events      the event stream (Server-Sent Events): every event the control
 //                         socket's subscribers get, as "event: <kind>" and "data: <json>"
 //   GET  /api/live        the live view (HttpServerOptions::resources; daemon/live_view.h)
+//   GET  /metrics         Prometheus metrics (HttpServerOptions::resources; daemon/metrics.h)
 //   GET  /                the operator's page (HttpServerOptions::page_html), with a
 //                         Content-Security-Policy that allows only its own script and style
 //                         (a nonce drawn per response) and connections to this server
@@ -17,6 +18,9 @@
 // error's code (bad_argument 400, permission_denied 403, unknown_cmd 404, invalid_state 409,
 // internal 500). A path outside the API is 404; a read command POSTed or an action fetched
 // with GET is 405 (with Allow).
+//
+// A resource (HttpServerOptions::resources) is any other GET path the daemon serves, with
+// the content type it names; read-only, so open as the read commands are.
 //
 // Access: reading is open to whoever reaches the address; an action needs
 // "Authorization: Bearer <token>" (compared in constant time), else 403 and nothing changes.
@@ -64,6 +68,12 @@ bool ParseHttpListenAddress(const std::string& text, HttpListenAddress* address,
 // nonces. "" with *error when the kernel gives none.
 std::string RandomHex(size_t num_bytes, std::string* error);
 
+// What a resource answers (HttpServerOptions::resources): 200 with this body and type.
+struct HttpResource {
+  std::string body;
+  std::string content_type = "application/json";
+};
+
 struct HttpServerOptions {
   std::string listen = "127.0.0.1:8090";
   // What an action's Authorization header must carry. >= 16 characters.
@@ -86,9 +96,11 @@ struct HttpServerOptions {
   // The page served at GET /, each "{{NONCE}}" replaced by the response's nonce; empty = no
   // page (404).
   std::string page_html;
-  // Other GET paths (the live view, /api/live): false when it does not serve `path`, else
-  // the JSON body. Called on the polling thread: must be quick.
-  std::function<bool(const std::string& path, std::string* body)> resources;
+  // Other GET paths (the live view /api/live, the metrics /metrics): false when it does not
+  // serve `path`, else fills *resource (its content type preset to JSON). Asked before the
+  // API's own paths, with the path as sent (without the query). Called on the polling
+  // thread: must be quick.
+  std::function<bool(const std::string& path, HttpResource* resource)> resources;
 
   std::vector<std::string> Validate() const;
 };

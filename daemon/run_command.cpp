@@ -52,6 +52,7 @@
 #include "daemon/config.h"
 #include "daemon/control_server.h"
 #include "daemon/http_server.h"
+#include "daemon/metrics.h"
 #include "daemon/operator_page.h"
 #include "daemon/run_command.h"
 #include "daemon/systemd_integration.h"
@@ -368,9 +369,16 @@ std::unique_ptr<HttpServer> StartHttp(const Config& config, CalibrationService* 
   o.max_subscribers = static_cast<size_t>(config.http.max_subscribers);
   o.connection_timeout_s = config.http.connection_timeout_s;
   o.page_html = OperatorPageHtml();
-  o.resources = [svc](const std::string& path, std::string* body) {
+  o.resources = [svc](const std::string& path, HttpResource* resource) {
+    if (path == "/metrics") {  // read-only, open as GET /api/status
+      resource->content_type = kPrometheusContentType;
+      MetricsContext context;  // now
+      context.version = CALIBD_VERSION;
+      resource->body = PrometheusExposition(svc->TypedStatus(), context);
+      return true;
+    }
     if (path != "/api/live") return false;
-    *body = svc->LiveViewJson();
+    resource->body = svc->LiveViewJson();
     return true;
   };
   auto http = HttpServer::Start(

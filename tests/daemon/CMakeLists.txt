@@ -21,6 +21,7 @@ calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD T
   daemon_e2e_test
   http_request_corpus_test
   http_server_test
+  metrics_e2e_test
   run_command_test
   state_store_crash_test
   systemd_integration_test

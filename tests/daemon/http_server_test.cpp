@@ -268,6 +268,44 @@ TEST_F(HttpServerTest, ThePageGetsAFreshNonceAndAPolicyThatAllowsOnlyIt) {
   EXPECT_EQ(Request(server_->port(), "POST", "/", "", Auth()).status, 405);
 }
 
+// Resources (the live view, the metrics) are served with the type they name, inside the API
+// or outside it, to GET only and without the token; a path they decline is the server's.
+TEST_F(HttpServerTest, AResourceIsServedWithItsContentType) {
+  EXPECT_EQ(Request(server_->port(), "GET", "/metrics").status, 404) << "no resources configured";
+  server_.reset();
+  HttpServerOptions o;
+  std::vector<std::string> asked;
+  o.resources = [&asked](const std::string& path, HttpResource* resource) {
+    asked.push_back(path);
+    if (path == "/metrics") {
+      resource->content_type = "text/plain; version=0.0.4; charset=utf-8";
+      resource->body = "calibd_up 1\n";
+      return true;
+    }
+    if (path != "/api/live") return false;
+    resource->body = "{\"seq\":3}";
+    return true;
+  };
+  StartServer(o);
+  const uint16_t port = server_->port();
+  Response r = Request(port, "GET", "/metrics?ignored=1");
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_THAT(r.headers, HasSubstr("Content-Type: text/plain; version=0.0.4; charset=utf-8"));
+  EXPECT_EQ(r.body, "calibd_up 1\n");
+  r = Request(port, "GET", "/api/live");
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_THAT(r.headers, HasSubstr("Content-Type: application/json"));
+  EXPECT_EQ(r.body, "{\"seq\":3}");
+  // Declined: the API's own paths go on as before.
+  r = Request(port, "GET", "/api/status");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(json::parse(r.body)["command"], "status");
+  EXPECT_EQ(Request(port, "GET", "/nothing").status, 404);
+  EXPECT_EQ(Request(port, "POST", "/metrics", "", Auth()).status, 404) << "GET only";
+  server_.reset();  // the callback's last call is over
+  EXPECT_EQ(asked, (std::vector<std::string>{"/metrics", "/api/live", "/api/status", "/nothing"}));
+}
+
 TEST_F(HttpServerTest, HostileClientsAreRefusedAndTheServerGoesOn) {
   const uint16_t port = server_->port();
   // A 10 MB header.

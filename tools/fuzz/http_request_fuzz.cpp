@@ -40,9 +40,14 @@ HttpServer& Server() {
     o.token = kToken;
     o.connection_timeout_s = 1;
     o.page_html = "<script nonce=\"{{NONCE}}\"></script>";
-    o.resources = [](const std::string& path, std::string* body) {
+    o.resources = [](const std::string& path, HttpResource* resource) {
+      if (path == "/metrics") {
+        resource->content_type = "text/plain; version=0.0.4; charset=utf-8";
+        resource->body = "calibd_up 1\n";
+        return true;
+      }
       if (path != "/api/live") return false;
-      *body = "{\"seq\":0}";
+      resource->body = "{\"seq\":0}";
       return true;
     };
     std::string error;
