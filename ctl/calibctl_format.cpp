@@ -493,6 +493,21 @@ std::string FormatStatus(const json& status_json) {
     out += Line("history",
                 Count(status.history) + " calibrations activated (the active one included)");
   }
+  if (status.mqtt) {
+    const protocol::MqttStatus& m = *status.mqtt;
+    std::string text =
+        Text(m.broker) + (m.connected && *m.connected ? ", connected" : ", NOT CONNECTED") +
+        ", topics " + Text(m.topic_prefix) + "/...; " + Count(m.published) + " published";
+    if (m.status_dropped && *m.status_dropped > 0) {
+      text += ", " + Count(m.status_dropped) + " statuses dropped";
+    }
+    if (m.events_dropped && *m.events_dropped > 0) {
+      text += ", " + Count(m.events_dropped) + " EVENTS DROPPED";
+    }
+    if (m.queued && *m.queued > 0) text += ", " + Count(m.queued) + " waiting";
+    out += Line("mqtt", text);
+    if (m.last_error && !(m.connected && *m.connected)) out += Line("  problem", *m.last_error);
+  }
   return out;
 }
 

@@ -1,6 +1,6 @@
 # daemon: `calibd run`, the long-running service for one camera. The only layer that owns
 # threads, sockets, the state directory, logging and systemd notification. spdlog,
-# libsystemd and libmicrohttpd are used by .cpp files only (PRIVATE).
+# libsystemd, libmicrohttpd and libmosquitto are used by .cpp files only (PRIVATE).
 add_library(calibd_daemon STATIC
   acquisition.cpp
   assess_worker.cpp
@@ -11,6 +11,8 @@ add_library(calibd_daemon STATIC
   control_server.cpp
   http_server.cpp
   live_view.cpp
+  mqtt_publisher.cpp
+  mqtt_telemetry.cpp
   request_thread.cpp
   run_command.cpp
   service_events.cpp
@@ -32,5 +34,5 @@ target_include_directories(calibd_operator_page PRIVATE ${PROJECT_SOURCE_DIR})
 target_compile_options(calibd_daemon PRIVATE ${CALIBD_WARNINGS})
 target_link_libraries(calibd_daemon PUBLIC calibd_core calibd_drivers calibd_protocol calibd_runtime
                       PRIVATE spdlog::spdlog PkgConfig::SYSTEMD PkgConfig::MICROHTTPD
-                              calibd_operator_page)
+                              PkgConfig::MOSQUITTO calibd_operator_page)
 target_compile_definitions(calibd_daemon PRIVATE CALIBD_VERSION="${PROJECT_VERSION}")

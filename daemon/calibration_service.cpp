@@ -257,6 +257,7 @@ protocol::Status CalibrationService::StatusLocked() const {
   if (state_ == ServiceState::kVerifying)
     in.verification_progress = verification_->ProgressLocked();
   in.http = http_;
+  if (mqtt_status_) in.mqtt = mqtt_status_();
   return BuildStatus(in);
 }
 
@@ -269,6 +270,11 @@ std::string CalibrationService::LiveViewJson() {
 void CalibrationService::SetHttpStatus(protocol::HttpStatus http) {
   std::lock_guard lock(mu_);
   http_ = std::move(http);
+}
+
+void CalibrationService::SetMqttStatusSource(std::function<protocol::MqttStatus()> source) {
+  std::lock_guard lock(mu_);
+  mqtt_status_ = std::move(source);
 }
 
 protocol::Status CalibrationService::TypedStatus() const {
@@ -672,7 +678,8 @@ json CalibrationService::Save(const ControlRequest& request) {
   if (!id) return Error(request, ControlErrorCode::kInternal, error);
   if (!error.empty()) spdlog::warn("state: {}", error);  // the activation stands
   spdlog::info("activated calibration {} (RMS {} px)", *id, candidate->rms_px);
-  events_.Queue("result", ResultEventData(*candidate, *id));
+  events_.Queue("result",
+                ResultEventData(*candidate, *id, active_ ? active_->activated_at : std::string()));
   return OkReply(request.id, {{"active",
                                {{"id", *id},
                                 {"activated_at", active_ ? active_->activated_at : ""},

@@ -170,6 +170,10 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   // The HTTP server's page and token file, shown in status (daemon/run_command.cpp, once it
   // listens).
   void SetHttpStatus(protocol::HttpStatus http);
+  // The MQTT client's figures, shown in status: called under the service's lock, so it may
+  // take only a leaf lock (MqttPublisher::stats()). Set before Start(), cleared before the
+  // client goes.
+  void SetMqttStatusSource(std::function<protocol::MqttStatus()> source);
   // The operator page's live view (daemon/live_view.h): the latest frame as JSON; marks it
   // watched, so that frames are offered for the next 2 s. Any thread.
   std::string LiveViewJson();
@@ -226,8 +230,9 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   std::shared_ptr<const CalibrationDocument> candidate_;  // the latest result, null when none
   std::shared_ptr<const CalibrationDocument> active_;     // the store's Active()
   int history_size_ = 0;
-  std::optional<protocol::HttpStatus> http_;  // guarded by mu_
-  LiveView live_;                             // its own lock
+  std::optional<protocol::HttpStatus> http_;           // guarded by mu_
+  std::function<protocol::MqttStatus()> mqtt_status_;  // guarded by mu_
+  LiveView live_;                                      // its own lock
 
   // The pieces (declared after what they refer to; destroyed before it).
   std::unique_ptr<CapturePipeline> pipeline_;         // state under mu_

@@ -551,11 +551,36 @@ std::vector<std::string> ParseCaptureOptions(const json& capture,
   return errors;
 }
 
+// The configuration file's name without its extension, as a topic level: MQTT's wildcards
+// and separators, control characters and spaces become '_' ("/etc/calibd/cam0.json": "cam0").
+static std::string InstanceName(const std::string& path) {
+  std::string stem = fs::path(path).stem().string();
+  if (stem.empty()) return "calibd";
+  for (char& ch : stem) {
+    if (ch == '+' || ch == '#' || ch == '/' || static_cast<unsigned char>(ch) <= 32) ch = '_';
+  }
+  return stem;
+}
+
+std::string MqttTopicPrefixProblem(const std::string& prefix) {
+  if (prefix.empty()) return "must not be empty";
+  if (prefix.size() > 200) return "must be at most 200 bytes";
+  if (prefix.front() == '/' || prefix.back() == '/') return "must not begin or end with '/'";
+  if (prefix.find("//") != std::string::npos) return "must not have an empty level ('//')";
+  for (const char ch : prefix) {
+    if (ch == '+' || ch == '#') return "must not hold the wildcards '+' or '#'";
+    if (static_cast<unsigned char>(ch) < 32 || ch == 127) return "must not hold control characters";
+  }
+  if (prefix.front() == '$') return "must not begin with '$' (the broker's own topics)";
+  return "";
+}
+
 ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
                              const std::string& base_dir) {
   ConfigLoadResult result;
   Config& c = result.config;
   c.camera.replay.pacing = ReplaySourceOptions::Pacing::kFixedRate;
+  c.instance = InstanceName(name);
   Errors errors;
   const json root = ParseJson(text, name, &errors);
   if (!errors.list().empty() && root.is_null()) {
@@ -568,7 +593,7 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   }
   const Section top(root, "", &errors);
   top.CheckKeys({"camera", "board", "capture", "calibration", "control", "state_dir", "state",
-                 "log", "verify", "http"});
+                 "log", "verify", "http", "mqtt"});
 
   top.Required("camera");
   if (const json* camera = top.Object("camera")) {
@@ -780,6 +805,95 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
                    }}});
   }
 
+  if (const json* mqtt = top.Object("mqtt")) {
+    const Section s(*mqtt, "mqtt", &errors);
+    MqttConfig& m = c.mqtt;
+    s.ReadFields(
+        &m, {}, {"host"},
+        {{"host",
+          [&] {
+            // A name or an address, no scheme or port ("tcp://" and ":1883" belong elsewhere).
+            const bool ok = !m.host.empty() && m.host.size() <= 253 &&
+                            m.host.find_first_of(" /:@\t\r\n") == std::string::npos;
+            s.Check(ok, "host", "must be a host name or an IPv4 address, without a scheme or port");
+            return ok;
+          }},
+         {"port",
+          [&] {
+            s.Check(m.port >= 1 && m.port <= 65535, "port", "must be in [1, 65535]");
+            return true;
+          }},
+         {"client_id",
+          [&] {
+            // MQTT 3.1.1 allows 23 bytes at least; brokers take longer ones, but not control
+            // characters.
+            const bool ok = !m.client_id.empty() && m.client_id.size() <= 128 &&
+                            std::none_of(m.client_id.begin(), m.client_id.end(), [](char ch) {
+                              return static_cast<unsigned char>(ch) < 32;
+                            });
+            s.Check(ok, "client_id", "must be 1 to 128 printable characters");
+            return ok;
+          }},
+         {"topic_prefix",
+          [&] {
+            const std::string why = MqttTopicPrefixProblem(m.topic_prefix);
+            s.Check(why.empty(), "topic_prefix", why);
+            return why.empty();
+          }},
+         {"password_file",
+          [&] {
+            m.password_file = Resolve(m.password_file, base_dir);
+            return true;
+          }},
+         {"tls",
+          [&] {
+            m.tls.ca_file = m.tls.ca_file.empty() ? "" : Resolve(m.tls.ca_file, base_dir);
+            m.tls.cert_file = m.tls.cert_file.empty() ? "" : Resolve(m.tls.cert_file, base_dir);
+            m.tls.key_file = m.tls.key_file.empty() ? "" : Resolve(m.tls.key_file, base_dir);
+            bool ok = true;
+            if (m.tls.ca_file.empty()) {
+              errors.Add("mqtt.tls.ca_file",
+                         "mqtt.tls.ca_file: required key missing (TLS needs "
+                         "the broker's certificate authority)");
+              ok = false;
+            }
+            if (m.tls.cert_file.empty() != m.tls.key_file.empty()) {
+              const char* missing = m.tls.cert_file.empty() ? "cert_file" : "key_file";
+              errors.Add(std::string("mqtt.tls.") + missing,
+                         std::string("mqtt.tls.") + missing + ": required with mqtt.tls." +
+                             (m.tls.cert_file.empty() ? "key_file" : "cert_file") +
+                             " (a client certificate and its key go together)");
+              ok = false;
+            }
+            return ok;
+          }},
+         {"keepalive_s",
+          [&] {
+            s.Check(m.keepalive_s >= 5 && m.keepalive_s <= 3600, "keepalive_s",
+                    "must be in [5, 3600]");
+            return true;
+          }},
+         {"qos",
+          [&] {
+            s.Check(m.qos >= 0 && m.qos <= 2, "qos", "must be 0, 1 or 2");
+            return true;
+          }},
+         {"status_every_s", [&] {
+            s.Check(m.status_every_s >= 1.0 && m.status_every_s <= 3600.0, "status_every_s",
+                    "must be in [1, 3600]");
+            return true;
+          }}});
+    if (s.Has("username") != s.Has("password_file")) {
+      const char* given = s.Has("username") ? "username" : "password_file";
+      const char* missing = s.Has("username") ? "password_file" : "username";
+      errors.Add(std::string("mqtt.") + missing,
+                 std::string("mqtt.") + missing + ": required with mqtt." + given);
+    }
+    // The defaults name the instance, so that four daemons on one broker do not collide.
+    if (m.client_id.empty()) m.client_id = "calibd-" + c.instance;
+    if (m.topic_prefix.empty()) m.topic_prefix = "calibd/" + c.instance;
+  }
+
   result.errors = std::move(errors.list());
   return result;
 }
@@ -849,6 +963,10 @@ json ConfigToJson(const Config& c) {
               {"log", WriteFields(c.log)},
               {"verify", WriteFields(c.verify)}};
   if (!c.http.listen.empty()) out["http"] = WriteFields(c.http);  // absent: off
+  if (!c.mqtt.host.empty()) {
+    out["mqtt"] = WriteFields(c.mqtt);
+    if (c.mqtt.tls.ca_file.empty()) out["mqtt"].erase("tls");
+  }
   return out;
 }
 

@@ -122,6 +122,47 @@ struct HttpConfig {
 CALIBD_FIELDS(HttpConfig, listen, max_connections, max_connections_per_address, max_subscribers,
               connection_timeout_s)
 
+// MQTT publishing to the site's broker (daemon/mqtt_publisher.h): off unless `mqtt.host` is
+// given. Topics under topic_prefix (README "MQTT"); the broker's last will marks the daemon
+// offline when it dies.
+struct MqttTlsConfig {
+  // PEM files (absolute after resolution). ca_file is required for TLS; cert_file and key_file
+  // (a client certificate) go together.
+  std::string ca_file;
+  std::string cert_file;
+  std::string key_file;
+};
+CALIBD_FIELDS(MqttTlsConfig, ca_file, cert_file, key_file)
+
+struct MqttConfig {
+  // The broker: a host name or a numeric address; empty = off.
+  std::string host;
+  int port = 1883;  // in [1, 65535]
+  // The MQTT client id; empty = "calibd-<instance>" (the config file's name without .json).
+  std::string client_id;
+  // Every topic's prefix, without a trailing '/' and without '+' or '#'; empty =
+  // "calibd/<instance>".
+  std::string topic_prefix;
+  // Credentials: the user name, and a file holding the password (its first line; absolute
+  // after resolution). Both or neither.
+  std::string username;
+  std::string password_file;
+  // TLS when tls.ca_file is given.
+  MqttTlsConfig tls;
+  // The MQTT keep-alive, s, in [5, 3600]: the broker declares the daemon offline (its last
+  // will) after 1.5 of these without a packet.
+  int keepalive_s = 30;
+  // The QoS of every message, 0, 1 or 2.
+  int qos = 1;
+  // <prefix>/status every this many seconds, in [1, 3600].
+  double status_every_s = 10.0;
+  // Accept commands on <prefix>/cmd (replies on <prefix>/reply): the broker's ACLs are then
+  // the access control. Off by default.
+  bool commands = false;
+};
+CALIBD_FIELDS(MqttConfig, host, port, client_id, topic_prefix, username, password_file, tls,
+              keepalive_s, qos, status_every_s, commands)
+
 struct Config {
   CameraConfig camera;
   BoardSpec board;
@@ -139,6 +180,10 @@ struct Config {
   LogConfig log;
   VerifyConfig verify;
   HttpConfig http;
+  MqttConfig mqtt;
+  // The instance's name: the configuration file's name without its extension (calibd@cam0
+  // reads cam0.json: "cam0"), for MQTT's defaults. "calibd" when unknown.
+  std::string instance = "calibd";
 };
 
 struct ConfigLoadResult {
@@ -160,6 +205,10 @@ ConfigLoadResult LoadConfig(const std::string& path);
 // paths (empty = leave them as written).
 ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
                              const std::string& base_dir);
+
+// "" when `prefix` can begin every topic the daemon publishes (mqtt.topic_prefix), else the
+// rule it breaks.
+std::string MqttTopicPrefixProblem(const std::string& prefix);
 
 // 0 when `errors` is empty, else kExitConfigError.
 int ConfigExitStatus(const std::vector<std::string>& errors);

@@ -38,6 +38,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <functional>
 #include <memory>
 #include <set>
@@ -52,6 +53,8 @@
 #include "daemon/config.h"
 #include "daemon/control_server.h"
 #include "daemon/http_server.h"
+#include "daemon/mqtt_publisher.h"
+#include "daemon/mqtt_telemetry.h"
 #include "daemon/operator_page.h"
 #include "daemon/run_command.h"
 #include "daemon/systemd_integration.h"
@@ -175,6 +178,9 @@ std::string ExistingAncestor(const std::string& path, struct stat* st, int* erro
 // that only an edit of the configuration (or of the file system it names) can fix, so they
 // are configuration errors (exit 78) rather than failures a restart may cure. Root passes
 // every access() check, as it passes the real operations.
+// A password file or a PEM file (a certificate chain) is a few KiB.
+constexpr off_t kMaxMqttFileBytes = 1 << 20;
+
 std::vector<std::string> CheckConfiguredPaths(const Config& config, bool socket_inherited) {
   std::vector<std::string> errors;
   // state_dir: a writable directory, or one that can be created (StateStore::Open creates it
@@ -221,7 +227,68 @@ std::vector<std::string> CheckConfiguredPaths(const Config& config, bool socket_
                        ", not a socket; it is left alone (remove it or choose another path)");
     }
   }
+  // mqtt's files: read at start (the password) or by the TLS library at each connection, so a
+  // missing one would otherwise show only as a broker that never connects.
+  if (!config.mqtt.host.empty()) {
+    const MqttConfig& m = config.mqtt;
+    const std::pair<const char*, const std::string*> files[] = {
+        {"mqtt.password_file", &m.password_file},
+        {"mqtt.tls.ca_file", &m.tls.ca_file},
+        {"mqtt.tls.cert_file", &m.tls.cert_file},
+        {"mqtt.tls.key_file", &m.tls.key_file}};
+    for (const auto& [name, path] : files) {
+      if (path->empty()) continue;
+      const std::string key = std::string(name) + " = \"" + *path + "\": ";
+      struct stat st {};
+      if (::stat(path->c_str(), &st) != 0) {
+        errors.push_back(key + "cannot be used: " + std::strerror(errno));
+      } else if (!S_ISREG(st.st_mode)) {
+        errors.push_back(key + "is " + FileKind(st) + ", not a regular file");
+      } else if (::access(path->c_str(), R_OK) != 0) {
+        errors.push_back(key + "cannot be read: " + std::strerror(errno));
+      } else if (st.st_size > kMaxMqttFileBytes) {
+        errors.push_back(key + std::to_string(st.st_size) + " bytes, at most " +
+                         std::to_string(kMaxMqttFileBytes) + " allowed");
+      }
+    }
+  }
   return errors;
+}
+
+// The MQTT client in front of the service, and the telemetry that feeds it. The password is
+// the first line of mqtt.password_file (checked by CheckConfiguredPaths). nullptr with
+// *error when the file cannot be read after all.
+std::unique_ptr<MqttPublisher> StartMqtt(const Config& config, CalibrationService* svc,
+                                         std::string* error) {
+  const MqttConfig& m = config.mqtt;
+  MqttOptions o;
+  o.host = m.host;
+  o.port = m.port;
+  o.client_id = m.client_id;
+  o.topic_prefix = m.topic_prefix;
+  o.instance = config.instance;
+  o.username = m.username;
+  if (!m.password_file.empty()) {
+    std::ifstream in(m.password_file, std::ios::binary);
+    if (!in || !std::getline(in, o.password)) {
+      *error = "mqtt.password_file = \"" + m.password_file + "\": cannot be read";
+      return nullptr;
+    }
+    if (!o.password.empty() && o.password.back() == '\r') o.password.pop_back();
+  }
+  o.tls_ca_file = m.tls.ca_file;
+  o.tls_cert_file = m.tls.cert_file;
+  o.tls_key_file = m.tls.key_file;
+  o.keepalive_s = m.keepalive_s;
+  o.qos = m.qos;
+  o.commands = m.commands;
+  return MqttPublisher::Start(
+      o,
+      // As the control socket's: read-only requests answered at once, the others later.
+      [svc](const ControlRequest& request, MqttPublisher::Reply reply) {
+        svc->HandleRequest(request, [reply](nlohmann::json r) { reply(std::move(r)); });
+      },
+      error);
 }
 
 // The keys SIGHUP applies without a restart (config/README.md, "Reloading").
@@ -456,11 +523,13 @@ int RunRunCommand(const std::vector<std::string>& args) {
 
   std::atomic<ControlServer*> server_ptr{nullptr};
   std::atomic<HttpServer*> http_ptr{nullptr};
+  std::atomic<MqttTelemetry*> telemetry_ptr{nullptr};
   auto service = CalibrationService::Create(
       config, MakeSource(config.camera),
-      [&server_ptr, &http_ptr](const std::string& kind, const json& data) {
+      [&server_ptr, &http_ptr, &telemetry_ptr](const std::string& kind, const json& data) {
         if (ControlServer* s = server_ptr.load()) s->Publish(kind, data);
         if (HttpServer* h = http_ptr.load()) h->Publish(kind, data);
+        if (MqttTelemetry* t = telemetry_ptr.load()) t->OnEvent(kind, data);
       },
       &error);
   if (!service) {
@@ -482,6 +551,50 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server_options.idle_timeout_s = config.control.idle_timeout_s;
   server_options.daemon_version = CALIBD_VERSION;
   CalibrationService* svc = service.get();
+  // MQTT before anything can change the state, so the broker sees every change; it never
+  // waits for the broker (one that is down is retried in the background).
+  std::unique_ptr<MqttPublisher> mqtt;
+  std::unique_ptr<MqttTelemetry> telemetry;
+  // On every way out (an early return too), before the two above go: the service outlives
+  // them and must not reach them.
+  struct Detach {
+    std::atomic<MqttTelemetry*>* telemetry;
+    CalibrationService* svc;
+    ~Detach() {
+      telemetry->store(nullptr);
+      svc->SetMqttStatusSource(nullptr);
+    }
+  } detach{&telemetry_ptr, svc};
+  if (!config.mqtt.host.empty()) {
+    mqtt = StartMqtt(config, svc, &error);
+    if (!mqtt) {
+      spdlog::critical("{}", error);
+      return 1;
+    }
+    telemetry =
+        std::make_unique<MqttTelemetry>(mqtt.get(), config.mqtt.status_every_s, config.instance);
+    telemetry->Prime(svc->TypedStatus(), svc->Active().get());
+    telemetry_ptr.store(telemetry.get());
+    MqttPublisher* client = mqtt.get();
+    const std::string broker = config.mqtt.host + ":" + std::to_string(config.mqtt.port);
+    svc->SetMqttStatusSource([client, broker] {
+      const MqttPublisher::Stats s = client->stats();
+      protocol::MqttStatus m;
+      m.broker = broker;
+      m.topic_prefix = client->topic_prefix();
+      m.connected = s.connected;
+      m.connects = s.connects;
+      m.published = s.published;
+      m.status_dropped = s.periodic_dropped;
+      m.events_dropped = s.events_dropped;
+      m.queued = s.queued;
+      m.commands = s.commands;
+      if (!s.last_error.empty()) m.last_error = s.last_error;
+      return m;
+    });
+    spdlog::info("mqtt {} as {}, topics {}/... (commands {})", broker, config.mqtt.client_id,
+                 config.mqtt.topic_prefix, config.mqtt.commands ? "on" : "off");
+  }
   // HTTP first: a client of the control socket sees the page's address in its first status.
   std::unique_ptr<HttpServer> http;
   if (!config.http.listen.empty()) {
@@ -603,6 +716,10 @@ int RunRunCommand(const std::vector<std::string>& args) {
   server->Stop();
   http_ptr.store(nullptr);
   if (http) http->Stop();
+  // Last, so the broker sees the final state; then offline.
+  telemetry_ptr.store(nullptr);
+  svc->SetMqttStatusSource(nullptr);
+  if (mqtt) mqtt->Stop();
   spdlog::info("stopped in {:.2f} s",
                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   std::fflush(stdout);

@@ -65,6 +65,12 @@ protocol::ResultSummary ResultSummaryOf(const CalibrationDocument& d) {
   const CameraIntrinsics& k = d.intrinsics;
   s.intrinsics = protocol::Intrinsics{k.fx_px, k.fy_px, k.skew_px, k.cx_px, k.cy_px,
                                       k.k1,    k.k2,    k.p1,      k.p2,    k.k3};
+  if (d.uncertainty.ok) {
+    const CalibrationUncertainty& u = d.uncertainty;
+    s.intrinsics_std = protocol::Intrinsics{
+        u.StdOf("fx"), u.StdOf("fy"), u.StdOf("skew"), u.StdOf("cx"), u.StdOf("cy"),
+        u.StdOf("k1"), u.StdOf("k2"), u.StdOf("p1"),   u.StdOf("p2"), u.StdOf("k3")};
+  }
   return s;
 }
 
@@ -190,6 +196,7 @@ protocol::Status BuildStatus(const StatusInputs& in) {
     status.failure = protocol::Failure{in.failure};
   }
   status.http = in.http;
+  status.mqtt = in.mqtt;
   return status;
 }
 
@@ -250,9 +257,13 @@ protocol::ViewEvent VerificationViewEventData(const CapturedView& view, int kept
 }
 
 protocol::ResultEvent ResultEventData(const CalibrationDocument& candidate,
-                                      const std::string& activated) {
+                                      const std::string& activated,
+                                      const std::string& activated_at) {
   protocol::ResultEvent e;
-  if (!activated.empty()) e.activated = activated;
+  if (!activated.empty()) {
+    e.activated = activated;
+    e.activated_at = activated_at;
+  }
   e.result = ResultSummaryOf(candidate);
   return e;
 }

@@ -83,6 +83,7 @@ struct StatusInputs {
   std::optional<protocol::VerificationSummary> verification;
   std::optional<std::pair<int, int>> verification_progress;  // kept, target while verifying
   std::optional<protocol::HttpStatus> http;  // the HTTP server, when the daemon runs one
+  std::optional<protocol::MqttStatus> mqtt;  // the MQTT client, when the daemon runs one
 };
 
 // The status object, filled as protocol/status.h documents it (serialized once, by the caller).
@@ -115,9 +116,11 @@ protocol::ViewEvent RejectedViewEventData(uint64_t frame_id, RejectReason reason
 protocol::ViewEvent KeptViewEventData(const CapturedView& view, const CaptureGuidance& guidance);
 // A `view` event for a fresh view kept by a verification.
 protocol::ViewEvent VerificationViewEventData(const CapturedView& view, int kept_count);
-// A `result` event: a calibration finished (activated empty) or was activated.
+// A `result` event: a calibration finished (activated empty) or was activated (as the
+// calibration `activated`, at `activated_at`).
 protocol::ResultEvent ResultEventData(const CalibrationDocument& candidate,
-                                      const std::string& activated = "");
+                                      const std::string& activated = "",
+                                      const std::string& activated_at = "");
 
 // Now in UTC, ISO 8601 with milliseconds ("2026-12-13T18:15:00.123Z"): state_since,
 // finished_at, verified_at.

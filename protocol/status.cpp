@@ -190,6 +190,7 @@ void to_json(json& j, const ResultSummary& v) {
   Write(j, "verdict_reasons", v.verdict_reasons);
   Write(j, "held_out_rms_px", v.held_out_rms_px);
   Write(j, "intrinsics", v.intrinsics);
+  Write(j, "intrinsics_std", v.intrinsics_std);
 }
 
 void from_json(const json& j, ResultSummary& v) {
@@ -210,6 +211,7 @@ void from_json(const json& j, ResultSummary& v) {
   }
   Read(j, "held_out_rms_px", v.held_out_rms_px);
   Read(j, "intrinsics", v.intrinsics);
+  Read(j, "intrinsics_std", v.intrinsics_std);
 }
 
 void to_json(json& j, const ActiveSummary& v) {
@@ -282,6 +284,34 @@ void from_json(const json& j, HttpStatus& v) {
   Read(j, "token_file", v.token_file);
 }
 
+void to_json(json& j, const MqttStatus& v) {
+  j = json::object();
+  Write(j, "broker", v.broker);
+  Write(j, "topic_prefix", v.topic_prefix);
+  Write(j, "connected", v.connected);
+  Write(j, "connects", v.connects);
+  Write(j, "published", v.published);
+  Write(j, "status_dropped", v.status_dropped);
+  Write(j, "events_dropped", v.events_dropped);
+  Write(j, "queued", v.queued);
+  Write(j, "commands", v.commands);
+  Write(j, "last_error", v.last_error);
+}
+
+void from_json(const json& j, MqttStatus& v) {
+  v = {};
+  Read(j, "broker", v.broker);
+  Read(j, "topic_prefix", v.topic_prefix);
+  Read(j, "connected", v.connected);
+  Read(j, "connects", v.connects);
+  Read(j, "published", v.published);
+  Read(j, "status_dropped", v.status_dropped);
+  Read(j, "events_dropped", v.events_dropped);
+  Read(j, "queued", v.queued);
+  Read(j, "commands", v.commands);
+  Read(j, "last_error", v.last_error);
+}
+
 void to_json(json& j, const Failure& v) {
   j = json::object();
   Write(j, "message", v.message);
@@ -312,6 +342,7 @@ void to_json(json& j, const Status& v) {
   Write(j, "verification_progress", v.verification_progress);
   Write(j, "failure", v.failure);
   Write(j, "http", v.http);
+  Write(j, "mqtt", v.mqtt);
   Write(j, "error", v.error);
 }
 
@@ -330,6 +361,7 @@ void from_json(const json& j, Status& v) {
   // Any non-null "failure" says something failed, even when it cannot be read.
   if (const json* failure = Find(j, "failure")) v.failure = failure->get<Failure>();
   Read(j, "http", v.http);
+  Read(j, "mqtt", v.mqtt);
   Read(j, "error", v.error);
 }
 
@@ -396,12 +428,14 @@ void from_json(const json& j, ProgressEvent& v) {
 void to_json(json& j, const ResultEvent& v) {
   j = json::object();
   Write(j, "activated", v.activated);
+  Write(j, "activated_at", v.activated_at);
   WriteNullable(j, "result", v.result);
 }
 
 void from_json(const json& j, ResultEvent& v) {
   v = {};
   Read(j, "activated", v.activated);
+  Read(j, "activated_at", v.activated_at);
   Read(j, "result", v.result);
 }
 

@@ -137,6 +137,9 @@ struct ResultSummary {
   std::optional<std::vector<VerdictReason>> verdict_reasons;  // when the document has them
   std::optional<double> held_out_rms_px;  // when validated: leave-one-view-out RMS
   std::optional<Intrinsics> intrinsics;   // when the document has them
+  // When the uncertainty was computed: each parameter's standard deviation, in its unit (0
+  // for a parameter held fixed).
+  std::optional<Intrinsics> intrinsics_std;
 };
 
 // status.active: the active calibration in brief.
@@ -184,6 +187,20 @@ struct HttpStatus {
   std::optional<std::string> token_file;  // holds the actions' token (the daemon's group reads it)
 };
 
+// The daemon's MQTT client (config mqtt.host), when it runs one (daemon/mqtt_publisher.h).
+struct MqttStatus {
+  std::optional<std::string> broker;        // always: "host:port"
+  std::optional<std::string> topic_prefix;  // always
+  std::optional<bool> connected;            // always: connected to the broker now
+  std::optional<uint64_t> connects;         // always: connections made since the start
+  std::optional<uint64_t> published;        // always: messages handed to the broker
+  std::optional<uint64_t> status_dropped;   // always: periodic statuses replaced unsent
+  std::optional<uint64_t> events_dropped;   // always: events dropped (the queue was full)
+  std::optional<uint64_t> queued;           // always: messages waiting
+  std::optional<uint64_t> commands;         // always: command messages received
+  std::optional<std::string> last_error;    // when a connection failed or ended: why
+};
+
 struct Status {
   std::optional<std::string> state;          // always: "idle", "capturing", "calibrating",
                                              // "done", "failed", "verifying"
@@ -198,6 +215,7 @@ struct Status {
   std::optional<VerificationProgress> verification_progress;  // in state verifying
   std::optional<Failure> failure;  // in state failed, when the failure has a message
   std::optional<HttpStatus> http;  // when the daemon serves HTTP
+  std::optional<MqttStatus> mqtt;  // when the daemon publishes to a broker
   // Read from a daemon before "failure" existed (a reply reserves "error" for errors, so the
   // daemon never sets it today). Written when set.
   std::optional<std::string> error;
@@ -242,8 +260,9 @@ struct ProgressEvent {
 // "result": a calibration finished (result), or a candidate was activated (activated and
 // result).
 struct ResultEvent {
-  std::optional<std::string> activated;  // when saved: the new active calibration's id
-  std::optional<ResultSummary> result;   // nullable, always: the candidate
+  std::optional<std::string> activated;     // when saved: the new active calibration's id
+  std::optional<std::string> activated_at;  // with it: when, UTC ISO 8601
+  std::optional<ResultSummary> result;      // nullable, always: the candidate
 };
 
 // "drift": a verification finished; the payload is its VerificationSummary.
@@ -276,6 +295,8 @@ void to_json(nlohmann::json& j, const VerificationProgress& v);
 void from_json(const nlohmann::json& j, VerificationProgress& v);
 void to_json(nlohmann::json& j, const HttpStatus& v);
 void from_json(const nlohmann::json& j, HttpStatus& v);
+void to_json(nlohmann::json& j, const MqttStatus& v);
+void from_json(const nlohmann::json& j, MqttStatus& v);
 void to_json(nlohmann::json& j, const Failure& v);
 void from_json(const nlohmann::json& j, Failure& v);
 void to_json(nlohmann::json& j, const Status& v);

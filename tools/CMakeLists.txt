@@ -60,8 +60,8 @@ if(CALIBD_BUILD_FUZZ)
                          -fno-omit-frame-pointer)
   target_link_options(daemon_request_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
   target_link_libraries(daemon_request_fuzz PRIVATE calibd_core calibd_drivers spdlog::spdlog
-                        PkgConfig::SYSTEMD PkgConfig::MICROHTTPD calibd_operator_page
-                        Threads::Threads)
+                        PkgConfig::SYSTEMD PkgConfig::MICROHTTPD PkgConfig::MOSQUITTO
+                        calibd_operator_page Threads::Threads)
   # The HTTP server, fed one client's bytes over loopback (tools/fuzz/http_request_fuzz.cpp):
   #   ... && cmake --build build-fuzz --target http_request_fuzz
   add_executable(http_request_fuzz fuzz/http_request_fuzz.cpp

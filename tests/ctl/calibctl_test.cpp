@@ -191,6 +191,31 @@ TEST(CalibctlFormatTest, FailedStatusShowsTheError) {
   EXPECT_EQ(LineOf(FormatStatus(status), "error"), "error      5");
 }
 
+TEST(CalibctlFormatTest, StatusShowsTheMqttConnectionWhenThereIsOne) {
+  json status = CannedStatus();
+  EXPECT_EQ(LineOf(FormatStatus(status), "mqtt"), "");
+  status["mqtt"] = {{"broker", "broker.plant:1883"},
+                    {"topic_prefix", "plant/cam0"},
+                    {"connected", true},
+                    {"connects", 1},
+                    {"published", 120},
+                    {"status_dropped", 0},
+                    {"events_dropped", 0},
+                    {"queued", 0},
+                    {"commands", 0}};
+  EXPECT_EQ(LineOf(FormatStatus(status), "mqtt"),
+            "mqtt       broker.plant:1883, connected, topics plant/cam0/...; 120 published");
+  status["mqtt"]["connected"] = false;
+  status["mqtt"]["status_dropped"] = 4;
+  status["mqtt"]["queued"] = 3;
+  status["mqtt"]["last_error"] = "cannot connect: Connection refused";
+  const std::string text = FormatStatus(status);
+  EXPECT_EQ(LineOf(text, "mqtt"),
+            "mqtt       broker.plant:1883, NOT CONNECTED, topics plant/cam0/...; 120 published, 4 "
+            "statuses dropped, 3 waiting");
+  EXPECT_EQ(LineOf(text, "  problem"), "  problem  cannot connect: Connection refused");
+}
+
 // The target is not a limit: more views than wanted read as such, never as "11/10".
 TEST(CalibctlFormatTest, StatusSaysHowManyViewsAreKeptAndWanted) {
   json status = CannedStatus();

@@ -6,6 +6,7 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
   config_test
   daemon_request_corpus_test
   live_view_test
+  mqtt_telemetry_test
   request_thread_test
   service_status_test
   state_file_corpus_test
@@ -23,6 +24,12 @@ calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD T
   run_command_test
   state_store_crash_test
   systemd_integration_test
+)
+
+# Against a real Mosquitto broker on a free loopback port (tests/support/mqtt_broker.h).
+calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::MOSQUITTO TESTS
+  mqtt_e2e_test
+  mqtt_publisher_test
 )
 
 # `calibd run` against Aravis's fake GigE Vision camera on 127.0.0.1 (one fake at a time).

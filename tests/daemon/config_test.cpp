@@ -347,7 +347,7 @@ TEST(ConfigTest, UnknownKeysListTheAllowedOnes) {
                           "bayer_output)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})", R"(, "stat_dir": 1)")),
               ElementsAre("stat_dir: unknown key (allowed: camera, board, capture, calibration, "
-                          "control, state_dir, state, log, verify, http)"));
+                          "control, state_dir, state, log, verify, http, mqtt)"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})",
                                   R"(, "calibration": {"paper_box": {"skew": 1}})")),
               ElementsAre("calibration.paper_box.skew: unknown key (allowed: focal_fraction, "
@@ -509,6 +509,72 @@ TEST(ConfigTest, HttpIsOffUnlessListenIsGivenAndEveryKeyIsChecked) {
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
                                   R"(, "http": {"listen": "127.0.0.1:99999"})")),
               ElementsAre("http.listen = '127.0.0.1:99999': port '99999' must be in [0, 65535]"));
+}
+
+TEST(ConfigTest, MqttIsOffUnlessHostIsGivenAndNamesTheInstance) {
+  ConfigLoadResult r = ParseConfig(ReplayConfig(), "/etc/calibd/cam0.json", "");
+  ASSERT_THAT(r.errors, IsEmpty());
+  EXPECT_TRUE(r.config.mqtt.host.empty());
+  EXPECT_FALSE(ConfigToJson(r.config).contains("mqtt"));
+  EXPECT_EQ(r.config.instance, "cam0");
+
+  r = ParseConfig(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                               R"(, "mqtt": {"host": "broker.plant", "qos": 0,
+                                             "username": "line3", "password_file": "pw",
+                                             "tls": {"ca_file": "ca.pem"}})"),
+                  "/etc/calibd/cam#1.json", "/etc/calibd");
+  ASSERT_THAT(r.errors, IsEmpty());
+  const MqttConfig& m = r.config.mqtt;
+  EXPECT_EQ(m.host, "broker.plant");
+  EXPECT_EQ(m.port, 1883);
+  EXPECT_EQ(m.qos, 0);
+  EXPECT_EQ(m.keepalive_s, 30);
+  EXPECT_FALSE(m.commands);
+  // The defaults name the instance, with MQTT's wildcards made harmless.
+  EXPECT_EQ(r.config.instance, "cam_1");
+  EXPECT_EQ(m.client_id, "calibd-cam_1");
+  EXPECT_EQ(m.topic_prefix, "calibd/cam_1");
+  EXPECT_EQ(m.password_file, "/etc/calibd/pw");
+  EXPECT_EQ(m.tls.ca_file, "/etc/calibd/ca.pem");
+  const nlohmann::json j = ConfigToJson(r.config);
+  EXPECT_EQ(j["mqtt"]["host"], "broker.plant");
+  EXPECT_EQ(j["mqtt"]["tls"]["ca_file"], "/etc/calibd/ca.pem");
+  EXPECT_EQ(ConfigToJson(ParseConfig(j.dump(), "/etc/calibd/cam#1.json", "").config), j);
+
+  EXPECT_THAT(
+      Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                          R"(, "mqtt": {"host": "tcp://b:1883", "port": 70000, "qos": 3,
+                                        "keepalive_s": 1, "status_every_s": 0,
+                                        "topic_prefix": "plant/+/cam", "client_id": "",
+                                        "retain": true, "tls": {"cert_file": "c.pem"},
+                                        "username": "u"})")),
+      ElementsAre("mqtt.retain: unknown key (allowed: host, port, client_id, topic_prefix, "
+                  "username, password_file, tls, keepalive_s, qos, status_every_s, commands)",
+                  "mqtt.host = \"tcp://b:1883\": must be a host name or an IPv4 address, without "
+                  "a scheme or port",
+                  "mqtt.port = 70000: must be in [1, 65535]",
+                  "mqtt.client_id = \"\": must be 1 to 128 printable characters",
+                  "mqtt.topic_prefix = \"plant/+/cam\": must not hold the wildcards '+' or '#'",
+                  "mqtt.tls.ca_file: required key missing (TLS needs the broker's certificate "
+                  "authority)",
+                  "mqtt.tls.key_file: required with mqtt.tls.cert_file (a client certificate "
+                  "and its key go together)",
+                  "mqtt.keepalive_s = 1: must be in [5, 3600]", "mqtt.qos = 3: must be 0, 1 or 2",
+                  "mqtt.status_every_s = 0: must be in [1, 3600]",
+                  "mqtt.password_file: required with mqtt.username"));
+  EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                  R"(, "mqtt": {"port": 1883})")),
+              ElementsAre("mqtt.host: required key missing"));
+  EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "frames"})",
+                                  R"(, "mqtt": {"host": "b", "tls": {"ca_file": "a", "x": 1}})")),
+              ElementsAre("mqtt.tls.x: unknown key (allowed: ca_file, cert_file, key_file)"));
+  EXPECT_EQ(MqttTopicPrefixProblem("calibd/cam0"), "");
+  EXPECT_NE(MqttTopicPrefixProblem("/calibd"), "");
+  EXPECT_NE(MqttTopicPrefixProblem("calibd/"), "");
+  EXPECT_NE(MqttTopicPrefixProblem("a//b"), "");
+  EXPECT_NE(MqttTopicPrefixProblem("$SYS/x"), "");
+  EXPECT_NE(MqttTopicPrefixProblem("a#"), "");
+  EXPECT_NE(MqttTopicPrefixProblem(std::string("a\nb")), "");
 }
 
 TEST(ConfigTest, CalibrationOutliersAndGate) {
