@@ -263,6 +263,7 @@ protocol::Status CalibrationService::StatusLocked() const {
   in.counters.activations = activations_;
   in.counters.verifications = verification_->CountsLocked();
   in.latency = pipeline_->LatencyLocked();
+  if (mqtt_status_) in.mqtt = mqtt_status_();
   return BuildStatus(in);
 }
 
@@ -275,6 +276,11 @@ std::string CalibrationService::LiveViewJson() {
 void CalibrationService::SetHttpStatus(protocol::HttpStatus http) {
   std::lock_guard lock(mu_);
   http_ = std::move(http);
+}
+
+void CalibrationService::SetMqttStatusSource(std::function<protocol::MqttStatus()> source) {
+  std::lock_guard lock(mu_);
+  mqtt_status_ = std::move(source);
 }
 
 protocol::Status CalibrationService::TypedStatus() const {
@@ -682,7 +688,8 @@ json CalibrationService::Save(const ControlRequest& request) {
   ++activations_;
   if (!error.empty()) spdlog::warn("state: {}", error);  // the activation stands
   spdlog::info("activated calibration {} (RMS {} px)", *id, candidate->rms_px);
-  events_.Queue("result", ResultEventData(*candidate, *id));
+  events_.Queue("result",
+                ResultEventData(*candidate, *id, active_ ? active_->activated_at : std::string()));
   return OkReply(request.id, {{"active",
                                {{"id", *id},
                                 {"activated_at", active_ ? active_->activated_at : ""},

@@ -152,6 +152,9 @@ struct ResultSummary {
   std::optional<std::vector<VerdictReason>> verdict_reasons;  // when the document has them
   std::optional<double> held_out_rms_px;  // when validated: leave-one-view-out RMS
   std::optional<Intrinsics> intrinsics;   // when the document has them
+  // When the uncertainty was computed: each parameter's standard deviation, in its unit (0
+  // for a parameter held fixed).
+  std::optional<Intrinsics> intrinsics_std;
 };
 
 // status.active: the active calibration in brief.
@@ -198,6 +201,20 @@ struct HttpStatus {
   std::optional<std::string> token_file;  // holds the actions' token (the daemon's group reads it)
 };
 
+// The daemon's MQTT client (config mqtt.host), when it runs one (daemon/mqtt_publisher.h).
+struct MqttStatus {
+  std::optional<std::string> broker;        // always: "host:port"
+  std::optional<std::string> topic_prefix;  // always
+  std::optional<bool> connected;            // always: connected to the broker now
+  std::optional<uint64_t> connects;         // always: connections made since the start
+  std::optional<uint64_t> published;        // always: messages handed to the broker
+  std::optional<uint64_t> status_dropped;   // always: periodic statuses replaced unsent
+  std::optional<uint64_t> events_dropped;   // always: events dropped (the queue was full)
+  std::optional<uint64_t> queued;           // always: messages waiting
+  std::optional<uint64_t> commands;         // always: command messages received
+  std::optional<std::string> last_error;    // when a connection failed or ended: why
+};
+
 // status.counters: totals since the daemon started, what GET /metrics exposes as Prometheus
 // counters. They never go down while the daemon runs and start from 0 at each start (a
 // restored session's earlier views are not counted again); status.capture's kept and
@@ -234,6 +251,7 @@ struct Status {
   std::optional<Failure> failure;    // in state failed, when the failure has a message
   std::optional<HttpStatus> http;    // when the daemon serves HTTP
   std::optional<Counters> counters;  // always: totals since the daemon started (above)
+  std::optional<MqttStatus> mqtt;    // when the daemon publishes to a broker
   // Read from a daemon before "failure" existed (a reply reserves "error" for errors, so the
   // daemon never sets it today). Written when set.
   std::optional<std::string> error;
@@ -278,8 +296,9 @@ struct ProgressEvent {
 // "result": a calibration finished (result), or a candidate was activated (activated and
 // result).
 struct ResultEvent {
-  std::optional<std::string> activated;  // when saved: the new active calibration's id
-  std::optional<ResultSummary> result;   // nullable, always: the candidate
+  std::optional<std::string> activated;     // when saved: the new active calibration's id
+  std::optional<std::string> activated_at;  // with it: when, UTC ISO 8601
+  std::optional<ResultSummary> result;      // nullable, always: the candidate
 };
 
 // "drift": a verification finished; the payload is its VerificationSummary.
@@ -316,6 +335,8 @@ void to_json(nlohmann::json& j, const HttpStatus& v);
 void from_json(const nlohmann::json& j, HttpStatus& v);
 void to_json(nlohmann::json& j, const Counters& v);
 void from_json(const nlohmann::json& j, Counters& v);
+void to_json(nlohmann::json& j, const MqttStatus& v);
+void from_json(const nlohmann::json& j, MqttStatus& v);
 void to_json(nlohmann::json& j, const Failure& v);
 void from_json(const nlohmann::json& j, Failure& v);
 void to_json(nlohmann::json& j, const Status& v);
