@@ -294,6 +294,21 @@ std::string PrometheusExposition(const protocol::Status& s, const MetricsContext
             "When the last verification ended, Unix time.", at);
     }
   }
+  if (const auto& q = s.mqtt) {
+    Gauge(&out, "calibd_mqtt_connected", "1 while connected to the MQTT broker, else 0.",
+          OneIf(q->connected));
+    Counter(&out, "calibd_mqtt_connects_total", "Connections made to the MQTT broker.",
+            q->connects);
+    Counter(&out, "calibd_mqtt_messages_published_total", "Messages handed to the MQTT broker.",
+            q->published);
+    Counter(&out, "calibd_mqtt_statuses_dropped_total",
+            "Periodic statuses replaced by a newer one before they were sent.", q->status_dropped);
+    Counter(&out, "calibd_mqtt_events_dropped_total",
+            "Events dropped because the MQTT queue was full.", q->events_dropped);
+    Gauge(&out, "calibd_mqtt_queued_messages", "Messages waiting for the MQTT broker.", q->queued);
+    Counter(&out, "calibd_mqtt_commands_total", "Command messages received over MQTT.",
+            q->commands);
+  }
   return out;
 }
 

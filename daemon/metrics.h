@@ -44,6 +44,10 @@
 //   calibd_verification_residual_ratio             gauge: the last one's residuals over their
 //                                                  prediction (about 1 when nothing changed)
 //   calibd_verification_timestamp_seconds          gauge: when it ran, Unix time
+//   calibd_mqtt_connected                          gauge 0/1 (when the daemon runs MQTT)
+//   calibd_mqtt_connects_total, _messages_published_total, _statuses_dropped_total,
+//   _events_dropped_total, _commands_total         counters (status.mqtt)
+//   calibd_mqtt_queued_messages                    gauge
 #pragma once
 
 #include <chrono>

@@ -73,6 +73,8 @@ protocol::Status FullStatus() {
   s.counters->activations = 2;
   s.counters->verifications =
       std::map<std::string, uint64_t>{{"degraded", 0}, {"drifted", 1}, {"ok", 5}, {"undecided", 1}};
+  s.mqtt = protocol::MqttStatus{"broker.plant.local:1883", "calibd/cam0", true, 3, 812, 4, 0, 2, 1,
+                                "connection lost"};
   return s;
 }
 
@@ -192,6 +194,13 @@ TEST(MetricsTest, TheValuesAreTheStatusesInBaseUnits) {
   EXPECT_EQ(m.at("calibd_verification_residual_ratio"), 31.2);
   EXPECT_DOUBLE_EQ(m.at("calibd_verification_timestamp_seconds"),
                    UnixSecondsOfIso("2026-12-13T19:00:00.250Z").value());
+  EXPECT_EQ(m.at("calibd_mqtt_connected"), 1);
+  EXPECT_EQ(m.at("calibd_mqtt_connects_total"), 3);
+  EXPECT_EQ(m.at("calibd_mqtt_messages_published_total"), 812);
+  EXPECT_EQ(m.at("calibd_mqtt_statuses_dropped_total"), 4);
+  EXPECT_EQ(m.at("calibd_mqtt_events_dropped_total"), 0);
+  EXPECT_EQ(m.at("calibd_mqtt_queued_messages"), 2);
+  EXPECT_EQ(m.at("calibd_mqtt_commands_total"), 1);
 }
 
 TEST(MetricsTest, TheAgeFollowsTheClockGiven) {
@@ -206,10 +215,12 @@ TEST(MetricsTest, AStatusWithoutItsOptionalPartsLeavesTheirMetricsOut) {
   s.camera->latency.reset();  // no frame processed yet
   s.active.reset();           // null: none active
   s.verification.reset();     // null: none yet
+  s.mqtt.reset();             // no MQTT configured
   const std::string text = PrometheusExposition(s, At("2026-12-13T18:16:30.500Z"));
   EXPECT_THAT(text, Not(HasSubstr("calibd_frame_processing_seconds")));
   EXPECT_THAT(text, Not(HasSubstr("calibd_active_calibration")));
   EXPECT_THAT(text, Not(HasSubstr("calibd_verification_")));
+  EXPECT_THAT(text, Not(HasSubstr("calibd_mqtt_")));
   // The counters of verifications stay (0 is a count, not a missing value).
   EXPECT_THAT(text, HasSubstr("calibd_verifications_total{verdict=\"ok\"} 5\n"));
 
