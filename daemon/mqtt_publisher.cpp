@@ -168,10 +168,7 @@ struct MqttPublisher::Impl {
       for (auto it = events_back.rbegin(); it != events_back.rend(); ++it) {
         events.push_front(std::move(it->message));
       }
-      while (events.size() > options.max_queued_events) {
-        events.pop_front();
-        ++stats.events_dropped;
-      }
+      TrimEventsLocked();
     }
     NoteFailure(refused.empty() ? why : refused);
     refused.clear();
@@ -325,8 +322,21 @@ struct MqttPublisher::Impl {
       std::lock_guard lock(mu);
       if (stop) return;
       replies.push_back(std::move(line));
+      TrimEventsLocked();
     }
     Wake();
+  }
+
+  // Events and replies past max_queued_events each: the oldest go, counted. Under mu.
+  void TrimEventsLocked() {
+    while (events.size() > options.max_queued_events) {
+      events.pop_front();
+      ++stats.events_dropped;
+    }
+    while (replies.size() > options.max_queued_events) {
+      replies.pop_front();
+      ++stats.events_dropped;
+    }
   }
 
   // As every topic's payload (daemon/mqtt_telemetry.h): the envelope, then the state. The
@@ -365,8 +375,8 @@ struct MqttPublisher::Impl {
 
   // Hands over what is waiting, in order of importance, while there is room.
   void Drain() {
-    if (!connected) return;
     for (;;) {
+      if (!connected || in_flight.size() >= options.max_in_flight) return;
       std::optional<Message> next;
       {
         std::lock_guard lock(mu);
@@ -386,18 +396,21 @@ struct MqttPublisher::Impl {
         }
       }
       if (!next) return;
-      if (in_flight.size() >= options.max_in_flight || !Hand(*next)) {
-        // No room: back where it came from, in its place.
+      if (!Hand(*next)) {
+        // The connection is gone: back where it came from, in its place (the oldest event
+        // goes if the queue filled meanwhile).
         std::lock_guard lock(mu);
         switch (next->kind) {
           case Message::Kind::kReply:
             replies.push_front(std::move(next->payload));
+            TrimEventsLocked();
             break;
           case Message::Kind::kRetained:
             retained_dirty.insert(next->subtopic);
             break;
           case Message::Kind::kEvent:
             events.push_front(std::move(*next));
+            TrimEventsLocked();
             break;
           case Message::Kind::kPeriodic:
             // A newer one may have come meanwhile: it wins.
@@ -543,11 +556,8 @@ void MqttPublisher::PublishEvent(const std::string& subtopic, std::string payloa
   {
     std::lock_guard lock(impl_->mu);
     if (impl_->stop) return;
-    if (impl_->events.size() >= impl_->options.max_queued_events) {
-      impl_->events.pop_front();
-      ++impl_->stats.events_dropped;
-    }
     impl_->events.push_back(Message{Message::Kind::kEvent, subtopic, std::move(payload)});
+    impl_->TrimEventsLocked();
   }
   impl_->Wake();
 }
@@ -565,7 +575,8 @@ void MqttPublisher::PublishPeriodic(const std::string& subtopic, std::string pay
 MqttPublisher::Stats MqttPublisher::stats() const {
   std::lock_guard lock(impl_->mu);
   Stats s = impl_->stats;
-  s.queued = impl_->events.size() + impl_->retained_dirty.size() + (impl_->periodic ? 1 : 0);
+  s.queued = impl_->events.size() + impl_->replies.size() + impl_->retained_dirty.size() +
+             (impl_->periodic ? 1 : 0);
   return s;
 }
 

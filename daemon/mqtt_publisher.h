@@ -77,8 +77,9 @@ class MqttPublisher {
     uint64_t connects = 0;          // successful connections (the first included)
     uint64_t published = 0;         // messages handed to the broker's connection
     uint64_t periodic_dropped = 0;  // periodic messages replaced before they could be sent
-    uint64_t events_dropped = 0;    // events dropped because max_queued_events were waiting
-    uint64_t queued = 0;            // events and retained messages waiting
+    uint64_t events_dropped = 0;    // events (or command replies) dropped: max_queued_events
+                                    // of them were waiting
+    uint64_t queued = 0;            // events, replies and retained messages waiting
     uint64_t in_flight = 0;         // handed over, not yet written (QoS 0) or acknowledged
     uint64_t commands = 0;          // command messages received
     std::string last_error;         // why the last connection failed or ended ("" none yet)

@@ -5,6 +5,8 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <filesystem>
+#include <fstream>
 #include <string>
 #include <thread>
 
@@ -191,9 +193,14 @@ TEST(MqttPublisherTest, AfterABrokerRestartTheRetainedMessagesAreBack) {
   EXPECT_EQ(Availability(*online), "online");
 }
 
-TEST(MqttPublisherTest, ABrokerThatNeverReadsHoldsABoundedQueueAndNoCallWaits) {
+// QoS 1: nothing is ever acknowledged. QoS 0: a message counts until it is written, and the
+// socket stops taking them once the broker's small receive buffer and ours are full.
+class MqttStalledBrokerTest : public ::testing::TestWithParam<int> {};
+
+TEST_P(MqttStalledBrokerTest, HoldsABoundedQueueAndNoCallWaits) {
   testing::StalledBroker stalled;
   MqttOptions o = Options(stalled.port(), "stall");
+  o.qos = GetParam();
   o.max_in_flight = 8;
   o.max_queued_events = 100;
   std::string error;
@@ -228,6 +235,7 @@ TEST(MqttPublisherTest, ABrokerThatNeverReadsHoldsABoundedQueueAndNoCallWaits) {
   // Stop() does not wait on the broker beyond its linger.
   p->Stop(0.2);
 }
+INSTANTIATE_TEST_SUITE_P(Qos, MqttStalledBrokerTest, ::testing::Values(0, 1));
 
 TEST(MqttPublisherTest, CommandsGetTheHandlersReplyAndBadOnesTheSocketsErrors) {
   testing::TempDir dir("mqtt-cmd");
@@ -291,6 +299,60 @@ TEST(MqttPublisherTest, CommandsGetTheHandlersReplyAndBadOnesTheSocketsErrors) {
   EXPECT_EQ(r["cmd"], "start_capture");
   EXPECT_EQ(handled.load(), before + 1);
   EXPECT_GE(p->stats().commands, 6u);
+}
+
+// Hostile command messages (the control protocol's fuzz corpus, each file one message, and
+// bytes no request has): each gets one reply that is JSON, and the client goes on.
+TEST(MqttPublisherTest, EveryHostileCommandMessageGetsOneJsonReply) {
+  testing::TempDir dir("mqtt-corpus");
+  MosquittoBroker broker(dir.path(), testing::FreeLoopbackPort());
+  std::string error;
+  ASSERT_TRUE(broker.Start(&error)) << error;
+  MqttOptions o = Options(broker.port(), "h");
+  o.commands = true;
+  auto p = MqttPublisher::Start(
+      o,
+      [](const ControlRequest& r, MqttPublisher::Reply reply) {
+        reply(json{{"id", r.id}, {"ok", true}});
+      },
+      &error);
+  ASSERT_NE(p, nullptr) << error;
+  MqttSubscriber sub(broker.port(), "test/h/reply");
+  ASSERT_TRUE(sub.WaitSubscribed(1, seconds(20)));
+  ASSERT_TRUE(WaitForStats(
+      *p, [](const auto& s) { return s.connected; }, seconds(20)));
+  std::optional<MqttMessage> first;
+  for (int attempt = 0; attempt < 100 && !first; ++attempt) {
+    sub.Publish("test/h/cmd", R"({"cmd": "status"})");
+    first = sub.WaitForTopic("test/h/reply", milliseconds(200));
+  }
+  ASSERT_TRUE(first);
+  ASSERT_TRUE(WaitForStats(
+      *p, [&](const auto& s) { return s.queued == 0 && s.in_flight == 0; }, seconds(20)));
+
+  std::vector<std::pair<std::string, std::string>> messages;
+  const std::filesystem::path corpus =
+      std::filesystem::path(CALIBD_SOURCE_DIR) / "tests/fuzz_corpus/control_protocol";
+  for (const auto& entry : std::filesystem::directory_iterator(corpus)) {
+    std::ifstream in(entry.path(), std::ios::binary);
+    messages.emplace_back(entry.path().filename().string(),
+                          std::string(std::istreambuf_iterator<char>(in), {}));
+  }
+  messages.emplace_back("nul and invalid UTF-8", std::string("{\"cmd\":\"st\0\xff\xfe\"}", 17));
+  messages.emplace_back("empty", "");
+  messages.emplace_back("deep", std::string(100000, '['));
+  ASSERT_GE(messages.size(), 10u);
+  for (const auto& [name, payload] : messages) {
+    const size_t from = sub.Count();
+    ASSERT_EQ(mosquitto_pub_topic_check("test/h/cmd"), MOSQ_ERR_SUCCESS);
+    sub.Publish("test/h/cmd", payload);
+    auto reply = sub.WaitForTopic("test/h/reply", seconds(20), from);
+    ASSERT_TRUE(reply) << name;
+    const json r = json::parse(reply->payload, nullptr, false);
+    ASSERT_TRUE(r.is_object()) << name << ": " << reply->payload;
+    EXPECT_TRUE(r.contains("ok")) << name << ": " << reply->payload;
+  }
+  EXPECT_TRUE(p->stats().connected);
 }
 
 TEST(MqttPublisherTest, WithCommandsOffNothingIsSubscribed) {
