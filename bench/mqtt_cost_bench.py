@@ -65,7 +65,8 @@ def main():
     ap.add_argument("build")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--window", type=float, default=8.0)
-    ap.add_argument("--warmup", type=float, default=12.0)
+    # Long enough for the stalled client to reach its bound (32 statuses, one a second).
+    ap.add_argument("--warmup", type=float, default=40.0)
     a = ap.parse_args()
     calibd = os.path.join(a.build, "bin", "calibd")
     calibctl = os.path.join(a.build, "bin", "calibctl")
@@ -98,7 +99,9 @@ def main():
             "log": {"level": "warn"},
         }
         if mqtt:
-            config["mqtt"] = dict(mqtt, status_every_s=1, keepalive_s=30, qos=1,
+            # A long keep-alive: the stalled connection stays (no PINGRESP renews it), so after
+            # 32 unacknowledged statuses the client's bound is what holds, as in a real stall.
+            config["mqtt"] = dict(mqtt, status_every_s=1, keepalive_s=600, qos=1,
                                   topic_prefix="bench/" + name.replace(" ", "_"))
         with open(d + "/config.json", "w") as f:
             json.dump(config, f)
@@ -119,7 +122,7 @@ def main():
                     break
                 except Exception:
                     time.sleep(0.1)
-            call(sock, "start_capture")
+            call(sock, "start")
         time.sleep(a.warmup)  # every distinct pose kept: the steady load of a capture
         results = {name: [] for name in daemons}
         for r in range(a.rounds):
