@@ -437,6 +437,11 @@ struct MqttPublisher::Impl {
 
       pollfd fds[2] = {{wake_fd, POLLIN, 0}, {-1, 0, 0}};
       const int sock = socket_open ? mosquitto_socket(mosq) : -1;
+      if (socket_open && sock < 0) {
+        // Closed inside libmosquitto without a disconnect callback: never wait on it.
+        ConnectionLost("connection closed");
+        continue;
+      }
       if (sock >= 0) {
         fds[1].fd = sock;
         fds[1].events = static_cast<short>(POLLIN | (mosquitto_want_write(mosq) ? POLLOUT : 0));

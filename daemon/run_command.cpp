@@ -270,7 +270,8 @@ std::unique_ptr<MqttPublisher> StartMqtt(const Config& config, CalibrationServic
   o.username = m.username;
   if (!m.password_file.empty()) {
     std::ifstream in(m.password_file, std::ios::binary);
-    if (!in || !std::getline(in, o.password)) {
+    // Its first line; an empty file is an empty password.
+    if (!in || (!std::getline(in, o.password) && !in.eof())) {
       *error = "mqtt.password_file = \"" + m.password_file + "\": cannot be read";
       return nullptr;
     }

@@ -6,6 +6,7 @@
 #include <signal.h>
 
 #include <chrono>
+#include <fstream>
 #include <map>
 #include <set>
 #include <string>
@@ -321,6 +322,30 @@ TEST(MqttE2E, ABrokerThatNeverReadsLeavesCaptureCalibrationAndTheSocketServing) 
   daemon.Signal(SIGTERM);
   // Shutdown does not wait on the broker past its linger.
   EXPECT_EQ(ExitCode(daemon.Wait(15s)), 0) << daemon.Log();
+}
+
+TEST(MqttE2E, TheDaemonLogsInWithThePasswordFilesFirstLine) {
+  TempDir dir("mqtt-e2e-auth");
+  MosquittoBroker broker(dir.path(), testing::FreeLoopbackPort());
+  const testing::CommandOutput made = testing::RunShell("/usr/bin/mosquitto_passwd -b -c " +
+                                                        dir / "passwd" + " line3 'pw with spaces'");
+  ASSERT_EQ(made.exit_code, 0) << made.output;
+  broker.RequirePasswords(dir / "passwd");
+  std::string error;
+  ASSERT_TRUE(broker.Start(&error)) << error;
+  std::ofstream(dir / "mqtt_password") << "pw with spaces\r\nsecond line ignored\n";
+  json config = MqttConfig(dir.path(), broker.port(), "calibd/auth");
+  config["mqtt"]["username"] = "line3";
+  config["mqtt"]["password_file"] = "mqtt_password";  // relative to the configuration
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error << daemon.Log();
+  const json status = WaitForStatus(
+      *client, [](const json& s) { return s["mqtt"]["connected"] == true; }, 20s);
+  EXPECT_EQ(status["mqtt"]["connected"], true) << status["mqtt"].dump() << broker.ReadLog();
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
 }
 
 TEST(MqttE2E, ABadMqttSectionExits78NamingTheKey) {

@@ -301,6 +301,38 @@ TEST(MqttPublisherTest, CommandsGetTheHandlersReplyAndBadOnesTheSocketsErrors) {
   EXPECT_GE(p->stats().commands, 6u);
 }
 
+TEST(MqttPublisherTest, CredentialsAreSentAndARefusalIsShownAndRetried) {
+  testing::TempDir dir("mqtt-auth");
+  MosquittoBroker broker(dir.path(), testing::FreeLoopbackPort());
+  const testing::CommandOutput made =
+      testing::RunShell("/usr/bin/mosquitto_passwd -b -c " + dir / "passwd" + " line3 s3cret");
+  ASSERT_EQ(made.exit_code, 0) << made.output;
+  broker.RequirePasswords(dir / "passwd");
+  std::string error;
+  ASSERT_TRUE(broker.Start(&error)) << error;
+
+  MqttOptions o = Options(broker.port(), "auth");
+  o.username = "line3";
+  o.password = "wrong";
+  auto refused = MqttPublisher::Start(o, nullptr, &error);
+  ASSERT_NE(refused, nullptr) << error;
+  ASSERT_TRUE(WaitForStats(
+      *refused, [](const auto& s) { return s.last_error.find("refused") != std::string::npos; },
+      seconds(20)))
+      << refused->stats().last_error;
+  EXPECT_FALSE(refused->stats().connected);
+  EXPECT_NE(refused->stats().last_error.find("not authorised"), std::string::npos)
+      << refused->stats().last_error;
+  refused->Stop();
+
+  o.password = "s3cret";
+  auto p = MqttPublisher::Start(o, nullptr, &error);
+  ASSERT_NE(p, nullptr) << error;
+  EXPECT_TRUE(WaitForStats(
+      *p, [](const auto& s) { return s.connected; }, seconds(20)))
+      << p->stats().last_error;
+}
+
 // Hostile command messages (the control protocol's fuzz corpus, each file one message, and
 // bytes no request has): each gets one reply that is JSON, and the client goes on.
 TEST(MqttPublisherTest, EveryHostileCommandMessageGetsOneJsonReply) {

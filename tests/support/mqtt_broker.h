@@ -65,6 +65,8 @@ class MosquittoBroker {
   MosquittoBroker& operator=(const MosquittoBroker&) = delete;
 
   int port() const { return port_; }
+  // Only users of this mosquitto_passwd file, from the next Start() on.
+  void RequirePasswords(std::string password_file) { password_file_ = std::move(password_file); }
 
   // Starts it and waits until it accepts connections (up to 20 s); false with *error (its
   // log) when it exits or never listens.
@@ -74,7 +76,9 @@ class MosquittoBroker {
     {
       std::ofstream out(conf);
       out << "listener " << port_ << " 127.0.0.1\n"
-          << "allow_anonymous true\n"
+          << (password_file_.empty()
+                  ? "allow_anonymous true\n"
+                  : "allow_anonymous false\npassword_file " + password_file_ + "\n")
           << "persistence false\n"
           << "log_dest stderr\n"
           << "log_type all\n";
@@ -126,6 +130,7 @@ class MosquittoBroker {
  private:
   std::string dir_;
   int port_;
+  std::string password_file_;
   pid_t pid_ = -1;
 };
 
