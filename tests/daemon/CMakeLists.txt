@@ -22,7 +22,6 @@ calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD T
   daemon_e2e_test
   http_request_corpus_test
   http_server_test
-  metrics_e2e_test
   run_command_test
   state_store_crash_test
   systemd_integration_test
@@ -30,6 +29,7 @@ calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD T
 
 # Against a real Mosquitto broker on a free loopback port (tests/support/mqtt_broker.h).
 calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::MOSQUITTO TESTS
+  metrics_e2e_test
   mqtt_e2e_test
   mqtt_publisher_test
 )

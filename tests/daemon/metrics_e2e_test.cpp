@@ -1,7 +1,7 @@
 // GET /metrics on the real `calibd run` (issue 15): the daemon on the bundled replay stream,
 // through capture, calibrate, save and verify; then its exposition passes `promtool check
 // metrics` and its counters equal the `status` reply's figures, read around it; a `reset`
-// drops the session but no counter goes down.
+// drops the session but no counter goes down; with MQTT on, the client's figures too.
 #include <unistd.h>
 
 #include <chrono>
@@ -17,6 +17,7 @@
 #include "daemon/metrics.h"
 #include "tests/daemon/daemon_harness.h"
 #include "tests/support/http_client.h"
+#include "tests/support/mqtt_broker.h"
 
 namespace calibd {
 namespace {
@@ -162,6 +163,63 @@ TEST(MetricsE2E, TheExpositionPassesPromtoolAndItsCountersMatchStatus) {
     GTEST_SKIP() << kPromtool << " is not installed (Debian package prometheus): the counters "
                  << "were checked, the exposition was not linted";
   }
+}
+
+// With MQTT on (a real Mosquitto on a free loopback port): the client's figures are exposed,
+// its counters between the statuses read around the scrape, and the scrape still lints.
+TEST(MetricsE2E, TheMqttClientsFiguresAreExposedWhenItRuns) {
+  TempDir dir("e2e-metrics-mqtt");
+  testing::MosquittoBroker broker(dir.path(), testing::FreeLoopbackPort());
+  std::string error;
+  ASSERT_TRUE(broker.Start(&error)) << error;
+  json config = testing::ReplayConfig(dir.path());
+  config["http"] = {{"listen", "127.0.0.1:0"}};
+  config["mqtt"] = {{"host", "127.0.0.1"},
+                    {"port", broker.port()},
+                    {"topic_prefix", "test/metrics"},
+                    {"status_every_s", 1}};
+  const std::string config_path = testing::WriteConfig(dir.path(), config);
+  DaemonProcess daemon(config_path, dir / "daemon.log");
+  auto client = daemon.Connect(config["control"]["socket"], 10s, &error);
+  ASSERT_TRUE(client) << error << daemon.Log();
+  const std::string url = Call(*client, "status")["http"]["url"];
+  const auto port = static_cast<uint16_t>(std::stoi(url.substr(17)));
+  // Connected, and a periodic status published since.
+  json status = WaitForStatus(
+      *client,
+      [](const json& s) {
+        return s.contains("mqtt") && s["mqtt"]["connected"] == true &&
+               s["mqtt"]["published"].get<int>() > 0;
+      },
+      30s);
+  ASSERT_EQ(status["mqtt"]["connected"], true) << status.dump(2) << daemon.Log();
+
+  const json before = Call(*client, "status");
+  const testing::Response r = testing::Request(port, "GET", "/metrics");
+  const json after = Call(*client, "status");
+  ASSERT_EQ(r.status, 200) << r.body;
+  const auto m = Samples(r.body);
+  EXPECT_EQ(At(m, "calibd_mqtt_connected"), 1.0);
+  for (const auto& [metric, key] :
+       std::map<std::string, std::string>{{"calibd_mqtt_connects_total", "connects"},
+                                          {"calibd_mqtt_messages_published_total", "published"},
+                                          {"calibd_mqtt_statuses_dropped_total", "status_dropped"},
+                                          {"calibd_mqtt_events_dropped_total", "events_dropped"},
+                                          {"calibd_mqtt_commands_total", "commands"}}) {
+    const double v = At(m, metric);
+    EXPECT_GE(v, before["mqtt"][key].get<double>()) << metric;
+    EXPECT_LE(v, after["mqtt"][key].get<double>()) << metric;
+  }
+  EXPECT_GE(At(m, "calibd_mqtt_queued_messages"), 0.0);
+  if (::access(kPromtool, X_OK) == 0) {
+    std::ofstream(dir / "metrics.txt") << r.body;
+    const testing::CommandOutput lint =
+        testing::RunShell(std::string(kPromtool) + " check metrics < " + (dir / "metrics.txt"));
+    EXPECT_EQ(lint.exit_code, 0) << lint.output << "\n" << r.body;
+    EXPECT_EQ(lint.output, "") << r.body;
+  }
+  daemon.Signal(SIGTERM);
+  EXPECT_EQ(testing::ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
 }
 
 }  // namespace
