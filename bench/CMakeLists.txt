@@ -19,3 +19,11 @@ foreach(name ${benchmarks})
   target_compile_definitions(${name} PRIVATE CALIBD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                              CALIBD_BINARY_DIR="${PROJECT_BINARY_DIR}")
 endforeach()
+
+# The four-camera benchmark's rig (bench/four_cameras_bench.py): one fake GigE Vision camera
+# per process, serving a replay directory.
+add_executable(calibd_fake_camera fake_camera_main.cpp)
+target_include_directories(calibd_fake_camera PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(calibd_fake_camera PRIVATE calibd_drivers)
+target_compile_options(calibd_fake_camera PRIVATE ${CALIBD_WARNINGS})
+target_compile_definitions(calibd_fake_camera PRIVATE CALIBD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -1,6 +1,9 @@
 #include "drivers/fake_gige_camera.h"
 
+#include <arpa/inet.h>
 #include <fcntl.h>
+#include <ifaddrs.h>
+#include <netinet/in.h>
 #include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -16,7 +19,8 @@ namespace calibd {
 
 struct FakeGigeCamera::Impl {
   FakeGigeCameraOptions options;
-  int lock_fd = -1;
+  int lock_fd = -1;         // the address's lock, exclusive
+  int shared_lock_fd = -1;  // the default address's lock, shared (another address only)
   ArvGvFakeCamera* camera = nullptr;
   mutable std::mutex mutex;  // guards images, loss_ratio
   std::vector<cv::Mat> images;
@@ -54,21 +58,58 @@ struct FakeGigeCamera::Impl {
   }
 };
 
-FakeGigeCamera::FakeGigeCamera(FakeGigeCameraOptions options) : impl_(std::make_unique<Impl>()) {
-  impl_->options = std::move(options);
+namespace {
+
+constexpr const char* kDefaultAddress = "127.0.0.1";
+constexpr const char* kDefaultLockPath = "/tmp/calibd-fakecam.lock";
+
+// Opens (creating) a lock file and waits for the lock; -1 when it cannot be opened.
+int TakeLock(const std::string& path, int operation) {
   // 0666 so that a test run as another user (the unprivileged run) can take it too.
   const mode_t old_mask = umask(0);
-  impl_->lock_fd = open("/tmp/calibd-fakecam.lock", O_RDWR | O_CREAT | O_CLOEXEC, 0666);
+  const int fd = open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0666);
   umask(old_mask);
-  if (impl_->lock_fd >= 0) {
-    while (flock(impl_->lock_fd, LOCK_EX) != 0 && errno == EINTR) {
+  if (fd >= 0) {
+    while (flock(fd, operation) != 0 && errno == EINTR) {
     }
+  }
+  return fd;
+}
+
+// Whether an interface has this IPv4 address (or is named so: Aravis accepts both).
+bool HasInterfaceAddress(const std::string& address) {
+  ifaddrs* list = nullptr;
+  if (getifaddrs(&list) != 0) return true;  // cannot tell: do not claim it is missing
+  bool found = false;
+  for (ifaddrs* i = list; i != nullptr && !found; i = i->ifa_next) {
+    if (i->ifa_name != nullptr && address == i->ifa_name) found = true;
+    if (i->ifa_addr == nullptr || i->ifa_addr->sa_family != AF_INET) continue;
+    char text[INET_ADDRSTRLEN] = {};
+    const auto* in = reinterpret_cast<const sockaddr_in*>(i->ifa_addr);
+    if (inet_ntop(AF_INET, &in->sin_addr, text, sizeof(text)) && address == text) found = true;
+  }
+  freeifaddrs(list);
+  return found;
+}
+
+}  // namespace
+
+FakeGigeCamera::FakeGigeCamera(FakeGigeCameraOptions options) : impl_(std::make_unique<Impl>()) {
+  impl_->options = std::move(options);
+  const std::string& address = impl_->options.address;
+  if (address == kDefaultAddress) {
+    impl_->lock_fd = TakeLock(kDefaultLockPath, LOCK_EX);
+  } else {
+    // The shared lock first, always in this order, so two cameras never wait for each other.
+    impl_->shared_lock_fd = TakeLock(kDefaultLockPath, LOCK_SH);
+    impl_->lock_fd = TakeLock("/tmp/calibd-fakecam-" + address + ".lock", LOCK_EX);
   }
 }
 
 FakeGigeCamera::~FakeGigeCamera() {
   Unplug();
   if (impl_->lock_fd >= 0) close(impl_->lock_fd);  // releases the lock
+  if (impl_->shared_lock_fd >= 0) close(impl_->shared_lock_fd);
 }
 
 Status FakeGigeCamera::Plug() {
@@ -81,8 +122,13 @@ Status FakeGigeCamera::Plug() {
   if (m.camera == nullptr || !arv_gv_fake_camera_is_running(m.camera)) {
     if (m.camera) g_object_unref(m.camera);
     m.camera = nullptr;
-    return Status::Error("fake camera: cannot listen on " + m.options.address +
-                         " (another fake camera or GigE Vision application uses it?)");
+    // Aravis looks the interface up by address: say which of the two causes it is.
+    const std::string why =
+        HasInterfaceAddress(m.options.address)
+            ? "another fake camera or GigE Vision application uses it?"
+            : "no network interface has this address; on loopback add it, e.g. 'ip addr add " +
+                  m.options.address + "/8 dev lo'";
+    return Status::Error("fake camera: cannot listen on " + m.options.address + " (" + why + ")");
   }
   ArvFakeCamera* fake = arv_gv_fake_camera_get_fake_camera(m.camera);
   arv_fake_camera_write_register(fake, ARV_FAKE_CAMERA_REGISTER_SENSOR_WIDTH,

@@ -4,10 +4,15 @@
 //
 // Only one fake camera can listen on an address at a time (GVCP port 3956), and a test that
 // expects nobody to answer there is disturbed by any. So a FakeGigeCamera holds an exclusive
-// lock (flock on /tmp/calibd-fakecam.lock) from construction to destruction, which serialises
-// fake-camera users across processes (several build trees running their suites at once);
-// construction waits for the lock. Within one CTest run, RESOURCE_LOCK fakecam keeps those
-// tests apart as well. Hold at most one FakeGigeCamera per process. Unplug() and Plug() simulate
+// lock (flock) on its address's lock file from construction to destruction, which serialises
+// fake-camera users of one address across processes (several build trees running their suites
+// at once); construction waits for the lock. On 127.0.0.1 (the tests' address) that file is
+// /tmp/calibd-fakecam.lock; another address (a benchmark's cameras on 127.0.0.2, ...: the
+// address must be on an interface, see `address`) has /tmp/calibd-fakecam-ADDRESS.lock and
+// also holds /tmp/calibd-fakecam.lock shared, so several such cameras run at once while a test
+// on 127.0.0.1 waits for them (and they for it): they answer the tests' discovery too. Within
+// one CTest run, RESOURCE_LOCK fakecam keeps those tests apart as well. Hold at most one
+// FakeGigeCamera per process. Unplug() and Plug() simulate
 // a pulled cable or a power cycle: the camera comes back at its power-up defaults (512x512
 // region, 25 Hz), with the sensor size of the options. The fake never answers packet resend
 // requests, so with packet loss many frames stay incomplete.
@@ -25,7 +30,9 @@
 namespace calibd {
 
 struct FakeGigeCameraOptions {
-  // Local IPv4 address to listen on.
+  // Local IPv4 address to listen on. Aravis looks the interface up by this address, so it must
+  // be one an interface has: 127.0.0.1, or an alias such as `ip addr add 127.0.0.2/8 dev lo`
+  // (Linux routes all of 127/8 to lo, but only the addresses configured count here).
   std::string address = "127.0.0.1";
   std::string serial = "CALIBD-FAKE-0";
   // Sensor size reported, px (a Manta G-201: 1624x1234).
