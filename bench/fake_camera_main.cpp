@@ -11,7 +11,9 @@
 // frames (each view held for several frames, as an operator holds the board), or, without one,
 // its images in file-name order. Images are read as 8-bit grey and must all be the sensor size,
 // so that every frame of a full-sensor Mono8 client is one of them. Prints "ready ADDRESS" on
-// stdout once the camera listens, and the frames served at exit.
+// stdout once the camera listens, "filled N" (frames sent since the start) at every SIGUSR1,
+// so that a benchmark can tell frames the camera never sent from frames the client lost, and
+// the frames served at exit.
 #include <pthread.h>
 #include <signal.h>
 
@@ -142,6 +144,7 @@ int Main(int argc, char** argv) {
   sigemptyset(&stop_signals);
   sigaddset(&stop_signals, SIGTERM);
   sigaddset(&stop_signals, SIGINT);
+  sigaddset(&stop_signals, SIGUSR1);
   pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
 
   FakeGigeCamera camera(a.camera);  // waits for the address's lock (another fake camera's)
@@ -155,7 +158,10 @@ int Main(int argc, char** argv) {
               a.replay.c_str());
   std::fflush(stdout);
   int signal_number = 0;
-  sigwait(&stop_signals, &signal_number);
+  while (sigwait(&stop_signals, &signal_number) == 0 && signal_number == SIGUSR1) {
+    std::printf("filled %llu\n", static_cast<unsigned long long>(camera.NumFramesFilled()));
+    std::fflush(stdout);
+  }
   std::printf("stopped by signal %d: %llu frames filled, %llu with an image\n", signal_number,
               static_cast<unsigned long long>(camera.NumFramesFilled()),
               static_cast<unsigned long long>(camera.NumImageFramesFilled()));

@@ -192,8 +192,19 @@ def daemon_config(work, index, address, a, packet_socket):
     }
 
 
+def frames_sent(camera):
+    """Frames the fake camera filled since it started (it answers SIGUSR1 with a line)."""
+    camera.send_signal(signal.SIGUSR1)
+    ready, _, _ = select.select([camera.stdout], [], [], 5.0)
+    line = camera.stdout.readline() if ready else ""
+    if not line.startswith("filled "):
+        raise RuntimeError("fake camera %d: expected 'filled N', got %r" % (camera.pid, line))
+    return int(line.split()[1])
+
+
 def snapshot(daemons, cameras):
     return {
+        "sent": [frames_sent(c) for c in cameras],
         "t": time.monotonic(),
         "busy": machine_busy_seconds(),
         "status": [d["control"].status() for d in daemons],
@@ -289,17 +300,18 @@ def run_phase(a, rig, n, packet_socket, label):
                     "fps": c1.get("fps", 0.0),
                     "frames": c1["frames"] - c0["frames"],
                     "expected": FPS * dt,
+                    "sent": s1["sent"][i] - s0["sent"][i],
                     "skipped": c1["skipped"] - c0["skipped"],
                     "incomplete": c1["incomplete"] - c0["incomplete"],
                     "latency": fmt_latency(c1),
                     "threads": threads,
                 }
                 rows.append(row)
-                print("%s window %d: %s cpu %5.1f%% of one core, fps %5.2f, frames %4d of %.0f, "
-                      "skipped %d, incomplete %d, latency p50/p99/max ms %s" % (
+                print("%s window %d: %s cpu %5.1f%% of one core, fps %5.2f, frames %4d of %.0f "
+                      "(camera sent %d), skipped %d, incomplete %d, latency p50/p99/max ms %s" % (
                           label, w + 1, row["camera"], row["cpu"], row["fps"], row["frames"],
-                          row["expected"], row["skipped"], row["incomplete"], row["latency"]),
-                      flush=True)
+                          row["expected"], row["sent"], row["skipped"], row["incomplete"],
+                          row["latency"]), flush=True)
             daemon_total = sum(r["cpu"] for r in rows)
             fakes = 100.0 * sum(c1 - c0 for c0, c1 in zip(s0["camera_cpu"], s1["camera_cpu"])) / dt
             machine = 100.0 * (s1["busy"] - s0["busy"]) / dt
@@ -339,16 +351,17 @@ def summarize(label, phases):
     windows = [w for phase in phases for w in phase]
     n = len(windows[0]["rows"])
     print("\n%s (%d windows)" % (label, len(windows)))
-    print("| camera | CPU, % of one core | fps | frames / expected | skipped | incomplete "
-          "| latency p50/p99/max ms |")
+    print("| camera | CPU, % of one core | fps | frames received / at 30 fps (camera sent) "
+          "| skipped | incomplete | latency p50/p99/max ms |")
     print("|---|---|---|---|---|---|---|")
     for i in range(n):
         rows = [w["rows"][i] for w in windows]
         cpu = [r["cpu"] for r in rows]
-        print("| %s | %.1f (%.1f-%.1f) | %.2f | %d / %.0f | %d | %d | %s |" % (
+        print("| %s | %.1f (%.1f-%.1f) | %.2f | %d / %.0f (%d) | %d | %d | %s |" % (
             rows[0]["camera"], statistics.median(cpu), min(cpu), max(cpu),
             statistics.median(r["fps"] for r in rows), sum(r["frames"] for r in rows),
-            sum(r["expected"] for r in rows), sum(r["skipped"] for r in rows),
+            sum(r["expected"] for r in rows), sum(r["sent"] for r in rows),
+            sum(r["skipped"] for r in rows),
             sum(r["incomplete"] for r in rows), rows[-1]["latency"]))
     threads = {}
     for w in windows:
