@@ -350,15 +350,19 @@ def summarize(label, phases):
     """Per camera, medians over all windows of all rounds of one configuration."""
     windows = [w for phase in phases for w in phase]
     n = len(windows[0]["rows"])
-    print("\n%s (%d windows)" % (label, len(windows)))
-    print("| camera | CPU, % of one core | fps | frames received / at 30 fps (camera sent) "
-          "| skipped | incomplete | latency p50/p99/max ms |")
+    print("\n%s (%d windows; CPU: median (range) over the windows; status fps: median of the "
+          "daemon's own rate at the windows' ends; counts: all windows together)"
+          % (label, len(windows)))
+    print("| camera | CPU, % of one core | frames/s received (status fps) "
+          "| frames received / at 30 fps (camera sent) | skipped | incomplete "
+          "| latency p50/p99/max ms |")
     print("|---|---|---|---|---|---|---|")
     for i in range(n):
         rows = [w["rows"][i] for w in windows]
         cpu = [r["cpu"] for r in rows]
-        print("| %s | %.1f (%.1f-%.1f) | %.2f | %d / %.0f (%d) | %d | %d | %s |" % (
+        print("| %s | %.1f (%.1f-%.1f) | %.1f (%.2f) | %d / %.0f (%d) | %d | %d | %s |" % (
             rows[0]["camera"], statistics.median(cpu), min(cpu), max(cpu),
+            FPS * sum(r["frames"] for r in rows) / sum(r["expected"] for r in rows),
             statistics.median(r["fps"] for r in rows), sum(r["frames"] for r in rows),
             sum(r["expected"] for r in rows), sum(r["sent"] for r in rows),
             sum(r["skipped"] for r in rows),
