@@ -414,11 +414,17 @@ def main():
     sockets = {"udp": [False], "packet": [True], "both": [False, True]}[a.socket]
     rmems = [int(v) for v in a.rmem_max.split(",") if v] or [None]
     counts = [1, a.cameras] if a.cameras > 1 else [1]
+    def stop(signum, _frame):
+        # Through the finally clauses: the daemons, cameras, aliases and rmem_max are undone.
+        raise SystemExit("stopped by signal %d" % signum)
+    # Also SIGINT, which a shell ignores in a background job.
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
     rig = Rig()
     results = []
     try:
         with open(RMEM_MAX) as f:
-            print("net.core.rmem_max %s, packet size %d bytes, %d cores, window %.0f s, daemons %s"
+            print("net.core.rmem_max at start %s, packet size %d bytes, %d cores, window %.0f s, daemons %s"
                   % (f.read().strip(), a.packet_size, os.cpu_count(), a.window,
                      "pinned to CPU i mod %d" % os.cpu_count() if a.pin else "not pinned"),
                   flush=True)
