@@ -8,8 +8,9 @@ from /proc, % of one core), the frame rate from status, frames received against 
 window, camera.skipped (processing lagged) and camera.incomplete (packets lost), and the
 per-frame latency from status.camera.latency (p50_ms, p99_ms, max_ms; "n/a" when the daemon
 does not report it). The fake cameras' CPU (the test rig, which a real line PC does not pay)
-is printed apart, and the machine's total, and what other processes used meanwhile (this
-machine is shared: a compiler running makes the figures worse).
+is printed apart, and the machine's total, and the rest ("others": other processes, and the
+kernel's interrupt and softirq time no process is charged with; this machine is shared: a
+compiler running makes the figures worse).
 
 1 camera and N cameras are run in turn in one run (1, N, 1, N, ... for --rounds), so their
 figures are comparable; --socket and --rmem-max repeat that for each receive path (the normal
@@ -67,11 +68,12 @@ def thread_cpu_seconds(pid):
 
 
 def machine_busy_seconds():
-    """CPU seconds all cores spent not idle (nor waiting for I/O), from /proc/stat."""
+    """CPU seconds all cores spent busy, from /proc/stat: user, nice, system, irq, softirq
+    (not idle, I/O wait, nor steal: time the hypervisor gave another machine)."""
     with open("/proc/stat") as f:
-        values = [int(v) for v in f.readline().split()[1:]]
-    idle = values[3] + values[4]
-    return (sum(values[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+        user, nice, system, _idle, _iowait, irq, softirq = \
+            [int(v) for v in f.readline().split()[1:8]]
+    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
 
 
 class Control:
