@@ -4,9 +4,10 @@ Aravis's fake camera serving the bundled replay_data/manta_seed15 stream byte fo
 1624x1234 Mono8) on loopback addresses 127.0.0.2.., and one `calibd run` per camera (its own
 state dir, socket and config, camera source aravis at 30 fps), all capturing at once. Over
 equal windows, after the captures stopped keeping views, it reads per daemon: CPU (utime+stime
-from /proc, % of one core), the frame rate from status, frames received against 30 fps x the
-window, camera.skipped (processing lagged) and camera.incomplete (packets lost), and the
-per-frame latency from status.camera.latency (p50_ms, p99_ms, max_ms; "n/a" when the daemon
+from /proc, % of one core), the frame rate from status, frames processed (status
+camera.frames: the frames the daemon took from the camera) against 30 fps x the window and
+against what its camera sent, camera.skipped (processing lagged) and camera.incomplete
+(packets lost), and the per-frame latency from status.camera.latency (p50_ms, p99_ms, max_ms; "n/a" when the daemon
 does not report it). The fake cameras' CPU (the test rig, which a real line PC does not pay)
 is printed apart, and the machine's total, and the rest ("others": other processes, and the
 kernel's interrupt and softirq time no process is charged with; this machine is shared: a
@@ -309,7 +310,7 @@ def run_phase(a, rig, n, packet_socket, label):
                     "threads": threads,
                 }
                 rows.append(row)
-                print("%s window %d: %s cpu %5.1f%% of one core, fps %5.2f, frames %4d of %.0f "
+                print("%s window %d: %s cpu %5.1f%% of one core, fps %5.2f, frames processed %4d of %.0f "
                       "(camera sent %d), skipped %d, incomplete %d, latency p50/p99/max ms %s" % (
                           label, w + 1, row["camera"], row["cpu"], row["fps"], row["frames"],
                           row["expected"], row["sent"], row["skipped"], row["incomplete"],
@@ -355,8 +356,8 @@ def summarize(label, phases):
     print("\n%s (%d windows; CPU: median (range) over the windows; status fps: median of the "
           "daemon's own rate at the windows' ends; counts: all windows together)"
           % (label, len(windows)))
-    print("| camera | CPU, % of one core | frames/s received (status fps) "
-          "| frames received / at 30 fps (camera sent) | skipped | incomplete "
+    print("| camera | CPU, % of one core | frames/s processed (status fps) "
+          "| frames processed / at 30 fps (camera sent) | skipped | incomplete "
           "| latency p50/p99/max ms |")
     print("|---|---|---|---|---|---|---|")
     for i in range(n):
