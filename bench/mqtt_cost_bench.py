@@ -136,7 +136,8 @@ def main():
                 cpu = 100.0 * (c1 - c0) / (t1 - t0)
                 frames = s1["camera"]["frames"] - s0["camera"]["frames"]
                 skipped = s1["camera"]["skipped"] - s0["camera"]["skipped"]
-                lat = s1["camera"].get("latency") or {}
+                lat = {k: "%.1f" % v for k, v in (s1["camera"].get("latency") or {}).items()
+                       if isinstance(v, float)}
                 m = s1.get("mqtt") or {}
                 print("round %d %-8s cpu %5.1f%%  frames %4d (%.1f fps)  skipped %3d  latency "
                       "p50 %s p99 %s ms  mqtt connected %s published %s status_dropped %s"
@@ -144,7 +145,8 @@ def main():
                          lat.get("p50_ms", "n/a"), lat.get("p99_ms", "n/a"),
                          m.get("connected", "-"), m.get("published", "-"),
                          m.get("status_dropped", "-")), flush=True)
-                results[name].append((cpu, skipped, lat.get("p99_ms")))
+                p99 = lat.get("p99_ms")
+                results[name].append((cpu, skipped, float(p99) if p99 else None))
         for name, rows in results.items():
             p99 = [x for _, _, x in rows if x is not None]
             print("median %-8s cpu %.1f%% of one core, frames skipped %d in all, latency p99 %s"
