@@ -55,15 +55,26 @@ bool MotionPrefilter::Changed(const cv::Mat& image, double* changed_fraction_out
   }
   bool changed = false;
   if (!previous_.empty() && previous_.size() == reduced.size()) {
-    cv::Mat diff;
-    cv::absdiff(reduced, previous_, diff);
-    const double fraction =
-        static_cast<double>(cv::countNonZero(diff > options_.threshold)) / diff.total();
+    const double fraction = ChangedFraction(reduced, previous_);
     if (changed_fraction_out) *changed_fraction_out = fraction;
     changed = fraction > options_.changed_fraction;
   }
   previous_ = reduced;
   return changed;
+}
+
+double MotionPrefilter::ChangedFraction(const cv::Mat& a, const cv::Mat& b) const {
+  cv::Mat diff;
+  cv::absdiff(a, b, diff);
+  return static_cast<double>(cv::countNonZero(diff > options_.threshold)) / diff.total();
+}
+
+bool MotionPrefilter::LastDiffersFrom(const cv::Mat& reference) const {
+  if (previous_.empty() || reference.empty() || reference.size() != previous_.size() ||
+      reference.type() != previous_.type()) {
+    return true;
+  }
+  return ChangedFraction(previous_, reference) > options_.changed_fraction;
 }
 
 }  // namespace calibd

@@ -33,7 +33,17 @@ class MotionPrefilter {
   bool Changed(const cv::Mat& image, double* changed_fraction_out = nullptr);
   void Reset() { previous_.release(); }
 
+  // The reduced image of the last frame given to Changed() (empty before the first), to keep
+  // as a reference; and whether that frame differs from such a reference by the same test.
+  // A frame is compared with a fixed reference rather than with its predecessor when a slow
+  // drift, each step under the threshold, must still count: frames unchanged since the one
+  // last detected need no new detection (daemon/capture_pipeline.cpp).
+  const cv::Mat& LastReduced() const { return previous_; }
+  bool LastDiffersFrom(const cv::Mat& reference) const;
+
  private:
+  double ChangedFraction(const cv::Mat& a, const cv::Mat& b) const;
+
   MotionPrefilterOptions options_;
   cv::Mat previous_;  // reduced, CV_8UC1
 };

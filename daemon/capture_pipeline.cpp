@@ -122,6 +122,7 @@ bool CapturePipeline::ResetLocked(std::string* error) {
   scheduler_.reset();
   pending_images_.clear();
   ++session_serial_;
+  session_serial_seen_.store(session_serial_);
   assessed_views_ = 0;
   capture_error_.clear();
   session_save_error_.clear();  // the session is gone: nothing left unsaved
@@ -160,6 +161,7 @@ CaptureSnapshot CapturePipeline::SnapshotLocked() const {
     }
   }
   s.frames_wrong_size = frames_wrong_size_;
+  s.detections_reused = detections_reused_;
   s.error = capture_error_;
   s.session_save_error = session_save_error_;
   return s;
@@ -246,8 +248,26 @@ std::string CapturePipeline::Process(const Frame& frame) {
       std::string(StateStore::kSessionImagesFolder) + "/" + ImageName(frame.frame_id)};
   // Detection runs without the lock: status requests are answered meanwhile.
   const bool moving = prefilter_.Changed(gray);
+  // A frame unchanged since the reference (a frame whose detection the scheduler rejected
+  // as a duplicate of a decided hold, or as boardless) gets the reference's detection: fed
+  // again, it gets the same decision, so the detection (about 12 ms at 1624x1234, most of a
+  // frame's cost) would only repeat itself. Only consecutive frames, within max_gap_s.
+  if (moving ||
+      (reference_ &&
+       (use != Use::kCapture || reference_->session_serial != session_serial_seen_.load() ||
+        cf.timestamp_s - reference_->last_timestamp_s > options_.max_gap_s ||
+        !(cf.timestamp_s >= reference_->last_timestamp_s) ||
+        prefilter_.LastDiffersFrom(reference_->reduced)))) {
+    reference_.reset();
+  }
+  const bool reused = !moving && reference_.has_value();
   BoardDetection detection;
-  if (!moving) detection = DetectBoard(gray, board_, DetectorOptions{});
+  if (reused) {
+    detection = reference_->detection;
+    reference_->last_timestamp_s = cf.timestamp_s;
+  } else if (!moving) {
+    detection = DetectBoard(gray, board_, DetectorOptions{});
+  }
 
   // What the live view shows of this frame: its state, the corners, the board's outline.
   auto describe = [&](const std::string& state) {
@@ -266,6 +286,14 @@ std::string CapturePipeline::Process(const Frame& frame) {
   };
   std::unique_lock lock(mu_);
   use = host_->FrameUseLocked();  // the state may have changed while detecting
+  if (reused &&
+      (use != Use::kCapture || reference_->session_serial != session_serial_ || !scheduler_)) {
+    // The capture ended or the session was reset meanwhile: the reference belongs to the
+    // old one. This frame is dropped as frames are when the state changes while detecting.
+    reference_.reset();
+    describe(use == Use::kVerify ? "verifying" : "not capturing");
+    return "";
+  }
   if (use == Use::kVerify) {
     host_->FeedVerificationLocked(cf, size, moving, detection);
     describe(moving ? "moving" : "verifying");
@@ -298,6 +326,14 @@ std::string CapturePipeline::Process(const Frame& frame) {
   const size_t kept_before = scheduler_->kept().size();
   const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
   CountLocked(rejected_before, kept_before);
+  if (reused) {
+    ++detections_reused_;
+  } else if (!moving && !d.kept && !d.pending &&
+             (d.rejected == RejectReason::kDuplicate || d.rejected == RejectReason::kNoBoard)) {
+    reference_ = Reference{prefilter_.LastReduced(), detection, session_serial_, cf.timestamp_s};
+  } else {
+    reference_.reset();
+  }
   if (live) {
     describe(d.kept                              ? "kept"
              : moving                            ? "moving"

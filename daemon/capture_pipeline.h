@@ -24,6 +24,7 @@
 // cleared them.
 #pragma once
 
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <cstdint>
@@ -147,6 +148,18 @@ class CapturePipeline {
   void RecordSaveLocked(uint64_t seq, const std::string& error);
 
   MotionPrefilter prefilter_;  // the acquisition thread only
+  // The frame whose detection later unchanged frames reuse (see Process), the acquisition
+  // thread only; session_serial is the session it was fed to.
+  struct Reference {
+    cv::Mat reduced;  // the prefilter's reduced image of it
+    BoardDetection detection;
+    uint64_t session_serial = 0;
+    double last_timestamp_s = 0.0;  // of the latest frame that reused it
+  };
+  std::optional<Reference> reference_;
+  // session_serial_, for the acquisition thread to see a `reset` before it reuses a
+  // detection (the check under the mutex catches one that comes while it detects).
+  std::atomic<uint64_t> session_serial_seen_{0};
 
   // Guarded by the service mutex.
   std::optional<CaptureScheduler> scheduler_;
@@ -154,6 +167,7 @@ class CapturePipeline {
   std::string capture_error_;         // frames of another size than the session's
   std::string logged_capture_error_;  // the last one logged (each is logged once)
   uint64_t frames_wrong_size_ = 0;
+  uint64_t detections_reused_ = 0;
   std::string session_save_error_;  // why the last session save failed; "" after a success
   int64_t recording_frames_ = 0;    // a replay's length in frames, 0 for a live camera
   bool source_ended_ = false;

@@ -60,6 +60,7 @@ struct CaptureSnapshot {
   double max_focal_std_fraction = 0.0;  // the readiness bounds (0: not a rule)
   double max_principal_std_px = 0.0;
   uint64_t frames_wrong_size = 0;
+  uint64_t detections_reused = 0;
   std::string error;               // frames of another size than the session's
   std::string session_save_error;  // why the last session save failed
 };

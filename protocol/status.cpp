@@ -158,6 +158,7 @@ void to_json(json& j, const CaptureStatus& v) {
   Write(j, "next_pose", v.next_pose);
   Write(j, "uncertainty", v.uncertainty);
   Write(j, "frames_wrong_size", v.frames_wrong_size);
+  Write(j, "detections_reused", v.detections_reused);
   Write(j, "error", v.error);
   Write(j, "session_save_error", v.session_save_error);
 }
@@ -175,6 +176,7 @@ void from_json(const json& j, CaptureStatus& v) {
   Read(j, "next_pose", v.next_pose);
   Read(j, "uncertainty", v.uncertainty);
   Read(j, "frames_wrong_size", v.frames_wrong_size);
+  Read(j, "detections_reused", v.detections_reused);
   Read(j, "error", v.error);
   Read(j, "session_save_error", v.session_save_error);
 }

@@ -126,6 +126,9 @@ struct CaptureStatus {
   std::optional<std::string> next_pose;  // when there is a suggestion: where to hold the board
   std::optional<CaptureUncertainty> uncertainty;  // when computed (see above)
   std::optional<uint64_t> frames_wrong_size;      // always: frames refused for their size
+  // always: frames unchanged since a frame the scheduler rejected as a duplicate or as
+  // boardless, given that frame's detection instead of a new one (daemon/capture_pipeline.h)
+  std::optional<uint64_t> detections_reused;
   std::optional<std::string> error;               // while frames are not of the session's size
   std::optional<std::string> session_save_error;  // while the session cannot be saved
 };

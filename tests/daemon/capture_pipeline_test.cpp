@@ -13,6 +13,8 @@
 
 #include <gtest/gtest.h>
 
+#include <opencv2/imgcodecs.hpp>
+
 #include "daemon/state_store.h"
 #include "tests/daemon/daemon_harness.h"
 
@@ -155,6 +157,54 @@ TEST_F(CapturePipelineTest, TheTotalsFollowTheSessionsCountsAndOutliveAReset) {
   EXPECT_EQ(latency->frames, 6u);
   EXPECT_GE(latency->max_ms.value(), latency->p50_ms.value());
   EXPECT_GT(latency->total_ms.value(), 0.0);
+}
+
+// A frame unchanged since one the scheduler rejected as boardless or as a duplicate of a
+// decided hold gets that frame's detection instead of a new one, and the same decision; a
+// changed frame, a reset or a kept view start from a new detection.
+TEST_F(CapturePipelineTest, UnchangedFramesReuseTheDetectionOfARejectedOne) {
+  host_.use = CapturePipeline::Use::kCapture;
+  for (uint64_t id = 1; id <= 5; ++id) EXPECT_EQ(pipeline_->Process(GrayFrame(id, 320, 240)), "");
+  CaptureSnapshot s = Snapshot();
+  EXPECT_EQ(s.detections_reused, 4u) << "the first one detected, the next four unchanged";
+  EXPECT_EQ(s.guidance->rejected.at("no_board"), 5);
+
+  // Changed (noise over the whole frame): detected again.
+  Frame noisy = GrayFrame(6, 320, 240);
+  cv::randu(noisy.image, 0, 255);
+  EXPECT_EQ(pipeline_->Process(noisy), "");
+  EXPECT_EQ(Snapshot().detections_reused, 4u);
+
+  // A board held still: the hold is decided on detections of its own, then the rest of it
+  // reuses one (the image is the same frame over and over, as a still scene nearly is).
+  std::string error;
+  {
+    std::lock_guard lock(mu_);
+    ASSERT_TRUE(pipeline_->ResetLocked(&error)) << error;
+  }
+  const cv::Mat board =
+      cv::imread(std::string(CALIBD_SOURCE_DIR) + "/replay_data/manta_seed15/view00.png",
+                 cv::IMREAD_GRAYSCALE);
+  ASSERT_FALSE(board.empty());
+  const uint64_t reused_before = Snapshot().detections_reused;
+  for (uint64_t id = 10; id < 40; ++id) {
+    Frame f;
+    f.image = board;
+    f.pixel_format = PixelFormat::kMono8;
+    f.frame_id = id;
+    f.host_timestamp_ns = static_cast<int64_t>(id) * 33'000'000;
+    EXPECT_EQ(pipeline_->Process(f), "");
+  }
+  s = Snapshot();
+  EXPECT_EQ(s.guidance->num_kept, 1) << "one view per hold, as without reuse";
+  const int duplicates =
+      s.guidance->rejected.count("duplicate") ? s.guidance->rejected.at("duplicate") : 0;
+  EXPECT_GT(duplicates, 10);
+  // The frames of the window that decided the hold settle as duplicates too (detected); once
+  // decided, the first frame is detected and every later one reuses it.
+  const uint64_t reused = s.detections_reused - reused_before;
+  EXPECT_GE(reused, 15u);
+  EXPECT_LT(reused, static_cast<uint64_t>(duplicates));
 }
 
 TEST_F(CapturePipelineTest, VerificationFramesGoToTheHost) {
