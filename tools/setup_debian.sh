@@ -10,6 +10,7 @@ packages=(
   libmosquitto-dev                  # the daemon's MQTT client (daemon/mqtt_publisher.h)
   mosquitto                         # tests publish to a real broker on loopback
   prometheus                        # tests check /metrics with its promtool
+  openssl                           # tests make the certificates of a TLS broker
   libgtest-dev libgmock-dev libbenchmark-dev
   opencv-doc                        # OpenCV's sample views left01..14.jpg, real-photo tests
   python3-yaml python3-mrcal        # tests parse the exported ROS YAML and load the mrcal model

@@ -333,6 +333,45 @@ TEST(MqttPublisherTest, CredentialsAreSentAndARefusalIsShownAndRetried) {
       << p->stats().last_error;
 }
 
+// TLS against a broker with a self-signed certificate for 127.0.0.1: trusted with it as the
+// CA, refused with another CA.
+TEST(MqttPublisherTest, TlsConnectsWithTheBrokersCaAndIsRefusedWithAnother) {
+  testing::TempDir dir("mqtt-tls");
+  const auto make_cert = [&](const std::string& name) {
+    return testing::RunShell(
+        "/usr/bin/openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj "
+        "/CN=127.0.0.1 -addext subjectAltName=IP:127.0.0.1 -keyout " +
+        dir / (name + ".key") + " -out " + dir / (name + ".pem"));
+  };
+  testing::CommandOutput made = make_cert("broker");
+  ASSERT_EQ(made.exit_code, 0) << made.output;
+  made = make_cert("other");
+  ASSERT_EQ(made.exit_code, 0) << made.output;
+  MosquittoBroker broker(dir.path(), testing::FreeLoopbackPort());
+  broker.UseTls(dir / "broker.pem", dir / "broker.key");
+  std::string error;
+  ASSERT_TRUE(broker.Start(&error)) << error;
+
+  MqttOptions o = Options(broker.port(), "tls");
+  o.tls_ca_file = dir / "other.pem";
+  auto untrusted = MqttPublisher::Start(o, nullptr, &error);
+  ASSERT_NE(untrusted, nullptr) << error;
+  ASSERT_TRUE(WaitForStats(
+      *untrusted, [](const auto& s) { return !s.last_error.empty(); }, seconds(20)));
+  EXPECT_FALSE(untrusted->stats().connected) << "a broker this CA did not sign";
+  EXPECT_NE(untrusted->stats().last_error.find("TLS"), std::string::npos)
+      << untrusted->stats().last_error;
+  untrusted->Stop();
+
+  o.tls_ca_file = dir / "broker.pem";
+  auto p = MqttPublisher::Start(o, nullptr, &error);
+  ASSERT_NE(p, nullptr) << error;
+  EXPECT_TRUE(WaitForStats(
+      *p, [](const auto& s) { return s.connected; }, seconds(20)))
+      << p->stats().last_error << "\n"
+      << broker.ReadLog();
+}
+
 // Hostile command messages (the control protocol's fuzz corpus, each file one message, and
 // bytes no request has): each gets one reply that is JSON, and the client goes on.
 TEST(MqttPublisherTest, EveryHostileCommandMessageGetsOneJsonReply) {

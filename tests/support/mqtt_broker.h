@@ -67,6 +67,11 @@ class MosquittoBroker {
   int port() const { return port_; }
   // Only users of this mosquitto_passwd file, from the next Start() on.
   void RequirePasswords(std::string password_file) { password_file_ = std::move(password_file); }
+  // TLS on the listener, from the next Start() on (PEM files).
+  void UseTls(std::string cert_file, std::string key_file) {
+    tls_cert_ = std::move(cert_file);
+    tls_key_ = std::move(key_file);
+  }
 
   // Starts it and waits until it accepts connections (up to 20 s); false with *error (its
   // log) when it exits or never listens.
@@ -79,6 +84,7 @@ class MosquittoBroker {
           << (password_file_.empty()
                   ? "allow_anonymous true\n"
                   : "allow_anonymous false\npassword_file " + password_file_ + "\n")
+          << (tls_cert_.empty() ? "" : "certfile " + tls_cert_ + "\nkeyfile " + tls_key_ + "\n")
           << "persistence false\n"
           << "log_dest stderr\n"
           << "log_type all\n";
@@ -131,6 +137,7 @@ class MosquittoBroker {
   std::string dir_;
   int port_;
   std::string password_file_;
+  std::string tls_cert_, tls_key_;
   pid_t pid_ = -1;
 };
 
