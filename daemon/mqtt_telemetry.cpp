@@ -13,6 +13,19 @@ json Envelope(const char* schema, const std::string& instance, const std::string
   return json{{"schema", schema}, {"instance", instance}, {"time", time}};
 }
 
+// An envelope with the keys of `object` beside its own (an object key that clashed with the
+// envelope's would not replace it).
+json EnvelopeWith(const char* schema, const std::string& instance, const std::string& time,
+                  const json& object) {
+  json j = Envelope(schema, instance, time);
+  if (object.is_object()) {
+    for (auto it = object.begin(); it != object.end(); ++it) {
+      if (!j.contains(it.key())) j[it.key()] = it.value();
+    }
+  }
+  return j;
+}
+
 }  // namespace
 
 json MqttStatePayload(const protocol::Status& status, const std::string& previous,
@@ -36,14 +49,7 @@ json MqttStatePayload(const protocol::Status& status, const std::string& previou
 }
 
 json MqttStatusPayload(const json& status, const std::string& instance, const std::string& time) {
-  json j = Envelope("calibd.mqtt.status/1", instance, time);
-  // The status's own keys beside the envelope's (it has none of "schema", "instance", "time").
-  if (status.is_object()) {
-    for (auto it = status.begin(); it != status.end(); ++it) {
-      if (!j.contains(it.key())) j[it.key()] = it.value();
-    }
-  }
-  return j;
+  return EnvelopeWith("calibd.mqtt.status/1", instance, time, status);
 }
 
 json MqttActivePayload(const std::string& id, const std::string& activated_at,
@@ -69,14 +75,12 @@ json MqttActivePayload(const std::string& id, const std::string& activated_at,
 
 json MqttVerificationPayload(const protocol::VerificationSummary* verification,
                              const std::string& instance, const std::string& time) {
-  json j = Envelope("calibd.mqtt.verification/1", instance, time);
   if (verification == nullptr) {
+    json j = Envelope("calibd.mqtt.verification/1", instance, time);
     j["verdict"] = nullptr;
     return j;
   }
-  const json v = *verification;
-  for (auto it = v.begin(); it != v.end(); ++it) j[it.key()] = it.value();
-  return j;
+  return EnvelopeWith("calibd.mqtt.verification/1", instance, time, json(*verification));
 }
 
 MqttTelemetry::MqttTelemetry(MqttPublisher* publisher, double status_every_s, std::string instance)
@@ -138,11 +142,8 @@ void MqttTelemetry::OnEvent(const std::string& kind, const json& data) {
     }
   } else if (kind == "drift") {
     const auto v = data.get<protocol::VerificationSummary>();
-    json payload = Envelope("calibd.mqtt.event.drift/1", instance_, now);
-    for (auto it = data.begin(); it != data.end() && data.is_object(); ++it) {
-      if (!payload.contains(it.key())) payload[it.key()] = it.value();
-    }
-    publisher_->PublishEvent("event/drift", payload.dump());
+    publisher_->PublishEvent(
+        "event/drift", EnvelopeWith("calibd.mqtt.event.drift/1", instance_, now, data).dump());
     publisher_->SetRetained("verification", MqttVerificationPayload(&v, instance_, now).dump());
   }
 }

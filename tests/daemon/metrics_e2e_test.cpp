@@ -18,6 +18,7 @@
 #include "tests/daemon/daemon_harness.h"
 #include "tests/support/http_client.h"
 #include "tests/support/mqtt_broker.h"
+#include "tests/support/prometheus.h"
 
 namespace calibd {
 namespace {
@@ -28,21 +29,6 @@ using testing::DaemonProcess;
 using testing::TempDir;
 using testing::WaitForStatus;
 using namespace std::chrono_literals;
-
-constexpr char kPromtool[] = "/usr/bin/promtool";
-
-// The exposition's samples: "name{labels}" as written -> value.
-std::map<std::string, double> Samples(const std::string& text) {
-  std::map<std::string, double> samples;
-  std::istringstream in(text);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty() || line[0] == '#') continue;
-    const size_t space = line.rfind(' ');
-    samples[line.substr(0, space)] = std::stod(line.substr(space + 1));
-  }
-  return samples;
-}
 
 // A sample that must be there (a missing one fails the test, rather than reading as 0).
 double At(const std::map<std::string, double>& samples, const std::string& key) {
@@ -90,16 +76,12 @@ TEST(MetricsE2E, TheExpositionPassesPromtoolAndItsCountersMatchStatus) {
   ASSERT_EQ(r.status, 200) << r.headers << r.body;
   EXPECT_THAT(r.headers,
               ::testing::HasSubstr(std::string("Content-Type: ") + kPrometheusContentType));
-  const bool have_promtool = ::access(kPromtool, X_OK) == 0;
+  const bool have_promtool = testing::HavePromtool();
   if (have_promtool) {
-    std::ofstream(dir / "metrics.txt") << r.body;
-    const testing::CommandOutput lint =
-        testing::RunShell(std::string(kPromtool) + " check metrics < " + (dir / "metrics.txt"));
-    EXPECT_EQ(lint.exit_code, 0) << lint.output << "\n" << r.body;
-    EXPECT_EQ(lint.output, "") << r.body;
+    EXPECT_EQ(testing::PromtoolFindings(r.body, dir.path()), "") << r.body;
   }
 
-  const auto m = Samples(r.body);
+  const auto m = testing::ExpositionSamples(r.body);
   auto between = [&](const std::string& key, const json& low, const json& high) {
     const double v = At(m, key);
     EXPECT_GE(v, low.get<double>()) << key;
@@ -148,7 +130,7 @@ TEST(MetricsE2E, TheExpositionPassesPromtoolAndItsCountersMatchStatus) {
 
   // reset: the session starts again, the totals stay.
   ASSERT_TRUE(Call(*client, "reset")["ok"]);
-  const auto reset = Samples(testing::Request(port, "GET", "/metrics").body);
+  const auto reset = testing::ExpositionSamples(testing::Request(port, "GET", "/metrics").body);
   EXPECT_EQ(At(reset, "calibd_capture_session_views_kept"), 0.0);
   EXPECT_EQ(At(reset, "calibd_capture_views_kept_total"), counters["views_kept"].get<double>());
   EXPECT_EQ(At(reset, "calibd_calibrations_total{outcome=\"pass\"}"), 1.0);
@@ -160,7 +142,8 @@ TEST(MetricsE2E, TheExpositionPassesPromtoolAndItsCountersMatchStatus) {
   daemon.Signal(SIGTERM);
   EXPECT_EQ(testing::ExitCode(daemon.Wait(10s)), 0) << daemon.Log();
   if (!have_promtool) {
-    GTEST_SKIP() << kPromtool << " is not installed (Debian package prometheus): the counters "
+    GTEST_SKIP() << testing::kPromtool
+                 << " is not installed (Debian package prometheus): the counters "
                  << "were checked, the exposition was not linted";
   }
 }
@@ -198,7 +181,7 @@ TEST(MetricsE2E, TheMqttClientsFiguresAreExposedWhenItRuns) {
   const testing::Response r = testing::Request(port, "GET", "/metrics");
   const json after = Call(*client, "status");
   ASSERT_EQ(r.status, 200) << r.body;
-  const auto m = Samples(r.body);
+  const auto m = testing::ExpositionSamples(r.body);
   EXPECT_EQ(At(m, "calibd_mqtt_connected"), 1.0);
   for (const auto& [metric, key] :
        std::map<std::string, std::string>{{"calibd_mqtt_connects_total", "connects"},
@@ -211,12 +194,8 @@ TEST(MetricsE2E, TheMqttClientsFiguresAreExposedWhenItRuns) {
     EXPECT_LE(v, after["mqtt"][key].get<double>()) << metric;
   }
   EXPECT_GE(At(m, "calibd_mqtt_queued_messages"), 0.0);
-  if (::access(kPromtool, X_OK) == 0) {
-    std::ofstream(dir / "metrics.txt") << r.body;
-    const testing::CommandOutput lint =
-        testing::RunShell(std::string(kPromtool) + " check metrics < " + (dir / "metrics.txt"));
-    EXPECT_EQ(lint.exit_code, 0) << lint.output << "\n" << r.body;
-    EXPECT_EQ(lint.output, "") << r.body;
+  if (testing::HavePromtool()) {
+    EXPECT_EQ(testing::PromtoolFindings(r.body, dir.path()), "") << r.body;
   }
   daemon.Signal(SIGTERM);
   EXPECT_EQ(testing::ExitCode(daemon.Wait(10s)), 0) << daemon.Log();

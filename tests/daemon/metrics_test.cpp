@@ -20,6 +20,7 @@
 #include <gtest/gtest.h>
 
 #include "tests/daemon/daemon_harness.h"
+#include "tests/support/prometheus.h"
 
 namespace calibd {
 namespace {
@@ -27,8 +28,6 @@ namespace {
 using ::testing::HasSubstr;
 using ::testing::Not;
 using namespace std::chrono_literals;
-
-constexpr char kPromtool[] = "/usr/bin/promtool";
 
 // Every member of the status set, as the daemon sets them in a daemon that has calibrated,
 // saved and verified.
@@ -88,19 +87,6 @@ MetricsContext At(const std::string& iso_time) {
   return c;
 }
 
-// The exposition's samples: "name{labels}" as written -> value.
-std::map<std::string, double> Samples(const std::string& text) {
-  std::map<std::string, double> samples;
-  std::istringstream in(text);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty() || line[0] == '#') continue;
-    const size_t space = line.rfind(' ');
-    samples[line.substr(0, space)] = std::stod(line.substr(space + 1));
-  }
-  return samples;
-}
-
 // The TYPE of every family.
 std::map<std::string, std::string> Types(const std::string& text) {
   std::map<std::string, std::string> types;
@@ -135,7 +121,7 @@ TEST(MetricsTest, EveryFamilyHasHelpAndTypeAndFollowsTheNamingRules) {
     EXPECT_THAT(name, Not(HasSubstr("_ms"))) << "base units: seconds";
   }
   // Every sample belongs to a family whose TYPE came first.
-  for (const auto& [sample, value] : Samples(text)) {
+  for (const auto& [sample, value] : testing::ExpositionSamples(text)) {
     std::string family = sample.substr(0, sample.find('{'));
     for (const char* suffix : {"_sum", "_count"}) {
       const std::string s = suffix;
@@ -150,7 +136,7 @@ TEST(MetricsTest, EveryFamilyHasHelpAndTypeAndFollowsTheNamingRules) {
 
 TEST(MetricsTest, TheValuesAreTheStatusesInBaseUnits) {
   const std::string text = PrometheusExposition(FullStatus(), At("2026-12-13T18:16:30.500Z"));
-  const auto m = Samples(text);
+  const auto m = testing::ExpositionSamples(text);
   const auto types = Types(text);
   EXPECT_EQ(m.at("calibd_info{version=\"0.1.0\",source=\"aravis\"}"), 1);
   EXPECT_EQ(m.at("calibd_state{state=\"done\"}"), 1);
@@ -204,9 +190,11 @@ TEST(MetricsTest, TheValuesAreTheStatusesInBaseUnits) {
 }
 
 TEST(MetricsTest, TheAgeFollowsTheClockGiven) {
-  const auto a = Samples(PrometheusExposition(FullStatus(), At("2026-12-13T18:15:00.000Z")));
+  const auto a = testing::ExpositionSamples(
+      PrometheusExposition(FullStatus(), At("2026-12-13T18:15:00.000Z")));
   EXPECT_EQ(a.at("calibd_active_calibration_age_seconds"), 0.0);
-  const auto b = Samples(PrometheusExposition(FullStatus(), At("2026-12-14T18:15:00.000Z")));
+  const auto b = testing::ExpositionSamples(
+      PrometheusExposition(FullStatus(), At("2026-12-14T18:15:00.000Z")));
   EXPECT_EQ(b.at("calibd_active_calibration_age_seconds"), 86400.0);
 }
 
@@ -227,7 +215,8 @@ TEST(MetricsTest, AStatusWithoutItsOptionalPartsLeavesTheirMetricsOut) {
   // A verification that could not decide: its verdict is undecided, no residual ratio.
   s.verification.emplace();
   s.verification->verified_at = "2026-12-13T19:00:00.000Z";
-  const auto m = Samples(PrometheusExposition(s, At("2026-12-13T19:00:01.000Z")));
+  const auto m =
+      testing::ExpositionSamples(PrometheusExposition(s, At("2026-12-13T19:00:01.000Z")));
   EXPECT_EQ(m.at("calibd_verification_verdict{verdict=\"undecided\"}"), 1);
   EXPECT_EQ(m.at("calibd_verification_verdict{verdict=\"drifted\"}"), 0);
   EXPECT_EQ(m.count("calibd_verification_residual_ratio"), 0u);
@@ -274,35 +263,30 @@ TEST(MetricsTest, TimestampsOfTheStatusAreRead) {
   }
 }
 
-// `promtool check metrics < FILE`: its findings, "" when none (and when it exited 0).
-std::string Promtool(const std::string& exposition, const std::string& dir) {
-  const std::string file = dir + "/metrics.txt";
-  std::ofstream(file) << exposition;
-  const testing::CommandOutput r =
-      testing::RunShell(std::string(kPromtool) + " check metrics < " + file);
-  if (r.exit_code == 0 && r.output.empty()) return "";
-  return "exit " + std::to_string(r.exit_code) + ": " + r.output;
-}
-
 TEST(MetricsPromtoolTest, TheExpositionOfAFullStatusHasNoFinding) {
-  if (::access(kPromtool, X_OK) != 0) {
-    GTEST_SKIP() << kPromtool << " is not installed (Debian package prometheus)";
+  if (!testing::HavePromtool()) {
+    GTEST_SKIP() << testing::kPromtool << " is not installed (Debian package prometheus)";
   }
   testing::TempDir dir("metrics-promtool");
-  EXPECT_EQ(
-      Promtool(PrometheusExposition(FullStatus(), At("2026-12-13T18:16:30.500Z")), dir.path()), "");
+  EXPECT_EQ(testing::PromtoolFindings(
+                PrometheusExposition(FullStatus(), At("2026-12-13T18:16:30.500Z")), dir.path()),
+            "");
   // Escaped labels parse too.
   protocol::Status odd = FullStatus();
   odd.counters->views_rejected = std::map<std::string, uint64_t>{{"we\"ird\\re\nason", 3}};
-  EXPECT_EQ(Promtool(PrometheusExposition(odd, At("2026-12-13T18:16:30.500Z")), dir.path()), "");
+  EXPECT_EQ(testing::PromtoolFindings(PrometheusExposition(odd, At("2026-12-13T18:16:30.500Z")),
+                                      dir.path()),
+            "");
   // And the check can fail: a counter without _total, a value in milliseconds.
-  EXPECT_THAT(Promtool("# HELP calibd_frames Frames.\n# TYPE calibd_frames counter\n"
-                       "calibd_frames 3\n",
-                       dir.path()),
-              HasSubstr("_total"));
-  EXPECT_THAT(Promtool("# HELP calibd_latency_milliseconds L.\n"
-                       "# TYPE calibd_latency_milliseconds gauge\ncalibd_latency_milliseconds 3\n",
-                       dir.path()),
+  EXPECT_THAT(
+      testing::PromtoolFindings("# HELP calibd_frames Frames.\n# TYPE calibd_frames counter\n"
+                                "calibd_frames 3\n",
+                                dir.path()),
+      HasSubstr("_total"));
+  EXPECT_THAT(testing::PromtoolFindings(
+                  "# HELP calibd_latency_milliseconds L.\n"
+                  "# TYPE calibd_latency_milliseconds gauge\ncalibd_latency_milliseconds 3\n",
+                  dir.path()),
               HasSubstr("base unit"));
 }
 
