@@ -174,6 +174,12 @@ std::vector<std::string> DetectorOptions::Validate() const {
 
 std::string BoardDetection::BriefReport() const {
   char buf[256];
+  if (found && located_only) {
+    std::snprintf(buf, sizeof(buf),
+                  "located at level %d, %zu corners (cornerSubPix, not fitted), %.1f + %.1f ms",
+                  pyramid_level, corners_px.size(), search_ms, refine_ms);
+    return buf;
+  }
   if (found) {
     std::snprintf(buf, sizeof(buf),
                   "found at level %d, %zu corners (%d fitted, %d cornerSubPix), sharpness "
@@ -200,13 +206,15 @@ void to_json(nlohmann::json& j, const BoardDetection& d) {
                      {"num_subpix_fallback", d.num_subpix_fallback},
                      {"orientation", d.orientation},
                      {"search_ms", d.search_ms},
-                     {"refine_ms", d.refine_ms}};
+                     {"refine_ms", d.refine_ms},
+                     {"located_only", d.located_only}};
 }
 
-BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
-                           const DetectorOptions& options) {
+LocatedBoard LocateBoard(const cv::Mat& image, const BoardSpec& board,
+                         const DetectorOptions& options) {
   const Clock::time_point start = Clock::now();
-  BoardDetection d;
+  LocatedBoard located;
+  BoardDetection& d = located.detection;
   std::vector<std::string> errors = options.Validate();
   for (const std::string& e : board.Validate()) errors.push_back(e);
   if (image.empty()) {
@@ -219,10 +227,10 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
     d.failure = DetectionFailure::kInvalidInput;
     d.message = errors[0];
     for (size_t i = 1; i < errors.size(); ++i) d.message += "; " + errors[i];
-    return d;
+    return located;
   }
 
-  cv::Mat gray;
+  cv::Mat& gray = located.gray;
   if (image.type() == CV_8UC1) {
     gray = image;
   } else {
@@ -248,9 +256,14 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
       if (level > start_level && (level_image.cols / 2 < 160 || level_image.rows / 2 < 120)) {
         break;
       }
+      // An odd last row or column is dropped first, so that every level halves exactly:
+      // OpenCV's INTER_AREA then averages 2 x 2 blocks (its fast path, about 0.05 ms for 812 x
+      // 616 against 1.7 ms for the general area weights of 812 x 617 -> 406 x 308), and a
+      // reduced pixel covers the same full-resolution pixels at every level.
+      const cv::Mat even =
+          level_image(cv::Rect(0, 0, level_image.cols & ~1, level_image.rows & ~1));
       cv::Mat reduced;
-      cv::resize(level_image, reduced, cv::Size(level_image.cols / 2, level_image.rows / 2), 0, 0,
-                 cv::INTER_AREA);
+      cv::resize(even, reduced, cv::Size(even.cols / 2, even.rows / 2), 0, 0, cv::INTER_AREA);
       level_image = reduced;
     }
     if (level < start_level) continue;
@@ -262,13 +275,13 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
     d.failure = DetectionFailure::kNoBoard;
     d.message = "no board at levels " + std::to_string(start_level) + ".." +
                 std::to_string(std::min(level - 1, std::max(options.last_level, start_level)));
-    return d;
+    return located;
   }
   const Clock::time_point refine_start = Clock::now();
   d.pyramid_level = level;
-  // INTER_AREA maps a reduced pixel's centre x to (x + 0.5) * scale - 0.5 at full resolution.
-  const double sx = static_cast<double>(gray.cols) / level_image.cols;
-  const double sy = static_cast<double>(gray.rows) / level_image.rows;
+  // INTER_AREA maps a reduced pixel's centre x to (x + 0.5) * scale - 0.5 at full resolution,
+  // scale = 2^level (each level halves exactly, see above).
+  const double sx = static_cast<double>(1 << level), sy = sx;
   std::vector<Eigen::Vector2d> grid(coarse.size());
   for (size_t i = 0; i < coarse.size(); ++i) {
     grid[i] = Eigen::Vector2d((coarse[i].x + 0.5) * sx - 0.5, (coarse[i].y + 0.5) * sy - 0.5);
@@ -286,7 +299,7 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
         "a corner lies within " + FormatG(options.border_margin_px) + " px of the image border";
     d.corners_px = ordered;
     d.refine_ms = MsSince(refine_start);
-    return d;
+    return located;
   }
 
   // cornerSubPix at full resolution, window limited by the corner spacing.
@@ -313,6 +326,31 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
     }
   }
 
+  d.corners_px = std::move(ordered);
+  d.found = true;
+  d.located_only = true;
+  d.failure = DetectionFailure::kNone;
+  d.message.clear();
+  located.subpix_ok = std::move(subpix_ok);
+  located.max_move_px = max_move;
+  d.refine_ms = MsSince(refine_start);
+  return located;
+}
+
+BoardDetection RefineLocatedBoard(LocatedBoard located, const BoardSpec& board,
+                                  const DetectorOptions& options) {
+  BoardDetection d = std::move(located.detection);
+  if (!d.found || !d.located_only) return d;
+  d.located_only = false;
+  const Clock::time_point refine_start = Clock::now();
+  const double located_ms = d.refine_ms;
+  const cv::Mat& gray = located.gray;
+  const int cols = board.cols, rows = board.rows;
+  const std::vector<bool>& subpix_ok = located.subpix_ok;
+  const double max_move = located.max_move_px;
+  std::vector<Eigen::Vector2d> ordered = std::move(d.corners_px);
+  d.corners_px.clear();
+  d.found = false;
   const std::vector<CornerFit> fits =
       RefineBoardCorners(gray, ordered, cols, rows, options.refiner);
   std::vector<double> sigmas, contrasts;
@@ -325,13 +363,13 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
       d.failure = DetectionFailure::kRefinementFailed;
       d.message = "corner " + std::to_string(i) + ": cornerSubPix moved it by more than " +
                   FormatG(max_move) + " px and the model fit failed";
-      d.refine_ms = MsSince(refine_start);
+      d.refine_ms = located_ms + MsSince(refine_start);
       return d;
     }
   }
   d.num_model_fitted = static_cast<int>(sigmas.size());
   d.num_subpix_fallback = static_cast<int>(fits.size()) - d.num_model_fitted;
-  d.refine_ms = MsSince(refine_start);
+  d.refine_ms = located_ms + MsSince(refine_start);
   if (d.num_model_fitted < options.min_model_fraction * board.NumCorners() ||
       d.num_model_fitted == 0) {
     d.failure = DetectionFailure::kRefinementFailed;
@@ -354,6 +392,11 @@ BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
   d.failure = DetectionFailure::kNone;
   d.message.clear();
   return d;
+}
+
+BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
+                           const DetectorOptions& options) {
+  return RefineLocatedBoard(LocateBoard(image, board, options), board, options);
 }
 
 }  // namespace calibd

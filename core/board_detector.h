@@ -6,7 +6,8 @@
 //  1. Input: CV_8UC1, or CV_16UC1 scaled so that the frame's maximum maps to 255 (so 10-, 12-
 //     and 16-bit data all work); any other type is rejected with kInvalidInput.
 //  2. Coarse search: cv::findChessboardCorners (adaptive threshold, normalization and
-//     CALIB_CB_FAST_CHECK) on the frame reduced by 2^level (cv::INTER_AREA), for level =
+//     CALIB_CB_FAST_CHECK) on the frame reduced by 2^level (cv::INTER_AREA, halving exactly
+//     each time: an odd last row or column is dropped first), for level =
 //     first_level .. last_level in turn until the board is found (small frames start finer,
 //     see DetectorOptions::min_search_width_px). Full-resolution
 //     findChessboardCorners takes seconds on an empty 1624 x 1234 frame; at half resolution
@@ -129,6 +130,9 @@ struct BoardDetection {
   OrientationRule orientation = OrientationRule::kNotRun;
   double search_ms = 0.0;  // time of the coarse search (all levels tried), ms
   double refine_ms = 0.0;  // time of cornerSubPix + model fit + ordering, ms
+  // A found detection of LocateBoard (below): corners_px at cornerSubPix precision, no
+  // X-junction fit, no sharpness. Always false for DetectBoard's.
+  bool located_only = false;
 
   // e.g. "found at level 1, 88 corners (88 fitted), sharpness 0.47/px" or
   // "no board at levels 1..2".
@@ -140,5 +144,26 @@ void to_json(nlohmann::json& j, const BoardDetection& d);
 // invalid input comes back as failure kInvalidInput with a message naming what was wrong.
 BoardDetection DetectBoard(const cv::Mat& image, const BoardSpec& board,
                            const DetectorOptions& options = DetectorOptions());
+
+// DetectBoard in two stages, for a caller that decides in between whether the fitted corners
+// and the sharpness are needed at all (the capture path: a frame the scheduler cannot keep,
+// CaptureScheduler::NeedsRefinement, skips the fit, which is about 60% of a detection).
+// LocateBoard: steps 1-4 and cornerSubPix, with DetectBoard's failures up to there
+// (kInvalidInput, kNoBoard, kTouchesBorder). Found: `detection.found` and `located_only`,
+// corners in canonical order at cornerSubPix precision (about 0.04 px RMS on the rendered
+// Manta set, against 0.01 px fitted) and no sharpness (0).
+// RefineLocatedBoard: the model fit, the checks after it and the sharpness, on what
+// LocateBoard returned; anything else than a found, located-only detection comes back as it is.
+// DetectBoard(image) is RefineLocatedBoard(LocateBoard(image)), byte for byte.
+struct LocatedBoard {
+  BoardDetection detection;
+  cv::Mat gray;                 // the 8-bit image searched (the input's own data when 8-bit)
+  std::vector<bool> subpix_ok;  // per corner: cornerSubPix moved it by at most max_move_px
+  double max_move_px = 0.0;     // beyond this a cornerSubPix move is not trusted, px
+};
+LocatedBoard LocateBoard(const cv::Mat& image, const BoardSpec& board,
+                         const DetectorOptions& options = DetectorOptions());
+BoardDetection RefineLocatedBoard(LocatedBoard located, const BoardSpec& board,
+                                  const DetectorOptions& options = DetectorOptions());
 
 }  // namespace calibd

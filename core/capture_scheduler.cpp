@@ -173,7 +173,9 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
   p.corners_px = det.corners_px;
   p.sharpness_per_px = det.sharpness_per_px;
   bool still = true;
-  if (last_corners_) {
+  // The motion between a located-only detection and a fitted one is not measured: the two
+  // estimators differ by up to about 0.5 px on a defocused board. The next frame's is.
+  if (last_corners_ && last_corners_located_only_ == det.located_only) {
     double disp = 0.0;
     for (size_t i = 0; i < p.corners_px.size(); ++i) {
       disp = std::max(disp, (p.corners_px[i] - (*last_corners_)[i]).norm());
@@ -185,6 +187,7 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
   }
   d.motion_px_per_frame = p.motion_px_per_frame;
   last_corners_ = p.corners_px;
+  last_corners_located_only_ = det.located_only;
 
   if (!still) {
     EndRun(&d);
@@ -193,6 +196,15 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
     return d;
   }
   if (run_used_) {  // this hold was decided already
+    d.rejected = RejectReason::kDuplicate;
+    Count(d.rejected);
+    return d;
+  }
+  if (det.located_only) {
+    // Located only: a hold at a pose already collected (NeedsRefinement). Frames of the run
+    // still pending (a caller that did not ask) end with it, as when the board moves.
+    EndRun(&d);
+    run_used_ = true;
     d.rejected = RejectReason::kDuplicate;
     Count(d.rejected);
     return d;
@@ -229,6 +241,22 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
     Evaluate(&d);
   }
   return d;
+}
+
+bool CaptureScheduler::NeedsRefinement(const CaptureFrame& frame,
+                                       const std::vector<Eigen::Vector2d>& located) const {
+  if (static_cast<int>(located.size()) != board_.NumCorners()) return true;
+  // The state Feed() would judge this frame in (a frame out of order is rejected whatever).
+  if (have_last_timestamp_ && !(frame.timestamp_s >= last_timestamp_s_)) return false;
+  const double dt = have_last_timestamp_ ? frame.timestamp_s - last_timestamp_s_ : 0.0;
+  const bool gap = have_last_timestamp_ && dt > options_.max_gap_s;  // ends the run
+  if (!gap && run_used_) return false;                               // the hold was decided
+  if ((!gap && run_frames_ > 0) || kept_.empty()) return true;
+  const ViewDescriptor desc = Describe(located);
+  for (const auto& k : kept_) {
+    if (SamePose(desc, k.descriptor, options_, kLocatedDuplicateMargin)) return false;
+  }
+  return true;
 }
 
 FrameDecision CaptureScheduler::FeedMoving(const CaptureFrame& frame) {

@@ -223,8 +223,29 @@ class CaptureScheduler {
                    const CaptureSchedulerOptions& options = CaptureSchedulerOptions());
 
   // Feeds one frame's detection. Timestamps must not decrease (a frame out of order is
-  // rejected as kDetectionFailed and otherwise ignored).
+  // rejected as kDetectionFailed and otherwise ignored). A found detection that is
+  // located_only (LocateBoard's, for which NeedsRefinement said false) is judged by its corners'
+  // motion alone: moving, or a `duplicate` that ends the hold's chances (it is never pending;
+  // the hold counts as decided, as after a candidate). Motion is measured between detections
+  // of one kind only (located-only or fitted: they differ by up to about 0.5 px on a
+  // defocused board); the first frame after a change of kind counts as still.
   FrameDecision Feed(const CaptureFrame& frame, const BoardDetection& detection);
+
+  // Whether `frame`, whose board LocateBoard found at these corners (canonical order,
+  // cornerSubPix precision), needs the X-junction fit before Feed(), i.e. whether it can
+  // become (or join the corner mean of) a kept view. Not when Feed() would reject it whatever
+  // its fitted corners and sharpness:
+  //  - it is out of order;
+  //  - its hold was decided already (step 3: the frames after the candidate are duplicates);
+  //  - it starts a hold (no frame of the run pending) at a pose within 0.8 x the novelty steps
+  //    of a kept view (SamePose, margin 0.8: the located corners are within about 0.1 px of
+  //    the fitted ones, so such a hold cannot come out novel).
+  // A wrong corner count answers true (Feed rejects the frame). The capture path asks this
+  // between LocateBoard and RefineLocatedBoard: on a line that holds poses already collected,
+  // most still frames need no fit.
+  bool NeedsRefinement(const CaptureFrame& frame,
+                       const std::vector<Eigen::Vector2d>& located_corners_px) const;
+  static constexpr double kLocatedDuplicateMargin = 0.8;
 
   // A frame that was not detected because the caller saw it move (MotionPrefilter): rejected
   // as `moving`, ends the still run.
@@ -326,6 +347,7 @@ class CaptureScheduler {
   void AddToSum(const Pending& p);
   // The previous detection (for motion) and the previous frame's time.
   std::optional<std::vector<Eigen::Vector2d>> last_corners_;
+  bool last_corners_located_only_ = false;  // they came from a located-only detection
   double last_timestamp_s_ = 0.0;
   bool have_last_timestamp_ = false;
 };

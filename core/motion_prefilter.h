@@ -9,10 +9,12 @@
 namespace calibd {
 
 // A cheap test for "the image changed since the previous frame", run before detection so
-// that frames with a moving board cost a few ms (about 3.4 ms at 1624 x 1234 on one core,
+// that frames with a moving board cost well under a ms (see BM_PrefilterOnly in
 // bench/capture_scheduler_bench.cpp) instead of a detection (cv::findChessboardCorners takes
 // up to 0.2-2 s on a motion-blurred board it does not find). Both frames are reduced by `reduction`
-// (cv::INTER_AREA, which averages the noise away) and compared pixel by pixel: the frame is
+// (means of reduction x reduction blocks, which average the noise away; the last
+// cols % reduction columns and rows % reduction rows are left out) and compared pixel by pixel:
+// the frame is
 // `changed` when more than changed_fraction of the reduced pixels differ by more than threshold
 // grey levels (8-bit scale; 16-bit frames are scaled by their maximum, as the detector does). The
 // defaults never flag a held (still) frame of the rendered test sequences and flag the fast part of

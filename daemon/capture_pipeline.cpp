@@ -162,6 +162,7 @@ CaptureSnapshot CapturePipeline::SnapshotLocked() const {
   }
   s.frames_wrong_size = frames_wrong_size_;
   s.detections_reused = detections_reused_;
+  s.fits_skipped = fits_skipped_;
   s.error = capture_error_;
   s.session_save_error = session_save_error_;
   return s;
@@ -262,9 +263,25 @@ std::string CapturePipeline::Process(const Frame& frame) {
   }
   const bool reused = !moving && reference_.has_value();
   BoardDetection detection;
+  // The session a located-only detection was judged in (NeedsRefinement).
+  std::optional<uint64_t> located_in_session;
   if (reused) {
     detection = reference_->detection;
     reference_->last_timestamp_s = cf.timestamp_s;
+  } else if (!moving && use == Use::kCapture) {
+    // The X-junction fit (about 60% of a detection) only where the scheduler can use it.
+    LocatedBoard located = LocateBoard(gray, board_, DetectorOptions{});
+    bool refine = true;
+    if (located.detection.found) {
+      std::lock_guard lock(mu_);
+      if (scheduler_ && host_->FrameUseLocked() == Use::kCapture &&
+          !scheduler_->NeedsRefinement(cf, located.detection.corners_px)) {
+        refine = false;
+        located_in_session = session_serial_;
+      }
+    }
+    detection = refine ? RefineLocatedBoard(std::move(located), board_, DetectorOptions{})
+                       : std::move(located.detection);
   } else if (!moving) {
     detection = DetectBoard(gray, board_, DetectorOptions{});
   }
@@ -292,6 +309,14 @@ std::string CapturePipeline::Process(const Frame& frame) {
     // old one. This frame is dropped as frames are when the state changes while detecting.
     reference_.reset();
     describe(use == Use::kVerify ? "verifying" : "not capturing");
+    return "";
+  }
+  if (located_in_session &&
+      (use != Use::kCapture || *located_in_session != session_serial_ || !scheduler_ ||
+       scheduler_->NeedsRefinement(cf, detection.corners_px))) {
+    // The state changed since the scheduler said the fit was not needed (a reset, the end of
+    // the capture, a flush): dropped, as frames are when the state changes while detecting.
+    describe(use == Use::kVerify ? "verifying" : use == Use::kCapture ? "" : "not capturing");
     return "";
   }
   if (use == Use::kVerify) {
@@ -326,6 +351,7 @@ std::string CapturePipeline::Process(const Frame& frame) {
   const size_t kept_before = scheduler_->kept().size();
   const FrameDecision d = moving ? scheduler_->FeedMoving(cf) : scheduler_->Feed(cf, detection);
   CountLocked(rejected_before, kept_before);
+  if (located_in_session) ++fits_skipped_;
   if (reused) {
     ++detections_reused_;
   } else if (!moving && !d.kept && !d.pending &&

@@ -2,7 +2,9 @@
 // acquisition thread (daemon/acquisition.h, through the service) with every frame:
 //
 //   CheckFrameImage -> (not wanted: prefilter reset, done) -> gray -> motion prefilter
-//     -> DetectBoard (still frames only) -> verification (VerificationRunner, through the
+//     -> DetectBoard (still frames only; capturing: LocateBoard, then the X-junction fit only
+//     when CaptureScheduler::NeedsRefinement says the frame can be kept) -> verification
+//     (VerificationRunner, through the
 //     Host) or the CaptureScheduler -> pending images -> `view` events -> PNG of a kept view
 //     -> StateStore::SaveSessionImage, then the session (StateStore::SaveSession).
 //
@@ -168,6 +170,7 @@ class CapturePipeline {
   std::string logged_capture_error_;  // the last one logged (each is logged once)
   uint64_t frames_wrong_size_ = 0;
   uint64_t detections_reused_ = 0;
+  uint64_t fits_skipped_ = 0;       // detections the scheduler judged without the X-junction fit
   std::string session_save_error_;  // why the last session save failed; "" after a success
   int64_t recording_frames_ = 0;    // a replay's length in frames, 0 for a live camera
   bool source_ended_ = false;

@@ -187,6 +187,7 @@ protocol::Status BuildStatus(const StatusInputs& in) {
   }
   capture.frames_wrong_size = cs.frames_wrong_size;
   capture.detections_reused = cs.detections_reused;
+  capture.fits_skipped = cs.fits_skipped;
   if (!cs.error.empty()) capture.error = cs.error;
   if (!cs.session_save_error.empty()) capture.session_save_error = cs.session_save_error;
 

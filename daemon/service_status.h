@@ -61,6 +61,7 @@ struct CaptureSnapshot {
   double max_principal_std_px = 0.0;
   uint64_t frames_wrong_size = 0;
   uint64_t detections_reused = 0;
+  uint64_t fits_skipped = 0;
   std::string error;               // frames of another size than the session's
   std::string session_save_error;  // why the last session save failed
 };

@@ -159,6 +159,7 @@ void to_json(json& j, const CaptureStatus& v) {
   Write(j, "uncertainty", v.uncertainty);
   Write(j, "frames_wrong_size", v.frames_wrong_size);
   Write(j, "detections_reused", v.detections_reused);
+  Write(j, "fits_skipped", v.fits_skipped);
   Write(j, "error", v.error);
   Write(j, "session_save_error", v.session_save_error);
 }
@@ -177,6 +178,7 @@ void from_json(const json& j, CaptureStatus& v) {
   Read(j, "uncertainty", v.uncertainty);
   Read(j, "frames_wrong_size", v.frames_wrong_size);
   Read(j, "detections_reused", v.detections_reused);
+  Read(j, "fits_skipped", v.fits_skipped);
   Read(j, "error", v.error);
   Read(j, "session_save_error", v.session_save_error);
 }

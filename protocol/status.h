@@ -129,6 +129,10 @@ struct CaptureStatus {
   // always: frames unchanged since a frame the scheduler rejected as a duplicate or as
   // boardless, given that frame's detection instead of a new one (daemon/capture_pipeline.h)
   std::optional<uint64_t> detections_reused;
+  // always: frames the scheduler judged from their located corners, without the X-junction
+  // fit, because they could not be kept (moving, or a hold at a pose already kept:
+  // CaptureScheduler::NeedsRefinement)
+  std::optional<uint64_t> fits_skipped;
   std::optional<std::string> error;               // while frames are not of the session's size
   std::optional<std::string> session_save_error;  // while the session cannot be saved
 };

@@ -164,6 +164,56 @@ TEST(BoardDetector, MotionBlurLowersSharpnessButKeepsTheCorners) {
   EXPECT_LT(MaxError(blurred.corners_px, TrueCorners(MantaG201Camera(), board, pose)), 0.1);
 }
 
+TEST(BoardDetector, LocateThenRefineIsDetectBoard) {
+  const BoardSpec board;
+  const Pose pose = PoseAt(board, Eigen::Vector3d(0.3, -0.25, 0.15), 950.0, 40.0, -20.0);
+  const cv::Mat image = Render(board, pose);
+  const std::vector<Eigen::Vector2d> truth = TrueCorners(MantaG201Camera(), board, pose);
+  LocatedBoard located = LocateBoard(image, board);
+  ASSERT_TRUE(located.detection.found) << located.detection.BriefReport();
+  EXPECT_TRUE(located.detection.located_only);
+  EXPECT_EQ(located.detection.sharpness_per_px, 0.0);
+  EXPECT_EQ(located.detection.num_model_fitted, 0);
+  EXPECT_LT(MaxError(located.detection.corners_px, truth), 0.3) << "cornerSubPix precision";
+  EXPECT_NE(located.detection.BriefReport().find("not fitted"), std::string::npos);
+  EXPECT_TRUE(nlohmann::json(located.detection).at("located_only").get<bool>());
+
+  const BoardDetection refined = RefineLocatedBoard(std::move(located), board);
+  const BoardDetection direct = DetectBoard(image, board);
+  ASSERT_TRUE(refined.found) << refined.BriefReport();
+  EXPECT_FALSE(refined.located_only);
+  EXPECT_EQ(refined.corners_px, direct.corners_px);
+  EXPECT_EQ(refined.sharpness_per_px, direct.sharpness_per_px);
+  EXPECT_EQ(refined.num_model_fitted, direct.num_model_fitted);
+  EXPECT_LT(MaxError(refined.corners_px, truth), 0.05);
+  // What is not a located detection comes back unchanged.
+  const BoardDetection again = RefineLocatedBoard(LocatedBoard{direct, {}, {}, 0.0}, board);
+  EXPECT_EQ(again.corners_px, direct.corners_px);
+  LocatedBoard none = LocateBoard(cv::Mat(1234, 1624, CV_8UC1, cv::Scalar(128)), board);
+  EXPECT_FALSE(none.detection.found);
+  EXPECT_EQ(RefineLocatedBoard(std::move(none), board).failure, DetectionFailure::kNoBoard);
+}
+
+TEST(BoardDetector, EveryPyramidLevelMapsBackToFullResolution) {
+  // 1624 x 1234 halves to 812 x 617, whose odd last row is dropped before the next halving:
+  // the corners found at half and at quarter resolution land on the same full-resolution
+  // corners.
+  const BoardSpec board;
+  const Pose pose = PoseAt(board, Eigen::Vector3d(-0.2, 0.3, 0.1), 700.0);
+  const cv::Mat image = Render(board, pose);
+  const std::vector<Eigen::Vector2d> truth = TrueCorners(MantaG201Camera(), board, pose);
+  for (int level : {1, 2}) {
+    SCOPED_TRACE("level " + std::to_string(level));
+    DetectorOptions options;
+    options.first_level = options.last_level = level;
+    options.min_search_width_px = 0;
+    const BoardDetection d = DetectBoard(image, board, options);
+    ASSERT_TRUE(d.found) << d.BriefReport();
+    EXPECT_EQ(d.pyramid_level, level);
+    EXPECT_LT(MaxError(d.corners_px, truth), 0.05);
+  }
+}
+
 TEST(BoardDetector, Accepts16BitImagesByScaling) {
   const BoardSpec board;
   const Pose pose = PoseAt(board, Eigen::Vector3d(-0.3, 0.25, 0.2), 1000.0);

@@ -423,6 +423,100 @@ TEST_F(CaptureSchedulerTest, CoveringSequenceBecomesReady) {
   EXPECT_FALSE(CaptureScheduler(board_, size_).NeedsCalibrationUncertainty());
 }
 
+// What LocateBoard gives for the same frame: the corners without the fit or a sharpness.
+BoardDetection LocatedOnly(BoardDetection d) {
+  d.located_only = true;
+  d.sharpness_per_px = 0.0;
+  return d;
+}
+
+TEST_F(CaptureSchedulerTest, NeedsRefinementOnlyWhereTheFrameCanBeKept) {
+  CaptureScheduler s(board_, size_);
+  Feeder f(&s);
+  const Pose pose = PoseAt(camera_, board_, cu_, cv_, 900, 25, 0);
+  auto frame = [&](uint64_t id) { return CaptureFrame{id, id / f.fps, ""}; };
+  // Nothing kept yet: every still frame can be.
+  const BoardDetection first = Detect(camera_, board_, pose, 0.45, &rng_);
+  EXPECT_TRUE(s.NeedsRefinement(frame(0), first.corners_px));
+  f.Hold(camera_, board_, pose, 8, {0.45}, &rng_);
+  ASSERT_EQ(f.kept.size(), 1u);
+  // The rest of a decided hold cannot be kept.
+  const BoardDetection more = Detect(camera_, board_, pose, 0.45, &rng_);
+  EXPECT_FALSE(s.NeedsRefinement(frame(f.next_id), more.corners_px));
+  f.Away();
+  // A new hold at the kept pose: not from its first frame on; fed located-only, every frame
+  // is a duplicate and none is pending.
+  const int duplicates_before = s.rejected().at(RejectReason::kDuplicate);
+  for (int i = 0; i < 6; ++i) {
+    const BoardDetection d = Detect(camera_, board_, pose, 0.45, &rng_);
+    ASSERT_FALSE(s.NeedsRefinement(frame(f.next_id), d.corners_px)) << "frame " << i;
+    const FrameDecision decision = f.Feed(LocatedOnly(d));
+    EXPECT_EQ(decision.rejected, RejectReason::kDuplicate);
+    EXPECT_FALSE(decision.pending);
+  }
+  EXPECT_EQ(s.rejected().at(RejectReason::kDuplicate), duplicates_before + 6);
+  // Moving 3 px since the previous frame, located-only like it: moving, the hold ends.
+  BoardDetection moved = LocatedOnly(Detect(camera_, board_, pose, 0.45, &rng_));
+  for (auto& c : moved.corners_px) c += Eigen::Vector2d(3.0, 0.0);
+  EXPECT_FALSE(s.NeedsRefinement(frame(f.next_id), moved.corners_px)) << "the hold is decided";
+  EXPECT_EQ(f.Feed(moved).rejected, RejectReason::kMoving);
+  // Out of order.
+  EXPECT_FALSE(s.NeedsRefinement(frame(0), more.corners_px));
+  // A wrong corner count: Feed's to reject.
+  EXPECT_TRUE(s.NeedsRefinement(frame(f.next_id), {Eigen::Vector2d(1, 1)}));
+  f.Away();
+  // Another pose is new again, and once its run has a pending frame the run needs the fit
+  // even if it drifts towards a kept pose.
+  const Pose other = PoseAt(camera_, board_, cu_, cv_, 900, -25, 0);
+  const BoardDetection o = Detect(camera_, board_, other, 0.45, &rng_);
+  EXPECT_TRUE(s.NeedsRefinement(frame(f.next_id), o.corners_px));
+  f.Feed(o);
+  EXPECT_TRUE(
+      s.NeedsRefinement(frame(f.next_id), Detect(camera_, board_, other, 0.45, &rng_).corners_px));
+  // A gap longer than max_gap_s ends the run and the last corners: judged afresh.
+  f.Away();
+  EXPECT_FALSE(s.NeedsRefinement(frame(f.next_id + 100), more.corners_px));
+}
+
+TEST_F(CaptureSchedulerTest, FittingOnlyWhereNeededKeepsTheSameViews) {
+  // Two schedulers see the same frames: one gets every detection fitted, the other the fit
+  // only where NeedsRefinement asks for it (the daemon's capture path). The covering poses,
+  // each held twice (the second hold is at a kept pose), with moves between.
+  CaptureScheduler all(board_, size_), asked(board_, size_);
+  Feeder fa(&all), fb(&asked);
+  int fits = 0, frames = 0;
+  auto feed_both = [&](const BoardDetection& d) {
+    fa.Feed(d);
+    ++frames;
+    const CaptureFrame next{fb.next_id, fb.next_id / fb.fps, ""};
+    if (!d.found || asked.NeedsRefinement(next, d.corners_px)) {
+      fits += d.found ? 1 : 0;
+      fb.Feed(d);
+    } else {
+      fb.Feed(LocatedOnly(d));
+    }
+  };
+  for (const Pose& p : CoveringPoses(camera_, size_, board_)) {
+    for (int hold = 0; hold < 2; ++hold) {
+      for (int i = 0; i < 8; ++i) feed_both(Detect(camera_, board_, p, 0.45, &rng_));
+      for (int i = 0; i < 3; ++i) feed_both(NoBoard());
+    }
+  }
+  ASSERT_EQ(fa.kept.size(), 13u);
+  ASSERT_EQ(fb.kept.size(), fa.kept.size());
+  for (size_t i = 0; i < fa.kept.size(); ++i) {
+    EXPECT_EQ(fb.kept[i].frame_id, fa.kept[i].frame_id);
+    EXPECT_EQ(fb.kept[i].averaged_frame_ids, fa.kept[i].averaged_frame_ids);
+    EXPECT_EQ(fb.kept[i].corners_px, fa.kept[i].corners_px);
+  }
+  EXPECT_EQ(asked.rejected(), all.rejected());
+  EXPECT_EQ(all.IsReady(), asked.IsReady());
+  // The fit ran for the first hold of each pose (up to its decision) only.
+  const int board_frames = 13 * 2 * 8;
+  EXPECT_LT(fits, board_frames / 2 + 1) << fits << " fits for " << board_frames << " frames";
+  EXPECT_GE(fits, 13 * CaptureSchedulerOptions().min_still_frames);
+}
+
 TEST_F(CaptureSchedulerTest, SessionRoundTripsThroughJson) {
   CaptureScheduler s(board_, size_);
   Feeder f(&s);

@@ -207,6 +207,46 @@ TEST_F(CapturePipelineTest, UnchangedFramesReuseTheDetectionOfARejectedOne) {
   EXPECT_LT(reused, static_cast<uint64_t>(duplicates));
 }
 
+// A hold at a pose already kept is judged from the located corners, without the X-junction
+// fit (CaptureScheduler::NeedsRefinement): all its frames are duplicates, none is kept.
+TEST_F(CapturePipelineTest, AHoldAtAKeptPoseSkipsTheFit) {
+  host_.use = CapturePipeline::Use::kCapture;
+  const cv::Mat board =
+      cv::imread(std::string(CALIBD_SOURCE_DIR) + "/replay_data/manta_seed15/view00.png",
+                 cv::IMREAD_GRAYSCALE);
+  ASSERT_FALSE(board.empty());
+  uint64_t id = 1;
+  auto hold = [&](int frames) {
+    for (int i = 0; i < frames; ++i, ++id) {
+      Frame f;
+      f.image = board;
+      f.pixel_format = PixelFormat::kMono8;
+      f.frame_id = id;
+      f.host_timestamp_ns = static_cast<int64_t>(id) * 33'000'000;
+      EXPECT_EQ(pipeline_->Process(f), "");
+    }
+  };
+  auto away = [&] {  // the board taken out of view
+    Frame f = GrayFrame(id++, board.cols, board.rows);
+    EXPECT_EQ(pipeline_->Process(f), "");
+  };
+  hold(12);
+  CaptureSnapshot s = Snapshot();
+  ASSERT_EQ(s.guidance->num_kept, 1);
+  const uint64_t skipped_first = s.fits_skipped;
+  const int duplicates_first = s.guidance->rejected.at("duplicate");
+  away();
+  hold(12);
+  s = Snapshot();
+  EXPECT_EQ(s.guidance->num_kept, 1);
+  // Its first frame differs from the empty one before it (the prefilter: moving); the other
+  // eleven are duplicates.
+  EXPECT_EQ(s.guidance->rejected.at("duplicate"), duplicates_first + 11);
+  EXPECT_GE(s.fits_skipped, skipped_first + 1) << "the second hold's first frame";
+  // Its later frames are unchanged: they reuse that located-only detection.
+  EXPECT_GE(s.detections_reused, 11u);
+}
+
 TEST_F(CapturePipelineTest, VerificationFramesGoToTheHost) {
   host_.use = CapturePipeline::Use::kVerify;
   EXPECT_EQ(pipeline_->Process(GrayFrame(1, 320, 240)), "");
