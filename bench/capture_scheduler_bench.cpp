@@ -14,6 +14,9 @@
 //    virtual clock is advanced by each frame's measured CPU cost.
 //    Arg 0 runs the same without the prefilter (every frame taken is detected), to show
 //    frames being dropped rather than queued when detection falls behind.
+//  - BM_CaptureRepeatedPoses: the sequence twice, the second pass at poses already kept, with
+//    the X-junction fit on every still frame (Arg 0) and only where the scheduler can use it
+//    (Arg 1, the daemon's path), side by side.
 //  - BM_DetectEveryFrame: detection alone on every frame, no prefilter (what a motion-blurred
 //    frame costs the detector).
 //  - BM_PrefilterOnly: the motion prefilter per frame.
@@ -82,15 +85,29 @@ double Quantile(std::vector<double> v, double q) {
 }
 
 // One frame through the pipeline; returns its cost in ms of thread CPU time.
-// Without a prefilter (nullptr) every frame is detected.
+// Without a prefilter (nullptr) every frame is detected. `fit_when_needed`: as the daemon
+// does, LocateBoard, then the X-junction fit only when the scheduler can use it (counted in
+// *fits); otherwise DetectBoard on every frame detected.
 double Process(const cv::Mat& image, uint64_t id, double t, MotionPrefilter* prefilter,
-               CaptureScheduler* scheduler, const BoardSpec& board) {
+               CaptureScheduler* scheduler, const BoardSpec& board, bool fit_when_needed = false,
+               int* fits = nullptr) {
   const double start = ThreadCpuMs();
   const CaptureFrame frame{id, t, ""};
   if (prefilter && prefilter->Changed(image)) {
     scheduler->FeedMoving(frame);
+  } else if (!fit_when_needed) {
+    const BoardDetection d = DetectBoard(image, board);
+    if (fits && d.found) ++*fits;
+    scheduler->Feed(frame, d);
   } else {
-    scheduler->Feed(frame, DetectBoard(image, board));
+    LocatedBoard located = LocateBoard(image, board);
+    if (located.detection.found &&
+        scheduler->NeedsRefinement(frame, located.detection.corners_px)) {
+      if (fits) ++*fits;
+      scheduler->Feed(frame, RefineLocatedBoard(std::move(located), board));
+    } else {
+      scheduler->Feed(frame, located.detection);
+    }
   }
   return ThreadCpuMs() - start;
 }
@@ -129,6 +146,45 @@ void BM_CapturePipelinePerFrame(benchmark::State& state) {
   state.SetItemsProcessed(static_cast<int64_t>(ms.size()));
 }
 BENCHMARK(BM_CapturePipelinePerFrame)->Unit(benchmark::kMillisecond)->Iterations(1);
+
+// The sequence played twice in a row (the second pass holds only poses already kept, as a
+// line that keeps capturing does), every frame through the prefilter; range(0) = 0: every
+// frame detected with DetectBoard (the fit on every still frame), 1: the fit only where the
+// scheduler can use it (the daemon's path). Counters for the second pass alone (pass2_*) and
+// the fits done over both.
+void BM_CaptureRepeatedPoses(benchmark::State& state) {
+  const Sequence& s = GetSequence();
+  cv::setNumThreads(1);
+  const bool fit_when_needed = state.range(0) == 1;
+  std::vector<double> ms, second;
+  size_t kept = 0;
+  int fits = 0;
+  for (auto _ : state) {
+    MotionPrefilter prefilter;
+    CaptureScheduler scheduler(s.board, s.size);
+    const size_t n = s.frames.size();
+    for (size_t i = 0; i < 2 * n; ++i) {
+      const double cost = Process(s.frames[i % n], i, i / 30.0, &prefilter, &scheduler, s.board,
+                                  fit_when_needed, &fits);
+      ms.push_back(cost);
+      if (i >= n) second.push_back(cost);
+    }
+    kept = scheduler.kept().size();
+  }
+  Distribution(state, ms);
+  double sum2 = 0;
+  for (double m : second) sum2 += m;
+  state.counters["pass2_mean_ms"] = sum2 / second.size();
+  state.counters["pass2_p99_ms"] = Quantile(second, 0.99);
+  state.counters["fits"] = fits;
+  state.counters["kept"] = static_cast<double>(kept);
+  state.SetItemsProcessed(static_cast<int64_t>(ms.size()));
+}
+BENCHMARK(BM_CaptureRepeatedPoses)
+    ->Arg(0)
+    ->Arg(1)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(1);
 
 // range(0) = 1: with the motion prefilter; 0: detection on every frame taken.
 void BM_CaptureLive30Fps(benchmark::State& state) {

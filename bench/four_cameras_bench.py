@@ -25,7 +25,10 @@ Needs root: the loopback aliases 127.0.0.2.. (Aravis's fake camera looks its int
 address, so each address must be configured on lo: `ip addr add 127.0.0.2/8 dev lo`; the
 bench adds the missing ones and removes those it added), and --rmem-max writes
 /proc/sys/net/core/rmem_max (restored at exit). Prints one line per daemon and window, then a
-summary table per configuration (medians over the windows); exit 0.
+summary table per configuration (medians over the windows); exit 0. Before the windows, one
+line per daemon gives the capture phase: from start_capture to the last poll (every 0.5 s)
+that saw a view kept, the same figures while new poses were still being kept (PNG writes and
+intermediate calibrations included).
 """
 import argparse
 import json
@@ -260,6 +263,7 @@ def run_phase(a, rig, n, packet_socket, label):
                                        % (d["address"], d["control"].status()["camera"],
                                           open(d["log"]).read()[-2000:]))
                 time.sleep(0.2)
+        capture_start = snapshot(daemons, cameras)
         for d in daemons:
             reply = d["control"].call("start_capture")
             if not reply.get("ok"):
@@ -269,22 +273,20 @@ def run_phase(a, rig, n, packet_socket, label):
         # every frame is detected and scheduled, the steady load of a capture.
         kept = [-1] * n
         since = time.monotonic()
+        last_keep = capture_start
         give_up = since + a.max_warmup
         while time.monotonic() - since < a.warmup and time.monotonic() < give_up:
             now_kept = [d["control"].status()["capture"]["kept"] for d in daemons]
             if now_kept != kept:
                 kept, since = now_kept, time.monotonic()
+                last_keep = snapshot(daemons, cameras)
             time.sleep(0.5)
         steady = time.monotonic() - since >= a.warmup
         print("%s: capture %s: views kept %s" % (
             label, "steady (none kept for %.0f s)" % a.warmup if steady else
             "NOT steady after %.0f s (still keeping views)" % a.max_warmup, kept), flush=True)
 
-        windows = []
-        for w in range(a.windows):
-            s0 = snapshot(daemons, cameras)
-            time.sleep(a.window)
-            s1 = snapshot(daemons, cameras)
+        def rows_between(s0, s1):
             dt = s1["t"] - s0["t"]
             rows = []
             for i, d in enumerate(daemons):
@@ -304,6 +306,35 @@ def run_phase(a, rig, n, packet_socket, label):
                     "threads": threads,
                 }
                 rows.append(row)
+            return dt, rows
+
+        # The capture itself, from start_capture to the last poll that saw a view kept (each
+        # keep a PNG write and an intermediate calibration on the assess worker): the cost
+        # while new poses come, against the steady windows below, where every pose is known.
+        s1 = last_keep
+        dt, rows = rows_between(capture_start, s1) if s1 is not capture_start else (0.0, [])
+        for row in rows:
+            print("%s capture phase (%.1f s from start_capture to the last keep): %s cpu %5.1f%% of one core, "
+                  "frames processed %4d of %.0f (camera sent %d), skipped %d, incomplete %d, "
+                  "threads %s" % (
+                      label, dt, row["camera"], row["cpu"], row["frames"], row["expected"],
+                      row["sent"], row["skipped"], row["incomplete"],
+                      ", ".join("%s %.1f" % (k, v) for k, v in sorted(
+                          row["threads"].items(), key=lambda kv: -kv[1]) if v >= 0.05)),
+                  flush=True)
+        if dt > 0:
+            machine = 100.0 * (s1["busy"] - capture_start["busy"]) / dt
+            print("%s capture phase: machine %.1f%% of %d%%, views kept %s" % (
+                label, machine, 100 * os.cpu_count(),
+                [st["capture"]["kept"] for st in s1["status"]]), flush=True)
+
+        windows = []
+        for w in range(a.windows):
+            s0 = snapshot(daemons, cameras)
+            time.sleep(a.window)
+            s1 = snapshot(daemons, cameras)
+            dt, rows = rows_between(s0, s1)
+            for row in rows:
                 print("%s window %d: %s cpu %5.1f%% of one core, fps %5.2f, frames processed %4d of %.0f "
                       "(camera sent %d), skipped %d, incomplete %d, latency p50/p99/max ms %s" % (
                           label, w + 1, row["camera"], row["cpu"], row["fps"], row["frames"],
