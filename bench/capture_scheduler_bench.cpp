@@ -180,11 +180,7 @@ void BM_CaptureRepeatedPoses(benchmark::State& state) {
   state.counters["kept"] = static_cast<double>(kept);
   state.SetItemsProcessed(static_cast<int64_t>(ms.size()));
 }
-BENCHMARK(BM_CaptureRepeatedPoses)
-    ->Arg(0)
-    ->Arg(1)
-    ->Unit(benchmark::kMillisecond)
-    ->Iterations(1);
+BENCHMARK(BM_CaptureRepeatedPoses)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->Iterations(1);
 
 // range(0) = 1: with the motion prefilter; 0: detection on every frame taken.
 void BM_CaptureLive30Fps(benchmark::State& state) {
