@@ -22,7 +22,8 @@ option(CALIBD_BUILD_TESTS "Build the test suite" ON)
 option(CALIBD_BUILD_BENCH "Build the benchmarks" ON)
 
 find_package(PkgConfig REQUIRED)
-find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d features2d)
+# aruco (ChArUco detection, core/charuco_detector.h) is in Debian's libopencv-contrib-dev.
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d features2d aruco)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(spdlog REQUIRED)

@@ -11,6 +11,8 @@ set(CALIBD_CORE_SOURCES
   capture_guidance.cpp
   capture_scheduler.cpp
   capture_session.cpp
+  charuco_board.cpp
+  charuco_detector.cpp
   corner_refiner.cpp
   export.cpp
   levenberg_marquardt.cpp
@@ -36,6 +38,8 @@ set(CALIBD_CORE_HEADERS
   camera_model.h
   capture_guidance.h
   capture_scheduler.h
+  charuco_board.h
+  charuco_detector.h
   corner_refiner.h
   executor.h
   export.h

@@ -4,6 +4,7 @@ set -euo pipefail
 packages=(
   build-essential cmake pkg-config
   libopencv-dev libeigen3-dev libspdlog-dev nlohmann-json3-dev
+  libopencv-contrib-dev             # cv::aruco: ChArUco detection (core/charuco_detector.h)
   libaravis-dev libusb-1.0-0-dev   # aravis-0.8.pc requires libusb-1.0.pc
   libsystemd-dev systemd            # sd_notify; systemd-analyze checks the units in tests
   libmicrohttpd-dev                 # the daemon's HTTP server (daemon/http_server.h)

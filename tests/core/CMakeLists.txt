@@ -4,6 +4,7 @@ set(libs calibd_core calibd_runtime calibd_render)
 calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
   board_detector_test
   calibration_document_test
+  charuco_board_test
   camera_model_test
   corner_refiner_test
   enum_names_test
@@ -19,6 +20,7 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
 calibd_add_tests(LABEL slow TIMEOUT 900 LIBS ${libs} TESTS
   calibration_test
   capture_scheduler_test
+  charuco_detector_test
   ground_truth_accuracy_test
   qpso_test
   real_photographs_test

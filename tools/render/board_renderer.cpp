@@ -291,11 +291,143 @@ std::vector<std::string> RenderOptions::Validate() const {
   return e;
 }
 
-cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_size,
-                        const BoardSpec& board, const Pose& cam_from_board,
-                        const RenderOptions& options, const std::optional<Pose>& pose_end) {
-  AbortIfInvalid(options.Validate(), "RenderOptions");
-  AbortIfInvalid(board.Validate(), "BoardSpec");
+namespace {
+
+// The chessboard's squares: (cols + 1) x (rows + 1) of them, square (ix, iy) =
+// floor(board / s) black when ix + iy is even; colour changes only on the square lines.
+struct ChessPattern {
+  double s;
+  int cols, rows;
+  int Square(double bx, double by, double inv_s) const {
+    const long ix = static_cast<long>(std::floor(bx * inv_s));
+    const long iy = static_cast<long>(std::floor(by * inv_s));
+    return ((ix + iy) & 1) == 0 ? 0 : 1;
+  }
+  bool ClearOfMarkers(double, double, double, double) const { return true; }
+};
+
+// The ChArUco board (core/charuco_board.h): the chessboard of squares_x x squares_y squares
+// (the same square colours as ChessPattern), and in each white square a marker of
+// (bits + 2)^2 square cells; the cells' edges are colour boundaries too, so the same exact
+// area integration applies.
+struct CharucoPattern {
+  double s;
+  int cols, rows;  // inner corners, as ChessPattern
+  double inset, marker, cell;
+  int cells_per_side;
+  const CharucoBoardSpec* board;
+  std::vector<std::vector<unsigned char>> cells;  // by marker id
+
+  explicit CharucoPattern(const CharucoBoardSpec& b)
+      : s(b.square_mm),
+        cols(b.squares_x - 1),
+        rows(b.squares_y - 1),
+        inset((b.square_mm - b.marker_mm) / 2.0),
+        marker(b.marker_mm),
+        cell(b.marker_mm / (b.MarkerBits() + 2)),
+        cells_per_side(b.MarkerBits() + 2),
+        board(&b) {
+    for (int id = 0; id < b.NumMarkers(); ++id) cells.push_back(b.MarkerCells(id));
+  }
+  int Square(double bx, double by, double inv_s) const {
+    const long ix = static_cast<long>(std::floor(bx * inv_s));
+    const long iy = static_cast<long>(std::floor(by * inv_s));
+    if (((ix + iy) & 1) == 0) return 0;
+    // A white square: square (ix + 1, iy + 1) of the board, holding a marker.
+    const int id = board->MarkerAt(static_cast<int>(ix) + 1, static_cast<int>(iy) + 1);
+    if (id < 0) return 1;
+    const double lx = bx - (ix * s + inset), ly = by - (iy * s + inset);
+    if (!(lx >= 0.0 && lx < marker && ly >= 0.0 && ly < marker)) return 1;
+    const int cx = std::min(static_cast<int>(lx / cell), cells_per_side - 1);
+    const int cy = std::min(static_cast<int>(ly / cell), cells_per_side - 1);
+    return cells[id][static_cast<size_t>(cy) * cells_per_side + cx] ? 0 : 1;
+  }
+  // True when a footprint of half-size (ex, ey) around (bx, by), inside one square, sees one
+  // colour of the square's marker: it misses the marker along an axis, or it crosses no cell
+  // line along either axis (every cell line of the marker, its outline included, counts).
+  bool ClearOfMarkers(double bx, double by, double ex, double ey) const {
+    const double fx = std::floor(bx / s), fy = std::floor(by / s);
+    if (board->MarkerAt(static_cast<int>(fx) + 1, static_cast<int>(fy) + 1) < 0) return true;
+    auto in_band = [&](double b, double f, double e) {
+      const double lo = f * s + inset;
+      return b + e >= lo && b - e <= lo + marker;
+    };
+    auto clear = [&](double b, double f, double e) {
+      const double t = (b - (f * s + inset)) / cell;
+      const double c = std::clamp(std::round(t), 0.0, static_cast<double>(cells_per_side));
+      return std::abs(b - (f * s + inset + c * cell)) > e;
+    };
+    if (!in_band(bx, fx, ex) || !in_band(by, fy, ey)) return true;
+    return clear(bx, fx, ex) && clear(by, fy, ey);
+  }
+};
+
+// Fraction of pixel (u, v)'s area [u - 0.5, u + 0.5) x [v - 0.5, v + 0.5) inside a convex
+// polygon: the pixel square clipped by each of the polygon's edges (Sutherland-Hodgman),
+// then the clipped polygon's area. Exact.
+double ConvexCoverage(const std::vector<Eigen::Vector2d>& polygon, double orientation, int u,
+                      int v) {
+  std::vector<Eigen::Vector2d> poly = {
+      {u - 0.5, v - 0.5}, {u + 0.5, v - 0.5}, {u + 0.5, v + 0.5}, {u - 0.5, v + 0.5}};
+  std::vector<Eigen::Vector2d> next;
+  const size_t n = polygon.size();
+  for (size_t k = 0; k < n && !poly.empty(); ++k) {
+    const Eigen::Vector2d a = polygon[k], b = polygon[(k + 1) % n];
+    auto side = [&](const Eigen::Vector2d& p) {
+      return orientation * ((b.x() - a.x()) * (p.y() - a.y()) - (b.y() - a.y()) * (p.x() - a.x()));
+    };
+    next.clear();
+    for (size_t i = 0; i < poly.size(); ++i) {
+      const Eigen::Vector2d& p = poly[i];
+      const Eigen::Vector2d& q = poly[(i + 1) % poly.size()];
+      const double sp = side(p), sq = side(q);
+      if (sp >= 0.0) next.push_back(p);
+      if ((sp >= 0.0) != (sq >= 0.0)) next.push_back(p + (q - p) * (sp / (sp - sq)));
+    }
+    poly.swap(next);
+  }
+  double area = 0.0;
+  for (size_t i = 0; i < poly.size(); ++i) {
+    const Eigen::Vector2d& p = poly[i];
+    const Eigen::Vector2d& q = poly[(i + 1) % poly.size()];
+    area += p.x() * q.y() - q.x() * p.y();
+  }
+  return std::abs(area) / 2.0;
+}
+
+void DrawOccluders(const std::vector<Occluder>& occluders, cv::Mat* radiance) {
+  for (const Occluder& o : occluders) {
+    double signed_area = 0.0;
+    double u0 = 1e300, u1 = -1e300, v0 = 1e300, v1 = -1e300;
+    for (size_t i = 0; i < o.polygon_px.size(); ++i) {
+      const Eigen::Vector2d& p = o.polygon_px[i];
+      const Eigen::Vector2d& q = o.polygon_px[(i + 1) % o.polygon_px.size()];
+      signed_area += p.x() * q.y() - q.x() * p.y();
+      u0 = std::min(u0, p.x());
+      u1 = std::max(u1, p.x());
+      v0 = std::min(v0, p.y());
+      v1 = std::max(v1, p.y());
+    }
+    const double orientation = signed_area >= 0.0 ? 1.0 : -1.0;
+    const int first_u = std::max(0, static_cast<int>(std::floor(u0 + 0.5)));
+    const int last_u = std::min(radiance->cols - 1, static_cast<int>(std::ceil(u1 + 0.5)));
+    const int first_v = std::max(0, static_cast<int>(std::floor(v0 + 0.5)));
+    const int last_v = std::min(radiance->rows - 1, static_cast<int>(std::ceil(v1 + 0.5)));
+    for (int v = first_v; v <= last_v; ++v) {
+      float* row = radiance->ptr<float>(v);
+      for (int u = first_u; u <= last_u; ++u) {
+        const double a = ConvexCoverage(o.polygon_px, orientation, u, v);
+        if (a > 0.0) row[u] = static_cast<float>((1.0 - a) * row[u] + a * o.level);
+      }
+    }
+  }
+}
+
+template <typename Pattern>
+cv::Mat RenderPattern(const CameraIntrinsics& camera, const ImageSize& image_size,
+                      const Pattern& pattern, const Pose& cam_from_board,
+                      const RenderOptions& options, const std::optional<Pose>& pose_end,
+                      const std::vector<Occluder>& occluders) {
   if (image_size.width < 1 || image_size.height < 1) {
     AbortIfInvalid({"image_size: must be at least 1 x 1"}, "ImageSize");
   }
@@ -308,9 +440,9 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
         pose_end ? Interpolate(cam_from_board, *pose_end, (k + 0.5) / num_t) : cam_from_board;
     board_from_ray.push_back(BoardFromRay(p));
   }
-  const double s = board.square_mm;
+  const double s = pattern.s;
   const double inv_s = 1.0 / s;
-  const double sq_x0 = -s, sq_x1 = board.cols * s, sq_y0 = -s, sq_y1 = board.rows * s;
+  const double sq_x0 = -s, sq_x1 = pattern.cols * s, sq_y0 = -s, sq_y1 = pattern.rows * s;
   const double m = options.margin_squares * s;
   const double b_x0 = sq_x0 - m, b_x1 = sq_x1 + m, b_y0 = sq_y0 - m, b_y1 = sq_y1 + m;
   const Texture texture(options);
@@ -361,9 +493,7 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
     const double by = (h(1, 0) * x + h(1, 1) * y + h(1, 2)) / qz;
     if (!(bx >= b_x0 && bx < b_x1 && by >= b_y0 && by < b_y1)) return 2;
     if (!(bx >= sq_x0 && bx < sq_x1 && by >= sq_y0 && by < sq_y1)) return 1;
-    const long ix = static_cast<long>(std::floor(bx * inv_s));
-    const long iy = static_cast<long>(std::floor(by * inv_s));
-    return ((ix + iy) & 1) == 0 ? 0 : 1;
+    return pattern.Square(bx, by, inv_s);
   };
 
   const std::shared_ptr<const PixelRays> rays = RaysFor(camera, image_size);
@@ -439,7 +569,8 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
                 return true;
               };
               if (clear(bx, b_x0, b_x1, sq_x0, sq_x1, ex) &&
-                  clear(by, b_y0, b_y1, sq_y0, sq_y1, ey)) {
+                  clear(by, b_y0, b_y1, sq_y0, sq_y1, ey) &&
+                  pattern.ClearOfMarkers(bx, by, ex, ey)) {
                 sum += value(classify(h, xy.x(), xy.y()));
                 continue;
               }
@@ -463,6 +594,7 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
     }
   });
 
+  DrawOccluders(occluders, &radiance);
   if (options.blur_sigma_px > 0.0) {
     cv::GaussianBlur(radiance, radiance, cv::Size(0, 0), options.blur_sigma_px,
                      options.blur_sigma_px, cv::BORDER_REFLECT);
@@ -476,6 +608,78 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
   cv::Mat image;
   radiance.convertTo(image, CV_8U);  // rounds to nearest and saturates
   return image;
+}
+
+}  // namespace
+
+cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_size,
+                        const BoardSpec& board, const Pose& cam_from_board,
+                        const RenderOptions& options, const std::optional<Pose>& pose_end) {
+  AbortIfInvalid(options.Validate(), "RenderOptions");
+  AbortIfInvalid(board.Validate(), "BoardSpec");
+  const ChessPattern pattern{board.square_mm, board.cols, board.rows};
+  return RenderPattern(camera, image_size, pattern, cam_from_board, options, pose_end, {});
+}
+
+std::vector<std::string> ValidateOccluders(const std::vector<Occluder>& occluders) {
+  std::vector<std::string> e;
+  for (size_t k = 0; k < occluders.size(); ++k) {
+    const Occluder& o = occluders[k];
+    const std::string name = "occluders[" + std::to_string(k) + "]";
+    if (o.polygon_px.size() < 3) {
+      e.push_back(name + ".polygon_px has " + std::to_string(o.polygon_px.size()) +
+                  " vertices: must have >= 3");
+      continue;
+    }
+    // Convex: every turn the same way (collinear vertices allowed).
+    int positive = 0, negative = 0;
+    const size_t n = o.polygon_px.size();
+    for (size_t i = 0; i < n; ++i) {
+      const Eigen::Vector2d a = o.polygon_px[i], b = o.polygon_px[(i + 1) % n],
+                            c = o.polygon_px[(i + 2) % n];
+      if (!a.allFinite()) e.push_back(name + ".polygon_px: vertices must be finite");
+      const double cross = (b - a).x() * (c - b).y() - (b - a).y() * (c - b).x();
+      if (cross > 0) ++positive;
+      if (cross < 0) ++negative;
+    }
+    if (positive > 0 && negative > 0) e.push_back(name + ".polygon_px: must be convex");
+    if (!(o.level >= 0.0 && o.level <= 255.0)) {
+      e.push_back(name + ".level = " + Num(o.level) + ": must be in [0, 255]");
+    }
+  }
+  return e;
+}
+
+cv::Mat RenderCharucoView(const CameraIntrinsics& camera, const ImageSize& image_size,
+                          const CharucoBoardSpec& board, const Pose& cam_from_board,
+                          const RenderOptions& options, const std::vector<Occluder>& occluders,
+                          const std::optional<Pose>& pose_end) {
+  AbortIfInvalid(options.Validate(), "RenderOptions");
+  AbortIfInvalid(board.Validate(), "CharucoBoardSpec");
+  AbortIfInvalid(ValidateOccluders(occluders), "Occluder");
+  const CharucoPattern pattern(board);
+  return RenderPattern(camera, image_size, pattern, cam_from_board, options, pose_end, occluders);
+}
+
+std::vector<Eigen::Vector2d> TrueCharucoCorners(const CameraIntrinsics& camera,
+                                                const CharucoBoardSpec& board,
+                                                const Pose& cam_from_board) {
+  return TrueCorners(camera, board.ChessboardEquivalent(), cam_from_board);
+}
+
+Pose PoseAimedAt(const CameraIntrinsics& camera, const Eigen::Vector3d& point_in_board,
+                 const Eigen::Vector2d& target_px, double distance_mm,
+                 const Eigen::Matrix3d& cam_from_board_rotation) {
+  Eigen::Vector2d xy;
+  if (!Unproject(camera, target_px, &xy)) {
+    xy = Eigen::Vector2d((target_px.x() - camera.cx_px) / camera.fx_px,
+                         (target_px.y() - camera.cy_px) / camera.fy_px);
+  }
+  const Eigen::Vector3d ray = Eigen::Vector3d(xy.x(), xy.y(), 1.0).normalized();
+  Pose pose;
+  pose.rvec = AngleAxisFromRotation(cam_from_board_rotation);
+  pose.tvec_mm = distance_mm * ray - cam_from_board_rotation * point_in_board;
+  return pose;
 }
 
 CameraIntrinsics MantaG201Camera() {

@@ -43,6 +43,7 @@
 
 #include "core/board.h"
 #include "core/camera_model.h"
+#include "core/charuco_board.h"
 
 namespace calibd {
 
@@ -88,6 +89,42 @@ cv::Mat RenderBoardView(const CameraIntrinsics& camera, const ImageSize& image_s
                         const BoardSpec& board, const Pose& cam_from_board,
                         const RenderOptions& options,
                         const std::optional<Pose>& pose_end = std::nullopt);
+
+// Something between the camera and the board ("a hand over a third of the board"): a convex
+// polygon in image coordinates (px, ARCHITECTURE.md's convention) of uniform grey `level`.
+// Each pixel takes the polygon's level over the exact fraction of its area the polygon covers
+// (the pixel square clipped by the polygon), before the optical blur; it does not move with
+// motion blur.
+struct Occluder {
+  std::vector<Eigen::Vector2d> polygon_px;  // >= 3 vertices, convex, either winding
+  double level = 45.0;                      // grey level, [0, 255]
+};
+// Every violated rule, one line each ("occluders[0].polygon_px: must be convex").
+std::vector<std::string> ValidateOccluders(const std::vector<Occluder>& occluders);
+
+// Renders one view of a ChArUco board (core/charuco_board.h), with the chessboard's image
+// formation (the header comment): the squares, and each marker's (bits + 2)^2 cells, are
+// integrated over each pixel's area the same way, so every edge is rendered to the same
+// accuracy. The white margin (margin_squares) runs around the squares. The board may run
+// partly or wholly out of the image. Aborts (programmer error) on invalid options, board or
+// occluders.
+cv::Mat RenderCharucoView(const CameraIntrinsics& camera, const ImageSize& image_size,
+                          const CharucoBoardSpec& board, const Pose& cam_from_board,
+                          const RenderOptions& options, const std::vector<Occluder>& occluders = {},
+                          const std::optional<Pose>& pose_end = std::nullopt);
+
+// The true pixel positions of every inner corner, index = corner id, whether in the image or
+// not (ProjectBoardPoint of CharucoBoardSpec::CornersInBoard()).
+std::vector<Eigen::Vector2d> TrueCharucoCorners(const CameraIntrinsics& camera,
+                                                const CharucoBoardSpec& board,
+                                                const Pose& cam_from_board);
+
+// The pose with rotation cam_from_board_rotation that puts `point_in_board` (mm) at distance
+// distance_mm from the camera centre on the ray through target_px: for views aimed anywhere,
+// the image's corners and edges and beyond them included (partial views).
+Pose PoseAimedAt(const CameraIntrinsics& camera, const Eigen::Vector3d& point_in_board,
+                 const Eigen::Vector2d& target_px, double distance_mm,
+                 const Eigen::Matrix3d& cam_from_board_rotation);
 
 // The seed paper's final camera (Wang & Hu 2018, Table 1: AVT Manta G-201 with its lens):
 // fx 1891.62, fy 1890.81, skew 0, cx 813.761, cy 638.526, k1 -0.094804, k2 0.162750,
