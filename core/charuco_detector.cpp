@@ -7,10 +7,10 @@
 #include <limits>
 #include <map>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Geometry>
 #include <Eigen/LU>
 #include <opencv2/aruco.hpp>
-#include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "core/internal/option_checks.h"
@@ -46,6 +46,49 @@ bool HomographyFrom4(const std::array<Eigen::Vector2d, 4>& board,
   if (!lu.isInvertible()) return false;
   const Eigen::Matrix<double, 8, 1> p = lu.solve(b);
   *h << p(0), p(1), p(2), p(3), p(4), p(5), p(6), p(7), 1.0;
+  return h->allFinite();
+}
+
+// Least-squares homography board -> image through n >= 4 point pairs (DLT with h33 = 1 on
+// coordinates centred and scaled for conditioning). Returns false when degenerate.
+bool FitHomography(const std::vector<Eigen::Vector2d>& board,
+                   const std::vector<Eigen::Vector2d>& image, Eigen::Matrix3d* h) {
+  const size_t n = board.size();
+  Eigen::Vector2d mb = Eigen::Vector2d::Zero(), mi = Eigen::Vector2d::Zero();
+  for (size_t k = 0; k < n; ++k) {
+    mb += board[k];
+    mi += image[k];
+  }
+  mb /= n;
+  mi /= n;
+  double sb = 0.0, si = 0.0;
+  for (size_t k = 0; k < n; ++k) {
+    sb += (board[k] - mb).norm();
+    si += (image[k] - mi).norm();
+  }
+  if (!(sb > 0.0) || !(si > 0.0)) return false;
+  sb = n / sb;
+  si = n / si;
+  Eigen::Matrix<double, 8, 8> ata = Eigen::Matrix<double, 8, 8>::Zero();
+  Eigen::Matrix<double, 8, 1> atb = Eigen::Matrix<double, 8, 1>::Zero();
+  for (size_t k = 0; k < n; ++k) {
+    const double x = (board[k].x() - mb.x()) * sb, y = (board[k].y() - mb.y()) * sb;
+    const double u = (image[k].x() - mi.x()) * si, v = (image[k].y() - mi.y()) * si;
+    Eigen::Matrix<double, 8, 1> r1, r2;
+    r1 << x, y, 1, 0, 0, 0, -u * x, -u * y;
+    r2 << 0, 0, 0, x, y, 1, -v * x, -v * y;
+    ata += r1 * r1.transpose() + r2 * r2.transpose();
+    atb += r1 * u + r2 * v;
+  }
+  const Eigen::LDLT<Eigen::Matrix<double, 8, 8>> ldlt(ata);
+  if (ldlt.info() != Eigen::Success) return false;
+  const Eigen::Matrix<double, 8, 1> p = ldlt.solve(atb);
+  Eigen::Matrix3d normalized;
+  normalized << p(0), p(1), p(2), p(3), p(4), p(5), p(6), p(7), 1.0;
+  Eigen::Matrix3d tb, ti_inv;
+  tb << sb, 0, -sb * mb.x(), 0, sb, -sb * mb.y(), 0, 0, 1;
+  ti_inv << 1.0 / si, 0, mi.x(), 0, 1.0 / si, mi.y(), 0, 0, 1;
+  *h = ti_inv * normalized * tb;
   return h->allFinite();
 }
 
@@ -92,6 +135,9 @@ std::vector<std::string> CharucoDetectorOptions::Validate() const {
                "must be in [0, 3]");
   c.RequireInt(min_search_width_px >= 0, "min_search_width_px", min_search_width_px,
                "must be >= 0");
+  c.RequireInt(
+      threshold_window_px >= 3 && threshold_window_px <= 99 && threshold_window_px % 2 == 1,
+      "threshold_window_px", threshold_window_px, "must be odd, in [3, 99]");
   c.RequireInt(min_markers >= 1, "min_markers", min_markers, "must be >= 1");
   c.RequireInt(min_corners >= 1, "min_corners", min_corners, "must be >= 1");
   c.Require(max_marker_disagreement > 0.0 && max_marker_disagreement <= 1.0,
@@ -185,6 +231,10 @@ CharucoDetection DetectCharuco(const cv::Mat& image, const CharucoBoardSpec& boa
       cv::aruco::getPredefinedDictionary(info->opencv_id);
   const cv::Ptr<cv::aruco::DetectorParameters> params = cv::aruco::DetectorParameters::create();
   params->cornerRefinementMethod = cv::aruco::CORNER_REFINE_NONE;  // refined below
+  // One adaptive threshold window instead of OpenCV's three (3, 13, 23 px): a third of the
+  // cost, and at the search level the markers' cells are 2..7 px, which one window suits.
+  params->adaptiveThreshWinSizeMin = options.threshold_window_px;
+  params->adaptiveThreshWinSizeMax = options.threshold_window_px;
   std::vector<std::vector<cv::Point2f>> marker_corners;
   std::vector<int> ids;
   cv::aruco::detectMarkers(reduced, dictionary, marker_corners, ids, params);
@@ -374,26 +424,23 @@ CharucoDetection DetectCharuco(const cv::Mat& image, const CharucoBoardSpec& boa
     // The prediction itself: a homography fitted (least squares) to the corners of every
     // checked marker within 1.6 squares of the corner (its two, and the next ring), which
     // averages their noise; the single markers' predictions above only check each other.
-    std::vector<cv::Point2f> from, to;
-    for (const auto& [mid, ms] : state) {
-      if (!ms.checked || (board_centre(mid) - c).norm() > 1.6 * s_mm) continue;
-      const auto mc = board.MarkerCornersInBoard(mid);
-      for (int k = 0; k < 4; ++k) {
-        from.emplace_back(static_cast<float>(mc[k].x()), static_cast<float>(mc[k].y()));
-        const Eigen::Vector2d& q = d.markers[ms.index].corners_px[k];
-        to.emplace_back(static_cast<float>(q.x()), static_cast<float>(q.y()));
+    std::vector<Eigen::Vector2d> from, to;
+    const int col = id % board.CornerCols(), row = id / board.CornerCols();
+    for (int j = row - 1; j <= row + 2; ++j) {
+      for (int i = col - 1; i <= col + 2; ++i) {
+        const int mid = board.MarkerAt(i, j);
+        const auto it = state.find(mid);
+        if (mid < 0 || it == state.end() || !it->second.checked) continue;
+        if ((board_centre(mid) - c).norm() > 1.6 * s_mm) continue;
+        const auto mc = board.MarkerCornersInBoard(mid);
+        for (int k = 0; k < 4; ++k) {
+          from.push_back(mc[k]);
+          to.push_back(d.markers[it->second.index].corners_px[k]);
+        }
       }
     }
     Eigen::Matrix3d local = *h;
-    if (from.size() >= 8) {
-      const cv::Mat fitted = cv::findHomography(from, to, 0);
-      if (fitted.rows == 3 && fitted.cols == 3) {
-        for (int r = 0; r < 3; ++r) {
-          for (int k = 0; k < 3; ++k) local(r, k) = fitted.at<double>(r, k);
-        }
-        if (!local.allFinite()) local = *h;
-      }
-    }
+    if (from.size() >= 8 && !FitHomography(from, to, &local)) local = *h;
     h = &local;
     const Eigen::Vector2d ex = Apply(*h, c + Eigen::Vector2d(0.5 * s_mm, 0.0)) -
                                Apply(*h, c - Eigen::Vector2d(0.5 * s_mm, 0.0));

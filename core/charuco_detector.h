@@ -60,6 +60,11 @@ struct CharucoDetectorOptions {
   int marker_level = 1;
   // The level is lowered (finer) until the reduced frame is at least this wide, px, >= 0.
   int min_search_width_px = 600;
+  // The adaptive threshold's window of cv::aruco's marker search, px at the search level, odd,
+  // in [3, 99]. OpenCV's default tries 3, 13 and 23 px, three times the cost (about 30 ms
+  // against 11 ms of one core at half resolution); 13 px finds the same markers on the
+  // rendered Manta views from 450 to 900 mm.
+  int threshold_window_px = 13;
   // Fewest markers for a view, >= 1.
   int min_markers = 3;
   // Fewest corners for a view, >= 1 (Zhang's start needs 4 non-collinear ones).
@@ -81,9 +86,10 @@ struct CharucoDetectorOptions {
   std::vector<std::string> Validate() const;
 };
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(CharucoDetectorOptions, marker_level,
-                                                min_search_width_px, min_markers, min_corners,
-                                                max_marker_disagreement, max_corner_disagreement,
-                                                border_margin_px, subpix_half_window_px, refiner)
+                                                min_search_width_px, threshold_window_px,
+                                                min_markers, min_corners, max_marker_disagreement,
+                                                max_corner_disagreement, border_margin_px,
+                                                subpix_half_window_px, refiner)
 
 enum class CharucoFailure {
   kNone,                 // found: corners are refined, with their ids
