@@ -1,4 +1,5 @@
-# commands: calibd's offline subcommands (calibrate, verify, report, export, probe, record)
+# commands: calibd's offline subcommands (calibrate, verify, report, export, probe, record,
+# target)
 # and the `calibd` program, whose `run` is the daemon (daemon/run_command.h). probe and record
 # log through spdlog (PRIVATE).
 add_library(calibd_commands STATIC
@@ -9,6 +10,7 @@ add_library(calibd_commands STATIC
   probe_command.cpp
   record_command.cpp
   report_command.cpp
+  target_command.cpp
   verify_command.cpp
 )
 target_compile_options(calibd_commands PRIVATE ${CALIBD_WARNINGS})

@@ -26,6 +26,9 @@ const std::map<std::string, Subcommand>& Subcommands() {
        {calibd::RunVerifyCommand, "check a calibration against fresh views of the board"}},
       {"report", {calibd::RunReportCommand, "draw a calibration's pictures and an HTML page"}},
       {"export", {calibd::RunExportCommand, "write a calibration as OpenCV, ROS or mrcal"}},
+      {"target",
+       {calibd::RunTargetCommand,
+        "write a printable chessboard or ChArUco target (SVG, PDF, PNG)"}},
   };
   return commands;
 }

@@ -16,5 +16,6 @@ int RunRecordCommand(const std::vector<std::string>& args);
 int RunVerifyCommand(const std::vector<std::string>& args);
 int RunReportCommand(const std::vector<std::string>& args);
 int RunExportCommand(const std::vector<std::string>& args);
+int RunTargetCommand(const std::vector<std::string>& args);
 
 }  // namespace calibd

@@ -19,6 +19,7 @@ set(CALIBD_CORE_SOURCES
   model_comparison.cpp
   motion_prefilter.cpp
   outlier_rejection.cpp
+  printable_target.cpp
   qpso.cpp
   quality_gate.cpp
   report.cpp
@@ -53,6 +54,7 @@ set(CALIBD_CORE_HEADERS
   model_comparison.h
   motion_prefilter.h
   outlier_rejection.h
+  printable_target.h
   qpso.h
   quality_gate.h
   report.h
