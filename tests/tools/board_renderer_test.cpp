@@ -315,5 +315,123 @@ TEST(ReplayData, MantaSeed15IsReproducible) {
   EXPECT_EQ(cv::norm(rendered, stored, cv::NORM_INF), 0.0) << view.image;
 }
 
+// A fronto-parallel ChArUco view with a pinhole camera (1 mm = 2 px): every square's and every
+// marker cell's centre has the colour the board's layout gives it (core/charuco_board.h).
+TEST(BoardRenderer, CharucoSquaresAndMarkerCellsHaveTheBoardsColours) {
+  CharucoBoardSpec board;
+  board.squares_x = 6;
+  board.squares_y = 5;
+  board.square_mm = 30.0;
+  board.marker_mm = 21.0;  // 7 cells of 3 mm = 6 px
+  CameraIntrinsics camera = PinholeCamera();
+  camera.fx_px = camera.fy_px = 1000.0;
+  Pose pose;
+  // Board origin (inner corner 0) at 500 mm: 2 px per mm; squares span [-30, 150] x [-30, 120].
+  pose.tvec_mm = Eigen::Vector3d(-60.0, -45.0, 500.0);
+  RenderOptions options;
+  options.noise_sigma = 0.0;
+  options.blur_sigma_px = 0.0;
+  const ImageSize size{640, 480};
+  const cv::Mat image = RenderCharucoView(camera, size, board, pose, options);
+  auto at_board = [&](double x, double y) {
+    const Eigen::Vector2d px = ProjectBoardPoint(camera, pose, Eigen::Vector3d(x, y, 0.0));
+    return image.at<uchar>(static_cast<int>(std::lround(px.y())),
+                           static_cast<int>(std::lround(px.x())));
+  };
+  int checked = 0;
+  for (int j = 0; j < board.squares_y; ++j) {
+    for (int i = 0; i < board.squares_x; ++i) {
+      const double x0 = (i - 1) * 30.0, y0 = (j - 1) * 30.0;
+      const int id = board.MarkerAt(i, j);
+      if (id < 0) {
+        EXPECT_EQ(at_board(x0 + 15.0, y0 + 15.0), options.black_level) << i << "," << j;
+        ++checked;
+        continue;
+      }
+      // The white rim, then every cell.
+      EXPECT_EQ(at_board(x0 + 2.0, y0 + 15.0), options.white_level) << i << "," << j;
+      const auto cells = board.MarkerCells(id);
+      const auto corners = board.MarkerCornersInBoard(id);
+      for (int r = 0; r < 7; ++r) {
+        for (int c = 0; c < 7; ++c) {
+          const double level = cells[r * 7 + c] ? options.black_level : options.white_level;
+          EXPECT_EQ(at_board(corners[0].x() + 3.0 * c + 1.5, corners[0].y() + 3.0 * r + 1.5), level)
+              << "marker " << id << " cell " << r << "," << c;
+          ++checked;
+        }
+      }
+    }
+  }
+  EXPECT_EQ(checked, 15 + 15 * 49);
+}
+
+// An occluder's pixels take its level over exactly the fraction of their area it covers: over
+// a uniform background, the image's sum is the polygon's area.
+TEST(BoardRenderer, OccluderCoverageIsExact) {
+  CharucoBoardSpec board;
+  Pose behind;  // the board behind the camera: background only
+  behind.tvec_mm = Eigen::Vector3d(0, 0, -1000);
+  RenderOptions options;
+  options.noise_sigma = 0.0;
+  options.blur_sigma_px = 0.0;
+  options.background_texture = 0.0;
+  options.background_level = 20.0;
+  Occluder hand;
+  hand.level = 220.0;
+  // A triangle with vertices at fractional positions, clockwise; area by the shoelace formula.
+  hand.polygon_px = {{100.3, 50.7}, {400.25, 120.1}, {180.6, 390.45}};
+  double area = 0.0;
+  for (size_t i = 0; i < 3; ++i) {
+    const Eigen::Vector2d& a = hand.polygon_px[i];
+    const Eigen::Vector2d& b = hand.polygon_px[(i + 1) % 3];
+    area += a.x() * b.y() - b.x() * a.y();
+  }
+  area = std::abs(area) / 2.0;
+  const cv::Mat image =
+      RenderCharucoView(PinholeCamera(), ImageSize{640, 480}, board, behind, options, {hand});
+  cv::Mat f;
+  image.convertTo(f, CV_64F);
+  const double covered = (cv::sum(f)[0] - 20.0 * 640 * 480) / (220.0 - 20.0);
+  // 8-bit rounding: at most 0.5 / 200 per edge pixel.
+  EXPECT_NEAR(covered, area, 2.0) << "area " << area;
+  EXPECT_EQ(image.at<uchar>(200, 220), 220);
+  EXPECT_EQ(image.at<uchar>(400, 600), 20);
+}
+
+TEST(BoardRenderer, OccludersAreValidated) {
+  EXPECT_TRUE(ValidateOccluders({}).empty());
+  const auto two = ValidateOccluders({Occluder{{{0, 0}, {1, 1}}, 10.0}});
+  ASSERT_EQ(two.size(), 1u);
+  EXPECT_EQ(two[0], "occluders[0].polygon_px has 2 vertices: must have >= 3");
+  const auto concave =
+      ValidateOccluders({Occluder{{{0, 0}, {10, 0}, {5, 2}, {10, 10}, {0, 10}}, 10.0}});
+  ASSERT_EQ(concave.size(), 1u);
+  EXPECT_EQ(concave[0], "occluders[0].polygon_px: must be convex");
+  const auto level = ValidateOccluders({Occluder{{{0, 0}, {10, 0}, {0, 10}}, 300.0}});
+  ASSERT_EQ(level.size(), 1u);
+  EXPECT_EQ(level[0], "occluders[0].level = 300: must be in [0, 255]");
+}
+
+// A board partly out of the image renders; its corner truths are given for every id, in the
+// image or not.
+TEST(BoardRenderer, CharucoPartialViewHasTruthForEveryId) {
+  const CharucoBoardSpec board;
+  const CameraIntrinsics camera = MantaG201Camera();
+  const Pose pose = PoseAimedAt(camera, Eigen::Vector3d(150, 105, 0), Eigen::Vector2d(0, 0), 600.0,
+                                Eigen::Matrix3d::Identity());
+  const auto truth = TrueCharucoCorners(camera, board, pose);
+  ASSERT_EQ(static_cast<int>(truth.size()), board.NumCorners());
+  int inside = 0;
+  for (const Eigen::Vector2d& p : truth) inside += p.x() >= 0 && p.y() >= 0;
+  EXPECT_GT(inside, 0);
+  EXPECT_LT(inside, board.NumCorners());
+  // PoseAimedAt puts the board point on the target pixel.
+  const Eigen::Vector2d centre = ProjectBoardPoint(camera, pose, Eigen::Vector3d(150, 105, 0));
+  EXPECT_LT(centre.norm(), 1e-6);
+  const cv::Mat image =
+      RenderCharucoView(camera, MantaG201ImageSize(), board, pose, RenderOptions());
+  EXPECT_EQ(image.cols, 1624);
+}
+
 }  // namespace
 }  // namespace calibd
