@@ -55,8 +55,9 @@ namespace calibd {
 
 struct CharucoDetectorOptions {
   // Pyramid level of the marker search: the frame is reduced by 2^marker_level, in [0, 3].
-  // 1 (half resolution) finds 22 mm markers of the 12x9 board up to about 1.5 m with the
-  // Manta G-201 and costs a quarter of a full-resolution search.
+  // 1 (half resolution) costs a quarter of a full-resolution search; with the Manta G-201 it
+  // finds all 54 of the 12x9 board's 22 mm markers to 1 m, 48 at 1.3 m (markers of 32 px), 41
+  // at 1.5 m (78 of 88 corners); level 0 finds all 54 at 1.5 m.
   int marker_level = 1;
   // The level is lowered (finer) until the reduced frame is at least this wide, px, >= 0.
   int min_search_width_px = 600;
@@ -73,8 +74,11 @@ struct CharucoDetectorOptions {
   // sqrt(2) squares from its place; a correct one's prediction from one marker's corners, two
   // squares away, is off by up to about 0.3 square at half resolution.
   double max_marker_disagreement = 0.5;
-  // Corner prediction check (step 4), fraction of the local square size in px, in (0, 1].
-  double max_corner_disagreement = 0.15;
+  // Corner prediction check (step 4), fraction of the local square size in px, in (0, 1]. Two
+  // markers of a misplaced pair predict a corner a square or more apart; each single marker's
+  // prediction carries its corner noise (up to about 0.2 square for 32 px markers found at
+  // half resolution).
+  double max_corner_disagreement = 0.35;
   // Corners closer than this to the image border are left out, px, >= 0.
   double border_margin_px = 8.0;
   // Largest half-window of cv::cornerSubPix, px, in [2, 20].

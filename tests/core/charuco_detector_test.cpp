@@ -278,6 +278,27 @@ TEST(CharucoDetector, RefusesABoardOfAnotherSize) {
   }
 }
 
+TEST(CharucoDetector, RefusesTwoBoardsInView) {
+  const Set& set = GetSet();
+  // Two copies of the board, one in each half of the frame.
+  cv::Mat halves[2];
+  for (int k = 0; k < 2; ++k) {
+    const Pose pose =
+        PoseAimedAt(set.camera, BoardCentre(set.board),
+                    Eigen::Vector2d(set.size.width * (k == 0 ? 0.25 : 0.75), set.size.height / 2.0),
+                    1000.0, Rotation(10.0, 90.0 * k, 3.0));
+    halves[k] = RenderCharucoView(set.camera, set.size, set.board, pose, RenderOptions());
+  }
+  cv::Mat both = halves[0].clone();
+  halves[1](cv::Rect(812, 0, 812, 1234)).copyTo(both(cv::Rect(812, 0, 812, 1234)));
+  const CharucoDetection one = DetectCharuco(halves[0], set.board);
+  ASSERT_TRUE(one.found) << one.BriefReport();
+  const CharucoDetection d = DetectCharuco(both, set.board);
+  EXPECT_FALSE(d.found);
+  EXPECT_EQ(d.failure, CharucoFailure::kDuplicateMarker) << d.BriefReport();
+  EXPECT_NE(d.reason.find("seen twice"), std::string::npos) << d.reason;
+}
+
 TEST(CharucoDetector, FindsNothingWithoutABoard) {
   const Set& set = GetSet();
   Pose behind;
