@@ -11,12 +11,15 @@ set(CALIBD_CORE_SOURCES
   capture_guidance.cpp
   capture_scheduler.cpp
   capture_session.cpp
+  charuco_board.cpp
+  charuco_detector.cpp
   corner_refiner.cpp
   export.cpp
   levenberg_marquardt.cpp
   model_comparison.cpp
   motion_prefilter.cpp
   outlier_rejection.cpp
+  printable_target.cpp
   qpso.cpp
   quality_gate.cpp
   report.cpp
@@ -36,6 +39,8 @@ set(CALIBD_CORE_HEADERS
   camera_model.h
   capture_guidance.h
   capture_scheduler.h
+  charuco_board.h
+  charuco_detector.h
   corner_refiner.h
   executor.h
   export.h
@@ -49,6 +54,7 @@ set(CALIBD_CORE_HEADERS
   model_comparison.h
   motion_prefilter.h
   outlier_rejection.h
+  printable_target.h
   qpso.h
   quality_gate.h
   report.h
