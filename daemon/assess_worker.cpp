@@ -1,12 +1,19 @@
 #include "daemon/assess_worker.h"
 
+#include <pthread.h>
+
+#include <spdlog/spdlog.h>
+
 #include "core/capture_scheduler.h"
+#include "runtime/thread_priority.h"
 
 namespace calibd {
 
 void AssessWorker::Start(CalibrationData data, uint64_t serial, int views) {
   if (thread_.joinable()) thread_.join();
   thread_ = std::jthread([this, data = std::move(data), serial, views](std::stop_token stop) {
+    pthread_setname_np(pthread_self(), "calibd-assess");
+    if (!LowerCurrentThreadPriority()) spdlog::debug("the assessment thread keeps its priority");
     CalibrationResult r;
     try {
       r = Calibrate(data, CaptureScheduler::IntermediateCalibrationOptions(), nullptr, {}, stop);

@@ -93,7 +93,7 @@ bool CalibrationService::Open(std::string* error) {
                  recovery.pruned.size(), config_.state.history_keep, recovery.pruned.back());
   }
   if (!recovery.problem.empty()) spdlog::warn("state: {}", recovery.problem);
-  pool_ = std::make_unique<ThreadPool>(0);
+  pool_ = std::make_unique<ThreadPool>(0, /*background=*/true);
   state_since_ = UtcNowIso();
   pipeline_ = std::make_unique<CapturePipeline>(config_.board, config_.capture_options, mu_,
                                                 changed_, store_.get(), &events_,

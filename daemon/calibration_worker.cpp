@@ -1,8 +1,11 @@
 #include "daemon/calibration_worker.h"
 
+#include <pthread.h>
+
 #include <spdlog/spdlog.h>
 
 #include "runtime/thread_pool.h"
+#include "runtime/thread_priority.h"
 
 namespace calibd {
 
@@ -28,7 +31,13 @@ void CalibrationWorker::Prepare() {
 
 void CalibrationWorker::Start(CalibrationData data) {
   Join();  // the previous run has finished: the service is no longer calibrating
-  thread_ = std::jthread([this, data = std::move(data)](std::stop_token stop) { Run(stop, data); });
+  thread_ = std::jthread([this, data = std::move(data)](std::stop_token stop) {
+    pthread_setname_np(pthread_self(), "calibd-calib");
+    // The line's frames come first (a unit whose SystemCallFilter= denies setpriority keeps
+    // the normal priority).
+    if (!LowerCurrentThreadPriority()) spdlog::debug("the calibration thread keeps its priority");
+    Run(stop, data);
+  });
 }
 
 void CalibrationWorker::RequestStop() { thread_.request_stop(); }

@@ -2,12 +2,19 @@
 
 #include <algorithm>
 
+#include "runtime/thread_priority.h"
+
 namespace calibd {
 
-ThreadPool::ThreadPool(int num_threads) {
+ThreadPool::ThreadPool(int num_threads, bool background) {
   if (num_threads <= 0) num_threads = static_cast<int>(std::thread::hardware_concurrency());
   num_threads_ = num_threads < 1 ? 1 : num_threads;
-  for (int i = 1; i < num_threads_; ++i) workers_.emplace_back([this] { WorkerLoop(); });
+  for (int i = 1; i < num_threads_; ++i) {
+    workers_.emplace_back([this, background] {
+      if (background) LowerCurrentThreadPriority();
+      WorkerLoop();
+    });
+  }
 }
 
 ThreadPool::~ThreadPool() {

@@ -15,8 +15,9 @@ namespace calibd {
 class ThreadPool final : public Executor {
  public:
   // num_threads <= 0 means std::thread::hardware_concurrency(). The calling thread of
-  // ParallelFor works too, so num_threads - 1 background threads are started.
-  explicit ThreadPool(int num_threads = 0);
+  // ParallelFor works too, so num_threads - 1 background threads are started. `background`:
+  // they run at a lower priority (runtime/thread_priority.h), as the daemon's optimizer does.
+  explicit ThreadPool(int num_threads = 0, bool background = false);
   ~ThreadPool() override;
   ThreadPool(const ThreadPool&) = delete;
   ThreadPool& operator=(const ThreadPool&) = delete;

@@ -2,9 +2,15 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
+#include <chrono>
+#include <map>
+#include <mutex>
 #include <set>
 #include <thread>
+
+#include "runtime/thread_priority.h"
 
 namespace calibd {
 namespace {
@@ -46,6 +52,47 @@ TEST(ThreadPool, RunsOnSeveralThreads) {
   });
   EXPECT_EQ(ids.size(), 2u);
   EXPECT_EQ(overlap.load(), 1);
+}
+
+// A background pool's workers run at nice + kBackgroundNiceIncrement (capped at 19); the
+// calling thread, which works too, keeps its own priority.
+TEST(ThreadPool, BackgroundWorkersRunAtALowerPriority) {
+  const int base = CurrentThreadNice();
+  const int lowered = std::min(19, base + kBackgroundNiceIncrement);
+  for (bool background : {false, true}) {
+    SCOPED_TRACE(background ? "background" : "normal");
+    ThreadPool pool(2, background);
+    std::mutex m;
+    std::map<std::thread::id, int> nice_of;
+    std::atomic<int> started{0};
+    pool.ParallelFor(0, 2, [&](int) {
+      ++started;
+      // Both tasks at once (as above), so one of them runs on the worker.
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+      while (started < 2 && std::chrono::steady_clock::now() < deadline) {
+        std::this_thread::sleep_for(std::chrono::microseconds(500));
+      }
+      std::lock_guard lock(m);
+      nice_of[std::this_thread::get_id()] = CurrentThreadNice();
+    });
+    ASSERT_EQ(nice_of.size(), 2u);
+    for (const auto& [id, nice] : nice_of) {
+      const bool caller = id == std::this_thread::get_id();
+      EXPECT_EQ(nice, caller || !background ? base : lowered) << (caller ? "caller" : "worker");
+    }
+  }
+  EXPECT_EQ(CurrentThreadNice(), base);
+  // On a thread of its own (the calling thread's nice is left alone).
+  int seen = -100;
+  bool ok = false;
+  std::thread t([&] {
+    ok = LowerCurrentThreadPriority();
+    seen = CurrentThreadNice();
+  });
+  t.join();
+  EXPECT_TRUE(ok);
+  EXPECT_EQ(seen, lowered);
+  EXPECT_EQ(CurrentThreadNice(), base);
 }
 
 TEST(ThreadPool, ManyCallsInARowAndFromSeveralCallers) {
