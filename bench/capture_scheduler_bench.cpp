@@ -100,14 +100,9 @@ double Process(const cv::Mat& image, uint64_t id, double t, MotionPrefilter* pre
     if (fits && d.found) ++*fits;
     scheduler->Feed(frame, d);
   } else {
-    LocatedBoard located = LocateBoard(image, board);
-    if (located.detection.found &&
-        scheduler->NeedsRefinement(frame, located.detection.corners_px)) {
-      if (fits) ++*fits;
-      scheduler->Feed(frame, RefineLocatedBoard(std::move(located), board));
-    } else {
-      scheduler->Feed(frame, located.detection);
-    }
+    const BoardDetection d = scheduler->DetectFor(frame, image);
+    if (fits && d.found && !d.located_only) ++*fits;
+    scheduler->Feed(frame, d);
   }
   return ThreadCpuMs() - start;
 }

@@ -315,12 +315,7 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
           decision = scheduler->FeedMoving(frame);
         } else {
           // As the daemon does: the X-junction fit only where the scheduler can use it.
-          LocatedBoard located = LocateBoard(image, args.board, DetectorOptions{});
-          const bool refine = !located.detection.found ||
-                              scheduler->NeedsRefinement(frame, located.detection.corners_px);
-          decision = scheduler->Feed(
-              frame, refine ? RefineLocatedBoard(std::move(located), args.board, DetectorOptions{})
-                            : std::move(located.detection));
+          decision = scheduler->Feed(frame, scheduler->DetectFor(frame, image));
         }
         if (decision.kept) {
           e.reason = "kept " + decision.kept->image + ": " + decision.kept->reason;

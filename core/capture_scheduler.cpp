@@ -259,6 +259,15 @@ bool CaptureScheduler::NeedsRefinement(const CaptureFrame& frame,
   return true;
 }
 
+BoardDetection CaptureScheduler::DetectFor(const CaptureFrame& frame, const cv::Mat& image,
+                                           const DetectorOptions& options) const {
+  LocatedBoard located = LocateBoard(image, board_, options);
+  if (!located.detection.found || NeedsRefinement(frame, located.detection.corners_px)) {
+    return RefineLocatedBoard(std::move(located), board_, options);
+  }
+  return std::move(located.detection);
+}
+
 FrameDecision CaptureScheduler::FeedMoving(const CaptureFrame& frame) {
   FrameDecision d;
   ++frames_seen_;

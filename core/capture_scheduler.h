@@ -246,6 +246,11 @@ class CaptureScheduler {
   bool NeedsRefinement(const CaptureFrame& frame,
                        const std::vector<Eigen::Vector2d>& located_corners_px) const;
   static constexpr double kLocatedDuplicateMargin = 0.8;
+  // The detection Feed() needs for `frame`, at the least cost: LocateBoard, then
+  // RefineLocatedBoard only when NeedsRefinement. For a caller that holds no lock between the
+  // two stages (the daemon asks under its lock in between instead).
+  BoardDetection DetectFor(const CaptureFrame& frame, const cv::Mat& image,
+                           const DetectorOptions& options = DetectorOptions()) const;
 
   // A frame that was not detected because the caller saw it move (MotionPrefilter): rejected
   // as `moving`, ends the still run.
