@@ -256,8 +256,8 @@ class CaptureScheduler {
   // as `moving`, ends the still run.
   FrameDecision FeedMoving(const CaptureFrame& frame);
 
-  // Ends the current still run as if the board moved (end of a recording): a full window
-  // still pending is evaluated and may be kept.
+  // Ends the current still run as if the board moved (stop, end of a recording): its pending
+  // frames are `moving` (a full window was evaluated when it filled: none is kept here).
   FrameDecision Flush();
 
   bool IsReady() const;

@@ -21,6 +21,7 @@ add_library(calibd_daemon STATIC
   state_store.cpp
   systemd_integration.cpp
   verification_runner.cpp
+  write_queue.cpp
 )
 # The operator's page, compiled in from daemon/page/index.html.
 add_custom_command(

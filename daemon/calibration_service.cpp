@@ -95,8 +95,9 @@ bool CalibrationService::Open(std::string* error) {
   if (!recovery.problem.empty()) spdlog::warn("state: {}", recovery.problem);
   pool_ = std::make_unique<ThreadPool>(0, /*background=*/true);
   state_since_ = UtcNowIso();
+  writes_ = std::make_unique<WriteQueue>();
   pipeline_ = std::make_unique<CapturePipeline>(config_.board, config_.capture_options, mu_,
-                                                changed_, store_.get(), &events_,
+                                                changed_, store_.get(), writes_.get(), &events_,
                                                 static_cast<CapturePipeline::Host*>(this));
   pipeline_->SetLiveView(&live_);
   VerificationRunner::Options verify;
@@ -176,6 +177,7 @@ void CalibrationService::Shutdown() {
     std::lock_guard lock(mu_);
     pipeline_->SaveSessionLocked();
   }
+  writes_->Stop();  // runs every write still queued: no kept view is lost
   events_.Flush();
   pool_.reset();
 }
@@ -662,7 +664,9 @@ json CalibrationService::Save(const ControlRequest& request) {
   const std::string yaml = ToOpenCvYaml(ExportCalibrationFromDocument(*candidate));
   CalibrationDocument doc = *candidate;
   if (request.force && !passed) doc.forced = true;
-  // The views' pictures go into the history folder with it (for later reports).
+  // The views' pictures go into the history folder with it (for later reports): the ones
+  // still being written are waited for.
+  writes_->Drain();
   std::vector<std::string> images;
   const std::string prefix = std::string(StateStore::kSessionImagesFolder) + "/";
   for (const CalibrationDocumentView& v : doc.views) {

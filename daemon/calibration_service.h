@@ -12,6 +12,7 @@
 //   daemon/service_status.h       the status reply and the event payloads
 //   daemon/service_events.h       the ordered event queue
 //   daemon/request_thread.h       the thread that runs the state-changing requests
+//   daemon/write_queue.h          the thread that writes kept views and the session
 //
 // States and transitions (every transition is logged and published as a `state` event):
 //
@@ -40,6 +41,8 @@
 //   - request thread (RequestThread): the state-changing handlers, one at a time.
 //   - acquisition thread (Acquisition): frames -> OnFrame -> CapturePipeline::Process.
 //   - calibration worker (CalibrationWorker) and its ThreadPool; assess worker (AssessWorker).
+//   - write thread (WriteQueue): the session's writes (a kept view's PNG, then the session),
+//     posted by CapturePipeline; it takes mu_ itself, so nothing waits for it holding mu_.
 //   - main thread: Create, Start, Shutdown, --once.
 //   mu_, the service mutex, guards the state machine (state, since, failure, candidate,
 //   active, history size) AND all the state of the pieces without threads (CapturePipeline,
@@ -55,7 +58,8 @@
 // processing throws is counted as invalid: neither ends the daemon.
 //
 // Persistence (daemon/state_store.h, under config.state_dir): the session (kept views) is
-// saved after every kept view and restored by Create(), so a restarted daemon resumes its
+// saved after every kept view (by the write thread; `save` waits for it before activating,
+// Shutdown() before returning) and restored by Create(), so a restarted daemon resumes its
 // capture; a finished calibration is saved as the candidate; `save` activates it, keeping the
 // earlier active calibrations as history; the verification trend is kept by the store.
 #pragma once
@@ -83,6 +87,7 @@
 #include "daemon/service_events.h"
 #include "daemon/service_status.h"
 #include "daemon/verification_runner.h"
+#include "daemon/write_queue.h"
 #include "drivers/frame_source.h"
 #include "protocol/control_protocol.h"
 #include "protocol/status.h"
@@ -240,6 +245,7 @@ class CalibrationService : private Acquisition::Listener, private CapturePipelin
   LiveView live_;                                      // its own lock
 
   // The pieces (declared after what they refer to; destroyed before it).
+  std::unique_ptr<WriteQueue> writes_;                // the session's writes, in order
   std::unique_ptr<CapturePipeline> pipeline_;         // state under mu_
   std::unique_ptr<VerificationRunner> verification_;  // state under mu_
   std::unique_ptr<CalibrationWorker> worker_;

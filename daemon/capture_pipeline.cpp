@@ -9,6 +9,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "daemon/state_store.h"
+#include "daemon/write_queue.h"
 #include "drivers/pixel_conversion.h"
 
 namespace calibd {
@@ -23,14 +24,18 @@ std::string ImageName(uint64_t frame_id) { return "frame" + std::to_string(frame
 
 CapturePipeline::CapturePipeline(const BoardSpec& board, const CaptureSchedulerOptions& options,
                                  std::mutex& mu, std::condition_variable& changed,
-                                 StateStore* store, EventQueue* events, Host* host)
+                                 StateStore* store, WriteQueue* writes, EventQueue* events,
+                                 Host* host)
     : board_(board),
       options_(options),
       mu_(mu),
       changed_(changed),
       store_(store),
+      writes_(writes),
       events_(events),
       host_(host) {}
+
+CapturePipeline::~CapturePipeline() { writes_->Drain(); }
 
 void CapturePipeline::RestoreLocked(CaptureScheduler scheduler) {
   scheduler_.emplace(std::move(scheduler));
@@ -46,9 +51,28 @@ void CapturePipeline::FlushLocked() {
   if (!scheduler_) return;
   const std::map<RejectReason, int> rejected_before = scheduler_->rejected();
   const size_t kept_before = scheduler_->kept().size();
-  const bool kept = scheduler_->Flush().kept.has_value();
+  const FrameDecision d = scheduler_->Flush();
   CountLocked(rejected_before, kept_before);
-  if (kept) SaveSessionLocked();
+  std::optional<cv::Mat> image = TakeSettledImagesLocked(d, nullptr, 0);
+  if (d.kept) WriteSessionLocked(d.kept->frame_id, std::move(image));
+}
+
+std::optional<cv::Mat> CapturePipeline::TakeSettledImagesLocked(const FrameDecision& d,
+                                                                const cv::Mat* current,
+                                                                uint64_t current_id) {
+  std::optional<cv::Mat> kept;
+  if (d.kept) {
+    const auto it = pending_images_.find(d.kept->frame_id);
+    if (it != pending_images_.end()) {
+      kept = std::move(it->second);
+    } else if (current != nullptr && d.kept->frame_id == current_id) {
+      // A copy: frames share the source's small buffer pool, and the write comes later.
+      kept = current->clone();
+    }
+  }
+  for (const auto& [id, reason] : d.settled) pending_images_.erase(id);
+  if (d.kept) pending_images_.erase(d.kept->frame_id);
+  return kept;
 }
 
 void CapturePipeline::CountLocked(const std::map<RejectReason, int>& rejected_before,
@@ -86,15 +110,51 @@ void CapturePipeline::RecordingEndedLocked(bool capturing) {
 }
 
 void CapturePipeline::SaveSessionLocked() {
-  if (!scheduler_) return;
+  if (scheduler_) WriteSessionLocked(0, std::nullopt);
+}
+
+void CapturePipeline::WriteSessionLocked(uint64_t kept_frame_id, std::optional<cv::Mat> image) {
+  // The session as of now (it names every view kept so far, whose images were posted before
+  // this one: the queue keeps their order).
+  nlohmann::json session = scheduler_->SessionToJson();
   const uint64_t seq = ++save_seq_;
-  std::string error;
-  bool ok;
-  {
-    std::lock_guard io(session_io_mu_);
-    ok = store_->SaveSession(scheduler_->SessionToJson(), &error);
+  const uint64_t serial = session_serial_;
+  const bool posted = writes_->Post(
+      [this, seq, serial, kept_frame_id, image = std::move(image), session = std::move(session)] {
+        // The image first, then the session that names it (a crash in between leaves an image no
+        // session names). Encoding takes 30-100 ms: without any lock.
+        std::vector<uchar> png;
+        std::string error;
+        if (image && !cv::imencode(".png", *image, png, {cv::IMWRITE_PNG_COMPRESSION, 1})) {
+          error = "cannot encode the image of frame " + std::to_string(kept_frame_id) + " as PNG";
+        }
+        std::unique_lock lock(mu_);
+        if (serial != session_serial_) return;  // `reset` meanwhile: the session is gone
+        std::string save_error;
+        {
+          // Taken before the service mutex is released: a `reset` waits for these writes, and
+          // clears the files only after them (see the header).
+          std::lock_guard io(session_io_mu_);
+          lock.unlock();
+          if (image && error.empty()) {
+            store_->SaveSessionImage(ImageName(kept_frame_id), std::string(png.begin(), png.end()),
+                                     &error);
+          }
+          if (!store_->SaveSession(session, &save_error) && save_error.empty()) {
+            save_error = "cannot save the capture session";
+          }
+        }
+        // On failure the view (its corners) stays; only its picture is missing from later reports.
+        if (image && !error.empty()) {
+          spdlog::error("kept view {}: its image was not saved: {}", kept_frame_id, error);
+        }
+        lock.lock();
+        RecordSaveLocked(seq, save_error);
+        changed_.notify_all();
+      });
+  if (!posted) {  // not expected: the service stops the queue after the last frame
+    RecordSaveLocked(seq, "the capture session was not saved: the daemon is stopping");
   }
-  RecordSaveLocked(seq, ok ? "" : (error.empty() ? "cannot save the capture session" : error));
 }
 
 void CapturePipeline::RecordSaveLocked(uint64_t seq, const std::string& error) {
@@ -111,7 +171,8 @@ void CapturePipeline::RecordSaveLocked(uint64_t seq, const std::string& error) {
 }
 
 void CapturePipeline::RetrySessionSaveLocked() {
-  if (!session_save_error_.empty()) SaveSessionLocked();
+  // Not while a write is queued: its outcome is what the retry would find out.
+  if (!session_save_error_.empty() && writes_->Pending() == 0) SaveSessionLocked();
 }
 
 bool CapturePipeline::ResetLocked(std::string* error) {
@@ -384,18 +445,8 @@ std::string CapturePipeline::Process(const Frame& frame) {
   }
   ++frames_since_kept_;
   // The images of frames the scheduler may still keep (at most MaxPendingFrames()), until it
-  // settles them; the kept one is written below.
-  for (const auto& [id, reason] : d.settled) pending_images_.erase(id);
-  cv::Mat kept_image;
-  if (d.kept) {
-    const auto it = pending_images_.find(d.kept->frame_id);
-    if (it != pending_images_.end()) {
-      kept_image = std::move(it->second);
-      pending_images_.erase(it);
-    } else if (d.kept->frame_id == cf.frame_id) {
-      kept_image = gray;
-    }
-  }
+  // settles them; the kept one is written by the write queue.
+  std::optional<cv::Mat> kept_image = TakeSettledImagesLocked(d, &gray, cf.frame_id);
   // A copy: frames share the source's small buffer pool, which must not be held for long.
   if (d.pending) pending_images_[cf.frame_id] = gray.clone();
   // Per frame only the cheap figures; the full guidance when a view was kept.
@@ -417,49 +468,19 @@ std::string CapturePipeline::Process(const Frame& frame) {
                  g.num_kept == 1 ? "view" : "views", options_.min_views, d.kept->frame_id,
                  d.kept->reason);
     events_->Queue("view", KeptViewEventData(*d.kept, g));
-    if (kept_image.empty()) {  // not expected: the scheduler names only frames it was fed
+    if (!kept_image) {  // not expected: the scheduler names only frames it was fed
       spdlog::error("kept view {} has no image to save", d.kept->frame_id);
-      SaveSessionLocked();
     }
+    WriteSessionLocked(d.kept->frame_id, std::move(kept_image));
   }
   host_->KeptViewsChangedLocked();
   changed_.notify_all();
-  if (kept_image.empty()) return "";
-
-  // The image first, then the session that names it (a crash in between leaves an image no
-  // session names). Encoding takes 30-100 ms: not under the lock.
-  const uint64_t serial = session_serial_;
-  lock.unlock();
-  std::vector<uchar> png;
-  std::string error;
-  if (!cv::imencode(".png", kept_image, png, {cv::IMWRITE_PNG_COMPRESSION, 1})) {
-    error = "cannot encode the image of frame " + std::to_string(d.kept->frame_id) + " as PNG";
-  }
-  lock.lock();
-  if (serial != session_serial_) return "";  // `reset` meanwhile: the view is gone
-  // The session as of now; written (after the image it names) without the service mutex,
-  // under session_io_mu_, taken before the mutex is released (see the header).
-  const nlohmann::json session = scheduler_->SessionToJson();
-  const uint64_t seq = ++save_seq_;
-  std::string save_error;
-  {
-    std::unique_lock io(session_io_mu_);
+  if (d.kept) {
+    // A disk that cannot keep up holds up this thread (the camera's frames are then skipped
+    // and counted), rather than queued images growing without bound.
     lock.unlock();
-    if (error.empty()) {
-      store_->SaveSessionImage(ImageName(d.kept->frame_id), std::string(png.begin(), png.end()),
-                               &error);
-    }
-    if (!store_->SaveSession(session, &save_error) && save_error.empty()) {
-      save_error = "cannot save the capture session";
-    }
+    writes_->WaitForRoom(kMaxQueuedWrites);
   }
-  // On failure the view (its corners) stays; only its picture is missing from later reports.
-  if (!error.empty()) {
-    spdlog::error("kept view {}: its image was not saved: {}", d.kept->frame_id, error);
-  }
-  lock.lock();
-  RecordSaveLocked(seq, save_error);
-  changed_.notify_all();
   return "";
 }
 

@@ -5,8 +5,9 @@
 //     -> DetectBoard (still frames only; capturing: LocateBoard, then the X-junction fit only
 //     when CaptureScheduler::NeedsRefinement says the frame can be kept) -> verification
 //     (VerificationRunner, through the
-//     Host) or the CaptureScheduler -> pending images -> `view` events -> PNG of a kept view
-//     -> StateStore::SaveSessionImage, then the session (StateStore::SaveSession).
+//     Host) or the CaptureScheduler -> pending images -> `view` events -> a kept view's write,
+//     posted to the WriteQueue (daemon/write_queue.h): its PNG, StateStore::SaveSessionImage,
+//     then the session (StateStore::SaveSession), on the queue's thread.
 //
 // It owns the capture session: the scheduler (created at the first frame, which gives its
 // image size, or restored from the state directory), the images of frames the scheduler may
@@ -15,15 +16,17 @@
 // Locking: all its state is guarded by the SERVICE mutex `mu` given at construction (see
 // daemon/calibration_service.h); a method whose name ends in Locked is called with it held,
 // and so are the Host's methods. Process() takes it itself, in short sections: the gray
-// conversion, the prefilter and DetectBoard run without it, and so do the PNG encoding of a
-// kept view (30-100 ms) and the writes (and fsyncs) of its image and of the session, so a
-// `status` request is answered meanwhile. Process() is called by one thread at a time (the
-// acquisition thread); the prefilter is that thread's alone.
-// session_io_mu_ is held while the session's files are written or cleared. It is taken with
-// the service mutex held (never the other way round): the session is snapshotted under the
-// service mutex, io is taken, and only then may the service mutex be released for the write,
-// so the files are written in the order of their snapshots and never after a `reset`
-// cleared them.
+// conversion, the prefilter and DetectBoard run without it, so a `status` request is answered
+// meanwhile. Process() is called by one thread at a time (the acquisition thread); the
+// prefilter is that thread's alone.
+// Writes: the session is snapshotted under the service mutex (with a kept view's image) and
+// posted to the write queue, whose one thread encodes the PNG (30-100 ms) and writes and
+// fsyncs the files without the service mutex, in the order of the snapshots. session_io_mu_
+// is held while the session's files are written or cleared. It is taken with the service
+// mutex held (never the other way round): a write checks under the service mutex that no
+// `reset` came since its snapshot, takes io, and only then releases the service mutex, so no
+// file is written after a `reset` cleared them. A frame that keeps a view waits (without
+// locks) while kMaxQueuedWrites writes are pending.
 #pragma once
 
 #include <atomic>
@@ -48,6 +51,7 @@
 namespace calibd {
 
 class StateStore;
+class WriteQueue;
 
 class CapturePipeline {
  public:
@@ -69,9 +73,18 @@ class CapturePipeline {
     virtual void KeptViewsChangedLocked() = 0;
   };
 
+  // `writes` runs the session's writes; it outlives the pipeline.
   CapturePipeline(const BoardSpec& board, const CaptureSchedulerOptions& options, std::mutex& mu,
-                  std::condition_variable& changed, StateStore* store, EventQueue* events,
-                  Host* host);
+                  std::condition_variable& changed, StateStore* store, WriteQueue* writes,
+                  EventQueue* events, Host* host);
+  // Waits for the writes still queued (without the service mutex).
+  ~CapturePipeline();
+  CapturePipeline(const CapturePipeline&) = delete;
+  CapturePipeline& operator=(const CapturePipeline&) = delete;
+
+  // Writes queued or running when a frame that keeps a view returns: up to this many kept
+  // images (2 MB each at 1624x1234) wait for the disk.
+  static constexpr size_t kMaxQueuedWrites = 8;
 
   // The acquisition thread: one frame. Returns "" or why the frame was refused before
   // detection (CheckFrameImage: empty, too large, a type its pixel format contradicts).
@@ -84,14 +97,15 @@ class CapturePipeline {
   void RestoreLocked(CaptureScheduler scheduler);
   // start_capture: the frames-since-kept count and the size error start afresh.
   void StartCaptureLocked();
-  // stop_capture, calibrate, the end of a recording: settles the still window (a view may be
-  // kept), saving the session when it was.
+  // stop_capture, calibrate, the end of a recording: settles the still window
+  // (CaptureScheduler::Flush) and frees its frames' images.
   void FlushLocked();
   // The source is open: a replay's length in frames (0 for a live camera).
   void SetRecordingFramesLocked(int64_t frames) { recording_frames_ = frames; }
   // A replay without looping has ended; `capturing`: flush the still window.
   void RecordingEndedLocked(bool capturing);
-  // Saves the session; a failure is shown in the snapshot (session_save_error).
+  // Posts a write of the session; a failure is shown in the snapshot (session_save_error)
+  // once it has run.
   void SaveSessionLocked();
   // Once a second: the retry of a failed session save.
   void RetrySessionSaveLocked();
@@ -135,6 +149,7 @@ class CapturePipeline {
   std::mutex& mu_;
   std::condition_variable& changed_;
   StateStore* const store_;
+  WriteQueue* const writes_;
   EventQueue* const events_;
   Host* const host_;
   LiveView* live_ = nullptr;
@@ -148,6 +163,14 @@ class CapturePipeline {
   // With the service mutex held: the outcome of the session write of snapshot `seq` (an
   // older one than already recorded is ignored).
   void RecordSaveLocked(uint64_t seq, const std::string& error);
+  // With the service mutex held: drops the images of the frames `d` settled and returns the
+  // kept one's (pending, or a copy of `current` when it is that frame, `current_id`, the
+  // frame just fed; none when neither is it).
+  std::optional<cv::Mat> TakeSettledImagesLocked(const FrameDecision& d, const cv::Mat* current,
+                                                 uint64_t current_id);
+  // With the service mutex held: posts the write of a snapshot of the session, after the
+  // image of the view kept at `kept_frame_id` when there is one.
+  void WriteSessionLocked(uint64_t kept_frame_id, std::optional<cv::Mat> image);
 
   MotionPrefilter prefilter_;  // the acquisition thread only
   // The frame whose detection later unchanged frames reuse (see Process), the acquisition

@@ -13,6 +13,7 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
   state_file_corpus_test
   state_store_test
   verification_runner_test
+  write_queue_test
 )
 calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD TESTS
   calibration_service_input_test

@@ -6,6 +6,8 @@
 #include "daemon/capture_pipeline.h"
 
 #include <condition_variable>
+#include <filesystem>
+#include <future>
 #include <map>
 #include <mutex>
 #include <string>
@@ -16,6 +18,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "daemon/state_store.h"
+#include "daemon/write_queue.h"
 #include "tests/daemon/daemon_harness.h"
 
 namespace calibd {
@@ -52,8 +55,10 @@ class CapturePipelineTest : public ::testing::Test {
     auto store = StateStore::Open(dir_.path() + "/state", &error);
     ASSERT_TRUE(store) << error;
     store_ = std::make_unique<StateStore>(std::move(*store));
-    pipeline_ = std::make_unique<CapturePipeline>(BoardSpec{}, CaptureSchedulerOptions{}, mu_,
-                                                  changed_, store_.get(), &events_, &host_);
+    writes_ = std::make_unique<WriteQueue>();
+    pipeline_ =
+        std::make_unique<CapturePipeline>(BoardSpec{}, CaptureSchedulerOptions{}, mu_, changed_,
+                                          store_.get(), writes_.get(), &events_, &host_);
   }
   CaptureSnapshot Snapshot() {
     std::lock_guard lock(mu_);
@@ -68,6 +73,7 @@ class CapturePipelineTest : public ::testing::Test {
   EventQueue events_{
       [this](const std::string& kind, const json& data) { published_.emplace_back(kind, data); }};
   StubHost host_;
+  std::unique_ptr<WriteQueue> writes_;  // outlives the pipeline, which waits for it
   std::unique_ptr<CapturePipeline> pipeline_;
 };
 
@@ -245,6 +251,93 @@ TEST_F(CapturePipelineTest, AHoldAtAKeptPoseSkipsTheFit) {
   EXPECT_GE(s.fits_skipped, skipped_first + 1) << "the second hold's first frame";
   // Its later frames are unchanged: they reuse that located-only detection.
   EXPECT_GE(s.detections_reused, 11u);
+}
+
+// The frames of a board held still at view00's pose, from frame id `*id` on.
+void HoldStill(CapturePipeline& pipeline, const cv::Mat& board, uint64_t* id, int frames) {
+  for (int i = 0; i < frames; ++i, ++*id) {
+    Frame f;
+    f.image = board;
+    f.pixel_format = PixelFormat::kMono8;
+    f.frame_id = *id;
+    f.host_timestamp_ns = static_cast<int64_t>(*id) * 33'000'000;
+    EXPECT_EQ(pipeline.Process(f), "");
+  }
+}
+
+cv::Mat BundledView() {
+  return cv::imread(std::string(CALIBD_SOURCE_DIR) + "/replay_data/manta_seed15/view00.png",
+                    cv::IMREAD_GRAYSCALE);
+}
+
+// The names in the state dir's session_images folder.
+std::vector<std::string> SessionImages(const StateStore& store) {
+  std::vector<std::string> names;
+  if (!std::filesystem::is_directory(store.SessionImagesPath())) return names;
+  for (const auto& e : std::filesystem::directory_iterator(store.SessionImagesPath())) {
+    names.push_back(e.path().filename().string());
+  }
+  return names;
+}
+
+// Holds the write queue's thread until the returned promise is set.
+std::promise<void> BlockWrites(WriteQueue& writes) {
+  std::promise<void> gate;
+  writes.Post([released = gate.get_future().share()] { released.wait(); });
+  return gate;
+}
+
+// Issue 15: a kept view's PNG (30-100 ms) and its fsyncs ran on the acquisition thread, which
+// skipped camera frames meanwhile. They run on the write queue: the frame that keeps the view
+// returns while the disk is held up, and the image is written, then the session naming it.
+TEST_F(CapturePipelineTest, AKeptViewIsWrittenByTheWriteQueueNotTheFrameThread) {
+  host_.use = CapturePipeline::Use::kCapture;
+  const cv::Mat board = BundledView();
+  ASSERT_FALSE(board.empty());
+  std::promise<void> gate = BlockWrites(*writes_);
+  uint64_t id = 1;
+  HoldStill(*pipeline_, board, &id, 12);  // would never return if a frame waited for the disk
+  ASSERT_EQ(Snapshot().guidance->num_kept, 1);
+  EXPECT_TRUE(SessionImages(*store_).empty());
+  std::string error;
+  EXPECT_EQ(store_->LoadSession(&error), std::nullopt) << "nothing written yet";
+  EXPECT_EQ(writes_->Pending(), 2u) << "the blocked write and the kept view's";
+  gate.set_value();
+  writes_->Drain();
+  const std::vector<std::string> images = SessionImages(*store_);
+  ASSERT_EQ(images.size(), 1u);
+  const std::optional<json> session = store_->LoadSession(&error);
+  ASSERT_TRUE(session) << error;
+  ASSERT_EQ((*session)["views"].size(), 1u);
+  EXPECT_EQ((*session)["views"][0]["image"], "session_images/" + images[0]);
+  const cv::Mat written =
+      cv::imread(store_->SessionImagesPath() + "/" + images[0], cv::IMREAD_UNCHANGED);
+  ASSERT_FALSE(written.empty());
+  EXPECT_EQ(cv::norm(written, board, cv::NORM_INF), 0.0) << "the kept frame, losslessly";
+  EXPECT_EQ(Snapshot().session_save_error, "");
+}
+
+// A `reset` that comes while a kept view's write is still queued: the write finds the session
+// gone and writes nothing (no image, no session) after the reset cleared the files.
+TEST_F(CapturePipelineTest, AResetDropsTheWritesStillQueued) {
+  host_.use = CapturePipeline::Use::kCapture;
+  const cv::Mat board = BundledView();
+  ASSERT_FALSE(board.empty());
+  std::promise<void> gate = BlockWrites(*writes_);
+  uint64_t id = 1;
+  HoldStill(*pipeline_, board, &id, 12);
+  ASSERT_EQ(Snapshot().guidance->num_kept, 1);
+  {
+    std::lock_guard lock(mu_);
+    std::string error;
+    ASSERT_TRUE(pipeline_->ResetLocked(&error)) << error;
+  }
+  gate.set_value();
+  writes_->Drain();
+  EXPECT_TRUE(SessionImages(*store_).empty());
+  std::string error;
+  EXPECT_EQ(store_->LoadSession(&error), std::nullopt) << error;
+  EXPECT_TRUE(error.empty()) << error;
 }
 
 TEST_F(CapturePipelineTest, VerificationFramesGoToTheHost) {
