@@ -19,7 +19,7 @@ UDP socket, Aravis's packet socket: needs root or CAP_NET_RAW) and each net.core
 
     bench/four_cameras_bench.py BUILD_DIR [--cameras 4] [--window S] [--windows K]
         [--warmup S] [--rounds R] [--socket udp|packet|both] [--rmem-max B[,B...]]
-        [--packet-size BYTES] [--pin] [--keep]
+        [--packet-size BYTES] [--queue-depth N] [--pin] [--keep]
 
 Needs root: the loopback aliases 127.0.0.2.. (Aravis's fake camera looks its interface up by
 address, so each address must be configured on lo: `ip addr add 127.0.0.2/8 dev lo`; the
@@ -178,7 +178,7 @@ def start_fake_camera(build, address, serial, log_path):
 
 
 def daemon_config(work, index, address, a, packet_socket):
-    return {
+    config = {
         "camera": {"source": "aravis", "id": address, "width": 1624, "height": 1234,
                    "pixel_format": "Mono8", "fps": FPS, "trigger": "free-run",
                    "packet_size_bytes": a.packet_size, "socket_buffer_bytes": 16777216,
@@ -190,6 +190,9 @@ def daemon_config(work, index, address, a, packet_socket):
         "state_dir": "%s/cam%d-state" % (work, index),
         "log": {"level": "warn"},
     }
+    if a.queue_depth > 0:
+        config["camera"]["queue_depth"] = a.queue_depth
+    return config
 
 
 def frames_sent(camera):
@@ -427,6 +430,9 @@ def main():
                     help="comma-separated net.core.rmem_max values to run with (default: as is)")
     ap.add_argument("--packet-size", type=int, default=1500,
                     help="GVSP packet size, bytes (config/manta_g201.json: 1500; jumbo: 8228)")
+    ap.add_argument("--queue-depth", type=int, default=0,
+                    help="camera.queue_depth: frames waiting for the processing before the "
+                         "oldest is skipped (0, the default: the daemon's default, 4)")
     ap.add_argument("--pin", action="store_true",
                     help="pin daemon i to CPU i mod cores (as the unit's CPUAffinity=)")
     ap.add_argument("--keep", action="store_true", help="keep the daemons' folders and logs")

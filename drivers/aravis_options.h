@@ -50,8 +50,11 @@ struct AravisSourceOptions {
   int packet_size_bytes = 0;
   // Receive buffers in the pool; 0 = enough for one second at the configured rate (at least 8).
   int num_buffers = 0;
-  // Frames waiting for the consumer before the oldest is replaced (skipped); >= 1.
-  int queue_depth = 2;
+  // Frames waiting for the consumer before the oldest is replaced (skipped); >= 1. Four
+  // frames (133 ms at 30 fps, 8 MB at 1624x1234) absorb a processing thread that waits for a
+  // CPU on a saturated machine: with four daemons on two cores keeping views, 2 skipped 25
+  // frames of about 1040 over two runs and 4 skipped 4 (README, "Four cameras on one line PC").
+  int queue_depth = 4;
   // Socket receive buffer requested for the stream socket, bytes. The kernel's default
   // (about 200 KiB) loses whole frames at 60 MB/s. Linux caps it at net.core.rmem_max without
   // saying so: AravisSettings reports what was granted (install config/99-calibd-gige.conf).
