@@ -122,10 +122,15 @@ void CapturePipeline::WriteSessionLocked(uint64_t kept_frame_id, std::optional<c
   const bool posted = writes_->Post(
       [this, seq, serial, kept_frame_id, image = std::move(image), session = std::move(session)] {
         // The image first, then the session that names it (a crash in between leaves an image no
-        // session names). Encoding takes 30-100 ms: without any lock.
+        // session names). Encoding takes 30-100 ms: without any lock. Huffman coding only
+        // (no LZ77 match search): at 1624x1234, 31 against 40 ms of CPU and 0.93 against
+        // 1.08 MB for a rendered view, 4.6 against 6.1 ms and 0.14 against 0.15 MB for
+        // OpenCV's left01.jpg; lossless either way.
+        const std::vector<int> params = {cv::IMWRITE_PNG_COMPRESSION, 1, cv::IMWRITE_PNG_STRATEGY,
+                                         cv::IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY};
         std::vector<uchar> png;
         std::string error;
-        if (image && !cv::imencode(".png", *image, png, {cv::IMWRITE_PNG_COMPRESSION, 1})) {
+        if (image && !cv::imencode(".png", *image, png, params)) {
           error = "cannot encode the image of frame " + std::to_string(kept_frame_id) + " as PNG";
         }
         std::unique_lock lock(mu_);
