@@ -25,4 +25,19 @@ ProjectionDifference CompareProjections(const CameraIntrinsics& a, const CameraI
                                         ImageSize size, int grid_cols = 32, int grid_rows = 24,
                                         bool fit_rotation = true);
 
+// The same comparison reported over the whole image and over its outer ring: the grid pixels
+// within ring_fraction of the image's width of its left or right edge, or of its height of its
+// top or bottom edge, in (0, 0.5] (the default 0.1: the corners and edges, where distortion is
+// largest and where only views that run out of the image put corners). The rotation is fitted
+// once, over the whole grid, so both figures are of one alignment.
+struct ProjectionDifferenceByRegion {
+  ProjectionDifference whole;
+  ProjectionDifference outer_ring;
+};
+ProjectionDifferenceByRegion CompareProjectionsByRegion(const CameraIntrinsics& a,
+                                                        const CameraIntrinsics& b, ImageSize size,
+                                                        double ring_fraction = 0.1,
+                                                        int grid_cols = 64, int grid_rows = 48,
+                                                        bool fit_rotation = true);
+
 }  // namespace calibd

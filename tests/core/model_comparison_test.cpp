@@ -38,5 +38,24 @@ TEST(ModelComparison, AFocalErrorCannotBeAbsorbed) {
   EXPECT_LT(d.max_px, 13.0);
 }
 
+TEST(ModelComparison, TheOuterRingIsTheGridNearTheEdges) {
+  const auto a = testing::SeedCamera();
+  const ImageSize size = testing::MantaSize();
+  // 64 x 48 grid, ring 0.1: columns 0..6 and 57..63 (u < 162.4 px or u > 1460.6 px), rows
+  // 0..4 and 43..47; the inner 50 x 38 are left out.
+  const ProjectionDifferenceByRegion same = CompareProjectionsByRegion(a, a, size);
+  EXPECT_EQ(same.whole.num_points, 64 * 48);
+  EXPECT_EQ(same.outer_ring.num_points, 64 * 48 - 50 * 38);
+  EXPECT_LT(same.outer_ring.max_px, 1e-8);
+  // A change of k2 (r^4) moves the edges far more than the centre, and the whole-image figure
+  // is the one CompareProjections gives on the same grid.
+  auto b = a;
+  b.k2 += 0.01;
+  const ProjectionDifferenceByRegion d = CompareProjectionsByRegion(a, b, size);
+  EXPECT_GT(d.outer_ring.rms_px, 1.3 * d.whole.rms_px);
+  EXPECT_NEAR(d.whole.rms_px, CompareProjections(a, b, size, 64, 48).rms_px, 1e-12);
+  EXPECT_DOUBLE_EQ(d.whole.max_px, d.outer_ring.max_px);  // the worst pixel is a corner
+}
+
 }  // namespace
 }  // namespace calibd
