@@ -94,7 +94,8 @@ int RunReportCommand(const std::vector<std::string>& argv) {
       if (raw.channels() == 3) cv::cvtColor(raw, gray, cv::COLOR_BGR2GRAY);
       const BoardDetection d = DetectBoard(gray, input.board, DetectorOptions{});
       std::string e;
-      if (d.found && SetObservedCorners(input.board, input.intrinsics, d.corners_px, &view, &e)) {
+      if (d.found &&
+          SetObservedCorners(input.board, input.intrinsics, d.corners_px, {}, &view, &e)) {
         ++detected;
       } else {
         ++not_found;

@@ -37,7 +37,11 @@ void FillViews(const CalibrationData& data, const CameraIntrinsics& intrinsics,
     v.num_points = data.views[i].NumPoints();
     v.pose = poses[i];
     v.rms_px = std::sqrt(ViewSse(data.views[i], intrinsics, poses[i]) / std::max(1, v.num_points));
-    if (v.num_points == data.board.cols * data.board.rows) v.corners_px = data.views[i].corners_px;
+    const CalibrationView& view = data.views[i];
+    if (!view.corner_ids.empty() || view.IsWholeBoard(data.board.NumCorners())) {
+      v.corners_px = view.corners_px;
+      v.corner_ids = view.corner_ids;
+    }
     result->views.push_back(v);
   }
 }
@@ -407,6 +411,7 @@ CalibrationResult CalibrateImpl(const CalibrationData& data, const CalibrationOp
   result.method = options.method;
   result.image_size = data.image_size;
   result.board = data.board;
+  result.charuco = data.charuco;
   result.num_points = data.NumPoints();
   result.particles = options.method == CalibrationMethod::kLm ? 0 : options.qpso.num_particles;
   result.iterations = options.method == CalibrationMethod::kLm ? 0 : options.qpso.max_iterations;

@@ -1,6 +1,9 @@
 // Camera calibration from board views: Zhang's start, then one of four refinement methods,
 // all minimising the same objective (sum of squared reprojection residuals, px^2, over all
 // corners; the seed paper's eq. 17).
+// A view may hold any subset of the board's corners (CalibrationView::corner_ids: a ChArUco
+// view running out of the image or partly covered); every step below works on each view's own
+// points, and the result's views keep them with their ids.
 //
 // Methods:
 //  - kPaper: the seed paper's procedure verbatim (Wang & Hu 2018, section 4). The 9
@@ -202,9 +205,13 @@ struct ViewResult {
   int num_corners_rejected = 0;  // rejected as outlier corners
   double rms_px = 0.0;
   Pose pose;  // cam_from_board
-  // The observed corners, canonical order, when the view holds every corner of the board
-  // (empty otherwise): what a report needs to draw residuals without the images.
+  // The observed corners (every point of the view, rejected corners included), in the
+  // view's order: what a report needs to draw residuals without the images. corner_ids says
+  // which board corner each is (CalibrationView::corner_ids); empty for a chessboard view in
+  // canonical order, which then holds every corner of the board. Both empty when a view
+  // without ids holds only some corners (which ones is unknown).
   std::vector<Eigen::Vector2d> corners_px;
+  std::vector<int> corner_ids;
 };
 
 // A parameter the data could not determine, fixed instead of estimated.
@@ -242,6 +249,7 @@ struct CalibrationResult {
   CalibrationMethod method = CalibrationMethod::kHybrid;
   ImageSize image_size;
   BoardSpec board;
+  std::optional<CharucoBoardSpec> charuco;  // CalibrationData::charuco
   // Estimated parameters, names in packed order: the requested ones minus fixed_parameters.
   std::vector<std::string> free_parameters;
   std::vector<std::string> requested_parameters;

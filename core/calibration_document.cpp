@@ -182,8 +182,7 @@ ImageSize ReadImageSize(const json& v) {
   return size;
 }
 
-BoardSpec ReadBoard(const json& v) {
-  RequireObject(v, "board");
+BoardSpec ReadChessboard(const json& v) {
   BoardSpec board;
   board.cols = Integer(Require(v, "board", "cols"), "board.cols");
   board.rows = Integer(Require(v, "board", "rows"), "board.rows");
@@ -195,6 +194,63 @@ BoardSpec ReadBoard(const json& v) {
              " inner corners: each side must be <= " + std::to_string(kMaxBoardSideCorners));
   }
   return board;
+}
+
+// A ChArUco board's definition; its "cols" and "rows", when written, must be its corners'.
+CharucoBoardSpec ReadCharucoBoard(const json& v) {
+  CharucoBoardSpec c;
+  c.squares_x = Integer(Require(v, "board", "squares_x"), "board.squares_x");
+  c.squares_y = Integer(Require(v, "board", "squares_y"), "board.squares_y");
+  c.square_mm = RequireNumber(v, "board", "square_mm");
+  c.marker_mm = RequireNumber(v, "board", "marker_mm");
+  c.dictionary = String(Require(v, "board", "dictionary"), "board.dictionary");
+  Read(v, "board", "layout", &c.layout);
+  // Checked here first: Validate() quotes the names as they are, and a document's are untrusted.
+  if (FindArucoDictionary(c.dictionary) == nullptr) {
+    Fail("board.dictionary",
+         "'" + EscapeForMessage(c.dictionary) + "': not one of OpenCV 4.6's dictionaries");
+  }
+  if (c.layout != "opencv_4.6" && c.layout != "legacy") {
+    Fail("board.layout",
+         "'" + EscapeForMessage(c.layout) + "': must be \"opencv_4.6\" or \"legacy\"");
+  }
+  if (const auto e = c.Validate(); !e.empty()) Fail("board", e.front());
+  const BoardSpec equivalent = c.ChessboardEquivalent();
+  if (v.contains("cols") && Integer(v["cols"], "board.cols") != equivalent.cols) {
+    Fail("board.cols", JsonForMessage(v["cols"]) +
+                           ": must be squares_x - 1 = " + std::to_string(equivalent.cols));
+  }
+  if (v.contains("rows") && Integer(v["rows"], "board.rows") != equivalent.rows) {
+    Fail("board.rows", JsonForMessage(v["rows"]) +
+                           ": must be squares_y - 1 = " + std::to_string(equivalent.rows));
+  }
+  return c;
+}
+
+// "board": a chessboard {cols, rows, square_mm} ("type" absent or "chessboard"), or a ChArUco
+// board {type: "charuco", squares_x, squares_y, square_mm, marker_mm, dictionary, layout}.
+BoardSpec ReadBoard(const json& v, std::optional<CharucoBoardSpec>* charuco) {
+  RequireObject(v, "board");
+  std::string type = "chessboard";
+  Read(v, "board", "type", &type);
+  if (type == "chessboard") {
+    charuco->reset();
+    return ReadChessboard(v);
+  }
+  if (type != "charuco") {
+    Fail("board.type", "'" + EscapeForMessage(type) + "': must be \"chessboard\" or \"charuco\"");
+  }
+  *charuco = ReadCharucoBoard(v);
+  return (*charuco)->ChessboardEquivalent();
+}
+
+json BoardJson(const BoardSpec& board, const std::optional<CharucoBoardSpec>& charuco) {
+  if (!charuco) return board;
+  json j = *charuco;
+  j["type"] = "charuco";
+  j["cols"] = board.cols;
+  j["rows"] = board.rows;
+  return j;
 }
 
 CameraIntrinsics ReadIntrinsics(const json& v) {
@@ -267,7 +323,33 @@ std::vector<Eigen::Vector2d> ReadCorners(const json& c, const std::string& path)
   return corners;
 }
 
-std::vector<CalibrationDocumentView> ReadViews(const json& v) {
+// A view's "corner_ids": one per corner of "corners_px", each a corner of the board, none twice.
+std::vector<int> ReadCornerIds(const json& c, const std::string& path, size_t num_corners_px,
+                               const BoardSpec& board) {
+  RequireArray(c, path);
+  if (c.size() != num_corners_px) {
+    Fail(path, std::to_string(c.size()) + " ids for " + std::to_string(num_corners_px) +
+                   " corners_px: must be one per corner");
+  }
+  std::vector<bool> seen(board.NumCorners(), false);
+  std::vector<int> ids;
+  ids.reserve(c.size());
+  for (size_t i = 0; i < c.size(); ++i) {
+    const std::string item = Index(path, i);
+    const int id = Integer(c[i], item);
+    if (id < 0 || id >= board.NumCorners()) {
+      Fail(item, std::to_string(id) + ": must be in [0, " + std::to_string(board.NumCorners()) +
+                     ") (the board's corners)");
+    }
+    if (seen[id]) Fail(item, std::to_string(id) + ": a duplicate (every corner at most once)");
+    seen[id] = true;
+    ids.push_back(id);
+  }
+  return ids;
+}
+
+std::vector<CalibrationDocumentView> ReadViews(const json& v, const BoardSpec& board,
+                                               bool coded_target) {
   if (!v.is_array()) Fail("views", "expected an array");
   std::vector<CalibrationDocumentView> views;
   for (size_t i = 0; i < v.size(); ++i) {
@@ -289,6 +371,13 @@ std::vector<CalibrationDocumentView> ReadViews(const json& v) {
     Read(e, path, "num_corners_rejected", &view.num_corners_rejected);
     if (e.contains("corners_px"))
       view.corners_px = ReadCorners(e["corners_px"], path + ".corners_px");
+    if (e.contains("corner_ids")) {
+      if (!e.contains("corners_px")) Fail(path + ".corner_ids", "given without corners_px");
+      view.corner_ids =
+          ReadCornerIds(e["corner_ids"], path + ".corner_ids", view.corners_px.size(), board);
+    } else if (coded_target && !view.corners_px.empty()) {
+      Fail(path + ".corner_ids", "missing: a ChArUco view's corners_px need their ids");
+    }
     if (e.contains("frame")) {
       CalibrationDocumentViewCapture c;
       c.frame = Unsigned64(e["frame"], path + ".frame");
@@ -560,6 +649,8 @@ OutlierResult ReadOutliers(const json& v, double* wall_s) {
       Read(c[i], item, "image", &rc.image);
       Read(c[i], item, "view", &rc.view);
       Read(c[i], item, "corner", &rc.corner);
+      rc.corner_id = rc.corner;  // a document before corner ids: canonical order
+      Read(c[i], item, "corner_id", &rc.corner_id);
       ReadFigure(c[i], item, "residual_px", &rc.residual_px);
       Read(c[i], item, "reason", &rc.reason);
       r.corners.push_back(std::move(rc));
@@ -715,6 +806,7 @@ CalibrationDocument DocumentFromResult(const CalibrationResult& r) {
   d.method = CalibrationMethodName(r.method);
   d.image_size = r.image_size;
   d.board = r.board;
+  d.charuco = r.charuco;
   d.intrinsics = r.intrinsics;
   d.free_parameters = r.free_parameters;
   d.requested_parameters = r.requested_parameters;
@@ -776,6 +868,7 @@ void to_json(json& j, const CalibrationDocument& d) {
       json corners = json::array();
       for (const auto& c : v.corners_px) corners.push_back({c.x(), c.y()});
       e["corners_px"] = std::move(corners);
+      if (!v.corner_ids.empty()) e["corner_ids"] = v.corner_ids;
     }
     if (v.capture) {
       e["frame"] = v.capture->frame;
@@ -798,7 +891,7 @@ void to_json(json& j, const CalibrationDocument& d) {
            {"termination", d.termination},
            {"usable", d.usable},
            {"image_size", {d.image_size.width, d.image_size.height}},
-           {"board", d.board},
+           {"board", BoardJson(d.board, d.charuco)},
            {"camera_matrix", CameraMatrixJson(k)},
            {"distortion", k.Distortion()},
            {"intrinsics", k},
@@ -841,6 +934,10 @@ void to_json(json& j, const CalibrationDocument& d) {
   if (d.outliers.run || !d.outliers.error.empty()) {
     j["outliers"] = d.outliers;
     j["outliers"]["wall_s"] = d.outliers_wall_s;
+    // A chessboard's corner is its canonical index, "corner": written as it always was.
+    if (!d.charuco && j["outliers"].contains("corners")) {
+      for (json& c : j["outliers"]["corners"]) c.erase("corner_id");
+    }
   }
   j["coverage"] = d.coverage;
   j["verdict"] = d.verdict;
@@ -905,7 +1002,7 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
     Read(j, "", "forced", &d.forced);
     Read(j, "", "error", &d.error);
     d.image_size = ReadImageSize(Require(j, "", "image_size"));
-    d.board = ReadBoard(Require(j, "", "board"));
+    d.board = ReadBoard(Require(j, "", "board"), &d.charuco);
     d.intrinsics = ReadIntrinsics(Require(j, "", "intrinsics"));
     d.free_parameters = ParamNames(Require(j, "", "free_parameters"), "free_parameters");
     if (d.free_parameters.empty()) Fail("free_parameters", "empty: nothing was estimated");
@@ -913,7 +1010,7 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
     if (!(d.rms_px >= 0)) Fail("rms_px", "must be >= 0");
     Read(j, "", "num_corners", &d.num_corners);
     ReadNumber(j, "", "sse_px2", &d.sse_px2);
-    if (j.contains("views")) d.views = ReadViews(j["views"]);
+    if (j.contains("views")) d.views = ReadViews(j["views"], d.board, d.charuco.has_value());
     if (j.contains("verdict_reasons")) {
       d.verdict_reasons = ReadReasons(j["verdict_reasons"], "verdict_reasons");
     } else if (j.contains("reasons")) {

@@ -14,7 +14,11 @@
 //    calibration; the refusal quotes its "error"); absent reads as true;
 //  - "termination" [termination], "method" [method], "error" [error, written when not empty];
 //  - "image_size" [image_size] (required): [width, height], or {"width", "height"} on input;
-//  - "board" [board] (required): {cols, rows, square_mm};
+//  - "board" [board, charuco] (required): a chessboard {cols, rows, square_mm} ("type"
+//    absent or "chessboard"), or a ChArUco board {type: "charuco", squares_x, squares_y,
+//    square_mm, marker_mm, dictionary, layout, cols, rows} (core/charuco_board.h; cols and rows
+//    are its corners', squares - 1, and must say so when present; [board] is its
+//    ChessboardEquivalent());
 //  - "intrinsics" [intrinsics] (required): {fx, fy, cx, cy} required, skew k1 k2 p1 p2 k3
 //    default to 0; "camera_matrix" and "distortion" are written from it (and not read);
 //  - "free_parameters" [free_parameters] (required, not empty, names from
@@ -24,8 +28,11 @@
 //  - "views" [views]: per image "image", "used", "num_corners", "num_corners_rejected",
 //    "rms_px", "rvec", "tvec_mm" (num_corners, rms_px and the pose required for used views),
 //    "reason" (written when not used, or set), "corners_px" (written when known: [[u, v],
-//    ...]); an image without a board is {image, used: false, reason} only; a view kept from
-//    a recording also has "frame", "timestamp_s", "sharpness_per_px", "num_frames_averaged";
+//    ...]), "corner_ids" beside them (which board corner each is, id = row * cols + col;
+//    one per corner, each in [0, cols * rows), none twice; required with corners_px for a
+//    ChArUco board; absent for a chessboard view, whose corners_px are then every corner in
+//    canonical order); an image without a board is {image, used: false, reason} only; a view kept
+//    from a recording also has "frame", "timestamp_s", "sharpness_per_px", "num_frames_averaged";
 //  - "initial" [initial]: Zhang's start, {camera_matrix, distortion, rms_px, sse_px2};
 //  - "optimizer" [optimizer]: {name, particles, iterations, seed, evaluations, threads,
 //    param_names (kParamNames, not read), history: [{phase, iteration, fitness, params,
@@ -38,7 +45,8 @@
 //  - "validation" [validation, validation_wall_s] (core/validation.h's JSON plus "wall_s"),
 //    written when ok or with an error;
 //  - "outliers" [outliers, outliers_wall_s] (core/outlier_rejection.h's JSON plus "wall_s"),
-//    written when run or with an error;
+//    written when run or with an error; a rejected corner's "corner_id" is written for a
+//    ChArUco board only (a chessboard's is its "corner", which it is read as when absent);
 //  - "coverage", "verdict" [verdict: the quality gate's "pass" / "fail"; other words are
 //    kept as they are], "verdict_reasons" [verdict_reasons: the gate's failed checks, or
 //    strings] ("reasons" is read as its older spelling), "quality_gate" [quality_gate:
@@ -77,6 +85,7 @@
 #include "core/board.h"
 #include "core/calibration.h"
 #include "core/camera_model.h"
+#include "core/charuco_board.h"
 #include "core/levenberg_marquardt.h"
 #include "core/outlier_rejection.h"
 #include "core/quality_gate.h"
@@ -190,6 +199,7 @@ struct CalibrationDocument {
   std::string method;  // CalibrationMethod's name ("hybrid", ...)
   ImageSize image_size;
   BoardSpec board;
+  std::optional<CharucoBoardSpec> charuco;  // the target, when it is a ChArUco board
   CameraIntrinsics intrinsics;
   std::vector<std::string> free_parameters;  // packed order
   std::vector<std::string> requested_parameters;

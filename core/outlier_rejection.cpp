@@ -77,6 +77,7 @@ CalibrationData OutlierResult::Apply(const CalibrationData& data,
   CalibrationData out;
   out.image_size = data.image_size;
   out.board = data.board;
+  out.charuco = data.charuco;
   used_views->clear();
   for (size_t v = 0; v < data.views.size(); ++v) {
     if (v < view_used.size() && !view_used[v]) continue;
@@ -87,6 +88,7 @@ CalibrationData OutlierResult::Apply(const CalibrationData& data,
       if (v < corner_used.size() && !corner_used[v][k]) continue;
       view.p_in_board.push_back(in.p_in_board[k]);
       view.corners_px.push_back(in.corners_px[k]);
+      if (!in.corner_ids.empty()) view.corner_ids.push_back(in.corner_ids[k]);
     }
     out.views.push_back(std::move(view));
     used_views->push_back(static_cast<int>(v));
@@ -100,6 +102,7 @@ void to_json(nlohmann::json& j, const OutlierResult& r) {
     corners.push_back({{"image", c.image},
                        {"view", c.view},
                        {"corner", c.corner},
+                       {"corner_id", c.corner_id},
                        {"residual_px", c.residual_px},
                        {"reason", c.reason}});
   }
@@ -300,8 +303,8 @@ OutlierResult RejectOutliers(const CalibrationData& data, const IntrinsicsMask& 
     for (size_t k = 0; k < norms.size(); ++k) {
       if (r.corner_used[v][k]) continue;
       r.corners.push_back(
-          {v, data.views[v].name, static_cast<int>(k), norms[k],
-           Format("residual %.3g px > threshold %.3g px", norms[k], r.threshold_px)});
+          {v, data.views[v].name, static_cast<int>(k), data.views[v].CornerId(static_cast<int>(k)),
+           norms[k], Format("residual %.3g px > threshold %.3g px", norms[k], r.threshold_px)});
     }
   }
   std::vector<int> used;

@@ -65,7 +65,8 @@ CALIBD_FIELDS(OutlierOptions, enabled, reject_corners, corner_k_sigma, corner_mi
 struct RejectedCorner {
   int view = 0;              // index into CalibrationData::views
   std::string image;         // that view's name
-  int corner = 0;            // index within the view (canonical board order for full-board views)
+  int corner = 0;            // index within the view's points
+  int corner_id = 0;         // the board corner it is (CalibrationView::CornerId)
   double residual_px = 0.0;  // norm of its residual under the final fit
   std::string reason;
 };

@@ -159,24 +159,41 @@ cv::Scalar ViewColor(int index, int num_views) {
 }
 
 bool SetObservedCorners(const BoardSpec& board, const CameraIntrinsics& intrinsics,
-                        const std::vector<Eigen::Vector2d>& observed_px, ReportView* view,
-                        std::string* error) {
-  if (static_cast<int>(observed_px.size()) != board.NumCorners()) {
-    *error = "view '" + view->name + "': " + std::to_string(observed_px.size()) +
-             " observed corners, the " + std::to_string(board.cols) + "x" +
-             std::to_string(board.rows) + " board has " + std::to_string(board.NumCorners());
+                        const std::vector<Eigen::Vector2d>& observed_px,
+                        const std::vector<int>& corner_ids, ReportView* view, std::string* error) {
+  const std::string where = "view '" + view->name + "': ";
+  if (corner_ids.empty() && static_cast<int>(observed_px.size()) != board.NumCorners()) {
+    *error = where + std::to_string(observed_px.size()) + " observed corners, the " +
+             std::to_string(board.cols) + "x" + std::to_string(board.rows) + " board has " +
+             std::to_string(board.NumCorners());
     return false;
   }
+  if (!corner_ids.empty() && corner_ids.size() != observed_px.size()) {
+    *error = where + std::to_string(observed_px.size()) + " observed corners but " +
+             std::to_string(corner_ids.size()) + " corner ids";
+    return false;
+  }
+  std::vector<bool> seen(board.NumCorners(), false);
+  for (int id : corner_ids) {
+    if (id < 0 || id >= board.NumCorners() || seen[id]) {
+      *error = where + "corner id " + std::to_string(id) +
+               (id >= 0 && id < board.NumCorners() ? " twice" : " not on the board");
+      return false;
+    }
+    seen[id] = true;
+  }
   if (!view->has_pose) {
-    *error = "view '" + view->name + "': no pose to compute residuals against";
+    *error = where + "no pose to compute residuals against";
     return false;
   }
   const std::vector<Eigen::Vector3d> points = board.CornersInBoard();
   view->corners_px = observed_px;
+  view->corner_ids = corner_ids;
   view->corners_observed = true;
-  view->residuals_px.resize(points.size());
-  for (size_t i = 0; i < points.size(); ++i) {
-    view->residuals_px[i] = observed_px[i] - ProjectBoardPoint(intrinsics, view->pose, points[i]);
+  view->residuals_px.resize(observed_px.size());
+  for (size_t i = 0; i < observed_px.size(); ++i) {
+    const Eigen::Vector3d& p = points[corner_ids.empty() ? i : corner_ids[i]];
+    view->residuals_px[i] = observed_px[i] - ProjectBoardPoint(intrinsics, view->pose, p);
   }
   return true;
 }
@@ -206,7 +223,7 @@ bool ReportInputFromDocument(const CalibrationDocument& doc, ReportInput* out, s
     if (const auto it = held_out.find(v.name); it != held_out.end()) v.held_out_rms_px = it->second;
     if (!dv.corners_px.empty()) {
       std::string e;
-      if (!SetObservedCorners(doc.board, doc.intrinsics, dv.corners_px, &v, &e)) {
+      if (!SetObservedCorners(doc.board, doc.intrinsics, dv.corners_px, dv.corner_ids, &v, &e)) {
         *error = "views[" + std::to_string(i) + "].corners_px: " + e;
         return false;
       }

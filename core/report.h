@@ -52,9 +52,12 @@ struct ReportView {
   std::optional<double> held_out_rms_px;  // leave-one-view-out, when validation ran
   bool has_pose = false;
   Pose pose;  // cam_from_board
-  // Corners in canonical board order, px: observed when known, otherwise the calibration's
-  // projection through the view's pose (within the RMS of where they were seen).
+  // Corners, px: observed when known (the view's corners, in the order of corner_ids, or every
+  // corner in canonical board order when corner_ids is empty), otherwise the calibration's
+  // projection of every board corner through the view's pose (within the RMS of where they
+  // were seen).
   std::vector<Eigen::Vector2d> corners_px;
+  std::vector<int> corner_ids;  // the board corner of each, empty: canonical order
   bool corners_observed = false;
   // observed - projected per corner, same order as corners_px; empty when not observed.
   std::vector<Eigen::Vector2d> residuals_px;
@@ -98,21 +101,22 @@ struct ReportInput {
 
 // From a result document (core/calibration_document.h, whose reader has checked every
 // field's type and shape). Views with "used": false are skipped. A view's corners are its
-// observed "corners_px" when the document has them (canonical order, every board corner),
-// with residuals against its pose; otherwise they are projected through its pose. Held-out
-// RMS per view comes from the validation's leave-one-view-out; the verdict and its reasons
-// from an attached "verification" when it has them, else the document's own. False with
+// observed "corners_px" when the document has them (with their "corner_ids", or every board
+// corner in canonical order), with residuals against its pose; otherwise they are projected through
+// its pose. Held-out RMS per view comes from the validation's leave-one-view-out; the verdict and
+// its reasons from an attached "verification" when it has them, else the document's own. False with
 // *error naming the field when a view's observed corners do not match the board, or the
 // uncertainty grid is not a grid.
 bool ReportInputFromDocument(const CalibrationDocument& document, ReportInput* input,
                              std::string* error);
 
-// Sets a view's observed corners (canonical order, one per board corner) and its residuals
-// against the projection through its pose. False with *error when the count does not match
-// the board or the view has no pose.
+// Sets a view's observed corners and its residuals against the projection through its pose:
+// `observed_px` are the corners `corner_ids` (same length, each in [0, board.NumCorners()),
+// none twice), or, with corner_ids empty, every board corner in canonical order. False with
+// *error when the count or an id does not match the board, or the view has no pose.
 bool SetObservedCorners(const BoardSpec& board, const CameraIntrinsics& intrinsics,
-                        const std::vector<Eigen::Vector2d>& observed_px, ReportView* view,
-                        std::string* error);
+                        const std::vector<Eigen::Vector2d>& observed_px,
+                        const std::vector<int>& corner_ids, ReportView* view, std::string* error);
 
 struct ReportOptions {
   // Image overlays are scaled so their canvas is at most this wide, px, in [200, 8000].

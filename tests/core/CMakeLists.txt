@@ -3,6 +3,7 @@
 set(libs calibd_core calibd_runtime calibd_render)
 calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
   board_detector_test
+  calibration_data_test
   calibration_document_test
   charuco_board_test
   camera_model_test

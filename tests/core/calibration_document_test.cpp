@@ -641,5 +641,124 @@ TEST(CalibrationDocumentGoldenTest, TheTypedFieldsHoldWhatTheFilesSay) {
   EXPECT_EQ(json(written)["error"], failed.error);
 }
 
+// The same calibration on a ChArUco board whose views each hold part of it (corner ids).
+const CalibrationResult& CharucoResult() {
+  static const CalibrationResult result = [] {
+    const CharucoBoardSpec charuco;
+    const BoardSpec board = charuco.ChessboardEquivalent();
+    const auto poses =
+        testing::SyntheticPoses(testing::SeedCamera(), testing::MantaSize(), board, 8, 3);
+    const CalibrationData data = testing::AsPartialCharucoViews(
+        testing::SyntheticData(testing::SeedCamera(), testing::MantaSize(), board, poses, 0.05, 4),
+        charuco, 5);
+    CalibrationOptions options;
+    options.method = CalibrationMethod::kLm;
+    options.validate = false;
+    return Calibrate(data, options);
+  }();
+  return result;
+}
+
+TEST(CalibrationDocumentTest, CharucoBoardAndCornerIdsRoundTrip) {
+  const CalibrationResult& r = CharucoResult();
+  ASSERT_TRUE(r.usable) << r.error;
+  ASSERT_TRUE(r.charuco.has_value());
+  const json j = json(r);
+  EXPECT_EQ(j["board"], json({{"type", "charuco"},
+                              {"squares_x", 12},
+                              {"squares_y", 9},
+                              {"square_mm", 30.0},
+                              {"marker_mm", 22.0},
+                              {"dictionary", "DICT_5X5_1000"},
+                              {"layout", "opencv_4.6"},
+                              {"cols", 11},
+                              {"rows", 8}}));
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(ParseCalibrationDocument(j.dump(), &doc, &error)) << error;
+  ASSERT_TRUE(doc.charuco.has_value());
+  EXPECT_EQ(doc.charuco->Describe(), r.charuco->Describe());
+  EXPECT_EQ(doc.board.cols, 11);
+  EXPECT_EQ(doc.board.rows, 8);
+  ASSERT_EQ(doc.views.size(), r.views.size());
+  for (size_t i = 0; i < r.views.size(); ++i) {
+    // Every view is partial, and says which corners it holds.
+    EXPECT_LT(r.views[i].corner_ids.size(), 88u) << i;
+    EXPECT_EQ(r.views[i].corner_ids.size(), r.views[i].corners_px.size()) << i;
+    EXPECT_EQ(doc.views[i].corner_ids, r.views[i].corner_ids) << i;
+    EXPECT_EQ(doc.views[i].corners_px, r.views[i].corners_px) << i;
+    EXPECT_EQ(j["views"][i]["corner_ids"], json(r.views[i].corner_ids)) << i;
+  }
+  EXPECT_EQ(json(doc), j);  // re-serializes to what it was read from
+}
+
+TEST(CalibrationDocumentTest, OldChessboardDocumentsHaveNoIdsAndStillLoad) {
+  json j = Document();
+  EXPECT_FALSE(j["board"].contains("type"));
+  EXPECT_FALSE(j["views"][0].contains("corner_ids"));
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_FALSE(doc.charuco.has_value());
+  EXPECT_TRUE(doc.views[0].corner_ids.empty());
+  EXPECT_EQ(doc.views[0].corners_px.size(), 88u);
+  j["board"]["type"] = "chessboard";  // the type may be spelled out
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_FALSE(doc.charuco.has_value());
+  // A rejected corner of a chessboard document has no corner_id: it is read as its canonical
+  // index.
+  j["outliers"]["corners"] = json::array({{{"image", "view0"}, {"view", 0}, {"corner", 17}}});
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  ASSERT_EQ(doc.outliers.corners.size(), 1u);
+  EXPECT_EQ(doc.outliers.corners[0].corner_id, 17);
+}
+
+TEST(CalibrationDocumentTest, RefusesBadCornerIdsAndBoardsNamingTheField) {
+  const json good = json(CharucoResult());
+  const size_t n = good["views"][1]["corners_px"].size();
+  using Edit = std::function<void(json&)>;
+  const std::vector<std::pair<Edit, std::string>> cases = {
+      {[](json& j) { j["views"][1]["corner_ids"].erase(0); },
+       "views[1].corner_ids: " + std::to_string(n - 1) + " ids for " + std::to_string(n) +
+           " corners_px: must be one per corner"},
+      {[](json& j) { j["views"][1]["corner_ids"][2] = 88; },
+       "views[1].corner_ids[2]: 88: must be in [0, 88) (the board's corners)"},
+      {[](json& j) { j["views"][1]["corner_ids"][2] = -1; },
+       "views[1].corner_ids[2]: -1: must be in [0, 88)"},
+      {[](json& j) { j["views"][1]["corner_ids"][3] = j["views"][1]["corner_ids"][0]; },
+       "views[1].corner_ids[3]: "},
+      {[](json& j) { j["views"][1]["corner_ids"][0] = "7"; },
+       "views[1].corner_ids[0]: expected an integer, got \"7\""},
+      {[](json& j) { j["views"][1]["corner_ids"][0] = 2.5; },
+       "views[1].corner_ids[0]: expected an integer, got 2.5"},
+      {[](json& j) { j["views"][1]["corner_ids"] = "all"; },
+       "views[1].corner_ids: expected an array"},
+      {[](json& j) { j["views"][0].erase("corner_ids"); },
+       "views[0].corner_ids: missing: a ChArUco view's corners_px need their ids"},
+      {[](json& j) { j["views"][0].erase("corners_px"); },
+       "views[0].corner_ids: given without corners_px"},
+      {[](json& j) { j["board"]["type"] = "aprilgrid"; },
+       "board.type: 'aprilgrid': must be \"chessboard\" or \"charuco\""},
+      {[](json& j) { j["board"]["cols"] = 12; }, "board.cols: 12: must be squares_x - 1 = 11"},
+      {[](json& j) { j["board"]["marker_mm"] = 30; }, "board: board.marker_mm = 30"},
+      {[](json& j) { j["board"]["dictionary"] = "DICT_9X9\x01"; },
+       "board.dictionary: 'DICT_9X9\\x01': not one of OpenCV 4.6's dictionaries"},
+      {[](json& j) { j["board"]["squares_x"] = 2; },
+       "board: board.squares_x = 2: must be in [3, 100]"},
+      {[](json& j) { j["board"].erase("squares_y"); }, "board.squares_y: missing"},
+  };
+  for (const auto& [edit, expected] : cases) {
+    json j = good;
+    edit(j);
+    const std::string error = ErrorOf(j);
+    EXPECT_NE(error.find(expected), std::string::npos)
+        << "expected '" << expected << "', got '" << error << "'";
+  }
+  // The duplicate is named as one.
+  json j = good;
+  j["views"][1]["corner_ids"][3] = j["views"][1]["corner_ids"][0];
+  EXPECT_NE(ErrorOf(j).find("a duplicate"), std::string::npos) << ErrorOf(j);
+}
+
 }  // namespace
 }  // namespace calibd

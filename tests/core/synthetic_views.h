@@ -2,6 +2,7 @@
 // tests of the estimation code that must run in milliseconds.
 #pragma once
 
+#include <algorithm>
 #include <random>
 #include <vector>
 
@@ -67,6 +68,37 @@ inline CalibrationData SyntheticData(const CameraIntrinsics& camera, ImageSize s
     }
     data.views.push_back(
         CalibrationData::FullBoardView(board, "view" + std::to_string(i), std::move(corners)));
+  }
+  return data;
+}
+
+// `data` (views of charuco.ChessboardEquivalent() holding every corner) as ChArUco views that
+// each hold only part of the board, in a shuffled order, with their corner ids: view i loses
+// the corners within 2 + i % 4 squares of one of the board's corners (in turn), and every
+// fifth view also its right half, as views running out of the image do.
+inline CalibrationData AsPartialCharucoViews(CalibrationData data, const CharucoBoardSpec& charuco,
+                                             unsigned seed) {
+  std::mt19937 rng(seed);
+  const BoardSpec board = charuco.ChessboardEquivalent();
+  data.board = board;
+  data.charuco = charuco;
+  for (size_t i = 0; i < data.views.size(); ++i) {
+    const CalibrationView whole = data.views[i];
+    const int q = static_cast<int>(i % 4), cut = 2 + static_cast<int>(i % 4);
+    std::vector<int> ids;
+    for (int id = 0; id < board.NumCorners(); ++id) {
+      const int r = id / board.cols, c = id % board.cols;
+      const int dr = (q / 2 == 0) ? r : board.rows - 1 - r;
+      const int dc = (q % 2 == 0) ? c : board.cols - 1 - c;
+      if (dr + dc < cut) continue;
+      if (i % 5 == 0 && c >= board.cols / 2) continue;
+      ids.push_back(id);
+    }
+    std::shuffle(ids.begin(), ids.end(), rng);
+    std::vector<Eigen::Vector2d> corners;
+    for (int id : ids) corners.push_back(whole.corners_px[id]);
+    data.views[i] =
+        CalibrationData::PartialView(board, whole.name, std::move(ids), std::move(corners));
   }
   return data;
 }
