@@ -23,16 +23,10 @@ struct View {
 };
 
 Eigen::Matrix3d Rotation(double tilt_deg, double tilt_dir_deg, double roll_deg) {
-  const double d = tilt_dir_deg * kDeg;
-  return (Eigen::AngleAxisd(tilt_deg * kDeg, Eigen::Vector3d(std::cos(d), std::sin(d), 0.0)) *
-          Eigen::AngleAxisd(roll_deg * kDeg, Eigen::Vector3d::UnitZ()))
-      .toRotationMatrix();
+  return TiltRotation(tilt_deg, tilt_dir_deg, roll_deg);
 }
 
-Eigen::Vector3d BoardCentre(const CharucoBoardSpec& b) {
-  return Eigen::Vector3d((b.squares_x - 2) * b.square_mm / 2.0,
-                         (b.squares_y - 2) * b.square_mm / 2.0, 0.0);
-}
+Eigen::Vector3d BoardCentre(const CharucoBoardSpec& b) { return CharucoBoardCentre(b); }
 
 // The seed's camera and the default 12x9 board (30 mm squares, 22 mm markers, DICT_5X5_1000):
 // 20 views, the board centre aimed at the image centre, its edges and its corners, and beyond
@@ -43,22 +37,12 @@ struct Set {
   CharucoBoardSpec board;
   std::vector<View> views;
   Set() {
-    // Aim points in units of the half image size from its centre (|a| > 1 is outside).
-    static constexpr double kAims[20][2] = {{0.0, 0.0},  {-1.0, 0.0},  {1.0, 0.0},   {0.0, -1.0},
-                                            {0.0, 1.0},  {-1.0, -1.0}, {1.0, -1.0},  {-1.0, 1.0},
-                                            {1.0, 1.0},  {-1.3, 0.2},  {1.3, -0.3},  {0.3, -1.3},
-                                            {-0.2, 1.3}, {-1.0, -0.9}, {1.05, 0.95}, {0.6, 0.5},
-                                            {-0.7, 0.6}, {0.9, -0.8},  {-0.5, -0.4}, {0.1, 0.9}};
-    for (int k = 0; k < 20; ++k) {
-      const double distance = 450.0 + 450.0 * std::fmod(0.5 + k * 0.618034, 1.0);
-      const Eigen::Vector2d target(size.width / 2.0 * (1.0 + kAims[k][0]),
-                                   size.height / 2.0 * (1.0 + kAims[k][1]));
-      const Eigen::Matrix3d r = Rotation(10.0 + 30.0 * std::fmod(k * 0.382, 1.0), 37.0 * k,
-                                         -20.0 + 40.0 * std::fmod(k * 0.27, 1.0));
+    const std::vector<Pose> poses = PartialCharucoPoses(camera, size, board);
+    for (size_t k = 0; k < poses.size(); ++k) {
       View v;
-      v.pose = PoseAimedAt(camera, BoardCentre(board), target, distance, r);
+      v.pose = poses[k];
       RenderOptions render;
-      render.seed = ViewRenderSeed(16, k);
+      render.seed = ViewRenderSeed(16, static_cast<int>(k));
       v.image = RenderCharucoView(camera, size, board, v.pose, render);
       views.push_back(std::move(v));
     }

@@ -682,6 +682,87 @@ Pose PoseAimedAt(const CameraIntrinsics& camera, const Eigen::Vector3d& point_in
   return pose;
 }
 
+Eigen::Matrix3d TiltRotation(double tilt_deg, double tilt_dir_deg, double roll_deg) {
+  constexpr double kDeg = std::numbers::pi / 180.0;
+  const double d = tilt_dir_deg * kDeg;
+  return (Eigen::AngleAxisd(tilt_deg * kDeg, Eigen::Vector3d(std::cos(d), std::sin(d), 0.0)) *
+          Eigen::AngleAxisd(roll_deg * kDeg, Eigen::Vector3d::UnitZ()))
+      .toRotationMatrix();
+}
+
+Eigen::Vector3d CharucoBoardCentre(const CharucoBoardSpec& b) {
+  return Eigen::Vector3d((b.squares_x - 2) * b.square_mm / 2.0,
+                         (b.squares_y - 2) * b.square_mm / 2.0, 0.0);
+}
+
+namespace {
+
+constexpr int kCharucoSetViews = 20;
+
+// View k of the ChArUco test set: its aim point (in units of the half image size from the
+// centre; |a| > 1 is outside), distance and rotation (cam_from_board's).
+struct CharucoSetView {
+  Eigen::Vector2d aim;
+  double distance_mm = 0.0;
+  Eigen::Matrix3d rotation;
+};
+
+CharucoSetView CharucoSetViewAt(int k) {
+  static constexpr double kAims[kCharucoSetViews][2] = {
+      {0.0, 0.0},   {-1.0, 0.0}, {1.0, 0.0},  {0.0, -1.0}, {0.0, 1.0},   {-1.0, -1.0}, {1.0, -1.0},
+      {-1.0, 1.0},  {1.0, 1.0},  {-1.3, 0.2}, {1.3, -0.3}, {0.3, -1.3},  {-0.2, 1.3},  {-1.0, -0.9},
+      {1.05, 0.95}, {0.6, 0.5},  {-0.7, 0.6}, {0.9, -0.8}, {-0.5, -0.4}, {0.1, 0.9}};
+  CharucoSetView v;
+  v.aim = Eigen::Vector2d(kAims[k][0], kAims[k][1]);
+  v.distance_mm = 450.0 + 450.0 * std::fmod(0.5 + k * 0.618034, 1.0);
+  v.rotation = TiltRotation(10.0 + 30.0 * std::fmod(k * 0.382, 1.0), 37.0 * k,
+                            -20.0 + 40.0 * std::fmod(k * 0.27, 1.0));
+  return v;
+}
+
+Eigen::Vector2d AimPixel(const ImageSize& size, const Eigen::Vector2d& aim) {
+  return Eigen::Vector2d(size.width / 2.0 * (1.0 + aim.x()), size.height / 2.0 * (1.0 + aim.y()));
+}
+
+}  // namespace
+
+std::vector<Pose> PartialCharucoPoses(const CameraIntrinsics& camera, const ImageSize& image_size,
+                                      const CharucoBoardSpec& board) {
+  std::vector<Pose> poses;
+  for (int k = 0; k < kCharucoSetViews; ++k) {
+    const CharucoSetView v = CharucoSetViewAt(k);
+    poses.push_back(PoseAimedAt(camera, CharucoBoardCentre(board), AimPixel(image_size, v.aim),
+                                v.distance_mm, v.rotation));
+  }
+  return poses;
+}
+
+std::vector<Pose> WholeCharucoPoses(const CameraIntrinsics& camera, const ImageSize& image_size,
+                                    const CharucoBoardSpec& board, double margin_px) {
+  // The outer squares are the chessboard equivalent's one square of margin.
+  const BoardSpec corners = board.ChessboardEquivalent();
+  std::vector<Pose> poses;
+  for (int k = 0; k < kCharucoSetViews; ++k) {
+    const CharucoSetView v = CharucoSetViewAt(k);
+    Pose pose;
+    for (int step = 0;; ++step) {
+      // Ten steps towards the centre, then farther away from it.
+      const double pull = std::max(0.0, 1.0 - 0.1 * step);
+      const double d = v.distance_mm * std::pow(1.05, std::max(0, step - 10));
+      pose = PoseAimedAt(camera, CharucoBoardCentre(board), AimPixel(image_size, pull * v.aim), d,
+                         v.rotation);
+      if (BoardInsideImage(camera, image_size, corners, pose, 1.0, margin_px)) break;
+      if (step > 200) {
+        std::fprintf(stderr, "%s:%d: WholeCharucoPoses: view %d does not fit the image\n", __FILE__,
+                     __LINE__, k);
+        std::abort();
+      }
+    }
+    poses.push_back(pose);
+  }
+  return poses;
+}
+
 CameraIntrinsics MantaG201Camera() {
   CameraIntrinsics c;
   c.fx_px = 1891.62;

@@ -126,6 +126,26 @@ Pose PoseAimedAt(const CameraIntrinsics& camera, const Eigen::Vector3d& point_in
                  const Eigen::Vector2d& target_px, double distance_mm,
                  const Eigen::Matrix3d& cam_from_board_rotation);
 
+// A board rotation: tilted by tilt_deg about the in-plane axis at tilt_dir_deg from the board's
+// x axis, after a roll of roll_deg about the board normal (cam_from_board's rotation).
+Eigen::Matrix3d TiltRotation(double tilt_deg, double tilt_dir_deg, double roll_deg);
+// The centre of a ChArUco board's squares, board coordinates, mm.
+Eigen::Vector3d CharucoBoardCentre(const CharucoBoardSpec& board);
+
+// The ChArUco test set of `board` with `camera` (tests and benches use the same poses): 20
+// views, the board centre aimed at the image centre, the middles of its edges, its corners and
+// beyond them, so that most views run partly out of the image; 450..900 mm, tilts 10..40 deg,
+// rolls within +/- 20 deg. With the Manta G-201 and the default 12x9 board 19 of the 20 run
+// partly outside the image.
+std::vector<Pose> PartialCharucoPoses(const CameraIntrinsics& camera, const ImageSize& image_size,
+                                      const CharucoBoardSpec& board);
+// The same number of views with the same rotations, each with the whole board (its squares and
+// `margin_px`) inside the image: a view's aim point is pulled towards the image centre, and
+// then its distance raised by 5% at a time, until the board fits. Pose k has view k's
+// rotation; the set shows what a whole-board capture of the same camera can reach.
+std::vector<Pose> WholeCharucoPoses(const CameraIntrinsics& camera, const ImageSize& image_size,
+                                    const CharucoBoardSpec& board, double margin_px = 10.0);
+
 // The seed paper's final camera (Wang & Hu 2018, Table 1: AVT Manta G-201 with its lens):
 // fx 1891.62, fy 1890.81, skew 0, cx 813.761, cy 638.526, k1 -0.094804, k2 0.162750,
 // p1 -18.89e-5, p2 -5.641e-5, k3 0; and its image size, 1624 x 1234.
