@@ -1,6 +1,8 @@
 #include "commands/arguments.h"
 
 #include <algorithm>
+#include <charconv>
+#include <cmath>
 #include <cstdio>
 
 namespace calibd {
@@ -10,7 +12,91 @@ bool Contains(const std::vector<std::string>& list, const std::string& item) {
   return std::find(list.begin(), list.end(), item) != list.end();
 }
 
+// A finite number > 0, the whole text.
+bool ParsePositive(const std::string& text, double* out) {
+  const char* end = text.data() + text.size();
+  double v = 0;
+  const auto [ptr, ec] = std::from_chars(text.data(), end, v);
+  if (ec != std::errc() || ptr != end || !std::isfinite(v) || !(v > 0)) return false;
+  *out = v;
+  return true;
+}
+
+std::string JoinErrors(const std::vector<std::string>& errors) {
+  std::string all;
+  for (const std::string& e : errors) all += (all.empty() ? "" : "; ") + e;
+  return all;
+}
+
 }  // namespace
+
+std::optional<std::string> ReadTargetArgs(const CommandLine& line, bool require_all,
+                                          TargetArgs* target) {
+  const std::string type = line.ValueOr("--target", "chessboard");
+  if (type != "chessboard" && type != "charuco") {
+    return "--target '" + type + "': must be chessboard or charuco";
+  }
+  const bool charuco = type == "charuco";
+  for (const char* only_charuco : {"--squares", "--marker-mm", "--dictionary"}) {
+    if (!charuco && line.Has(only_charuco)) {
+      return std::string(only_charuco) + " goes with --target charuco";
+    }
+  }
+  if (charuco && line.Has("--board")) {
+    return std::string("--board is the chessboard's; a ChArUco board takes --squares XxY");
+  }
+  if (require_all) {
+    const std::vector<const char*> required =
+        charuco
+            ? std::vector<const char*>{"--squares", "--square-mm", "--marker-mm", "--dictionary"}
+            : std::vector<const char*>{"--board", "--square-mm"};
+    for (const char* option : required) {
+      if (!line.Has(option)) {
+        return std::string("missing ") + option +
+               (charuco ? " (--target charuco needs --squares, --square-mm, --marker-mm and "
+                          "--dictionary)"
+                        : "");
+      }
+    }
+  }
+  double square_mm =
+      charuco && target->charuco ? target->charuco->square_mm : target->board.square_mm;
+  if (line.Has("--square-mm") && !ParsePositive(line.Value("--square-mm"), &square_mm)) {
+    return "--square-mm '" + line.Value("--square-mm") + "': must be a number > 0";
+  }
+  std::string error;
+  if (charuco) {
+    CharucoBoardSpec board = target->charuco.value_or(CharucoBoardSpec{});
+    board.square_mm = square_mm;
+    if (line.Has("--squares") &&
+        !CharucoBoardSpec::ParseSquares(line.Value("--squares"), &board.squares_x, &board.squares_y,
+                                        &error)) {
+      return "--squares: " + error;
+    }
+    if (line.Has("--marker-mm") && !ParsePositive(line.Value("--marker-mm"), &board.marker_mm)) {
+      return "--marker-mm '" + line.Value("--marker-mm") + "': must be a number > 0";
+    }
+    board.dictionary = line.ValueOr("--dictionary", board.dictionary);
+    if (const auto errors = board.Validate(); !errors.empty()) {
+      return "invalid ChArUco board: " + JoinErrors(errors);
+    }
+    target->charuco = board;
+    target->board = board.ChessboardEquivalent();
+    return std::nullopt;
+  }
+  BoardSpec board = target->board;
+  board.square_mm = square_mm;
+  if (line.Has("--board") &&
+      !BoardSpec::ParseSize(line.Value("--board"), &board.cols, &board.rows, &error)) {
+    return "--board: " + error;
+  }
+  if (const auto errors = board.Validate(); !errors.empty()) {
+    return "invalid board: " + errors.front();
+  }
+  target->charuco.reset();
+  target->board = board;
+  return std::nullopt;
+}
 
 const std::string& CommandLine::Value(const std::string& option) const {
   static const std::string kEmpty;

@@ -17,6 +17,8 @@
 #include <string>
 #include <vector>
 
+#include "core/board.h"
+#include "core/charuco_board.h"
 #include "runtime/exit_codes.h"
 
 namespace calibd {
@@ -59,5 +61,20 @@ std::optional<int> ParseCommandLine(const CommandLineSpec& spec,
 int UsageError(const CommandLineSpec& spec, const std::string& message);
 // "calibd <command>: <message>" on stderr; returns kExitFailure.
 int Failure(const CommandLineSpec& spec, const std::string& message);
+
+// The target a command is about, from the options every board-taking command spells alike:
+//   --target chessboard (the default) with --board COLSxROWS (inner corners) --square-mm MM
+//   --target charuco with --squares XxY --square-mm MM --marker-mm MM --dictionary NAME
+struct TargetArgs {
+  std::optional<CharucoBoardSpec> charuco;  // set for --target charuco
+  BoardSpec board;  // the chessboard, or the ChArUco board's corners (ChessboardEquivalent)
+};
+// Reads the target from `line` into *target, which holds the defaults on entry. With
+// `require_all`, the options that define the target are required (--board and --square-mm,
+// or --squares, --square-mm, --marker-mm and --dictionary). Returns the usage error naming
+// the flag: an unknown --target, an option of the other target ("--squares goes with
+// --target charuco"), a malformed or missing value, an invalid board (every rule it breaks).
+std::optional<std::string> ReadTargetArgs(const CommandLine& line, bool require_all,
+                                          TargetArgs* target);
 
 }  // namespace calibd

@@ -6,6 +6,14 @@
 //
 //   calibd calibrate --replay DIR --board 11x8 --square-mm 30 --out result.json [--fps 30] ...
 //
+//   calibd calibrate --images DIR --target charuco --squares 12x9 --square-mm 30 --marker-mm 22
+//                    --dictionary DICT_5X5_1000 --out result.json ...
+//
+// With --target charuco every image is searched for the ChArUco board (core/charuco_detector.h):
+// a view may hold any of its corners (partly out of the image, partly covered), each with its
+// id, and the result's views carry "corner_ids" beside "corners_px" and its "board" the whole
+// target definition. --replay takes the chessboard only (the capture scheduler's target).
+//
 // Reads every PNG/JPEG/PGM/TIFF in DIR in name order, detects the board, calibrates, prints a
 // Table-1-style progress table, and writes result.json and result.yaml (OpenCV FileStorage)
 // atomically, then the held-out error, the outliers rejected, the parameters fixed and the
@@ -42,6 +50,7 @@
 #include "core/calibration.h"
 #include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
+#include "core/charuco_detector.h"
 #include "core/export.h"
 #include "runtime/atomic_file.h"
 #include "runtime/thread_pool.h"
@@ -55,6 +64,8 @@ constexpr const char* kUsage =
     "usage: calibd calibrate --images DIR --board COLSxROWS --square-mm MM --out FILE.json\n"
     "       calibd calibrate --replay DIR --board COLSxROWS --square-mm MM --out FILE.json\n"
     "                        [--fps 30]\n"
+    "       calibd calibrate --images DIR --target charuco --squares XxY --square-mm MM\n"
+    "                        --marker-mm MM --dictionary NAME --out FILE.json\n"
     "                        [--method hybrid|qpso|paper|lm] [--particles N] [--iterations N]\n"
     "                        [--seed N] [--threads N] [--paper-view N] [--quiet]\n"
     "  --paper-view N   paper method: run QPSO on the N-th usable view only (0-based), as\n"
@@ -62,6 +73,9 @@ constexpr const char* kUsage =
     "  --replay DIR     DIR is a recorded stream (frame i at i / fps s): the capture scheduler\n"
     "                   keeps the sharp, still, novel views, and only those are calibrated\n"
     "  --fps N          frame rate of the --replay recording, in [0.01, 10000] (default 30)\n"
+    "  --target T       chessboard (default: --board, inner corners) or charuco (--squares,\n"
+    "                   --marker-mm, --dictionary: OpenCV 4.6's layout and names; views may\n"
+    "                   show any part of the board); not with --replay\n"
     "exit status: 0 written, verdict pass; 12 written, verdict fail (the quality gate's\n"
     "reasons are printed); 1 runtime failure, nothing written; 2 usage error\n";
 
@@ -70,7 +84,7 @@ struct Args {
   bool replay = false;
   double fps = 30.0;
   std::string out;
-  BoardSpec board;
+  TargetArgs target;
   CalibrationOptions calibration;
   int threads = 0;
   bool quiet = false;
@@ -79,8 +93,9 @@ struct Args {
 const CommandLineSpec kSpec = {
     "calibrate",
     kUsage,
-    {"--images", "--board", "--square-mm", "--out", "--method", "--particles", "--iterations",
-     "--seed", "--threads", "--paper-view", "--replay", "--fps"},
+    {"--images", "--target", "--board", "--square-mm", "--squares", "--marker-mm", "--dictionary",
+     "--out", "--method", "--particles", "--iterations", "--seed", "--threads", "--paper-view",
+     "--replay", "--fps"},
     {"--quiet"},
     {},  // checked below, once --replay is resolved
     /*last_wins=*/true};
@@ -105,8 +120,14 @@ std::optional<std::string> ReadArgs(CommandLine values, Args* args) {
     args->replay = true;
     values.Set("--images", values.Value("--replay"));
   }
-  for (const char* required : {"--images", "--board", "--square-mm", "--out"}) {
+  for (const char* required : {"--images", "--out"}) {
     if (!values.Has(required)) return std::string("missing ") + required;
+  }
+  if (auto e = ReadTargetArgs(values, /*require_all=*/true, &args->target)) return e;
+  if (args->replay && args->target.charuco) {
+    return std::string(
+        "--replay takes the chessboard (--board) only: the capture scheduler does not read "
+        "ChArUco boards; calibrate a folder of ChArUco images with --images");
   }
   args->images = values.Value("--images");
   if (values.Has("--fps")) {
@@ -119,17 +140,6 @@ std::optional<std::string> ReadArgs(CommandLine values, Args* args) {
     args->fps = fps;
   }
   args->out = values.Value("--out");
-  std::string error;
-  if (!BoardSpec::ParseSize(values.Value("--board"), &args->board.cols, &args->board.rows,
-                            &error)) {
-    return "--board: " + error;
-  }
-  double square = 0;
-  if (!ParseNumber(values.Value("--square-mm"), &square) || !(square > 0) ||
-      !std::isfinite(square)) {
-    return "--square-mm '" + values.Value("--square-mm") + "': must be a number > 0";
-  }
-  args->board.square_mm = square;
   if (values.Has("--method") &&
       !ParseCalibrationMethod(values.Value("--method"), &args->calibration.method)) {
     return "--method '" + values.Value("--method") + "': must be one of hybrid, qpso, paper, lm";
@@ -214,7 +224,7 @@ void PrintAssessment(const CalibrationResult& r) {
     constexpr size_t kListed = 10;
     for (size_t i = 0; i < o.corners.size() && i < kListed; ++i) {
       const auto& c = o.corners[i];
-      std::printf("  corner %d of %s rejected: residual %.3f px\n", c.corner, c.image.c_str(),
+      std::printf("  corner %d of %s rejected: residual %.3f px\n", c.corner_id, c.image.c_str(),
                   c.residual_px);
     }
     if (o.corners.size() > kListed) {
@@ -266,7 +276,8 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
 
   // Detection, in name order. Unreadable images are listed, never fatal.
   CalibrationData data;
-  data.board = args.board;
+  data.board = args.target.board;
+  data.charuco = args.target.charuco;
   struct Entry {
     std::string name;
     bool used = false;
@@ -307,7 +318,7 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
       }
       if (args.replay) {
         if (!scheduler) {
-          scheduler.emplace(args.board, data.image_size);
+          scheduler.emplace(args.target.board, data.image_size);
           for (const auto& f : unreadable_before) scheduler->Feed(f, unreadable);
         }
         FrameDecision decision;
@@ -328,16 +339,31 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
         entries.push_back(e);
         continue;
       }
-      const BoardDetection d = DetectBoard(image, args.board, DetectorOptions{});
-      if (d.found) {
-        e.used = true;
-        data.views.push_back(CalibrationData::FullBoardView(args.board, e.name, d.corners_px));
+      if (args.target.charuco) {
+        CalibrationView view;
+        if (CharucoView(args.target.board, e.name, DetectCharuco(image, *args.target.charuco),
+                        &view, &e.reason)) {
+          e.used = true;
+          data.views.push_back(std::move(view));
+        }
       } else {
-        e.reason = DetectionReason(d);
+        const BoardDetection d = DetectBoard(image, args.target.board, DetectorOptions{});
+        if (d.found) {
+          e.used = true;
+          data.views.push_back(
+              CalibrationData::FullBoardView(args.target.board, e.name, d.corners_px));
+        } else {
+          e.reason = DetectionReason(d);
+        }
       }
     }
     if (!args.quiet) {
-      std::printf("%-28s %s\n", e.name.c_str(), e.used ? "board found" : e.reason.c_str());
+      std::string found = "board found";
+      if (e.used && args.target.charuco) {
+        found += " (" + std::to_string(data.views.back().NumPoints()) + " of " +
+                 std::to_string(args.target.board.NumCorners()) + " corners)";
+      }
+      std::printf("%-28s %s\n", e.name.c_str(), e.used ? found.c_str() : e.reason.c_str());
     }
     entries.push_back(e);
   }

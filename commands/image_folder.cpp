@@ -38,4 +38,29 @@ std::string DetectionReason(const BoardDetection& d) {
   }
 }
 
+std::string CharucoDetectionReason(const CharucoDetection& detection) {
+  return std::string(internal::NameOf(kCharucoFailureNames, detection.failure)) +
+         (detection.reason.empty() ? "" : ": " + detection.reason);
+}
+
+bool CharucoView(const BoardSpec& board, std::string name, const CharucoDetection& detection,
+                 CalibrationView* view, std::string* reason) {
+  if (!detection.found) {
+    *reason = CharucoDetectionReason(detection);
+    return false;
+  }
+  std::vector<int> ids;
+  std::vector<Eigen::Vector2d> corners;
+  for (const CharucoCorner& c : detection.corners) {
+    ids.push_back(c.id);
+    corners.push_back(c.px);
+  }
+  *view = CalibrationData::PartialView(board, std::move(name), std::move(ids), std::move(corners));
+  if (const std::string degenerate = view->DegenerateReason(); !degenerate.empty()) {
+    *reason = "board found, but " + degenerate;
+    return false;
+  }
+  return true;
+}
+
 }  // namespace calibd

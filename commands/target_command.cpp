@@ -98,19 +98,8 @@ bool EncodePng(const cv::Mat& image, double dpi, std::string* out) {
 int RunTargetCommand(const std::vector<std::string>& argv) {
   CommandLine args;
   if (const auto status = ParseCommandLine(kSpec, argv, &args)) return *status;
-  const std::string target = args.ValueOr("--target", "chessboard");
-  if (target != "chessboard" && target != "charuco") {
-    return UsageError("--target '" + target + "': must be chessboard or charuco");
-  }
-  const bool charuco = target == "charuco";
-  for (const char* only_charuco : {"--squares", "--marker-mm", "--dictionary"}) {
-    if (!charuco && args.Has(only_charuco)) {
-      return UsageError(std::string(only_charuco) + " goes with --target charuco");
-    }
-  }
-  if (charuco && args.Has("--board")) {
-    return UsageError("--board is the chessboard's; a ChArUco board takes --squares XxY");
-  }
+  TargetArgs target;
+  if (auto e = ReadTargetArgs(args, /*require_all=*/false, &target)) return UsageError(*e);
   const fs::path out_path(args.Value("--out"));
   std::string extension = out_path.extension().string();
   std::transform(extension.begin(), extension.end(), extension.begin(),
@@ -126,45 +115,14 @@ int RunTargetCommand(const std::vector<std::string>& argv) {
       return UsageError("--dpi '" + args.Value("--dpi") + "': must be a number in [50, 1200]");
     }
   }
-  double square_mm = 30.0;
-  if (args.Has("--square-mm") &&
-      (!ParseNumber(args.Value("--square-mm"), &square_mm) || !(square_mm > 0.0))) {
-    return UsageError("--square-mm '" + args.Value("--square-mm") + "': must be a number > 0");
-  }
-
   TargetPage page;
   std::string error;
-  std::string what;
-  if (charuco) {
-    CharucoBoardSpec board;
-    board.square_mm = square_mm;
-    if (args.Has("--squares") &&
-        !CharucoBoardSpec::ParseSquares(args.Value("--squares"), &board.squares_x, &board.squares_y,
-                                        &error)) {
-      return UsageError("--squares: " + error);
-    }
-    if (args.Has("--marker-mm") &&
-        (!ParseNumber(args.Value("--marker-mm"), &board.marker_mm) || !(board.marker_mm > 0.0))) {
-      return UsageError("--marker-mm '" + args.Value("--marker-mm") + "': must be a number > 0");
-    }
-    board.dictionary = args.ValueOr("--dictionary", board.dictionary);
-    const std::vector<std::string> errors = board.Validate();
-    if (!errors.empty()) {
-      std::string all;
-      for (const std::string& e : errors) all += (all.empty() ? "" : "; ") + e;
-      return UsageError("invalid ChArUco board: " + all);
-    }
-    if (!MakeCharucoPage(board, args.Value("--paper"), &page, &error)) return UsageError(error);
+  if (target.charuco) {
+    if (!MakeCharucoPage(*target.charuco, args.Value("--paper"), &page, &error))
+      return UsageError(error);
   } else {
-    BoardSpec board;
-    board.square_mm = square_mm;
-    if (args.Has("--board") &&
-        !BoardSpec::ParseSize(args.Value("--board"), &board.cols, &board.rows, &error)) {
-      return UsageError("--board: " + error);
-    }
-    const std::vector<std::string> errors = board.Validate();
-    if (!errors.empty()) return UsageError("invalid board: " + errors[0]);
-    if (!MakeChessboardPage(board, args.Value("--paper"), &page, &error)) return UsageError(error);
+    if (!MakeChessboardPage(target.board, args.Value("--paper"), &page, &error))
+      return UsageError(error);
   }
 
   std::error_code ec;

@@ -4,7 +4,9 @@
 //                 [--board COLSxROWS] [--square-mm MM] [--quiet]
 //
 // Reads every PNG/JPEG/PGM/TIFF in DIR in name order, detects the board (by default the one
-// named in the calibration file; --board and --square-mm override it, each on its own), runs
+// named in the calibration file; --board and --square-mm override it, each on its own; a
+// ChArUco calibration's board is detected with its corner ids, in views that may show any
+// part of it, and --square-mm alone is refused for it), runs
 // VerifyCalibration (core/verification.h) and prints the verdict with its figures. With --out
 // the "calibd.verification/1" document is written atomically, plus "calibration_file" and
 // "images" (every image, used or not, with the reason).
@@ -31,6 +33,7 @@
 #include "commands/image_folder.h"
 #include "core/board_detector.h"
 #include "core/calibration_document.h"
+#include "core/charuco_detector.h"
 #include "core/verification.h"
 #include "runtime/atomic_file.h"
 
@@ -152,6 +155,13 @@ int RunVerifyCommand(const std::vector<std::string>& argv) {
   if (!ReadCalibrationDocumentFile(args.calibration, &active, &error)) {
     return Failure("--calibration " + error);
   }
+  // A ChArUco calibration is verified on its own board, detected with its corner ids;
+  // --board says the fresh images show a chessboard instead.
+  const std::optional<CharucoBoardSpec> charuco = args.board ? std::nullopt : active.charuco;
+  if (charuco && args.square_mm) {
+    return UsageError("--square-mm: the calibration's target is a ChArUco board (" +
+                      charuco->Describe() + "); give --board too to verify on a chessboard");
+  }
   BoardSpec board = active.board;
   if (auto e = ResolveBoard(args, &board)) return UsageError(*e);
 
@@ -177,6 +187,7 @@ int RunVerifyCommand(const std::vector<std::string>& argv) {
 
   CalibrationData data;
   data.board = board;
+  data.charuco = charuco;
   data.image_size = active.image_size;
   nlohmann::json images = nlohmann::json::array();
   for (const auto& file : files) {
@@ -190,6 +201,11 @@ int RunVerifyCommand(const std::vector<std::string>& argv) {
                      std::to_string(image.rows) + ", the calibration '" + args.calibration +
                      "' is for " + std::to_string(active.image_size.width) + "x" +
                      std::to_string(active.image_size.height) + " images");
+    } else if (charuco) {
+      CalibrationView view;
+      if (CharucoView(board, name, DetectCharuco(image, *charuco), &view, &reason)) {
+        data.views.push_back(std::move(view));
+      }
     } else {
       const BoardDetection d = DetectBoard(image, board, DetectorOptions{});
       if (d.found) {

@@ -209,5 +209,143 @@ TEST_F(CalibrateCommandTest, ImagesOfDifferentSizesAreAnError) {
   EXPECT_TRUE(OutFiles().empty());
 }
 
+// `calibd calibrate --target charuco` on a folder of rendered ChArUco views of the seed camera,
+// most of them running out of the image (tools/render: PartialCharucoPoses).
+class CalibrateCharucoCommandTest : public CalibrateCommandTest {
+ protected:
+  static void SetUpTestSuite() {
+    charuco_dir_ = new fs::path(calibd::testing::CachedTestData("calibrate_cli_charuco", Render));
+    ASSERT_FALSE(charuco_dir_->empty());
+  }
+  static void TearDownTestSuite() { delete charuco_dir_; }
+  static void Render(const fs::path& dir) {
+    const CharucoBoardSpec board;
+    const auto poses = PartialCharucoPoses(MantaG201Camera(), MantaG201ImageSize(), board);
+    for (size_t i = 0; i < poses.size(); ++i) {
+      RenderOptions ro;
+      ro.seed = ViewRenderSeed(16, static_cast<int>(i));
+      char name[32];
+      std::snprintf(name, sizeof(name), "view%02zu.png", i);
+      cv::imwrite((dir / name).string(),
+                  RenderCharucoView(MantaG201Camera(), MantaG201ImageSize(), board, poses[i], ro));
+    }
+  }
+  std::string CharucoArgs(const std::string& extra = "") const {
+    return "--images " + charuco_dir_->string() +
+           " --target charuco --squares 12x9 --square-mm 30 --marker-mm 22 --dictionary "
+           "DICT_5X5_1000 --out " +
+           (dir_ / "out" / "result.json").string() + " " + extra;
+  }
+  static fs::path* charuco_dir_;
+};
+fs::path* CalibrateCharucoCommandTest::charuco_dir_ = nullptr;
+
+TEST_F(CalibrateCharucoCommandTest, CalibratesPartialViewsAndSaysWhichCornerIsWhich) {
+  const CommandRun r = Calibd(CharucoArgs());
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("view01.png                   board found (44 of 88 corners)"),
+            std::string::npos)
+      << r.output;
+  const auto j = nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"));
+  EXPECT_EQ(j["board"]["type"], "charuco");
+  EXPECT_EQ(j["board"]["squares_x"], 12);
+  EXPECT_EQ(j["board"]["squares_y"], 9);
+  EXPECT_EQ(j["board"]["marker_mm"], 22.0);
+  EXPECT_EQ(j["board"]["dictionary"], "DICT_5X5_1000");
+  EXPECT_EQ(j["method"], "hybrid");
+  ASSERT_EQ(j["views"].size(), 20u);
+  int used = 0, partial = 0;
+  for (const auto& v : j["views"]) {
+    if (v["image"] == "view12.png") {
+      // Only the board's first row, along the image's edge: no pose from it.
+      EXPECT_EQ(v["used"], false);
+      EXPECT_EQ(v["reason"],
+                "board found, but its 11 corners lie on one line of the board: no pose");
+      continue;
+    }
+    ASSERT_TRUE(v.contains("corner_ids")) << v["image"];
+    EXPECT_EQ(v["corner_ids"].size(), v["corners_px"].size()) << v["image"];
+    used += v["used"].get<bool>() ? 1 : 0;
+    partial += v["corner_ids"].size() < 88 ? 1 : 0;
+  }
+  EXPECT_EQ(used, 19);
+  EXPECT_GT(partial, 10);
+  EXPECT_LT(j["rms_px"].get<double>(), 0.03);
+  EXPECT_EQ(j["verdict"], "pass");
+
+  // The report draws the views' own corners; verify detects the ChArUco board again.
+  const CommandRun report =
+      testing::RunCalibd("report --calibration " + (dir_ / "out" / "result.json").string() +
+                         " --out " + (dir_ / "report").string());
+  EXPECT_EQ(report.status, 0) << report.output;
+  EXPECT_TRUE(fs::exists(dir_ / "report" / "report.html"));
+  const CommandRun verify =
+      testing::RunCalibd("verify --quiet --images " + charuco_dir_->string() + " --calibration " +
+                         (dir_ / "out" / "result.json").string());
+  EXPECT_EQ(verify.status, 0) << verify.output;
+  const CommandRun square = testing::RunCalibd("verify --images " + charuco_dir_->string() +
+                                               " --square-mm 25 --calibration " +
+                                               (dir_ / "out" / "result.json").string());
+  EXPECT_EQ(square.status, 2) << square.output;
+  EXPECT_NE(square.output.find("--square-mm: the calibration's target is a ChArUco board"),
+            std::string::npos)
+      << square.output;
+}
+
+TEST_F(CalibrateCharucoCommandTest, TheWrongDictionaryFindsNoBoard) {
+  const std::string args =
+      "--images " + charuco_dir_->string() +
+      " --target charuco --squares 12x9 --square-mm 30 --marker-mm 22 --dictionary "
+      "DICT_4X4_1000 --quiet --out " +
+      (dir_ / "out" / "result.json").string();
+  const CommandRun r = Calibd(args);
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_EQ(r.output, "calibd calibrate: no board found in any of 20 images\n");
+  EXPECT_TRUE(OutFiles().empty());
+}
+
+TEST_F(CalibrateCharucoCommandTest, BadCombinationsNameTheFlag) {
+  const std::string in = "--images " + charuco_dir_->string();
+  const std::string out = " --out " + (dir_ / "out" / "r.json").string();
+  const std::string charuco = " --target charuco --square-mm 30 --marker-mm 22 --squares 12x9";
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {in + out + " --target aruco --board 11x8 --square-mm 30",
+       "--target 'aruco': must be chessboard or charuco"},
+      {in + out + " --board 11x8 --square-mm 30 --squares 12x9",
+       "--squares goes with --target charuco"},
+      {in + out + " --board 11x8 --square-mm 30 --dictionary DICT_5X5_1000",
+       "--dictionary goes with --target charuco"},
+      {in + out + charuco + " --dictionary DICT_5X5_1000 --board 11x8",
+       "--board is the chessboard's; a ChArUco board takes --squares XxY"},
+      {in + out + charuco,
+       "missing --dictionary (--target charuco needs --squares, --square-mm, --marker-mm and "
+       "--dictionary)"},
+      {in + out + " --target charuco --square-mm 30 --squares 12x9 --dictionary DICT_5X5_1000",
+       "missing --marker-mm"},
+      {in + out + charuco + " --dictionary DICT_9X9",
+       "invalid ChArUco board: board.dictionary = \"DICT_9X9\": unknown"},
+      {in + out +
+           " --target charuco --square-mm 30 --marker-mm 30 --squares 12x9 "
+           "--dictionary DICT_5X5_1000",
+       "invalid ChArUco board: board.marker_mm = 30: must be < board.square_mm = 30"},
+      {in + out +
+           " --target charuco --square-mm 30 --marker-mm x --squares 12x9 "
+           "--dictionary DICT_5X5_1000",
+       "--marker-mm 'x': must be a number > 0"},
+      {in + out +
+           " --target charuco --square-mm 30 --marker-mm 22 --squares 12by9 "
+           "--dictionary DICT_5X5_1000",
+       "--squares: "},
+      {"--replay " + charuco_dir_->string() + out + charuco + " --dictionary DICT_5X5_1000",
+       "--replay takes the chessboard (--board) only"},
+  };
+  for (const auto& [args, expected] : cases) {
+    const CommandRun r = Calibd(args);
+    EXPECT_EQ(r.status, 2) << args << "\n" << r.output;
+    EXPECT_EQ(r.output.rfind("calibd calibrate: " + expected, 0), 0u) << args << "\n" << r.output;
+  }
+  EXPECT_TRUE(OutFiles().empty());
+}
+
 }  // namespace
 }  // namespace calibd
