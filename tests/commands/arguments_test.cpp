@@ -106,7 +106,9 @@ TEST(CommandLineTest, FailureAndUsageErrorStartTheSameWay) {
 const CommandLineSpec kTargetSpec = {
     "demo",
     "usage: calibd demo [target options]\n",
-    {"--target", "--board", "--square-mm", "--squares", "--marker-mm", "--dictionary"}};
+    {"--target", "--board", "--square-mm", "--squares", "--marker-mm", "--dictionary"},
+    {},
+    {}};
 
 std::optional<std::string> Target(const std::vector<std::string>& argv, bool require_all,
                                   TargetArgs* target) {

@@ -365,8 +365,8 @@ TEST(CalibrationDocumentTest, MessagesQuoteUntrustedTextEscapedAndCut) {
   for (const std::string& text :
        {"\"" + std::string(500, 'w'), "\"\xff\xfe" + std::string(500, 'w')}) {
     try {
-      (void)json::parse(text);
-      ADD_FAILURE() << "parsed";
+      const json parsed = json::parse(text);
+      ADD_FAILURE() << "parsed: " << parsed.dump();
     } catch (const json::parse_error& e) {
       const std::string m = JsonParseErrorForMessage(e.what());
       EXPECT_LT(m.size(), 400u) << m;
