@@ -1,5 +1,7 @@
 #include "daemon/acquisition.h"
 
+#include <pthread.h>
+
 #include <spdlog/spdlog.h>
 
 #include "drivers/replay_source.h"
@@ -8,6 +10,9 @@ namespace calibd {
 
 void Acquisition::Start() {
   thread_ = std::jthread([this](std::stop_token stop) { Loop(stop); });
+  // Named so profiles (and bench/four_cameras_bench.py's per-thread CPU) can tell the frame
+  // processing apart from the source's own threads (calibd-acq: Aravis's buffers).
+  pthread_setname_np(thread_.native_handle(), "calibd-frames");
 }
 
 void Acquisition::Stop() {

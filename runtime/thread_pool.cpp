@@ -1,5 +1,7 @@
 #include "runtime/thread_pool.h"
 
+#include <pthread.h>
+
 #include <algorithm>
 
 #include "runtime/thread_priority.h"
@@ -11,6 +13,7 @@ ThreadPool::ThreadPool(int num_threads, bool background) {
   num_threads_ = num_threads < 1 ? 1 : num_threads;
   for (int i = 1; i < num_threads_; ++i) {
     workers_.emplace_back([this, background] {
+      pthread_setname_np(pthread_self(), "calibd-pool");
       if (background) LowerCurrentThreadPriority();
       WorkerLoop();
     });

@@ -1,5 +1,7 @@
 #include "runtime/thread_pool.h"
 
+#include <pthread.h>
+
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -8,6 +10,7 @@
 #include <map>
 #include <mutex>
 #include <set>
+#include <string>
 #include <thread>
 
 #include "runtime/thread_priority.h"
@@ -64,6 +67,7 @@ TEST(ThreadPool, BackgroundWorkersRunAtALowerPriority) {
     ThreadPool pool(2, background);
     std::mutex m;
     std::map<std::thread::id, int> nice_of;
+    std::map<std::thread::id, std::string> name_of;
     std::atomic<int> started{0};
     pool.ParallelFor(0, 2, [&](int) {
       ++started;
@@ -74,11 +78,17 @@ TEST(ThreadPool, BackgroundWorkersRunAtALowerPriority) {
       }
       std::lock_guard lock(m);
       nice_of[std::this_thread::get_id()] = CurrentThreadNice();
+      char name[16] = {};
+      pthread_getname_np(pthread_self(), name, sizeof name);
+      name_of[std::this_thread::get_id()] = name;
     });
     ASSERT_EQ(nice_of.size(), 2u);
     for (const auto& [id, nice] : nice_of) {
       const bool caller = id == std::this_thread::get_id();
       EXPECT_EQ(nice, caller || !background ? base : lowered) << (caller ? "caller" : "worker");
+      if (!caller) {
+        EXPECT_EQ(name_of[id], "calibd-pool") << "named for profiles";
+      }
     }
   }
   EXPECT_EQ(CurrentThreadNice(), base);
