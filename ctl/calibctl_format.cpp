@@ -4,7 +4,9 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 #include <optional>
+#include <string>
 
 #include "protocol/control_protocol.h"
 #include "protocol/replies.h"
@@ -427,6 +429,13 @@ std::string FormatStatus(const json& status_json) {
     out += Line("camera", text);
     if (camera.last_unreadable) out += Line("  last", "unreadable " + *camera.last_unreadable);
     if (camera.last_invalid) out += Line("  last", "invalid " + *camera.last_invalid);
+    if (camera.latency) {  // the daemon's time over each frame (status.camera.latency)
+      const protocol::FrameLatency& l = *camera.latency;
+      out +=
+          Line("  latency", "p50 " + Number(l.p50_ms, "%.1f") + " ms, p99 " +
+                                Number(l.p99_ms, "%.1f") + " ms, max " + Number(l.max_ms, "%.1f") +
+                                " ms over the latest " + Count(l.samples) + " frames");
+    }
   }
 
   if (!status.capture) {
@@ -492,6 +501,30 @@ std::string FormatStatus(const json& status_json) {
   if (status.history) {
     out += Line("history",
                 Count(status.history) + " calibrations activated (the active one included)");
+  }
+  if (status.counters) {  // totals since the daemon started (what /metrics exposes)
+    const protocol::Counters& c = *status.counters;
+    auto by = [](const std::optional<std::map<std::string, uint64_t>>& counts) {
+      std::string text;
+      if (counts) {
+        for (const auto& [name, n] : *counts) {
+          if (n > 0) text += (text.empty() ? "" : ", ") + name + " " + std::to_string(n);
+        }
+      }
+      return text.empty() ? std::string() : " (" + text + ")";
+    };
+    uint64_t calibrations = 0, verifications = 0;
+    if (c.calibrations) {
+      for (const auto& [name, n] : *c.calibrations) calibrations += n;
+    }
+    if (c.verifications) {
+      for (const auto& [name, n] : *c.verifications) verifications += n;
+    }
+    out +=
+        Line("totals", "since start " + Count(c.views_kept) + " views kept, " +
+                           std::to_string(calibrations) + " calibrations" + by(c.calibrations) +
+                           ", " + Count(c.activations) + " activations, " +
+                           std::to_string(verifications) + " verifications" + by(c.verifications));
   }
   if (status.mqtt) {
     const protocol::MqttStatus& m = *status.mqtt;

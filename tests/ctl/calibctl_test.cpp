@@ -37,7 +37,12 @@ json CannedStatus() {
   return json::parse(R"json({
     "state": "capturing", "state_since": "2026-12-13T18:15:00Z",
     "camera": {"source": "replay", "connected": true, "state": "streaming", "frames": 1234,
-               "incomplete": 0, "skipped": 3, "fps": 29.97},
+               "incomplete": 0, "skipped": 3, "fps": 29.97,
+               "latency": {"samples": 300, "p50_ms": 0.31, "p99_ms": 10.5, "max_ms": 14.31,
+                           "frames": 1234, "total_ms": 2000.0}},
+    "counters": {"views_kept": 14, "views_rejected": {"moving": 40},
+                 "calibrations": {"pass": 2, "fail": 1, "failed": 0, "cancelled": 0},
+                 "activations": 1, "verifications": {"ok": 3, "drifted": 0}},
     "capture": {"kept": 12, "target": 20, "coverage": 0.63, "border_coverage": 0.5,
                 "ready": false, "missing": ["cell r0c7 (top-right corner)", "tilt left"],
                 "rejected": {"moving": 40, "blurred": 3, "duplicate": 7}, "frames_seen": 900},
@@ -175,6 +180,11 @@ TEST(CalibctlFormatTest, StatusShowsEverySection) {
   EXPECT_EQ(LineOf(text, "history"),
             "history    3 calibrations activated (the active one included)");
   EXPECT_EQ(LineOf(text, "error"), "");
+  EXPECT_EQ(LineOf(text, "  latency"),
+            "  latency  p50 0.3 ms, p99 10.5 ms, max 14.3 ms over the latest 300 frames");
+  EXPECT_EQ(LineOf(text, "totals"),
+            "totals     since start 14 views kept, 3 calibrations (fail 1, pass 2), 1 "
+            "activations, 3 verifications (ok 3)");
 }
 
 TEST(CalibctlFormatTest, FailedStatusShowsTheError) {
