@@ -198,6 +198,7 @@ void to_json(nlohmann::json& j, const BoardDetection& d) {
                      {"failure", d.failure},
                      {"message", d.message},
                      {"corners_px", corners},
+                     {"corner_ids", d.corner_ids},
                      {"sharpness_per_px", d.sharpness_per_px},
                      {"edge_sigma_px", d.edge_sigma_px},
                      {"contrast", d.contrast},

@@ -113,6 +113,13 @@ struct BoardDetection {
   // pixel). Set when found, and for kTouchesBorder (unrefined, coarse positions) so that a
   // caller can guide the user; empty otherwise.
   std::vector<Eigen::Vector2d> corners_px;
+  // The board corner each of corners_px is, same order: id = row * cols + col of the
+  // BoardSpec (for a ChArUco board OpenCV's corner id, row * (squares_x - 1) + col: the same
+  // number, see BoardDetectionFromCharuco in core/charuco_detector.h). Empty: every corner of
+  // the board in canonical order, as DetectBoard and LocateBoard return them.
+  std::vector<int> corner_ids;
+  // The board corner id of corners_px[k].
+  int CornerId(int k) const { return corner_ids.empty() ? k : corner_ids[k]; }
   // Sharpness, 1/px: the peak slope of the board's edges normalized by their contrast, i.e.
   // the largest fraction of the black-to-white step crossed per pixel, 1 / (sqrt(2 pi) *
   // edge_sigma_px). Independent of exposure and board size. About 0.47 for the rendered

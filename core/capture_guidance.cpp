@@ -132,6 +132,16 @@ CaptureGuidance CaptureScheduler::Guidance() const {
 
   // The next pose: the most valuable missing thing first (image corners, then edges, then
   // tilts, then distance, then the interior).
+  // A chessboard must stay whole in view: it is moved towards a region. A coded target
+  // (ChArUco) gives corners with ids from part of the board, so the image's corners and edges
+  // are reached by pushing the board partly out of the image there.
+  auto MoveTowards = [&](const CaptureGuidance::Region& r) {
+    const std::string cell = " (cell r" + std::to_string(r.row) + "c" + std::to_string(r.col) + ")";
+    if (charuco_ && r.name != "interior") {
+      return "push the board past the " + r.name + " of the image" + cell;
+    }
+    return "move the board towards the " + r.name + cell;
+  };
   auto& s = g.next_pose;
   double median_size = 0.35;
   if (!kept_.empty()) {
@@ -149,8 +159,7 @@ CaptureGuidance CaptureScheduler::Guidance() const {
   if (target) {
     s.center_u_px = (target->u0 + target->u1) / 2;
     s.center_v_px = (target->v0 + target->v1) / 2;
-    text.push_back("move the board towards the " + target->name + " (cell r" +
-                   std::to_string(target->row) + "c" + std::to_string(target->col) + ")");
+    text.push_back(MoveTowards(*target));
   } else {
     s.center_u_px = (image_size_.width - 1) / 2.0;
     s.center_v_px = (image_size_.height - 1) / 2.0;
@@ -171,8 +180,7 @@ CaptureGuidance CaptureScheduler::Guidance() const {
     const auto& r = g.missing_regions.front();
     s.center_u_px = (r.u0 + r.u1) / 2;
     s.center_v_px = (r.v0 + r.v1) / 2;
-    text.push_back("move the board towards the " + r.name + " (cell r" + std::to_string(r.row) +
-                   "c" + std::to_string(r.col) + ")");
+    text.push_back(MoveTowards(r));
   }
   if (!views_ok && text.empty()) text.push_back("hold the board still at a new pose");
   s.valid = !g.ready;

@@ -69,9 +69,22 @@ std::vector<std::string> CaptureSchedulerOptions::Validate() const {
   return c.Take();
 }
 
+CaptureScheduler::CaptureScheduler(const CharucoBoardSpec& charuco, const ImageSize& image_size,
+                                   const CaptureSchedulerOptions& options, int min_corners)
+    : CaptureScheduler(charuco.ChessboardEquivalent(), image_size, options) {
+  const auto errors = charuco.Validate();
+  if (!errors.empty()) Die("invalid ChArUco board: " + errors.front());
+  if (min_corners < 4 || min_corners > board_.NumCorners()) {
+    Die("min_corners = " + std::to_string(min_corners) + ": must be in [4, " +
+        std::to_string(board_.NumCorners()) + "]");
+  }
+  charuco_ = charuco;
+  min_corners_ = min_corners;
+}
+
 CaptureScheduler::CaptureScheduler(const BoardSpec& board, const ImageSize& image_size,
                                    const CaptureSchedulerOptions& options)
-    : board_(board), image_size_(image_size), options_(options) {
+    : board_(board), min_corners_(board.NumCorners()), image_size_(image_size), options_(options) {
   const auto errors = options.Validate();
   if (!errors.empty()) Die("invalid options: " + errors.front());
   const auto board_errors = board.Validate();
@@ -83,8 +96,47 @@ CaptureScheduler::CaptureScheduler(const BoardSpec& board, const ImageSize& imag
   }
 }
 
-ViewDescriptor CaptureScheduler::Describe(const std::vector<Eigen::Vector2d>& corners) const {
-  return DescribeView(board_, image_size_, options_.nominal_focal_px, corners);
+ViewDescriptor CaptureScheduler::Describe(const std::vector<Eigen::Vector2d>& corners,
+                                          const std::vector<int>& ids) const {
+  return DescribeView(board_, image_size_, options_.nominal_focal_px, corners, ids);
+}
+
+bool CaptureScheduler::UsableCorners(const BoardDetection& det,
+                                     std::vector<Eigen::Vector2d>* corners,
+                                     std::vector<int>* ids) const {
+  corners->clear();
+  ids->clear();
+  if (!det.found) return false;
+  const int n = static_cast<int>(det.corners_px.size());
+  if (det.corner_ids.empty()) {  // every corner in canonical order
+    if (n != board_.NumCorners()) return false;
+    *corners = det.corners_px;
+    if (charuco_) {
+      ids->resize(n);
+      for (int k = 0; k < n; ++k) (*ids)[k] = k;
+    }
+    return true;
+  }
+  if (static_cast<int>(det.corner_ids.size()) != n) return false;
+  std::vector<int> order(n);
+  for (int k = 0; k < n; ++k) order[k] = k;
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return det.corner_ids[a] < det.corner_ids[b]; });
+  for (int k = 0; k < n; ++k) {
+    const int id = det.corner_ids[order[k]];
+    if (id < 0 || id >= board_.NumCorners() || (k > 0 && id == ids->back())) return false;
+    ids->push_back(id);
+    corners->push_back(det.corners_px[order[k]]);
+  }
+  if (!charuco_) {  // a chessboard view holds every corner: its ids are 0 .. n - 1
+    if (n != board_.NumCorners()) return false;
+    ids->clear();
+    return true;
+  }
+  if (n < min_corners_) return false;
+  // Not on one line of the board (no pose, no homography for the descriptor).
+  const CalibrationView view = CalibrationData::PartialView(board_, "", *ids, *corners);
+  return view.DegenerateReason().empty();
 }
 
 std::vector<int> CaptureScheduler::CellsOf(const std::vector<Eigen::Vector2d>& corners) const {
@@ -149,7 +201,8 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
   have_last_timestamp_ = true;
   last_timestamp_s_ = frame.timestamp_s;
 
-  const bool usable = det.found && static_cast<int>(det.corners_px.size()) == board_.NumCorners();
+  Pending p;
+  const bool usable = UsableCorners(det, &p.corners_px, &p.corner_ids);
   if (!usable) {
     EndRun(&d);
     last_corners_.reset();
@@ -168,17 +221,29 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
     return d;
   }
 
-  Pending p;
   p.frame = frame;
-  p.corners_px = det.corners_px;
   p.sharpness_per_px = det.sharpness_per_px;
   bool still = true;
+  const bool same_corners = last_corners_ && last_corner_ids_ == p.corner_ids;
   // The motion between a located-only detection and a fitted one is not measured: the two
   // estimators differ by up to about 0.5 px on a defocused board. The next frame's is.
   if (last_corners_ && last_corners_located_only_ == det.located_only) {
     double disp = 0.0;
-    for (size_t i = 0; i < p.corners_px.size(); ++i) {
-      disp = std::max(disp, (p.corners_px[i] - (*last_corners_)[i]).norm());
+    if (same_corners) {
+      for (size_t i = 0; i < p.corners_px.size(); ++i) {
+        disp = std::max(disp, (p.corners_px[i] - (*last_corners_)[i]).norm());
+      }
+    } else {  // over the corners both hold (both id lists increase)
+      size_t a = 0, b = 0;
+      while (a < p.corner_ids.size() && b < last_corner_ids_.size()) {
+        if (p.corner_ids[a] < last_corner_ids_[b]) {
+          ++a;
+        } else if (p.corner_ids[a] > last_corner_ids_[b]) {
+          ++b;
+        } else {
+          disp = std::max(disp, (p.corners_px[a++] - (*last_corners_)[b++]).norm());
+        }
+      }
     }
     // Scale to one nominal frame interval, so that dropped frames do not hide motion.
     const double interval = 1.0 / options_.nominal_fps;
@@ -186,8 +251,13 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
     still = p.motion_px_per_frame <= options_.max_motion_px_per_frame;
   }
   d.motion_px_per_frame = p.motion_px_per_frame;
+  const bool had_last = last_corners_.has_value();
   last_corners_ = p.corners_px;
+  last_corner_ids_ = p.corner_ids;
   last_corners_located_only_ = det.located_only;
+  // Another set of corners in view: the board or an occluder moved. The run ends (its pending
+  // frames were not held for the window) and this frame, if still, starts the next.
+  if (had_last && !same_corners) EndRun(&d);
 
   if (!still) {
     EndRun(&d);
@@ -245,7 +315,7 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
 
 bool CaptureScheduler::NeedsRefinement(const CaptureFrame& frame,
                                        const std::vector<Eigen::Vector2d>& located) const {
-  if (static_cast<int>(located.size()) != board_.NumCorners()) return true;
+  if (charuco_ || static_cast<int>(located.size()) != board_.NumCorners()) return true;
   // The state Feed() would judge this frame in (a frame out of order is rejected whatever).
   if (have_last_timestamp_ && !(frame.timestamp_s >= last_timestamp_s_)) return false;
   const double dt = have_last_timestamp_ ? frame.timestamp_s - last_timestamp_s_ : 0.0;
@@ -260,7 +330,16 @@ bool CaptureScheduler::NeedsRefinement(const CaptureFrame& frame,
 }
 
 BoardDetection CaptureScheduler::DetectFor(const CaptureFrame& frame, const cv::Mat& image,
+                                           const CharucoDetectorOptions& options) const {
+  if (!charuco_) return DetectFor(frame, image);
+  CharucoDetectorOptions o = options;
+  o.min_corners = min_corners_;
+  return BoardDetectionFromCharuco(DetectCharuco(image, *charuco_, o));
+}
+
+BoardDetection CaptureScheduler::DetectFor(const CaptureFrame& frame, const cv::Mat& image,
                                            const DetectorOptions& options) const {
+  if (charuco_) return DetectFor(frame, image, CharucoDetectorOptions());
   LocatedBoard located = LocateBoard(image, board_, options);
   if (!located.detection.found || NeedsRefinement(frame, located.detection.corners_px)) {
     return RefineLocatedBoard(std::move(located), board_, options);
@@ -325,7 +404,7 @@ void CaptureScheduler::Evaluate(FrameDecision* d) {
     averaged_ids = run_sum_ids_;
     std::sort(averaged_ids.begin(), averaged_ids.end());
   }
-  const ViewDescriptor desc = Describe(cand.corners_px);
+  const ViewDescriptor desc = Describe(cand.corners_px, cand.corner_ids);
   for (const auto& k : kept_) {
     if (SamePose(desc, k.descriptor, options_)) {
       Settle(cand, RejectReason::kDuplicate, d);
@@ -364,6 +443,7 @@ void CaptureScheduler::Evaluate(FrameDecision* d) {
   v.timestamp_s = cand.frame.timestamp_s;
   v.image = cand.frame.image;
   v.corners_px = std::move(cand.corners_px);
+  v.corner_ids = std::move(cand.corner_ids);
   v.sharpness_per_px = cand.sharpness_per_px;
   v.motion_px_per_frame = run_max_motion_;
   v.descriptor = desc;
@@ -429,9 +509,13 @@ CalibrationData CaptureScheduler::ToCalibrationData() const {
   CalibrationData data;
   data.image_size = image_size_;
   data.board = board_;
+  data.charuco = charuco_;
   for (const auto& v : kept_) {
-    data.views.push_back(CalibrationData::FullBoardView(
-        board_, v.image.empty() ? "frame" + std::to_string(v.frame_id) : v.image, v.corners_px));
+    std::string name = v.image.empty() ? "frame" + std::to_string(v.frame_id) : v.image;
+    data.views.push_back(
+        v.corner_ids.empty()
+            ? CalibrationData::FullBoardView(board_, std::move(name), v.corners_px)
+            : CalibrationData::PartialView(board_, std::move(name), v.corner_ids, v.corners_px));
   }
   return data;
 }

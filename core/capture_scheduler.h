@@ -7,17 +7,24 @@
 //     since the previous frame; the caller then skips detection and calls FeedMoving()
 //     (`moving`).
 //  1. No board (kNoBoard) -> rejected `no_board`; board at the border (kTouchesBorder) ->
-//     `border`; corner refinement failed or invalid input -> `detection_failed`.
-//  2. Motion: the largest displacement of any corner since the previous detection, scaled to
-//     one frame interval at nominal_fps (so dropped frames do not hide motion), px/frame.
-//     Above max_motion_px_per_frame -> `moving`, and the still run restarts.
-//  3. Stillness window: consecutive still detections (no gap longer than max_gap_s) form a
-//     run. A frame is eligible once its successor is still too (still on both sides). Once
-//     the run spans still_window_s and min_still_frames frames, its sharpest eligible frame
-//     (largest BoardDetection::sharpness_per_px) is the candidate of that hold. Frames of
-//     the run that lose to a sharper one are `duplicate` (or `blurred`, see 4); frames still
-//     pending when the board moves off before the window is full are `moving` (not held
-//     still long enough); frames after the hold's candidate was decided are `duplicate`.
+//     `border`; corner refinement failed or invalid input -> `detection_failed`. A chessboard
+//     scheduler takes whole views only (every corner; a chessboard must stay whole in view);
+//     a ChArUco scheduler (built from a CharucoBoardSpec) takes a view of any part of the
+//     board, its corners named by BoardDetection::corner_ids (BoardDetectionFromCharuco), with
+//     at least min_corners corners not all on one line of the board; anything else is
+//     `detection_failed`.
+//  2. Motion: the largest displacement of any corner since the previous detection, over the
+//     corners both detections hold (by id), scaled to one frame interval at nominal_fps (so
+//     dropped frames do not hide motion), px/frame. Above max_motion_px_per_frame -> `moving`,
+//     and the still run restarts. A change in the set of corners seen ends the still run
+//     too (the board or an occluder moved): the frame starts a new one.
+//  3. Stillness window: consecutive still detections (no gap longer than max_gap_s) of one
+//     set of corners form a run. A frame is eligible once its successor is still too (still on both
+//     sides). Once the run spans still_window_s and min_still_frames frames, its sharpest eligible
+//     frame (largest BoardDetection::sharpness_per_px) is the candidate of that hold. Frames of the
+//     run that lose to a sharper one are `duplicate` (or `blurred`, see 4); frames still pending
+//     when the board moves off before the window is full are `moving` (not held still long enough);
+//     frames after the hold's candidate was decided are `duplicate`.
 //  4. Sharpness gate on the candidate: sharpness_per_px is the contrast-normalized edge slope,
 //     independent of exposure and board size, so one threshold works for every pose:
 //     below min_sharpness_per_px -> `blurred`. Within the window, frames below
@@ -27,10 +34,12 @@
 //     signed tilt (two angles of the board normal: about the image's vertical axis, + = the
 //     board's right side turned away from the camera, and about its horizontal axis, + = the
 //     bottom turned away), estimated from the homography of board corners to pixels under a
-//     nominal pinhole camera. It is a `duplicate` if some kept view is within
-//     position_step, size_step and tilt_step_deg on every axis at once; otherwise it is kept,
-//     with a reason listing what it adds. The kept corners are the window's mean
-//     (average_window_corners), the image reference that of the sharpest frame.
+//     nominal pinhole camera (for a partial view, of the corners seen: the whole board's
+//     outline is where that homography puts it, so the same pose seen partly covered or
+//     partly out of the image has the same descriptor, core/view_descriptor.h). It is a `duplicate`
+//     if some kept view is within position_step, size_step and tilt_step_deg on every axis at once;
+//     otherwise it is kept, with a reason listing what it adds. The kept corners are the window's
+//     mean (average_window_corners), the image reference that of the sharpest frame.
 //  6. At most one view is kept per hold: after a keep, the scheduler waits for the board to
 //     move before it considers another candidate.
 // The kept frame may be an earlier frame of the window than the one just fed: Feed() returns
@@ -39,8 +48,9 @@
 // FrameDecision::settled or ::kept names them, and may free every other image at once.
 //
 // Coverage: the image is divided into coverage_cols x coverage_rows cells; a cell is covered
-// once a kept view has at least min_corners_per_cell corners in it. The outer ring of cells
-// (image corners and edges) is reported separately: distortion is pinned down there.
+// once a kept view has at least min_corners_per_cell corners in it (any of the board's
+// corners: a ChArUco view pushed partly out of the image reaches its corners and edges). The outer
+// ring of cells (image corners and edges) is reported separately: distortion is pinned down there.
 // Readiness (IsReady()) holds when all of: num kept >= min_views, coverage >= min_coverage,
 // border coverage >= min_border_coverage, every one of the four tilt directions (left_away,
 // right_away, top_away, bottom_away: the side turned away from the camera) has a view tilted
@@ -76,6 +86,8 @@
 #include "core/calibration_data.h"
 #include "core/camera_model.h"
 #include "core/capture_guidance.h"
+#include "core/charuco_board.h"
+#include "core/charuco_detector.h"
 #include "core/internal/enum_names.h"
 #include "core/motion_prefilter.h"
 #include "core/view_descriptor.h"
@@ -184,8 +196,12 @@ struct CapturedView {
   // How the caller refers to the stored image (a file name, a database key); the scheduler
   // only carries it. Empty when the caller gave none.
   std::string image;
-  // Canonical order; the window mean when average_window_corners (see num_frames_averaged).
+  // The window mean when average_window_corners (see num_frames_averaged); in canonical order
+  // when corner_ids is empty, otherwise corner corner_ids[k] is corners_px[k].
   std::vector<Eigen::Vector2d> corners_px;
+  // The board corners seen, increasing (a ChArUco scheduler's views always carry them, whole
+  // ones too); empty: every corner in canonical order (a chessboard view).
+  std::vector<int> corner_ids;
   int num_frames_averaged = 1;
   // The frames whose corners were averaged, in time order (frame_id alone when not averaged).
   std::vector<std::uint64_t> averaged_frame_ids;
@@ -221,6 +237,19 @@ class CaptureScheduler {
   // image size.
   CaptureScheduler(const BoardSpec& board, const ImageSize& image_size,
                    const CaptureSchedulerOptions& options = CaptureSchedulerOptions());
+  // A scheduler for a ChArUco board: views of any part of it with at least `min_corners`
+  // corners (>= 4; CharucoDetectorOptions::min_corners, 6 by default) not on one line of the
+  // board. Its board() is charuco.ChessboardEquivalent(). Aborts as above, or on an invalid
+  // board or min_corners.
+  CaptureScheduler(const CharucoBoardSpec& charuco, const ImageSize& image_size,
+                   const CaptureSchedulerOptions& options = CaptureSchedulerOptions(),
+                   int min_corners = CharucoDetectorOptions().min_corners);
+
+  const BoardSpec& board() const { return board_; }
+  // The ChArUco board this scheduler was built for; empty for a chessboard.
+  const std::optional<CharucoBoardSpec>& charuco() const { return charuco_; }
+  // Fewest corners of a usable view: the board's for a chessboard.
+  int min_corners() const { return min_corners_; }
 
   // Feeds one frame's detection. Timestamps must not decrease (a frame out of order is
   // rejected as kDetectionFailed and otherwise ignored). A found detection that is
@@ -240,7 +269,9 @@ class CaptureScheduler {
   //  - it starts a hold (no frame of the run pending) at a pose within 0.8 x the novelty steps
   //    of a kept view (SamePose, margin 0.8: the located corners are within about 0.1 px of
   //    the fitted ones, so such a hold cannot come out novel).
-  // A wrong corner count answers true (Feed rejects the frame). The capture path asks this
+  // A wrong corner count answers true (Feed rejects the frame), and so does a ChArUco
+  // scheduler whatever the corners (DetectCharuco fits every corner it gives: there is no
+  // located-only stage to save). The capture path asks this
   // between LocateBoard and RefineLocatedBoard: on a line that holds poses already collected,
   // most still frames need no fit.
   bool NeedsRefinement(const CaptureFrame& frame,
@@ -249,8 +280,14 @@ class CaptureScheduler {
   // The detection Feed() needs for `frame`, at the least cost: LocateBoard, then
   // RefineLocatedBoard only when NeedsRefinement. For a caller that holds no lock between the
   // two stages (the daemon asks under its lock in between instead).
+  // A ChArUco scheduler runs DetectCharuco (CharucoDetectorOptions with this scheduler's
+  // min_corners; `options` is the chessboard's and unused) and BoardDetectionFromCharuco.
   BoardDetection DetectFor(const CaptureFrame& frame, const cv::Mat& image,
                            const DetectorOptions& options = DetectorOptions()) const;
+  // The same with the ChArUco detector's options (min_corners is this scheduler's); on a
+  // chessboard scheduler the same as DetectFor(frame, image).
+  BoardDetection DetectFor(const CaptureFrame& frame, const cv::Mat& image,
+                           const CharucoDetectorOptions& options) const;
 
   // A frame that was not detected because the caller saw it move (MotionPrefilter): rejected
   // as `moving`, ends the still run.
@@ -292,11 +329,15 @@ class CaptureScheduler {
   // passed the scheduler's gates; the final calibration does the rest).
   static CalibrationOptions IntermediateCalibrationOptions();
 
-  // The kept views as calibration input (names = CapturedView::image, or "frame<id>").
+  // The kept views as calibration input (names = CapturedView::image, or "frame<id>"), each
+  // with its corner_ids when it has them, and the ChArUco definition (CalibrationData::charuco)
+  // for a ChArUco scheduler.
   CalibrationData ToCalibrationData() const;
 
-  // The descriptor of a set of corners (canonical order) in this scheduler's image.
-  ViewDescriptor Describe(const std::vector<Eigen::Vector2d>& corners_px) const;
+  // The descriptor of a set of corners in this scheduler's image: every corner in canonical
+  // order when `corner_ids` is empty, otherwise corner corner_ids[k] at corners_px[k].
+  ViewDescriptor Describe(const std::vector<Eigen::Vector2d>& corners_px,
+                          const std::vector<int>& corner_ids = {}) const;
   // The novelty rule: a and b are the same pose when they are within margin x position_step,
   // a factor size_step^margin in size and margin x tilt_step_deg on both tilts, all at once
   // (margin 1: the scheduler's own duplicate test).
@@ -304,14 +345,20 @@ class CaptureScheduler {
                        const CaptureSchedulerOptions& options, double margin = 1.0);
 
   // Session document ("schema": "calibd.capture_session/1"): board, image_size, options,
-  // views (CapturedView fields; corners as [[u, v], ...]), frames_seen, rejected counts.
+  // views (CapturedView fields; corners as [[u, v], ...]; corner_ids only when the view has
+  // them), frames_seen, rejected counts; for a ChArUco scheduler also "charuco" (the
+  // CharucoBoardSpec, whose chessboard equivalent is "board") and "min_corners".
   nlohmann::json SessionToJson() const;
   // Restores a session saved by SessionToJson (kept views, coverage and counts); the still
   // window starts empty. Returns nullopt and sets *error (naming the field, e.g. "capture
   // session: views[3].corners_px[7][0]: expected a number, got \"x\"") on a malformed
   // document: bad schema, board (sides in [3, kMaxBoardSideCorners]), image size (sides in
   // [1, 100000]), options (every key, of its type, valid), views (every field of its type;
-  // corners inside the image) or counts. Never throws, whatever the JSON holds.
+  // corners inside the image; corner_ids, when present, one per corner, in the board's range,
+  // increasing, and only in a ChArUco session, whose views need at least min_corners of them
+  // not on one line; a chessboard view holds every corner), the ChArUco definition (valid,
+  // matching the board; views with corner_ids need it) or counts. Never throws, whatever the
+  // JSON holds.
   static std::optional<CaptureScheduler> FromSessionJson(const nlohmann::json& j,
                                                          std::string* error);
 
@@ -319,6 +366,7 @@ class CaptureScheduler {
   struct Pending {
     CaptureFrame frame;
     std::vector<Eigen::Vector2d> corners_px;
+    std::vector<int> corner_ids;  // increasing; empty = every corner in canonical order
     double sharpness_per_px = 0.0;
     double motion_px_per_frame = 0.0;
   };
@@ -328,8 +376,14 @@ class CaptureScheduler {
   void Evaluate(FrameDecision* d);
   void AddKept(const CapturedView& view);
   std::vector<int> CellsOf(const std::vector<Eigen::Vector2d>& corners_px) const;
+  // The corners of a found detection as this scheduler takes them (sorted by id; ids cleared
+  // for a chessboard's whole view), or false when it cannot use them (step 1).
+  bool UsableCorners(const BoardDetection& det, std::vector<Eigen::Vector2d>* corners_px,
+                     std::vector<int>* corner_ids) const;
 
   BoardSpec board_;
+  std::optional<CharucoBoardSpec> charuco_;
+  int min_corners_ = 0;
   ImageSize image_size_;
   CaptureSchedulerOptions options_;
   std::vector<CapturedView> kept_;
@@ -352,6 +406,7 @@ class CaptureScheduler {
   void AddToSum(const Pending& p);
   // The previous detection (for motion) and the previous frame's time.
   std::optional<std::vector<Eigen::Vector2d>> last_corners_;
+  std::vector<int> last_corner_ids_;        // theirs
   bool last_corners_located_only_ = false;  // they came from a located-only detection
   double last_timestamp_s_ = 0.0;
   bool have_last_timestamp_ = false;

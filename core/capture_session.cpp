@@ -19,24 +19,31 @@ nlohmann::json CaptureScheduler::SessionToJson() const {
   for (const auto& v : kept_) {
     nlohmann::json corners = nlohmann::json::array();
     for (const auto& c : v.corners_px) corners.push_back({c.x(), c.y()});
-    views.push_back({{"frame_id", v.frame_id},
-                     {"timestamp_s", v.timestamp_s},
-                     {"image", v.image},
-                     {"corners_px", corners},
-                     {"num_frames_averaged", v.num_frames_averaged},
-                     {"averaged_frame_ids", v.averaged_frame_ids},
-                     {"sharpness_per_px", v.sharpness_per_px},
-                     {"motion_px_per_frame", v.motion_px_per_frame},
-                     {"descriptor", v.descriptor},
-                     {"reason", v.reason}});
+    nlohmann::json view = {{"frame_id", v.frame_id},
+                           {"timestamp_s", v.timestamp_s},
+                           {"image", v.image},
+                           {"corners_px", corners},
+                           {"num_frames_averaged", v.num_frames_averaged},
+                           {"averaged_frame_ids", v.averaged_frame_ids},
+                           {"sharpness_per_px", v.sharpness_per_px},
+                           {"motion_px_per_frame", v.motion_px_per_frame},
+                           {"descriptor", v.descriptor},
+                           {"reason", v.reason}};
+    if (!v.corner_ids.empty()) view["corner_ids"] = v.corner_ids;
+    views.push_back(std::move(view));
   }
   nlohmann::json rejected;
   for (const auto& [r, name] : kRejectReasonNames) {
     if (r != RejectReason::kNone) rejected[name] = rejected_.at(r);
   }
-  return {{"schema", kSessionSchema}, {"board", board_}, {"image_size", image_size_},
-          {"options", options_},      {"views", views},  {"frames_seen", frames_seen_},
-          {"rejected", rejected}};
+  nlohmann::json j = {{"schema", kSessionSchema}, {"board", board_}, {"image_size", image_size_},
+                      {"options", options_},      {"views", views},  {"frames_seen", frames_seen_},
+                      {"rejected", rejected}};
+  if (charuco_) {
+    j["charuco"] = *charuco_;
+    j["min_corners"] = min_corners_;
+  }
+  return j;
 }
 
 namespace {
@@ -124,6 +131,60 @@ CaptureSchedulerOptions SessionOptions(const nlohmann::json& v) {
   return merged.get<CaptureSchedulerOptions>();
 }
 
+// The ChArUco definition: every field of its type, a dictionary OpenCV 4.6 has, a layout it
+// knows, valid, and the chessboard equivalent of the session's board.
+CharucoBoardSpec SessionCharuco(const nlohmann::json& v, const BoardSpec& board) {
+  if (!v.is_object()) SessionFail("charuco", "expected an object, got " + JsonForMessage(v));
+  CharucoBoardSpec c;
+  c.squares_x = static_cast<int>(
+      SessionInteger(SessionRequire(v, "charuco", "squares_x"), "charuco.squares_x", 3, 100));
+  c.squares_y = static_cast<int>(
+      SessionInteger(SessionRequire(v, "charuco", "squares_y"), "charuco.squares_y", 3, 100));
+  c.square_mm = SessionNumber(SessionRequire(v, "charuco", "square_mm"), "charuco.square_mm");
+  c.marker_mm = SessionNumber(SessionRequire(v, "charuco", "marker_mm"), "charuco.marker_mm");
+  c.dictionary = SessionString(SessionRequire(v, "charuco", "dictionary"), "charuco.dictionary");
+  c.layout = SessionString(SessionRequire(v, "charuco", "layout"), "charuco.layout");
+  if (FindArucoDictionary(c.dictionary) == nullptr) {
+    SessionFail("charuco.dictionary",
+                "'" + EscapeForMessage(c.dictionary) + "': not one of OpenCV 4.6's dictionaries");
+  }
+  if (c.layout != "opencv_4.6" && c.layout != "legacy") {
+    SessionFail("charuco.layout",
+                "'" + EscapeForMessage(c.layout) + "': must be \"opencv_4.6\" or \"legacy\"");
+  }
+  if (const auto e = c.Validate(); !e.empty()) SessionFail("charuco", e.front());
+  const BoardSpec equivalent = c.ChessboardEquivalent();
+  if (equivalent.cols != board.cols || equivalent.rows != board.rows ||
+      equivalent.square_mm != board.square_mm) {
+    SessionFail("charuco", "its chessboard equivalent (" + std::to_string(equivalent.cols) + "x" +
+                               std::to_string(equivalent.rows) +
+                               " corners) is not the session's board");
+  }
+  return c;
+}
+
+// A view's corner ids: one per corner, each in [0, num_corners), increasing.
+std::vector<int> SessionCornerIds(const nlohmann::json& v, const std::string& field,
+                                  size_t num_points, int num_corners) {
+  if (!v.is_array()) SessionFail(field, "expected an array, got " + JsonForMessage(v));
+  if (v.size() != num_points) {
+    SessionFail(field,
+                std::to_string(v.size()) + " ids for " + std::to_string(num_points) + " corners");
+  }
+  std::vector<int> ids;
+  ids.reserve(v.size());
+  for (size_t k = 0; k < v.size(); ++k) {
+    const std::string item = field + "[" + std::to_string(k) + "]";
+    const int id = static_cast<int>(SessionInteger(v[k], item, 0, num_corners - 1));
+    if (!ids.empty() && id <= ids.back()) {
+      SessionFail(item, std::to_string(id) + ": ids must increase (a corner once), after " +
+                            std::to_string(ids.back()));
+    }
+    ids.push_back(id);
+  }
+  return ids;
+}
+
 }  // namespace
 
 std::optional<CaptureScheduler> CaptureScheduler::FromSessionJson(const nlohmann::json& j,
@@ -157,7 +218,17 @@ std::optional<CaptureScheduler> CaptureScheduler::FromSessionJson(const nlohmann
     const CaptureSchedulerOptions options = SessionOptions(SessionRequire(j, "", "options"));
     const auto option_errors = options.Validate();
     if (!option_errors.empty()) return fail("options: " + option_errors.front());
-    CaptureScheduler s(board, size, options);
+    std::optional<CaptureScheduler> made;
+    if (j.contains("charuco")) {
+      const CharucoBoardSpec charuco = SessionCharuco(j["charuco"], board);
+      const int min_corners = static_cast<int>(SessionInteger(
+          SessionRequire(j, "", "min_corners"), "min_corners", 4, board.NumCorners()));
+      made.emplace(charuco, size, options, min_corners);
+    } else {
+      if (j.contains("min_corners")) return fail("min_corners: only in a ChArUco session");
+      made.emplace(board, size, options);
+    }
+    CaptureScheduler& s = *made;
     const nlohmann::json& views = SessionRequire(j, "", "views");
     if (!views.is_array()) return fail("views: expected an array, got " + JsonForMessage(views));
     for (size_t i = 0; i < views.size(); ++i) {
@@ -199,7 +270,22 @@ std::optional<CaptureScheduler> CaptureScheduler::FromSessionJson(const nlohmann
       if (!corners.is_array()) {
         return fail(field + ": expected an array, got " + JsonForMessage(corners));
       }
-      if (corners.size() != static_cast<size_t>(board.NumCorners())) {
+      if (jv.contains("corner_ids")) {
+        if (!s.charuco_) {
+          return fail(where +
+                      ".corner_ids: a view with corner ids needs the session's "
+                      "\"charuco\" definition (a chessboard view holds every corner)");
+        }
+        if (!corners.is_array()) {
+          return fail(field + ": expected an array, got " + JsonForMessage(corners));
+        }
+        v.corner_ids = SessionCornerIds(jv["corner_ids"], where + ".corner_ids", corners.size(),
+                                        board.NumCorners());
+        if (static_cast<int>(v.corner_ids.size()) < s.min_corners_) {
+          return fail(where + ".corner_ids: " + std::to_string(v.corner_ids.size()) +
+                      " corners, min_corners is " + std::to_string(s.min_corners_));
+        }
+      } else if (corners.size() != static_cast<size_t>(board.NumCorners())) {
         return fail(field + ": " + std::to_string(corners.size()) + " corners, the board has " +
                     std::to_string(board.NumCorners()));
       }
@@ -216,7 +302,13 @@ std::optional<CaptureScheduler> CaptureScheduler::FromSessionJson(const nlohmann
         }
         v.corners_px.push_back(p);
       }
-      v.descriptor = s.Describe(v.corners_px);  // recomputed, so it always matches the corners
+      if (!v.corner_ids.empty()) {
+        const std::string why =
+            CalibrationData::PartialView(board, "", v.corner_ids, v.corners_px).DegenerateReason();
+        if (!why.empty()) return fail(where + ".corner_ids: " + why);
+      }
+      // Recomputed, so it always matches the corners.
+      v.descriptor = s.Describe(v.corners_px, v.corner_ids);
       s.AddKept(v);
     }
     s.frames_seen_ = static_cast<int>(SessionInteger(
@@ -229,7 +321,7 @@ std::optional<CaptureScheduler> CaptureScheduler::FromSessionJson(const nlohmann
           static_cast<int>(SessionInteger(SessionRequire(rejected, "rejected", name.c_str()),
                                           "rejected." + name, 0, std::numeric_limits<int>::max()));
     }
-    return s;
+    return made;
   } catch (const SessionFieldError& e) {
     return fail(e.message);
   } catch (const std::exception& e) {

@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <limits>
 #include <map>
+#include <numbers>
 
 #include <Eigen/Cholesky>
 #include <Eigen/Geometry>
@@ -22,6 +23,13 @@ using Clock = std::chrono::steady_clock;
 
 double MsSince(Clock::time_point t) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+}
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  const size_t mid = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + mid, v.end());
+  return v[mid];
 }
 
 std::string TypeName(int type) {
@@ -182,6 +190,9 @@ void to_json(nlohmann::json& j, const CharucoDetection& d) {
        {"num_isolated_markers", d.num_isolated_markers},
        {"num_predicted_corners", d.num_predicted_corners},
        {"num_fit_failed", d.num_fit_failed},
+       {"edge_sigma_px", d.edge_sigma_px},
+       {"sharpness_per_px", d.sharpness_per_px},
+       {"contrast", d.contrast},
        {"markers_ms", d.markers_ms},
        {"corners_ms", d.corners_ms}};
 }
@@ -510,6 +521,9 @@ CharucoDetection DetectCharuco(const cv::Mat& image, const CharucoBoardSpec& boa
 
   // 5. Refinement: cornerSubPix, then the X-junction fit, windows inside the white rim (the
   // markers' edges are 2 px further out, about 2.5 blur sigmas).
+  std::vector<double> sigmas, contrasts;
+  sigmas.reserve(predicted.size());
+  contrasts.reserve(predicted.size());
   for (const Predicted& p : predicted) {
     const double rim_px = rim_fraction * p.square_px;
     const int limit = static_cast<int>(std::floor(rim_px - 2.0));
@@ -532,6 +546,8 @@ CharucoDetection DetectCharuco(const cv::Mat& image, const CharucoBoardSpec& boa
       continue;
     }
     d.corners.push_back({p.id, fit.corner_px});
+    sigmas.push_back(fit.sigma_px);
+    contrasts.push_back(fit.contrast);
   }
   d.corners_ms = MsSince(t1);
   if (static_cast<int>(d.corners.size()) < options.min_corners) {
@@ -543,6 +559,46 @@ CharucoDetection DetectCharuco(const cv::Mat& image, const CharucoBoardSpec& boa
   }
   d.found = true;
   d.failure = CharucoFailure::kNone;
+  // As the chessboard detector's figure (core/board_detector.cpp), from the same fit.
+  d.edge_sigma_px = Median(std::move(sigmas));
+  d.contrast = Median(std::move(contrasts));
+  d.sharpness_per_px = 1.0 / (std::sqrt(2.0 * std::numbers::pi) * d.edge_sigma_px);
+  return d;
+}
+
+BoardDetection BoardDetectionFromCharuco(const CharucoDetection& c) {
+  BoardDetection d;
+  d.found = c.found;
+  switch (c.failure) {
+    case CharucoFailure::kNone:
+      d.failure = DetectionFailure::kNone;
+      break;
+    case CharucoFailure::kInvalidInput:
+      d.failure = DetectionFailure::kInvalidInput;
+      break;
+    case CharucoFailure::kTooFewMarkers:
+      d.failure = DetectionFailure::kNoBoard;
+      break;
+    default:
+      d.failure = DetectionFailure::kRefinementFailed;
+      break;
+  }
+  d.message = c.found ? std::string() : c.BriefReport();
+  if (c.found) {
+    d.corners_px.reserve(c.corners.size());
+    d.corner_ids.reserve(c.corners.size());
+    for (const CharucoCorner& k : c.corners) {
+      d.corners_px.push_back(k.px);
+      d.corner_ids.push_back(k.id);
+    }
+    d.sharpness_per_px = c.sharpness_per_px;
+    d.edge_sigma_px = c.edge_sigma_px;
+    d.contrast = c.contrast;
+    d.num_model_fitted = static_cast<int>(c.corners.size());
+  }
+  d.pyramid_level = c.marker_level;
+  d.search_ms = c.markers_ms;
+  d.refine_ms = c.corners_ms;
   return d;
 }
 

@@ -47,6 +47,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 
+#include "core/board_detector.h"
 #include "core/charuco_board.h"
 #include "core/corner_refiner.h"
 #include "core/internal/enum_names.h"
@@ -141,8 +142,15 @@ struct CharucoDetection {
   int num_isolated_markers = 0;   // markers without a detected neighbour (unchecked, unused)
   int num_predicted_corners = 0;  // corners predicted by the markers, inside the border margin
   int num_fit_failed = 0;         // predicted corners whose refinement failed (left out)
-  double markers_ms = 0.0;        // marker search, ms
-  double corners_ms = 0.0;        // prediction, checks and refinement, ms
+  // Median fitted Gaussian edge sigma over the refined corners, px, and the sharpness figure
+  // the chessboard detector gives (BoardDetection::sharpness_per_px: 1 / (sqrt(2 pi)
+  // edge_sigma_px), from the same X-junction fit), so one blur gate serves both targets; and
+  // the median black-to-white step, grey levels. 0 when not found.
+  double edge_sigma_px = 0.0;
+  double sharpness_per_px = 0.0;
+  double contrast = 0.0;
+  double markers_ms = 0.0;  // marker search, ms
+  double corners_ms = 0.0;  // prediction, checks and refinement, ms
 
   // e.g. "found 84 corners from 42 markers (2 fits failed)" or
   // "rejected (foreign_marker): marker id 700 does not belong to the board (ids 0..53)".
@@ -154,5 +162,15 @@ void to_json(nlohmann::json& j, const CharucoDetection& d);
 // as kInvalidInput with a reason naming what was wrong.
 CharucoDetection DetectCharuco(const cv::Mat& image, const CharucoBoardSpec& board,
                                const CharucoDetectorOptions& options = CharucoDetectorOptions());
+
+// A ChArUco detection as the capture scheduler takes it (core/capture_scheduler.h): the
+// corners with their ids (corner_ids; ChArUco's inner corner grid is the chessboard's of
+// CharucoBoardSpec::ChessboardEquivalent(), id = row * (squares_x - 1) + col being the
+// chessboard's canonical index row * cols + col), the sharpness, edge sigma and contrast, and
+// num_model_fitted (every corner kept was fitted). Failures: kInvalidInput stays
+// kInvalidInput, kTooFewMarkers (no board of the dictionary in view) becomes kNoBoard, every
+// other refusal kRefinementFailed; `message` is the detection's reason. Timings: markers_ms
+// as search_ms, corners_ms as refine_ms; pyramid_level is the marker level.
+BoardDetection BoardDetectionFromCharuco(const CharucoDetection& detection);
 
 }  // namespace calibd

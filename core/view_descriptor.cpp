@@ -8,9 +8,48 @@
 
 namespace calibd {
 
+namespace {
+
+// Every corner of `board` where the homography of the corners `ids` (board points) to
+// `corners` (px) places it; empty when it cannot be fitted.
+std::vector<Eigen::Vector2d> WholeBoardFrom(const BoardSpec& board,
+                                            const std::vector<Eigen::Vector2d>& corners,
+                                            const std::vector<int>& ids) {
+  if (ids.size() != corners.size() || ids.size() < 4) return {};
+  const auto p_in_board = board.CornersInBoard();
+  std::vector<cv::Point2d> src, dst;
+  for (size_t k = 0; k < ids.size(); ++k) {
+    if (ids[k] < 0 || ids[k] >= board.NumCorners()) return {};
+    src.emplace_back(p_in_board[ids[k]].x(), p_in_board[ids[k]].y());
+    dst.emplace_back(corners[k].x(), corners[k].y());
+  }
+  const cv::Mat hm = cv::findHomography(src, dst, 0);
+  if (hm.empty()) return {};
+  Eigen::Matrix3d h;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) h(r, c) = hm.at<double>(r, c);
+  std::vector<Eigen::Vector2d> whole;
+  whole.reserve(p_in_board.size());
+  for (const auto& p : p_in_board) {
+    const Eigen::Vector3d q = h * Eigen::Vector3d(p.x(), p.y(), 1.0);
+    if (!(std::abs(q.z()) > 1e-12)) return {};
+    whole.emplace_back(q.x() / q.z(), q.y() / q.z());
+  }
+  return whole;
+}
+
+}  // namespace
+
 ViewDescriptor DescribeView(const BoardSpec& board, const ImageSize& image_size, double focal_px,
-                            const std::vector<Eigen::Vector2d>& corners) {
+                            const std::vector<Eigen::Vector2d>& corners_px,
+                            const std::vector<int>& corner_ids) {
   ViewDescriptor d;
+  if (!corner_ids.empty()) {
+    const std::vector<Eigen::Vector2d> whole = WholeBoardFrom(board, corners_px, corner_ids);
+    if (whole.empty()) return d;
+    return DescribeView(board, image_size, focal_px, whole);
+  }
+  const std::vector<Eigen::Vector2d>& corners = corners_px;
   if (static_cast<int>(corners.size()) != board.NumCorners()) return d;
   const double w = image_size.width, h = image_size.height;
   Eigen::Vector2d centre = Eigen::Vector2d::Zero();

@@ -23,13 +23,20 @@ struct ViewDescriptor {
 };
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ViewDescriptor, center_u, center_v, size, tilt_x_deg, tilt_y_deg)
 
-// The descriptor of `corners_px` (canonical order, every corner of `board`) in an image of
-// `image_size`: centre and size from the corners, tilt from the homography of board corners
-// to normalized image coordinates of a pinhole camera of focal length `focal_px` (<= 0: the
-// image width) centred in the image. A descriptor of zeros when the corners are not the
-// board's; zero tilt when the homography is degenerate.
+// The descriptor of `corners_px` in an image of `image_size`: centre and size from the
+// corners, tilt from the homography of board corners to normalized image coordinates of a
+// pinhole camera of focal length `focal_px` (<= 0: the image width) centred in the image.
+// `corner_ids` empty: corners_px is every corner of `board` in canonical order. Otherwise
+// corners_px[k] is corner corner_ids[k] (a partial view, e.g. ChArUco running out of the
+// image or partly covered): the homography of those corners' board points to their pixels
+// places every corner of the board, and the descriptor is that whole board's, so a pose has
+// one descriptor however much of the board is seen (the centre may then lie outside the image:
+// it is clamped to [0, 1]; the size may exceed 1). A descriptor of zeros when the corners are
+// not the board's (a count that does not match, an id out of range, fewer than 4 corners or
+// a degenerate homography for a partial view); zero tilt when the homography is degenerate.
 ViewDescriptor DescribeView(const BoardSpec& board, const ImageSize& image_size, double focal_px,
-                            const std::vector<Eigen::Vector2d>& corners_px);
+                            const std::vector<Eigen::Vector2d>& corners_px,
+                            const std::vector<int>& corner_ids = {});
 
 // The side of the board turned away from the camera: name, the descriptor's axis (0 =
 // tilt_x_deg, 1 = tilt_y_deg), its sign, and the operator's instruction.

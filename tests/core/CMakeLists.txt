@@ -21,6 +21,7 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
 )
 calibd_add_tests(LABEL slow TIMEOUT 900 LIBS ${libs} TESTS
   calibration_test
+  capture_charuco_test
   capture_scheduler_test
   charuco_calibration_test
   charuco_detector_test
