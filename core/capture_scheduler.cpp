@@ -4,6 +4,8 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <iterator>
+#include <limits>
 
 #include "core/internal/option_checks.h"
 
@@ -164,9 +166,11 @@ void CaptureScheduler::Settle(const Pending& p, RejectReason reason, FrameDecisi
 }
 
 void CaptureScheduler::AddToSum(const Pending& p) {
-  if (run_sum_.size() != p.corners_px.size())
-    run_sum_.assign(p.corners_px.size(), Eigen::Vector2d::Zero());
-  for (size_t i = 0; i < p.corners_px.size(); ++i) run_sum_[i] += p.corners_px[i];
+  // By corner id (every frame of the run holds the run's corners, run_corner_ids_).
+  if (run_sum_.empty()) run_sum_.assign(board_.NumCorners(), Eigen::Vector2d::Zero());
+  for (size_t i = 0; i < p.corners_px.size(); ++i) {
+    run_sum_[p.corner_ids.empty() ? i : p.corner_ids[i]] += p.corners_px[i];
+  }
   ++run_sum_frames_;
   run_sum_ids_.push_back(p.frame.frame_id);
 }
@@ -183,6 +187,7 @@ void CaptureScheduler::EndRun(FrameDecision* d) {
   run_sum_.clear();
   run_sum_frames_ = 0;
   run_sum_ids_.clear();
+  run_corner_ids_.clear();
 }
 
 FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetection& det) {
@@ -252,12 +257,16 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
   }
   d.motion_px_per_frame = p.motion_px_per_frame;
   const bool had_last = last_corners_.has_value();
+  const bool flicker = had_last && !same_corners && run_frames_ > 0 && BorderFlickerOnly(p);
   last_corners_ = p.corners_px;
   last_corner_ids_ = p.corner_ids;
   last_corners_located_only_ = det.located_only;
   // Another set of corners in view: the board or an occluder moved. The run ends (its pending
-  // frames were not held for the window) and this frame, if still, starts the next.
-  if (had_last && !same_corners) EndRun(&d);
+  // frames were not held for the window) and this frame, if still, starts the next. Unless
+  // the only corners that came or went lie near the image border (kBorderFlickerSquares) and the
+  // run's corners seen in every frame so far still make a view: a still board pushed out of
+  // the image has corners at the detector's border margin that come and go with the noise.
+  if (had_last && !same_corners && !flicker) EndRun(&d);
 
   if (!still) {
     EndRun(&d);
@@ -278,6 +287,14 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
     d.rejected = RejectReason::kDuplicate;
     Count(d.rejected);
     return d;
+  }
+  if (run_frames_ == 0) {
+    run_corner_ids_ = p.corner_ids;
+  } else if (run_corner_ids_ != p.corner_ids) {
+    std::vector<int> common;
+    std::set_intersection(run_corner_ids_.begin(), run_corner_ids_.end(), p.corner_ids.begin(),
+                          p.corner_ids.end(), std::back_inserter(common));
+    run_corner_ids_ = std::move(common);
   }
   if (run_frames_ == 0) {
     run_start_s_ = frame.timestamp_s;
@@ -311,6 +328,52 @@ FrameDecision CaptureScheduler::Feed(const CaptureFrame& frame, const BoardDetec
     Evaluate(&d);
   }
   return d;
+}
+
+bool CaptureScheduler::BorderFlickerOnly(const Pending& p) const {
+  if (!charuco_ || !last_corners_) return false;
+  const double w = image_size_.width, h = image_size_.height;
+  // Within kBorderFlickerSquares local square sizes (the distance to the nearest other corner
+  // of its detection) of the image border.
+  auto near_border = [&](const std::vector<Eigen::Vector2d>& all, size_t k) {
+    const Eigen::Vector2d& c = all[k];
+    double spacing = std::numeric_limits<double>::infinity();
+    for (size_t i = 0; i < all.size(); ++i) {
+      if (i != k) spacing = std::min(spacing, (all[i] - c).norm());
+    }
+    const double to_border = std::min({c.x(), c.y(), w - 1 - c.x(), h - 1 - c.y()});
+    return to_border < kBorderFlickerSquares * spacing;
+  };
+  // The corners that came or went (both id lists increase).
+  size_t a = 0, b = 0;
+  while (a < p.corner_ids.size() || b < last_corner_ids_.size()) {
+    if (b == last_corner_ids_.size() ||
+        (a < p.corner_ids.size() && p.corner_ids[a] < last_corner_ids_[b])) {
+      if (!near_border(p.corners_px, a++)) return false;
+    } else if (a == p.corner_ids.size() || p.corner_ids[a] > last_corner_ids_[b]) {
+      if (!near_border(*last_corners_, b++)) return false;
+    } else {
+      ++a;
+      ++b;
+    }
+  }
+  // The corners every frame of the run holds, this one included, still make a view.
+  std::vector<int> ids;
+  std::vector<Eigen::Vector2d> corners;
+  for (size_t i = 0, j = 0; i < p.corner_ids.size() && j < run_corner_ids_.size();) {
+    if (p.corner_ids[i] < run_corner_ids_[j]) {
+      ++i;
+    } else if (p.corner_ids[i] > run_corner_ids_[j]) {
+      ++j;
+    } else {
+      ids.push_back(p.corner_ids[i]);
+      corners.push_back(p.corners_px[i]);
+      ++i;
+      ++j;
+    }
+  }
+  if (static_cast<int>(ids.size()) < min_corners_) return false;
+  return CalibrationData::PartialView(board_, "", ids, corners).DegenerateReason().empty();
 }
 
 bool CaptureScheduler::NeedsRefinement(const CaptureFrame& frame,
@@ -398,11 +461,27 @@ void CaptureScheduler::Evaluate(FrameDecision* d) {
         newest_->sharpness_per_px >= options_.window_sharpness_ratio * cand.sharpness_per_px) {
       AddToSum(*newest_);
     }
-    for (auto& c : run_sum_) c /= run_sum_frames_;
-    cand.corners_px = run_sum_;
+    cand.corners_px.clear();
+    if (run_corner_ids_.empty()) {  // every corner, canonical order
+      for (const auto& c : run_sum_) cand.corners_px.push_back(c / run_sum_frames_);
+    } else {
+      for (const int id : run_corner_ids_)
+        cand.corners_px.push_back(run_sum_[id] / run_sum_frames_);
+    }
+    cand.corner_ids = run_corner_ids_;
     num_averaged = run_sum_frames_;
     averaged_ids = run_sum_ids_;
     std::sort(averaged_ids.begin(), averaged_ids.end());
+  } else if (cand.corner_ids != run_corner_ids_) {  // the run's corners only
+    std::vector<Eigen::Vector2d> corners;
+    for (size_t a = 0, b = 0; a < cand.corner_ids.size() && b < run_corner_ids_.size(); ++a) {
+      if (cand.corner_ids[a] == run_corner_ids_[b]) {
+        corners.push_back(cand.corners_px[a]);
+        ++b;
+      }
+    }
+    cand.corners_px = std::move(corners);
+    cand.corner_ids = run_corner_ids_;
   }
   const ViewDescriptor desc = Describe(cand.corners_px, cand.corner_ids);
   for (const auto& k : kept_) {

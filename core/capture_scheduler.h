@@ -17,7 +17,11 @@
 //     corners both detections hold (by id), scaled to one frame interval at nominal_fps (so
 //     dropped frames do not hide motion), px/frame. Above max_motion_px_per_frame -> `moving`,
 //     and the still run restarts. A change in the set of corners seen ends the still run
-//     too (the board or an occluder moved): the frame starts a new one.
+//     too (the board or an occluder moved): the frame starts a new one; except when every
+//     corner that came or went lies within kBorderFlickerSquares square sizes of the image border
+//     (a still board pushed partly out of the image: its corners at the detector's border margin
+//     come and go with the noise) and the corners seen in every frame of the run still make a view.
+//     A run's window mean and its kept view hold the corners seen in every frame of it.
 //  3. Stillness window: consecutive still detections (no gap longer than max_gap_s) of one
 //     set of corners form a run. A frame is eligible once its successor is still too (still on both
 //     sides). Once the run spans still_window_s and min_still_frames frames, its sharpest eligible
@@ -277,6 +281,12 @@ class CaptureScheduler {
   bool NeedsRefinement(const CaptureFrame& frame,
                        const std::vector<Eigen::Vector2d>& located_corners_px) const;
   static constexpr double kLocatedDuplicateMargin = 0.8;
+  // A ChArUco corner within this many local square sizes (its distance to the nearest other
+  // corner) of the image border may come and go between frames of a still board (the
+  // detector leaves out corners within its border margin, and a marker cut by the border is
+  // found in one frame and not the next, taking its corners' predictions with it): such a
+  // change does not end a still run (step 2).
+  static constexpr double kBorderFlickerSquares = 2.0;
   // The detection Feed() needs for `frame`, at the least cost: LocateBoard, then
   // RefineLocatedBoard only when NeedsRefinement. For a caller that holds no lock between the
   // two stages (the daemon asks under its lock in between instead).
@@ -398,9 +408,16 @@ class CaptureScheduler {
   std::optional<Pending> newest_;
   int run_frames_ = 0;
   double run_start_s_ = 0.0;
-  bool run_used_ = false;                 // this hold's candidate was evaluated (kept or not)
-  double run_max_motion_ = 0.0;           // largest frame-to-frame motion inside the run
-  std::vector<Eigen::Vector2d> run_sum_;  // sum of the corners of the run's sharp frames
+  bool run_used_ = false;        // this hold's candidate was evaluated (kept or not)
+  double run_max_motion_ = 0.0;  // largest frame-to-frame motion inside the run
+  // Sum of the corners of the run's sharp frames, by corner id.
+  std::vector<Eigen::Vector2d> run_sum_;
+  // The corners every frame of the run holds, increasing (empty: every corner, a chessboard).
+  std::vector<int> run_corner_ids_;
+  // Whether `p`, whose corners differ from the previous detection's, continues the run: every
+  // corner that came or went lies near the image border (kBorderFlickerSquares), and the run's
+  // corners in `p` still make a view (ChArUco only).
+  bool BorderFlickerOnly(const Pending& p) const;
   int run_sum_frames_ = 0;
   std::vector<std::uint64_t> run_sum_ids_;  // their frame ids
   void AddToSum(const Pending& p);

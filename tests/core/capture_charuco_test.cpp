@@ -319,6 +319,36 @@ TEST_F(CaptureCharucoTest, AChangeInTheVisibleCornersEndsTheStillRun) {
   }
 }
 
+TEST_F(CaptureCharucoTest, CornersComingAndGoingAtTheImageBorderDoNotEndTheRun) {
+  // The board pushed past the top-left image corner and held still: the corner nearest the
+  // image border is found in every other frame (its marker cut by the border).
+  const Pose pose = Aimed(60, 50, 650.0);
+  const BoardDetection all = Detect(pose);
+  int edge_id = -1;
+  double nearest = 1e9;
+  for (size_t k = 0; k < all.corners_px.size(); ++k) {
+    const double to_border = std::min(all.corners_px[k].x(), all.corners_px[k].y());
+    if (to_border < nearest) {
+      nearest = to_border;
+      edge_id = all.corner_ids[k];
+    }
+  }
+  ASSERT_GE(edge_id, 0);
+  CaptureScheduler s(board_, size_);
+  Feeder f(&s);
+  for (int i = 0; i < 8; ++i) f.Feed(i % 2 ? Detect(pose, 0.45, {edge_id}) : Detect(pose));
+  f.Away();
+  ASSERT_EQ(f.kept.size(), 1u);
+  // The kept view holds the corners seen in every frame of the window.
+  EXPECT_EQ(std::count(f.kept[0].corner_ids.begin(), f.kept[0].corner_ids.end(), edge_id), 0);
+  EXPECT_EQ(f.kept[0].corner_ids.size(), all.corner_ids.size() - 1);
+  EXPECT_GT(f.kept[0].num_frames_averaged, 2);
+  const auto truth = TrueCharucoCorners(camera_, board_, pose);
+  for (size_t k = 0; k < f.kept[0].corners_px.size(); ++k) {
+    EXPECT_LT((f.kept[0].corners_px[k] - truth[f.kept[0].corner_ids[k]]).norm(), 0.1);
+  }
+}
+
 TEST_F(CaptureCharucoTest, PartialViewDescribesTheWholeBoardsPose) {
   CaptureScheduler s(board_, size_);
   const Pose pose = Aimed(812, 617, 800.0, 25.0, 0.0);
