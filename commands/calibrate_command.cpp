@@ -12,7 +12,8 @@
 // With --target charuco every image is searched for the ChArUco board (core/charuco_detector.h):
 // a view may hold any of its corners (partly out of the image, partly covered), each with its
 // id, and the result's views carry "corner_ids" beside "corners_px" and its "board" the whole
-// target definition. --replay takes the chessboard only (the capture scheduler's target).
+// target definition. With --replay the capture scheduler takes those partial views too (a
+// ChArUco scheduler: corners with ids, the board pushed partly out of the image).
 //
 // Reads every PNG/JPEG/PGM/TIFF in DIR in name order, detects the board, calibrates, prints a
 // Table-1-style progress table, and writes result.json and result.yaml (OpenCV FileStorage)
@@ -28,7 +29,9 @@
 // detection, stillness window, sharpness gate, novelty): only the kept frames are calibrated
 // and listed in "views" (each with the reason it was kept), and the document gains
 // "capture": {frames_seen, kept, rejected: {moving, blurred, duplicate, no_board, border,
-// detection_failed}, coverage, border_coverage, ready, missing: [...], next_pose}.
+// detection_failed}, coverage, border_coverage, ready, missing: [...], next_pose}. It prints
+// the guidance's next pose before the first frame and after every kept view ("guidance: ..."),
+// as the daemon's status would show it to the operator.
 #include <algorithm>
 #include <cctype>
 #include <charconv>
@@ -66,6 +69,7 @@ constexpr const char* kUsage =
     "                        [--fps 30]\n"
     "       calibd calibrate --images DIR --target charuco --squares XxY --square-mm MM\n"
     "                        --marker-mm MM --dictionary NAME --out FILE.json\n"
+    "       calibd calibrate --replay DIR --target charuco ... --out FILE.json [--fps 30]\n"
     "                        [--method hybrid|qpso|paper|lm] [--particles N] [--iterations N]\n"
     "                        [--seed N] [--threads N] [--paper-view N] [--quiet]\n"
     "  --paper-view N   paper method: run QPSO on the N-th usable view only (0-based), as\n"
@@ -75,7 +79,7 @@ constexpr const char* kUsage =
     "  --fps N          frame rate of the --replay recording, in [0.01, 10000] (default 30)\n"
     "  --target T       chessboard (default: --board, inner corners) or charuco (--squares,\n"
     "                   --marker-mm, --dictionary: OpenCV 4.6's layout and names; views may\n"
-    "                   show any part of the board); not with --replay\n"
+    "                   show any part of the board, with --images and --replay)\n"
     "exit status: 0 written, verdict pass; 12 written, verdict fail (the quality gate's\n"
     "reasons are printed); 1 runtime failure, nothing written; 2 usage error\n";
 
@@ -124,11 +128,6 @@ std::optional<std::string> ReadArgs(CommandLine values, Args* args) {
     if (!values.Has(required)) return std::string("missing ") + required;
   }
   if (auto e = ReadTargetArgs(values, /*require_all=*/true, &args->target)) return e;
-  if (args->replay && args->target.charuco) {
-    return std::string(
-        "--replay takes the chessboard (--board) only: the capture scheduler does not read "
-        "ChArUco boards; calibrate a folder of ChArUco images with --images");
-  }
   args->images = values.Value("--images");
   if (values.Has("--fps")) {
     if (!args->replay) return std::string("--fps goes with --replay");
@@ -318,7 +317,14 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
       }
       if (args.replay) {
         if (!scheduler) {
-          scheduler.emplace(args.target.board, data.image_size);
+          if (args.target.charuco) {
+            scheduler.emplace(*args.target.charuco, data.image_size);
+          } else {
+            scheduler.emplace(args.target.board, data.image_size);
+          }
+          if (!args.quiet) {
+            std::printf("guidance: %s\n", scheduler->Guidance().next_pose.text.c_str());
+          }
           for (const auto& f : unreadable_before) scheduler->Feed(f, unreadable);
         }
         FrameDecision decision;
@@ -330,12 +336,19 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
         }
         if (decision.kept) {
           e.reason = "kept " + decision.kept->image + ": " + decision.kept->reason;
+          if (!decision.kept->corner_ids.empty()) {
+            e.reason += " (" + std::to_string(decision.kept->corner_ids.size()) + " of " +
+                        std::to_string(args.target.board.NumCorners()) + " corners)";
+          }
         } else if (!decision.pending) {
           e.reason = std::string("rejected: ") + RejectReasonName(decision.rejected);
         } else {
           e.reason = "still, pending";
         }
         if (!args.quiet) std::printf("%-28s %s\n", e.name.c_str(), e.reason.c_str());
+        if (!args.quiet && decision.kept) {
+          std::printf("guidance: %s\n", scheduler->Guidance().next_pose.text.c_str());
+        }
         entries.push_back(e);
         continue;
       }

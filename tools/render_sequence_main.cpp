@@ -3,6 +3,7 @@
 //
 //   calibd_render_sequence --out DIR [--poses 8] [--seed 1] [--hold 8] [--move 12]
 //       [--away-probability 0.25] [--scale 1.0] [--tremor 0] [--defocus 0] [--distinct 0]
+//       [--charuco 0] [--noise 2] [--fps 30]
 //
 // Writes DIR/frame000000.png ... (8-bit grey, lossless) and DIR/sequence_truth.json:
 //   {"camera": {...}, "image_size": {...}, "board": {...}, "fps",
@@ -12,6 +13,14 @@
 // --tremor PX: hand tremor during holds (RMS px); --defocus P: probability that a hold is out
 // of focus; --distinct 1: poses no two of which are near-duplicates by the capture
 // scheduler's default novelty rule (tools/render/capture_experiment.h).
+// --charuco 1: the default ChArUco board (12x9 squares of 30 mm, 22 mm DICT_5X5_1000 markers;
+// its inner corners are the default 11x8 chessboard's) held at the poses of the ChArUco test
+// set (PartialCharucoPoses), the first --poses of them in the order: the image centre, its
+// four corners (top-left, top-right, bottom-left, bottom-right), the middles of its edges, the
+// rest; the board runs partly out of the image; "board" in the truth is
+// then the ChArUco definition. --noise: the frames' Gaussian noise sigma, grey levels. --fps:
+// the recording's frame rate (timestamps and the tremor's period in frames).
+// Its PNGs are written at compression 9.
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -50,7 +59,7 @@ int main(int argc, char** argv) {
       std::printf(
           "usage: calibd_render_sequence --out DIR [--poses 8] [--seed 1] [--hold 8] "
           "[--move 12]\n  [--away-probability 0.25] [--scale 1.0] [--tremor 0] [--defocus 0] "
-          "[--distinct 0]\n");
+          "[--distinct 0]\n  [--charuco 0] [--noise 2] [--fps 30]\n");
       return 0;
     }
     if (key.rfind("--", 0) != 0 || i + 1 >= argc) {
@@ -61,7 +70,7 @@ int main(int argc, char** argv) {
   for (const auto& [key, value] : args) {
     if (key != "out" && key != "poses" && key != "seed" && key != "hold" && key != "move" &&
         key != "away-probability" && key != "scale" && key != "tremor" && key != "defocus" &&
-        key != "distinct") {
+        key != "distinct" && key != "charuco" && key != "noise" && key != "fps") {
       return Fail("unknown option --" + key);
     }
   }
@@ -81,7 +90,11 @@ int main(int argc, char** argv) {
   const double poses = number("poses", 8), seed = number("seed", 1), hold = number("hold", 8),
                move = number("move", 12), away = number("away-probability", 0.25),
                scale = number("scale", 1.0), tremor = number("tremor", 0.0),
-               defocus = number("defocus", 0.0), distinct = number("distinct", 0.0);
+               defocus = number("defocus", 0.0), distinct = number("distinct", 0.0),
+               charuco = number("charuco", 0.0), noise = number("noise", 2.0),
+               fps = number("fps", 30.0);
+  if (!(fps >= 1.0 && fps <= 1000.0)) return Fail("--fps must be in [1, 1000]");
+  if (!(noise >= 0.0 && noise <= 50.0)) return Fail("--noise must be in [0, 50]");
   if (!(scale > 0.1 && scale <= 1.0)) return Fail("--scale must be in (0.1, 1]");
   CameraIntrinsics camera = MantaG201Camera();
   ImageSize size = MantaG201ImageSize();
@@ -100,7 +113,20 @@ int main(int argc, char** argv) {
   o.out_of_view_probability = away;
   o.tremor_px = tremor;
   o.defocus_probability = defocus;
-  if (distinct != 0.0) {
+  o.render.noise_sigma = noise;
+  o.fps = fps;
+  if (charuco != 0.0) {
+    o.charuco = CharucoBoardSpec();
+    const std::vector<Pose> set = PartialCharucoPoses(camera, size, *o.charuco);
+    if (!(o.num_poses >= 1 && o.num_poses <= static_cast<int>(set.size()))) {
+      return Fail("--poses with --charuco must be in [1, " + std::to_string(set.size()) + "]");
+    }
+    // The centre, the four image corners, the middles of the four edges, the rest.
+    std::vector<int> order = {0, 5, 6, 7, 8, 1, 2, 3, 4};
+    for (int k = 9; k < static_cast<int>(set.size()); ++k) order.push_back(k);
+    o.poses.clear();
+    for (int k = 0; k < o.num_poses; ++k) o.poses.push_back(set[order[k]]);
+  } else if (distinct != 0.0) {
     std::string error;
     o.poses = DistinctPoses(camera, size, board, o.views, o.num_poses, CaptureSchedulerOptions(),
                             1.3, o.render.margin_squares, &error);
@@ -116,7 +142,11 @@ int main(int argc, char** argv) {
   for (int i = 0; i < seq.NumFrames(); ++i) {
     char name[32];
     std::snprintf(name, sizeof(name), "frame%06d.png", i);
-    if (!cv::imwrite((dir / name).string(), seq.Render(i))) {
+    // ChArUco: the smallest PNG (the chessboard sequences keep OpenCV's default, so their
+    // bundled bytes regenerate identically).
+    const std::vector<int> png =
+        o.charuco ? std::vector<int>{cv::IMWRITE_PNG_COMPRESSION, 9} : std::vector<int>{};
+    if (!cv::imwrite((dir / name).string(), seq.Render(i), png)) {
       return Fail("cannot write '" + (dir / name).string() + "'");
     }
     const auto& f = seq.frames()[i];
@@ -147,7 +177,7 @@ int main(int argc, char** argv) {
                           {"p2", c.p2},
                           {"k3", c.k3}}},
                         {"image_size", size},
-                        {"board", board},
+                        {"board", o.charuco ? nlohmann::json(*o.charuco) : nlohmann::json(board)},
                         {"fps", o.fps},
                         {"frames", frames}};
   std::ofstream out(dir / "sequence_truth.json");

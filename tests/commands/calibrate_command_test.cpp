@@ -336,8 +336,6 @@ TEST_F(CalibrateCharucoCommandTest, BadCombinationsNameTheFlag) {
            " --target charuco --square-mm 30 --marker-mm 22 --squares 12by9 "
            "--dictionary DICT_5X5_1000",
        "--squares: "},
-      {"--replay " + charuco_dir_->string() + out + charuco + " --dictionary DICT_5X5_1000",
-       "--replay takes the chessboard (--board) only"},
   };
   for (const auto& [args, expected] : cases) {
     const CommandRun r = Calibd(args);

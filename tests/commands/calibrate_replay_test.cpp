@@ -16,6 +16,8 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "core/calibration_document.h"
+#include "core/model_comparison.h"
 #include "tests/commands/calibd_process.h"
 #include "tests/support/test_data_cache.h"
 #include "tools/render/handheld_sequence.h"
@@ -174,6 +176,118 @@ TEST(CalibrateReplayBundled, KeepsOneViewPerInFocusHoldAndSaysWhatIsMissing) {
             missing.end())
       << missing.dump();
   EXPECT_EQ(doc.at("verdict").get<std::string>(), "fail");
+}
+
+// The bundled ChArUco recording (replay_data/charuco_seed1: the board held at the image
+// centre and then pushed past each of the image's four corners), against its truth: the
+// scheduler keeps partial views, the guidance asks for each image corner until it is covered,
+// and the calibration of the kept views is close to the true camera.
+TEST(CalibrateReplayBundled, CharucoPartialViewsFromTheImageCorners) {
+  const fs::path dir = CALIBD_SOURCE_DIR "/replay_data/charuco_seed1";
+  std::ifstream truth_in(dir / "sequence_truth.json");
+  ASSERT_TRUE(truth_in) << dir;
+  const nlohmann::json truth = nlohmann::json::parse(truth_in);
+  const auto& frames = truth.at("frames");
+  const fs::path out =
+      fs::temp_directory_path() / ("calibd_charuco_" + std::to_string(::getpid()) + ".json");
+  const CommandRun r = Calibd("--replay " + dir.string() +
+                              " --target charuco --squares 12x9 --square-mm 30 --marker-mm 22 "
+                              "--dictionary DICT_5X5_1000 --fps 20 --method lm --out " +
+                              out.string());
+  ASSERT_TRUE(r.status == 0 || r.status == 12) << r.output;
+  std::ifstream in(out);
+  const nlohmann::json doc = nlohmann::json::parse(in);
+  fs::remove(out);
+  fs::path yaml = out;
+  fs::remove(yaml.replace_extension(".yaml"));
+
+  // Kept: one view per hold, none moving, most of them partial (ids, fewer than 88 corners).
+  const auto& views = doc.at("views");
+  ASSERT_GE(views.size(), 4u) << r.output;
+  std::set<int> holds;
+  int partial = 0;
+  for (const auto& v : views) {
+    const auto& t = frames.at(v.at("frame").get<size_t>());
+    EXPECT_FALSE(t.at("moving").get<bool>()) << t.at("file");
+    EXPECT_TRUE(holds.insert(t.at("hold").get<int>()).second) << t.at("file");
+    ASSERT_TRUE(v.contains("corner_ids")) << v.dump();
+    EXPECT_EQ(v.at("corner_ids").size(), v.at("corners_px").size());
+    partial += v.at("corner_ids").size() < 88u;
+  }
+  EXPECT_GE(partial, 3);
+
+  // The guidance (printed before the first frame and after each kept view) names the image's
+  // corners, each until a kept view covers it: holds 1-4 are the top-left, top-right,
+  // bottom-left and bottom-right corners.
+  std::vector<std::string> guidance;
+  std::vector<std::string> lines;
+  for (size_t a = 0, b; a < r.output.size(); a = b + 1) {
+    b = r.output.find('\n', a);
+    if (b == std::string::npos) b = r.output.size();
+    lines.push_back(r.output.substr(a, b - a));
+  }
+  for (const auto& line : lines) {
+    if (line.rfind("guidance: ", 0) == 0) guidance.push_back(line);
+  }
+  ASSERT_GE(guidance.size(), 2u) << r.output;
+  EXPECT_NE(guidance[0].find("push the board past the top-left corner of the image"),
+            std::string::npos)
+      << guidance[0];
+  const char* corner_names[] = {"top-left", "top-right", "bottom-left", "bottom-right"};
+  std::set<std::string> covered;
+  for (const auto& line : lines) {
+    if (line.rfind("guidance: ", 0) == 0) {
+      // Every corner this guidance names is one not yet covered.
+      for (const char* c : corner_names) {
+        if (line.find(std::string(c) + " corner") != std::string::npos) {
+          EXPECT_EQ(covered.count(c), 0u) << line;
+        }
+      }
+      continue;
+    }
+    const size_t at = line.find(" kept ");
+    if (at == std::string::npos) continue;
+    // "<frame fed>   kept <frame kept>: <what it added>"
+    const std::string file = line.substr(at + 6, line.find(':', at) - (at + 6));
+    for (const auto& f : frames) {
+      if (f.at("file") != file) continue;
+      const int hold = f.at("hold").get<int>();
+      if (hold >= 1 && hold <= 4) covered.insert(corner_names[hold - 1]);
+    }
+  }
+  EXPECT_EQ(covered.size(), 4u) << r.output;
+
+  // The calibration against the true camera, over the whole image.
+  const auto& c = truth.at("camera");
+  CameraIntrinsics true_camera;
+  true_camera.fx_px = c.at("fx");
+  true_camera.fy_px = c.at("fy");
+  true_camera.skew_px = c.at("skew");
+  true_camera.cx_px = c.at("cx");
+  true_camera.cy_px = c.at("cy");
+  true_camera.k1 = c.at("k1");
+  true_camera.k2 = c.at("k2");
+  true_camera.p1 = c.at("p1");
+  true_camera.p2 = c.at("p2");
+  true_camera.k3 = c.at("k3");
+  CalibrationDocument result;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(doc, &result, &error)) << error;
+  const ImageSize size = truth.at("image_size").get<ImageSize>();
+  const ProjectionDifferenceByRegion d =
+      CompareProjectionsByRegion(result.intrinsics, true_camera, size);
+  // Five views (154 corners) pin the focal length to about 0.9 px (0.12%): the error is what
+  // the calibration's own uncertainty says it may be (its projection std over the image,
+  // aligned as CompareProjections aligns), not the figure of a full capture.
+  const double std_px =
+      doc.at("uncertainty").at("projection").at("aligned_std_mean_px").get<double>();
+  std::printf(
+      "charuco replay: %zu views kept (%d partial), vs truth %.4f px rms over the image, "
+      "%.4f px on the outer ring; reported projection std %.4f px (mean, aligned)\n",
+      views.size(), partial, d.whole.rms_px, d.outer_ring.rms_px, std_px);
+  EXPECT_LT(d.whole.rms_px, 3.0 * std_px);
+  EXPECT_LT(d.whole.rms_px, 1.0);
+  EXPECT_LT(d.outer_ring.rms_px, 1.5);
 }
 
 TEST_F(CalibrateReplayTest, BadReplayArgumentsAreUsageErrors) {

@@ -90,7 +90,14 @@ std::vector<std::string> HandheldSequenceOptions::Validate() const {
 HandheldSequence::HandheldSequence(const CameraIntrinsics& camera, const ImageSize& image_size,
                                    const BoardSpec& board, const HandheldSequenceOptions& options)
     : camera_(camera), image_size_(image_size), board_(board), options_(options) {
-  const auto errors = options.Validate();
+  auto errors = options.Validate();
+  if (options.charuco) {
+    const BoardSpec equivalent = options.charuco->ChessboardEquivalent();
+    if (equivalent.cols != board.cols || equivalent.rows != board.rows ||
+        equivalent.square_mm != board.square_mm) {
+      errors.push_back("handheld.charuco: its chessboard equivalent is not `board`");
+    }
+  }
   if (!errors.empty()) {
     for (const auto& e : errors) error_ += (error_.empty() ? "" : "; ") + e;
     return;
@@ -231,13 +238,20 @@ cv::Mat HandheldSequence::Render(int index) {
   clean.blur_sigma_px = f.blur_sigma_px;
   // A held pose without tremor looks the same in every frame: drawn once, cached.
   const bool cacheable = f.hold >= 0 && f.motion_px == 0.0;
+  auto draw = [&](const std::optional<Pose>& pose_end) {
+    if (options_.charuco) {
+      return RenderCharucoView(camera_, image_size_, *options_.charuco, f.pose_start, clean, {},
+                               pose_end);
+    }
+    return RenderBoardView(camera_, image_size_, board_, f.pose_start, clean, pose_end);
+  };
   cv::Mat image;
   if (f.motion_px > 0.0) {
-    image = RenderBoardView(camera_, image_size_, board_, f.pose_start, clean, f.pose_end);
+    image = draw(f.pose_end);
   } else if (!cacheable) {
-    image = RenderBoardView(camera_, image_size_, board_, f.pose_start, clean);
+    image = draw(std::nullopt);
   } else if (cached_hold_ != f.hold) {
-    image = RenderBoardView(camera_, image_size_, board_, f.pose_start, clean);
+    image = draw(std::nullopt);
     cached_hold_ = f.hold;
     image.convertTo(cached_clean_, CV_32F);
   }

@@ -34,6 +34,7 @@
 #pragma once
 
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -42,6 +43,7 @@
 
 #include "core/board.h"
 #include "core/camera_model.h"
+#include "core/charuco_board.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -74,6 +76,10 @@ struct HandheldSequenceOptions {
   double defocus_sigma_px = 2.5;
   // How frames are drawn (its seed is the base seed of every frame's noise).
   RenderOptions render;
+  // Set: the frames show this ChArUco board (RenderCharucoView), whose chessboard equivalent
+  // must be the sequence's `board` (the corners, motion and truth are the board's); its
+  // poses may run partly out of the image (in_view is then false). Empty: the chessboard.
+  std::optional<CharucoBoardSpec> charuco;
   // Seeds the out-of-view choices, the exits' directions, the tremor and the defocused holds.
   std::uint64_t seed = 1;
 
