@@ -9,6 +9,8 @@
 #include <limits>
 #include <sstream>
 
+#include "core/internal/charuco_names.h"
+
 namespace calibd {
 namespace {
 
@@ -206,13 +208,8 @@ CharucoBoardSpec ReadCharucoBoard(const json& v) {
   c.dictionary = String(Require(v, "board", "dictionary"), "board.dictionary");
   Read(v, "board", "layout", &c.layout);
   // Checked here first: Validate() quotes the names as they are, and a document's are untrusted.
-  if (FindArucoDictionary(c.dictionary) == nullptr) {
-    Fail("board.dictionary",
-         "'" + EscapeForMessage(c.dictionary) + "': not one of OpenCV 4.6's dictionaries");
-  }
-  if (c.layout != "opencv_4.6" && c.layout != "legacy") {
-    Fail("board.layout",
-         "'" + EscapeForMessage(c.layout) + "': must be \"opencv_4.6\" or \"legacy\"");
+  if (std::string field, message; !internal::CharucoNamesAreKnown(c, &field, &message)) {
+    Fail("board." + field, message);
   }
   if (const auto e = c.Validate(); !e.empty()) Fail("board", e.front());
   const BoardSpec equivalent = c.ChessboardEquivalent();

@@ -5,6 +5,7 @@
 
 #include "core/calibration_document.h"
 #include "core/capture_scheduler.h"
+#include "core/internal/charuco_names.h"
 #include "core/internal/option_checks.h"
 
 namespace calibd {
@@ -144,13 +145,8 @@ CharucoBoardSpec SessionCharuco(const nlohmann::json& v, const BoardSpec& board)
   c.marker_mm = SessionNumber(SessionRequire(v, "charuco", "marker_mm"), "charuco.marker_mm");
   c.dictionary = SessionString(SessionRequire(v, "charuco", "dictionary"), "charuco.dictionary");
   c.layout = SessionString(SessionRequire(v, "charuco", "layout"), "charuco.layout");
-  if (FindArucoDictionary(c.dictionary) == nullptr) {
-    SessionFail("charuco.dictionary",
-                "'" + EscapeForMessage(c.dictionary) + "': not one of OpenCV 4.6's dictionaries");
-  }
-  if (c.layout != "opencv_4.6" && c.layout != "legacy") {
-    SessionFail("charuco.layout",
-                "'" + EscapeForMessage(c.layout) + "': must be \"opencv_4.6\" or \"legacy\"");
+  if (std::string field, message; !internal::CharucoNamesAreKnown(c, &field, &message)) {
+    SessionFail("charuco." + field, message);
   }
   if (const auto e = c.Validate(); !e.empty()) SessionFail("charuco", e.front());
   const BoardSpec equivalent = c.ChessboardEquivalent();
