@@ -96,12 +96,13 @@ bool CalibrationService::Open(std::string* error) {
   pool_ = std::make_unique<ThreadPool>(0, /*background=*/true);
   state_since_ = UtcNowIso();
   writes_ = std::make_unique<WriteQueue>();
-  pipeline_ = std::make_unique<CapturePipeline>(config_.board, config_.capture_options, mu_,
-                                                changed_, store_.get(), writes_.get(), &events_,
-                                                static_cast<CapturePipeline::Host*>(this));
+  pipeline_ = std::make_unique<CapturePipeline>(
+      config_.board, config_.charuco, config_.capture_options, mu_, changed_, store_.get(),
+      writes_.get(), &events_, static_cast<CapturePipeline::Host*>(this));
   pipeline_->SetLiveView(&live_);
   VerificationRunner::Options verify;
   verify.board = config_.board;
+  verify.charuco = config_.charuco;
   verify.capture = config_.capture_options;
   verify.views = config_.verify.views;
   verify.every_s = config_.verify.every_s;
@@ -125,10 +126,32 @@ bool CalibrationService::Open(std::string* error) {
   err.clear();
   if (auto session = store_->LoadSession(&err)) {
     std::string why;
-    if (auto restored = CaptureScheduler::FromSessionJson(*session, &why)) {
+    std::optional<CaptureScheduler> restored = CaptureScheduler::FromSessionJson(*session, &why);
+    const std::string mismatch = restored ? pipeline_->SessionTargetMismatch(*restored) : "";
+    if (restored && !mismatch.empty()) {
+      // Its corners (and ids) are of another board: resuming it would calibrate a mixture.
+      // Set aside whole, never deleted, so that it can be looked at or restored by hand; when
+      // even that fails the daemon does not start (the next kept view would overwrite it).
+      std::vector<std::string> moved;
+      std::string aside_error;
+      if (!store_->SetSessionAside(".other-board-", &moved, &aside_error)) {
+        *error = "the stored capture session cannot be resumed (" + mismatch +
+                 ") and cannot be set aside: " + aside_error;
+        return false;
+      }
+      std::string where;
+      for (const auto& m : moved) where += (where.empty() ? "" : ", ") + m;
+      spdlog::error(
+          "state: the stored capture session ({} kept views) is not resumed: {}; set aside as {}; "
+          "a new session starts",
+          restored->kept().size(), mismatch, where);
+    } else if (restored) {
       const size_t kept = restored->kept().size();
+      const std::string target =
+          restored->charuco() ? restored->charuco()->Describe() : std::string("chessboard");
       pipeline_->RestoreLocked(std::move(*restored));
-      spdlog::info("resumed the capture session: {} kept views from {}", kept, config_.state_dir);
+      spdlog::info("resumed the capture session: {} kept views of the {} from {}", kept, target,
+                   config_.state_dir);
     } else {  // not expected: LoadSession checked it with FromSessionJson
       spdlog::error("state: the capture session cannot be resumed ({}); starting empty", why);
     }

@@ -1,7 +1,7 @@
 #include "daemon/capture_pipeline.h"
 
 #include <chrono>
-
+#include <cstdio>
 #include <set>
 #include <vector>
 
@@ -20,13 +20,22 @@ namespace {
 // there, relative to the state dir, is the view's `image`.
 std::string ImageName(uint64_t frame_id) { return "frame" + std::to_string(frame_id) + ".png"; }
 
+// 30 rather than 30.000000, as the configuration writes it.
+std::string FormatMm(double mm) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%.10g", mm);
+  return text;
+}
+
 }  // namespace
 
-CapturePipeline::CapturePipeline(const BoardSpec& board, const CaptureSchedulerOptions& options,
-                                 std::mutex& mu, std::condition_variable& changed,
-                                 StateStore* store, WriteQueue* writes, EventQueue* events,
-                                 Host* host)
-    : board_(board),
+CapturePipeline::CapturePipeline(const BoardSpec& board,
+                                 const std::optional<CharucoBoardSpec>& charuco,
+                                 const CaptureSchedulerOptions& options, std::mutex& mu,
+                                 std::condition_variable& changed, StateStore* store,
+                                 WriteQueue* writes, EventQueue* events, Host* host)
+    : board_(charuco ? charuco->ChessboardEquivalent() : board),
+      charuco_(charuco),
       options_(options),
       mu_(mu),
       changed_(changed),
@@ -36,6 +45,27 @@ CapturePipeline::CapturePipeline(const BoardSpec& board, const CaptureSchedulerO
       host_(host) {}
 
 CapturePipeline::~CapturePipeline() { writes_->Drain(); }
+
+std::string CapturePipeline::SessionTargetMismatch(const CaptureScheduler& session) const {
+  auto describe = [](const BoardSpec& b, const std::optional<CharucoBoardSpec>& c) {
+    if (c) return c->Describe();
+    return "chessboard " + std::to_string(b.cols) + "x" + std::to_string(b.rows) +
+           " inner corners of " + FormatMm(b.square_mm) + " mm";
+  };
+  const BoardSpec& b = session.board();
+  const std::optional<CharucoBoardSpec>& c = session.charuco();
+  bool same = c.has_value() == charuco_.has_value();
+  if (same && c) {
+    same = c->squares_x == charuco_->squares_x && c->squares_y == charuco_->squares_y &&
+           c->square_mm == charuco_->square_mm && c->marker_mm == charuco_->marker_mm &&
+           c->dictionary == charuco_->dictionary;
+  } else if (same) {
+    same = b.cols == board_.cols && b.rows == board_.rows && b.square_mm == board_.square_mm;
+  }
+  if (same) return "";
+  return "the session is of the " + describe(b, c) + ", the configuration's board is the " +
+         describe(board_, charuco_);
+}
 
 void CapturePipeline::RestoreLocked(CaptureScheduler scheduler) {
   scheduler_.emplace(std::move(scheduler));
@@ -281,9 +311,13 @@ std::string CapturePipeline::Process(const Frame& frame) {
                              .count();
   const bool live = live_ != nullptr && live_->Wanted(now_ns);
   Use use;
+  // The ChArUco detector's fewest corners: the session's scheduler's (a restored one keeps its
+  // own), so that no view it could take is refused before it sees it.
+  CharucoDetectorOptions charuco_options;
   {
     std::lock_guard lock(mu_);
     use = host_->FrameUseLocked();
+    if (scheduler_ && charuco_) charuco_options.min_corners = scheduler_->min_corners();
   }
   if (use == Use::kNone) {
     prefilter_.Reset();
@@ -334,6 +368,10 @@ std::string CapturePipeline::Process(const Frame& frame) {
   if (reused) {
     detection = reference_->detection;
     reference_->last_timestamp_s = cf.timestamp_s;
+  } else if (!moving && charuco_) {
+    // Every corner DetectCharuco gives is fitted: no located-only stage to skip, and the
+    // chessboard's refiner has nothing to do (NeedsRefinement is always true for ChArUco).
+    detection = BoardDetectionFromCharuco(DetectCharuco(gray, *charuco_, charuco_options));
   } else if (!moving && use == Use::kCapture) {
     // The X-junction fit (about 60% of a detection) only where the scheduler can use it.
     LocatedBoard located = LocateBoard(gray, board_, DetectorOptions{});
@@ -360,11 +398,7 @@ std::string CapturePipeline::Process(const Frame& frame) {
     info.state = state;
     if (detection.found) {
       info.corners_px = detection.corners_px;
-      const int nx = board_.cols, ny = board_.rows;
-      if (static_cast<int>(detection.corners_px.size()) == nx * ny) {
-        info.outline_px = {detection.corners_px[0], detection.corners_px[nx - 1],
-                           detection.corners_px[nx * ny - 1], detection.corners_px[nx * (ny - 1)]};
-      }
+      info.outline_px = LiveOutline(board_, detection.corners_px, detection.corner_ids);
     }
   };
   std::unique_lock lock(mu_);
@@ -395,7 +429,11 @@ std::string CapturePipeline::Process(const Frame& frame) {
     return "";
   }
   if (!scheduler_) {
-    scheduler_.emplace(board_, size, options_);
+    if (charuco_) {
+      scheduler_.emplace(*charuco_, size, options_);
+    } else {
+      scheduler_.emplace(board_, size, options_);
+    }
     session_size_ = size;
   }
   if (!(session_size_ == size)) {

@@ -2,15 +2,19 @@
 // acquisition thread (daemon/acquisition.h, through the service) with every frame:
 //
 //   CheckFrameImage -> (not wanted: prefilter reset, done) -> gray -> motion prefilter
-//     -> DetectBoard (still frames only; capturing: LocateBoard, then the X-junction fit only
-//     when CaptureScheduler::NeedsRefinement says the frame can be kept) -> verification
+//     -> detection (still frames only). A chessboard: DetectBoard (capturing: LocateBoard, then
+//     the X-junction fit only when CaptureScheduler::NeedsRefinement says the frame can be
+//     kept). A ChArUco board: DetectCharuco and BoardDetectionFromCharuco, whose corners are
+//     always fitted (there is no located-only stage, and the chessboard's refiner never runs
+//     on them), with their ids: views of any part of the board -> verification
 //     (VerificationRunner, through the
 //     Host) or the CaptureScheduler -> pending images -> `view` events -> a kept view's write,
 //     posted to the WriteQueue (daemon/write_queue.h): its PNG, StateStore::SaveSessionImage,
 //     then the session (StateStore::SaveSession), on the queue's thread.
 //
 // It owns the capture session: the scheduler (created at the first frame, which gives its
-// image size, or restored from the state directory), the images of frames the scheduler may
+// image size, or restored from the state directory: a chessboard's, or a ChArUco board's,
+// CaptureScheduler(const CharucoBoardSpec&, ...)), the images of frames the scheduler may
 // still keep, the session-size check and the session-save retry.
 //
 // Locking: all its state is guarded by the SERVICE mutex `mu` given at construction (see
@@ -73,8 +77,11 @@ class CapturePipeline {
     virtual void KeptViewsChangedLocked() = 0;
   };
 
-  // `writes` runs the session's writes; it outlives the pipeline.
-  CapturePipeline(const BoardSpec& board, const CaptureSchedulerOptions& options, std::mutex& mu,
+  // `writes` runs the session's writes; it outlives the pipeline. The target: `board`, and
+  // when `charuco` is set the ChArUco board (whose ChessboardEquivalent() `board` must be, as
+  // Config holds them).
+  CapturePipeline(const BoardSpec& board, const std::optional<CharucoBoardSpec>& charuco,
+                  const CaptureSchedulerOptions& options, std::mutex& mu,
                   std::condition_variable& changed, StateStore* store, WriteQueue* writes,
                   EventQueue* events, Host* host);
   // Waits for the writes still queued (without the service mutex).
@@ -92,8 +99,16 @@ class CapturePipeline {
   // The operator page's live view, offered a frame when it wants one (before Process() runs).
   void SetLiveView(LiveView* live) { live_ = live; }
 
+  // "" when a stored session's scheduler is of this pipeline's target, else why not (naming
+  // both boards): a session of another board must not be resumed (its corners and ids are of
+  // that board). Two ChArUco boards are the same when squares, sizes and dictionary are:
+  // their layouts then describe the same board (the legacy one is valid only where it is the
+  // OpenCV 4.6 one).
+  std::string SessionTargetMismatch(const CaptureScheduler& session) const;
+
   // --- With the service mutex held. ---
-  // A session restored from the state directory (before the first frame).
+  // A session restored from the state directory (before the first frame), of this
+  // pipeline's target (SessionTargetMismatch).
   void RestoreLocked(CaptureScheduler scheduler);
   // start_capture: the frames-since-kept count and the size error start afresh.
   void StartCaptureLocked();
@@ -145,6 +160,7 @@ class CapturePipeline {
 
  private:
   const BoardSpec board_;
+  const std::optional<CharucoBoardSpec> charuco_;
   const CaptureSchedulerOptions options_;
   std::mutex& mu_;
   std::condition_variable& changed_;

@@ -15,6 +15,7 @@
 #include <sstream>
 #include <type_traits>
 
+#include "core/internal/charuco_names.h"
 #include "daemon/http_server.h"
 #include "daemon/state_store.h"
 
@@ -484,7 +485,66 @@ json WriteFields(const T& object) {
   return j;
 }
 
+// The `board` object: a chessboard (type absent or "chessboard") or a ChArUco board (type
+// "charuco"; every key but layout required). An unknown type is one error: which keys belong
+// to the board is then unknown, so nothing else of it is read.
+constexpr const char* kBoardTypes[] = {"chessboard", "charuco"};
+
+void ReadBoard(const json& board, Errors* errors, Config* c) {
+  const Section s(board, "board", errors);
+  std::string type = "chessboard";
+  if (s.Has("type")) {
+    if (!s.String("type", &type)) return;
+    if (type != kBoardTypes[0] && type != kBoardTypes[1]) {
+      s.Check(false, "type", "must be one of chessboard, charuco");
+      return;
+    }
+  }
+  if (type == "chessboard") {
+    s.ReadFields(&c->board, {"type"});
+    return;
+  }
+  CharucoBoardSpec charuco;
+  s.ReadFields(&charuco, {"type"},
+               {"squares_x", "squares_y", "square_mm", "marker_mm", "dictionary"});
+  // The names first, with core's check of a file's names (quoted escaped), then every rule of
+  // CharucoBoardSpec::Validate() (its messages name "board.<key>" already) on a key that has
+  // no error yet.
+  std::string field, message;
+  if (s.Has("dictionary") && !errors->Has("board.dictionary") &&
+      !internal::CharucoNamesAreKnown(charuco, &field, &message) && field == "dictionary") {
+    std::string names;
+    for (const ArucoDictionaryInfo& d : ArucoDictionaries()) {
+      names += (names.empty() ? "" : ", ") + std::string(d.name);
+    }
+    errors->Add("board.dictionary", "board.dictionary = " + message + "; one of " + names);
+  }
+  CharucoBoardSpec names_checked = charuco;
+  names_checked.dictionary = "DICT_5X5_1000";  // the layout's check does not hide behind it
+  if (s.Has("layout") && !errors->Has("board.layout") &&
+      !internal::CharucoNamesAreKnown(names_checked, &field, &message) && field == "layout") {
+    errors->Add("board.layout", "board.layout = " + message);
+  }
+  bool valid = true;
+  for (const std::string& e : charuco.Validate()) {
+    valid = false;
+    std::string key = e.substr(0, e.find_first_of(" :"));
+    if (errors->Has(key)) continue;
+    errors->Add(key, e);
+  }
+  for (const char* key : {"squares_x", "squares_y", "square_mm", "marker_mm", "dictionary"}) {
+    if (errors->Has(std::string("board.") + key)) valid = false;
+  }
+  if (!valid) return;
+  c->charuco = charuco;
+  c->board = charuco.ChessboardEquivalent();
+}
+
 }  // namespace
+
+const char* BoardTypeName(const Config& config) {
+  return config.charuco ? kBoardTypes[1] : kBoardTypes[0];
+}
 
 const char* CameraSourceName(CameraConfig::Source source) {
   return internal::NameOf(kCameraSourceNames, source, "replay");
@@ -642,10 +702,8 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
     }
   }
 
-  if (const json* board = top.Object("board")) {
-    Section(*board, "board", &errors).ReadFields(&c.board);
-  }
-  AddValidateErrors(c.board.Validate(), "board.", "board.", {}, root, &errors);
+  if (const json* board = top.Object("board")) ReadBoard(*board, &errors, &c);
+  if (!c.charuco) AddValidateErrors(c.board.Validate(), "board.", "board.", {}, root, &errors);
 
   if (const json* capture = top.Object("capture")) {
     c.capture = *capture;
@@ -940,6 +998,13 @@ int ConfigExitStatus(const std::vector<std::string>& errors) {
   return errors.empty() ? 0 : kExitConfigError;
 }
 
+// The config's form of a ChArUco board: its type and every key.
+static json CharucoBoardJson(const CharucoBoardSpec& charuco) {
+  json j = WriteFields(charuco);
+  j["type"] = "charuco";
+  return j;
+}
+
 json ConfigToJson(const Config& c) {
   json camera;
   if (c.camera.source == CameraConfig::Source::kAravis) {
@@ -954,7 +1019,7 @@ json ConfigToJson(const Config& c) {
   }
   camera["source"] = CameraSourceName(c.camera.source);
   json out = {{"camera", camera},
-              {"board", WriteFields(c.board)},
+              {"board", c.charuco ? CharucoBoardJson(*c.charuco) : WriteFields(c.board)},
               {"capture", c.capture},
               {"calibration", WriteFields(c.calibration)},
               {"control", WriteFields(c.control)},

@@ -23,6 +23,7 @@
 #pragma once
 
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -31,6 +32,7 @@
 #include "core/board.h"
 #include "core/calibration.h"
 #include "core/capture_scheduler.h"
+#include "core/charuco_board.h"
 #include "core/internal/enum_names.h"
 #include "core/internal/fields.h"
 #include "drivers/aravis_options.h"
@@ -165,7 +167,15 @@ CALIBD_FIELDS(MqttConfig, host, port, client_id, topic_prefix, username, passwor
 
 struct Config {
   CameraConfig camera;
+  // The calibration target, the config's `board`: a chessboard (`type` absent, the default, or
+  // "chessboard": cols, rows, square_mm, each optional with BoardSpec's defaults) or a ChArUco
+  // board (`type` "charuco": squares_x, squares_y, square_mm, marker_mm and dictionary, all
+  // required, and layout, default "opencv_4.6"; checked by CharucoBoardSpec::Validate()).
+  // `board` is the chessboard, or the ChArUco board's ChessboardEquivalent() (the grid of its
+  // corners, which the scheduler's coverage and the calibration use); `charuco` is set only
+  // for a ChArUco board.
   BoardSpec board;
+  std::optional<CharucoBoardSpec> charuco;
   // The capture scheduler's options as written (an object; empty when absent), for
   // ConfigToJson.
   nlohmann::json capture = nlohmann::json::object();
@@ -193,6 +203,9 @@ struct ConfigLoadResult {
   std::vector<std::string> errors;
   bool ok() const { return errors.empty(); }
 };
+
+// "chessboard" or "charuco": the config's board.type.
+const char* BoardTypeName(const Config& config);
 
 // Reads and checks the file. An unreadable file is one error naming the path and the system
 // error, and so is anything but a regular file (a FIFO is refused, not waited on) and a file

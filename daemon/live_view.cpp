@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
 
 #include <nlohmann/json.hpp>
+#include <opencv2/calib3d.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -46,6 +48,62 @@ json Scaled(const Eigen::Vector2d& p, double s) {
 }
 
 }  // namespace
+
+std::vector<Eigen::Vector2d> LiveOutline(const BoardSpec& board,
+                                         const std::vector<Eigen::Vector2d>& corners_px,
+                                         const std::vector<int>& corner_ids) {
+  const int nx = board.cols, ny = board.rows;
+  if (nx < 1 || ny < 1) return {};
+  if (corner_ids.empty()) {
+    if (static_cast<int>(corners_px.size()) != nx * ny) return {};
+    return {corners_px[0], corners_px[nx - 1], corners_px[nx * ny - 1], corners_px[nx * (ny - 1)]};
+  }
+  if (corner_ids.size() != corners_px.size() || corner_ids.size() < 4) return {};
+  int col0 = nx, col1 = -1, row0 = ny, row1 = -1;
+  std::map<int, Eigen::Vector2d> by_id;
+  std::vector<cv::Point2d> grid, pixels;
+  for (size_t k = 0; k < corner_ids.size(); ++k) {
+    const int id = corner_ids[k];
+    if (id < 0 || id >= nx * ny || !corners_px[k].allFinite()) return {};
+    const int col = id % nx, row = id / nx;
+    col0 = std::min(col0, col);
+    col1 = std::max(col1, col);
+    row0 = std::min(row0, row);
+    row1 = std::max(row1, row);
+    by_id[id] = corners_px[k];
+    grid.emplace_back(col, row);
+    pixels.emplace_back(corners_px[k].x(), corners_px[k].y());
+  }
+  if (col0 == col1 || row0 == row1) return {};
+  const int ids[4] = {row0 * nx + col0, row0 * nx + col1, row1 * nx + col1, row1 * nx + col0};
+  std::vector<Eigen::Vector2d> outline;
+  bool all_seen = true;
+  for (const int id : ids) all_seen = all_seen && by_id.count(id) > 0;
+  if (all_seen) {
+    for (const int id : ids) outline.push_back(by_id[id]);
+    return outline;
+  }
+  // Least squares over every corner seen (method 0): no outliers to fear, the detector fitted
+  // each corner.
+  cv::Mat h;
+  try {
+    h = cv::findHomography(grid, pixels, 0);
+  } catch (const cv::Exception&) {
+    return {};  // degenerate points: no outline, the corners are drawn all the same
+  }
+  if (h.empty()) return {};
+  std::vector<cv::Point2d> rect = {{double(col0), double(row0)},
+                                   {double(col1), double(row0)},
+                                   {double(col1), double(row1)},
+                                   {double(col0), double(row1)}};
+  std::vector<cv::Point2d> mapped;
+  cv::perspectiveTransform(rect, mapped, h);
+  for (const cv::Point2d& p : mapped) {
+    if (!std::isfinite(p.x) || !std::isfinite(p.y)) return {};
+    outline.emplace_back(p.x, p.y);
+  }
+  return outline;
+}
 
 bool LiveView::Wanted(int64_t now_ns) const {
   std::lock_guard<std::mutex> lock(mu_);

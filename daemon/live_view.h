@@ -23,6 +23,8 @@
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
 
+#include "core/board.h"
+
 namespace calibd {
 
 struct LiveFrameInfo {
@@ -32,7 +34,8 @@ struct LiveFrameInfo {
   // "not capturing", "verifying".
   std::string state;
   std::vector<Eigen::Vector2d> corners_px;  // the detected corners, full-image pixels
-  std::vector<Eigen::Vector2d> outline_px;  // the board's outer inner-corners, 4, in order
+  // The outline of what was seen of the board (LiveOutline), 4 points in order; empty when none.
+  std::vector<Eigen::Vector2d> outline_px;
   struct Region {
     double u0 = 0, v0 = 0, u1 = 0, v1 = 0;  // px, full image
     std::string name;
@@ -45,6 +48,19 @@ struct LiveFrameInfo {
   std::string next_text;
   int kept = 0, target = 0;
 };
+
+// The outline the page draws around a detection: its outer inner-corners, 4, in order (top-left,
+// top-right, bottom-right, bottom-left of the board grid). `corner_ids` empty: `corners_px` is
+// every corner of `board` in canonical order (a chessboard; another count gives no outline).
+// Otherwise corners_px[k] is corner corner_ids[k] (a ChArUco view of part of the board): the
+// outline is the rectangle of grid corners spanned by the ids seen (columns and rows from the
+// smallest to the largest seen), its corners taken from the detection when it holds them and
+// placed by the homography of the corners seen otherwise (at least 4, not on one line). Empty
+// when the ids do not fit the board (a count that differs, an id out of range) or the corners
+// seen span a single row or column.
+std::vector<Eigen::Vector2d> LiveOutline(const BoardSpec& board,
+                                         const std::vector<Eigen::Vector2d>& corners_px,
+                                         const std::vector<int>& corner_ids);
 
 class LiveView {
  public:

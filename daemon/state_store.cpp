@@ -1013,6 +1013,25 @@ bool StateStore::ClearSession(std::string* error) {
   return FsyncDir(dir_, error);
 }
 
+bool StateStore::SetSessionAside(const std::string& suffix, std::vector<std::string>* moved,
+                                 std::string* error) {
+  moved->clear();
+  error->clear();
+  for (const std::string& path : {SessionImagesPath(), SessionPath()}) {
+    struct stat st;
+    if (::lstat(path.c_str(), &st) != 0) {
+      if (errno == ENOENT) continue;
+      *error = SysError("cannot inspect", path);
+      return false;
+    }
+    const std::string aside = SetAside(path, suffix, error);
+    if (aside.empty()) return false;
+    moved->push_back(aside);
+    if (!error->empty()) return false;  // moved, but its folder's fsync failed
+  }
+  return true;
+}
+
 std::string StateStore::SessionImagesPath() const { return Join(dir_, kSessionImagesFolder); }
 
 bool StateStore::SaveSessionImage(const std::string& name, const std::string& bytes,

@@ -27,6 +27,9 @@
 //   session.json.corrupt-<stamp>  a state file that could not be used (not JSON, not of its
 //                                 kind, or over its size limit), set aside by its Load...()
 //                                 (or, for the index, by Open), never deleted
+//   session.json.other-board-<stamp>, session_images.other-board-<stamp>
+//                                 a valid session of another board than the configuration's,
+//                                 set aside by the daemon at start (SetSessionAside)
 // Readers (calibctl, exporters, other processes) use DIR/active/calibration.json and
 // DIR/active/calibration.yaml. The two change together, because `active` is switched by one
 // rename(); a reader that needs the pair from the same activation while the daemon may
@@ -217,6 +220,13 @@ class StateStore {
   bool SaveSession(const nlohmann::json& session, std::string* error);
   std::optional<nlohmann::json> LoadSession(std::string* error);
   bool ClearSession(std::string* error);  // the session images too
+  // Moves the session and its images aside, never deleted: session_images/ to
+  // "session_images<suffix><UTC stamp>" first, then session.json to "session.json<suffix><UTC
+  // stamp>" (a crash in between leaves a session whose images are missing, which the next
+  // start sets aside the same way). For a session the daemon must not resume although it is
+  // valid (another board's). The paths moved to in *moved; false with *error.
+  bool SetSessionAside(const std::string& suffix, std::vector<std::string>* moved,
+                       std::string* error);
   // A kept view's image (encoded bytes, e.g. PNG) as DIR/session_images/<name>, atomically.
   // `name` is a plain file name ([A-Za-z0-9._-], not starting with '.'); anything else is
   // refused with an error naming it. Save the image before the session that refers to it.

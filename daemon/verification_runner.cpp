@@ -67,7 +67,11 @@ bool VerificationRunner::FeedLocked(bool requested,
           UtcNowIso()));
       return true;
     }
-    scheduler_.emplace(options_.board, size, options_.capture);
+    if (options_.charuco) {
+      scheduler_.emplace(*options_.charuco, size, options_.capture);
+    } else {
+      scheduler_.emplace(options_.board, size, options_.capture);
+    }
   }
   const FrameDecision d =
       moving ? scheduler_->FeedMoving(frame) : scheduler_->Feed(frame, detection);

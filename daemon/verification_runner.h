@@ -36,7 +36,10 @@ class StateStore;
 class VerificationRunner {
  public:
   struct Options {
+    // The board the fresh views show: a chessboard, or (charuco set; `board` its
+    // ChessboardEquivalent()) a ChArUco board, whose fresh views may show any part of it.
     BoardSpec board;
+    std::optional<CharucoBoardSpec> charuco;
     CaptureSchedulerOptions capture;
     int views = 5;         // VerifyConfig::views: fresh views per verification
     double every_s = 0.0;  // VerifyConfig::every_s: period of the daemon's own, 0 = never

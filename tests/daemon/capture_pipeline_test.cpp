@@ -5,7 +5,9 @@
 // size comes; reset drops the session but not the daemon's totals; every frame is timed.
 #include "daemon/capture_pipeline.h"
 
+#include <chrono>
 #include <condition_variable>
+#include <cstdio>
 #include <filesystem>
 #include <future>
 #include <map>
@@ -31,10 +33,12 @@ class StubHost : public CapturePipeline::Host {
   CapturePipeline::Use use = CapturePipeline::Use::kNone;
   int verification_frames = 0;
   int kept_changes = 0;
+  BoardDetection last_verification_detection;
   CapturePipeline::Use FrameUseLocked() override { return use; }
   void FeedVerificationLocked(const CaptureFrame&, const ImageSize&, bool,
-                              const BoardDetection&) override {
+                              const BoardDetection& detection) override {
     ++verification_frames;
+    last_verification_detection = detection;
   }
   void KeptViewsChangedLocked() override { ++kept_changes; }
 };
@@ -57,14 +61,15 @@ class CapturePipelineTest : public ::testing::Test {
     store_ = std::make_unique<StateStore>(std::move(*store));
     writes_ = std::make_unique<WriteQueue>();
     pipeline_ =
-        std::make_unique<CapturePipeline>(BoardSpec{}, CaptureSchedulerOptions{}, mu_, changed_,
-                                          store_.get(), writes_.get(), &events_, &host_);
+        std::make_unique<CapturePipeline>(BoardSpec{}, charuco_, CaptureSchedulerOptions{}, mu_,
+                                          changed_, store_.get(), writes_.get(), &events_, &host_);
   }
   CaptureSnapshot Snapshot() {
     std::lock_guard lock(mu_);
     return pipeline_->SnapshotLocked();
   }
 
+  std::optional<CharucoBoardSpec> charuco_;  // set by a subclass before SetUp
   calibd::testing::TempDir dir_{"capture-pipeline"};
   std::mutex mu_;
   std::condition_variable changed_;
@@ -345,6 +350,141 @@ TEST_F(CapturePipelineTest, VerificationFramesGoToTheHost) {
   EXPECT_EQ(pipeline_->Process(GrayFrame(1, 320, 240)), "");
   EXPECT_EQ(host_.verification_frames, 1);
   EXPECT_FALSE(Snapshot().guidance);  // the capture session is not touched
+}
+
+// The ChArUco target (issue 16): the board of replay_data/charuco_seed1 (its README).
+CharucoBoardSpec SeedCharuco() {
+  CharucoBoardSpec c;
+  c.squares_x = 12;
+  c.squares_y = 9;
+  c.square_mm = 30.0;
+  c.marker_mm = 22.0;
+  c.dictionary = "DICT_5X5_1000";
+  return c;
+}
+
+cv::Mat CharucoFrame(int index) {
+  char name[32];
+  std::snprintf(name, sizeof name, "frame%06d.png", index);
+  return cv::imread(std::string(CALIBD_SOURCE_DIR) + "/replay_data/charuco_seed1/" + name,
+                    cv::IMREAD_GRAYSCALE);
+}
+
+class CharucoPipelineTest : public CapturePipelineTest {
+ protected:
+  void SetUp() override {
+    charuco_ = SeedCharuco();
+    CapturePipelineTest::SetUp();
+  }
+  // The recording's frames [first, last] at its 20 fps, as frame ids first..last.
+  void Play(int first, int last) {
+    for (int i = first; i <= last; ++i) {
+      Frame f;
+      f.image = CharucoFrame(i);
+      ASSERT_FALSE(f.image.empty()) << i;
+      f.pixel_format = PixelFormat::kMono8;
+      f.frame_id = static_cast<uint64_t>(i);
+      f.host_timestamp_ns = static_cast<int64_t>(i) * 50'000'000;
+      EXPECT_EQ(pipeline_->Process(f), "");
+    }
+  }
+};
+
+// A hold of the board pushed past the image's top-left corner (frames 8-14: 15 of its 88
+// corners in view) is kept as a partial view with its corner ids, detected by DetectCharuco
+// (never the chessboard's located-only stage: nothing is skipped), and the session written
+// carries the ChArUco definition and the ids.
+TEST_F(CharucoPipelineTest, APartialViewIsKeptWithItsCornerIdsAndSavedWithTheBoard) {
+  host_.use = CapturePipeline::Use::kCapture;
+  Play(8, 14);
+  writes_->Drain();
+  CaptureSnapshot s = Snapshot();
+  ASSERT_TRUE(s.guidance);
+  ASSERT_EQ(s.guidance->num_kept, 1) << json(*s.guidance).dump();
+  EXPECT_EQ(s.fits_skipped, 0u);
+  CalibrationData data;
+  {
+    std::lock_guard lock(mu_);
+    data = pipeline_->CalibrationDataLocked();
+  }
+  ASSERT_TRUE(data.charuco.has_value());
+  EXPECT_EQ(data.charuco->dictionary, "DICT_5X5_1000");
+  EXPECT_EQ(data.board.cols, 11);
+  EXPECT_EQ(data.board.rows, 8);
+  ASSERT_EQ(data.views.size(), 1u);
+  const CalibrationView& v = data.views[0];
+  EXPECT_GE(v.corner_ids.size(), 6u);
+  EXPECT_LT(v.corner_ids.size(), 88u) << "a partial view";
+  EXPECT_EQ(v.corner_ids.size(), v.corners_px.size());
+  std::string error;
+  const std::optional<json> session = store_->LoadSession(&error);
+  ASSERT_TRUE(session) << error;
+  EXPECT_EQ((*session)["charuco"]["squares_x"], 12);
+  EXPECT_EQ((*session)["charuco"]["dictionary"], "DICT_5X5_1000");
+  ASSERT_EQ((*session)["views"].size(), 1u);
+  EXPECT_EQ((*session)["views"][0]["corner_ids"].size(), v.corner_ids.size());
+  // Resumable, and only by a pipeline of the same board.
+  std::optional<CaptureScheduler> restored = CaptureScheduler::FromSessionJson(*session, &error);
+  ASSERT_TRUE(restored) << error;
+  EXPECT_EQ(pipeline_->SessionTargetMismatch(*restored), "");
+  CapturePipeline chessboard(BoardSpec{11, 8, 30.0}, std::nullopt, CaptureSchedulerOptions{}, mu_,
+                             changed_, store_.get(), writes_.get(), &events_, &host_);
+  EXPECT_EQ(chessboard.SessionTargetMismatch(*restored),
+            "the session is of the charuco 12x9 squares of 30 mm, markers 22 mm, DICT_5X5_1000 "
+            "(OpenCV 4.6 layout), the configuration's board is the chessboard 11x8 inner "
+            "corners of 30 mm");
+  CharucoBoardSpec other = SeedCharuco();
+  other.dictionary = "DICT_6X6_250";
+  CapturePipeline other_charuco(BoardSpec{}, other, CaptureSchedulerOptions{}, mu_, changed_,
+                                store_.get(), writes_.get(), &events_, &host_);
+  EXPECT_NE(other_charuco.SessionTargetMismatch(*restored).find("DICT_6X6_250"), std::string::npos);
+  // A chessboard session is not this pipeline's either.
+  const CaptureScheduler chess_session(BoardSpec{11, 8, 30.0}, ImageSize{650, 494});
+  EXPECT_NE(pipeline_->SessionTargetMismatch(chess_session).find("session is of the chessboard"),
+            std::string::npos);
+}
+
+// The live view draws the corners found and the outline of the part of the board seen.
+TEST_F(CharucoPipelineTest, TheLiveViewShowsThePartialViewsCorners) {
+  LiveView live;
+  pipeline_->SetLiveView(&live);
+  host_.use = CapturePipeline::Use::kCapture;
+  // Watched from the start (Json marks it) at the steady clock's now: frames are offered.
+  const int64_t now_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                             std::chrono::steady_clock::now().time_since_epoch())
+                             .count();
+  live.Json(now_ns);
+  Play(8, 8);
+  const json j = json::parse(live.Json(now_ns));
+  ASSERT_GT(j["seq"].get<int>(), 0);
+  EXPECT_GE(j["corners"].size(), 6u);
+  EXPECT_LT(j["corners"].size(), 88u);
+  EXPECT_EQ(j["outline"].size(), 4u);
+}
+
+// Verification frames are detected as the ChArUco board, with their ids.
+TEST_F(CharucoPipelineTest, VerificationFramesCarryTheChArUcoDetection) {
+  host_.use = CapturePipeline::Use::kVerify;
+  Play(1, 1);
+  ASSERT_EQ(host_.verification_frames, 1);
+  const BoardDetection& d = host_.last_verification_detection;
+  EXPECT_TRUE(d.found) << d.message;
+  EXPECT_EQ(d.corner_ids.size(), d.corners_px.size());
+  EXPECT_GT(d.corners_px.size(), 80u) << "frame 1: the whole board at the image centre";
+  EXPECT_FALSE(Snapshot().guidance);
+}
+
+// A chessboard in front of a ChArUco daemon is no board (no markers), never a crash.
+TEST_F(CharucoPipelineTest, AChessboardIsNoBoardForAChArUcoPipeline) {
+  host_.use = CapturePipeline::Use::kCapture;
+  const cv::Mat board = BundledView();
+  ASSERT_FALSE(board.empty());
+  uint64_t id = 1;
+  HoldStill(*pipeline_, board, &id, 3);
+  const CaptureSnapshot s = Snapshot();
+  ASSERT_TRUE(s.guidance);
+  EXPECT_EQ(s.guidance->num_kept, 0);
+  EXPECT_EQ(s.guidance->rejected.at("no_board"), 3);
 }
 
 }  // namespace

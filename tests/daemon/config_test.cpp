@@ -15,6 +15,7 @@ namespace calibd {
 namespace {
 
 namespace fs = std::filesystem;
+using ::testing::AllOf;
 using ::testing::ElementsAre;
 using ::testing::HasSubstr;
 using ::testing::IsEmpty;
@@ -461,7 +462,7 @@ TEST(ConfigTest, OnlyARegularFileOfSaneSizeIsRead) {
 }
 
 TEST(ConfigTest, ToJsonParsesBackToTheSameConfig) {
-  for (const char* file : {"manta_g201.json", "replay.json"}) {
+  for (const char* file : {"manta_g201.json", "replay.json", "replay_charuco.json"}) {
     const ConfigLoadResult a = LoadConfig(std::string(CALIBD_SOURCE_DIR "/config/") + file);
     ASSERT_THAT(a.errors, IsEmpty());
     const nlohmann::json j = ConfigToJson(a.config);
@@ -469,6 +470,127 @@ TEST(ConfigTest, ToJsonParsesBackToTheSameConfig) {
     ASSERT_THAT(b.errors, IsEmpty()) << file;
     EXPECT_EQ(ConfigToJson(b.config), j) << file;
   }
+}
+
+// The ChArUco target of issue 16 (`board.type`): every key, each refusal naming its key,
+// the value and the rule; the chessboard stays the default.
+std::vector<std::string> BoardErrors(const std::string& board) {
+  return Errors(ReplayConfig(R"({"source": "replay", "path": "p"})", ", \"board\": " + board));
+}
+constexpr const char* kCharuco12x9 =
+    R"("type": "charuco", "squares_x": 12, "squares_y": 9, "square_mm": 30, "marker_mm": 22)";
+
+TEST(ConfigTest, ShippedReplayCharucoPointsAtTheBundledChArUcoRecording) {
+  const ConfigLoadResult r = LoadConfig(CALIBD_SOURCE_DIR "/config/replay_charuco.json");
+  ASSERT_THAT(r.errors, IsEmpty());
+  const Config& c = r.config;
+  ASSERT_TRUE(c.charuco.has_value());
+  EXPECT_STREQ(BoardTypeName(c), "charuco");
+  EXPECT_EQ(c.charuco->squares_x, 12);
+  EXPECT_EQ(c.charuco->squares_y, 9);
+  EXPECT_EQ(c.charuco->square_mm, 30.0);
+  EXPECT_EQ(c.charuco->marker_mm, 22.0);
+  EXPECT_EQ(c.charuco->dictionary, "DICT_5X5_1000");
+  EXPECT_EQ(c.charuco->layout, "opencv_4.6");
+  EXPECT_TRUE(fs::is_directory(c.camera.replay.path)) << c.camera.replay.path;
+  EXPECT_TRUE(fs::exists(c.camera.replay.path + "/frame000000.png"));
+}
+
+TEST(ConfigTest, CharucoBoardIsReadWithItsChessboardGrid) {
+  const ConfigLoadResult r =
+      ParseConfig(ReplayConfig(R"({"source": "replay", "path": "p"})",
+                               std::string(R"(, "board": {)") + kCharuco12x9 +
+                                   R"(, "dictionary": "DICT_4X4_100", "layout": "legacy"})"),
+                  "t.json", "");
+  ASSERT_THAT(r.errors, IsEmpty());
+  ASSERT_TRUE(r.config.charuco.has_value());
+  EXPECT_EQ(r.config.charuco->dictionary, "DICT_4X4_100");
+  EXPECT_EQ(r.config.charuco->layout, "legacy");  // an odd squares_y: the same board
+  // The corners' grid, which the scheduler's coverage and the calibration use.
+  EXPECT_EQ(r.config.board.cols, 11);
+  EXPECT_EQ(r.config.board.rows, 8);
+  EXPECT_EQ(r.config.board.square_mm, 30.0);
+  // The form it is written in, and read back the same.
+  const nlohmann::json j = ConfigToJson(r.config);
+  EXPECT_EQ(j["board"]["type"], "charuco");
+  EXPECT_EQ(j["board"]["squares_x"], 12);
+  EXPECT_EQ(j["board"]["marker_mm"], 22.0);
+  EXPECT_EQ(j["board"]["layout"], "legacy");
+  const ConfigLoadResult back = ParseConfig(j.dump(), "round-trip", "");
+  ASSERT_THAT(back.errors, IsEmpty());
+  EXPECT_EQ(ConfigToJson(back.config), j);
+}
+
+TEST(ConfigTest, ChessboardStaysTheDefaultAndMayBeNamed) {
+  const ConfigLoadResult absent = ParseConfig(ReplayConfig(), "t.json", "");
+  ASSERT_THAT(absent.errors, IsEmpty());
+  EXPECT_FALSE(absent.config.charuco.has_value());
+  EXPECT_STREQ(BoardTypeName(absent.config), "chessboard");
+  const ConfigLoadResult named =
+      ParseConfig(ReplayConfig(R"({"source": "replay", "path": "p"})",
+                               R"(, "board": {"type": "chessboard", "cols": 9, "rows": 6})"),
+                  "t.json", "");
+  ASSERT_THAT(named.errors, IsEmpty());
+  EXPECT_FALSE(named.config.charuco.has_value());
+  EXPECT_EQ(named.config.board.cols, 9);
+  EXPECT_EQ(named.config.board.rows, 6);
+  // Written as before (no type): a chessboard config's JSON does not change.
+  EXPECT_FALSE(ConfigToJson(named.config)["board"].contains("type"));
+  // A chessboard takes no ChArUco key, and the reverse.
+  EXPECT_THAT(BoardErrors(R"({"type": "chessboard", "squares_x": 12})"),
+              ElementsAre("board.squares_x: unknown key (allowed: type, cols, rows, square_mm)"));
+  EXPECT_THAT(BoardErrors(std::string("{") + kCharuco12x9 +
+                          R"(, "dictionary": "DICT_5X5_1000", "cols": 11})"),
+              ElementsAre("board.cols: unknown key (allowed: type, squares_x, squares_y, "
+                          "square_mm, marker_mm, dictionary, layout)"));
+}
+
+TEST(ConfigTest, CharucoBoardRefusalsNameTheKeyTheValueAndTheRule) {
+  EXPECT_THAT(BoardErrors(R"({"type": "aruco", "squares_x": 12})"),
+              ElementsAre("board.type = \"aruco\": must be one of chessboard, charuco"));
+  EXPECT_THAT(BoardErrors(R"({"type": 3})"),
+              ElementsAre("board.type: expected a string, got number"));
+  // Every key but layout is required: nothing about a printed board is assumed.
+  EXPECT_THAT(
+      BoardErrors(R"({"type": "charuco", "squares_x": 12, "squares_y": 9})"),
+      ElementsAre("board.square_mm: required key missing", "board.marker_mm: required key missing",
+                  "board.dictionary: required key missing"));
+  // An unknown dictionary: named (escaped), with the ones OpenCV 4.6 has.
+  EXPECT_THAT(BoardErrors(std::string("{") + kCharuco12x9 + R"(, "dictionary": "DICT_5X5_9\n"})"),
+              ElementsAre(AllOf(HasSubstr("board.dictionary = 'DICT_5X5_9\\x0a': not one of "
+                                          "OpenCV 4.6's dictionaries; one of DICT_4X4_50, "),
+                                HasSubstr("DICT_APRILTAG_36h11"))));
+  // A marker must fit inside its square.
+  EXPECT_THAT(BoardErrors(R"({"type": "charuco", "squares_x": 12, "squares_y": 9, "square_mm": 30,
+                              "marker_mm": 30, "dictionary": "DICT_5X5_1000"})"),
+              ElementsAre("board.marker_mm = 30: must be < board.square_mm = 30 (a marker sits "
+                          "inside a white square)"));
+  // Too few markers in the dictionary for the board.
+  EXPECT_THAT(BoardErrors(std::string("{") + kCharuco12x9 + R"(, "dictionary": "DICT_4X4_50"})"),
+              ElementsAre(HasSubstr("board.dictionary = DICT_4X4_50 has 50 markers: a 12x9 board "
+                                    "needs 54")));
+  // A layout OpenCV 4.6 cannot read: the legacy layout of an even number of rows.
+  EXPECT_THAT(BoardErrors(R"({"type": "charuco", "squares_x": 12, "squares_y": 8, "square_mm": 30,
+                              "marker_mm": 22, "dictionary": "DICT_5X5_1000", "layout": "legacy"})"),
+              ElementsAre(HasSubstr("board.layout = legacy with board.squares_y = 8 (even): "
+                                    "OpenCV 4.6 does not read")));
+  EXPECT_THAT(BoardErrors(std::string("{") + kCharuco12x9 +
+                          R"(, "dictionary": "DICT_5X5_1000", "layout": "calib.io"})"),
+              ElementsAre("board.layout = 'calib.io': must be \"opencv_4.6\" or \"legacy\""));
+  EXPECT_THAT(BoardErrors(R"({"type": "charuco", "squares_x": 2, "squares_y": 101, "square_mm": -1,
+                              "marker_mm": 22, "dictionary": "DICT_5X5_1000"})"),
+              ElementsAre("board.squares_x = 2: must be in [3, 100]",
+                          "board.squares_y = 101: must be in [3, 100]",
+                          "board.square_mm = -1: must be > 0"));
+  // Wrong types, each once (no range complaint about the default it left in place).
+  EXPECT_THAT(BoardErrors(R"({"type": "charuco", "squares_x": 12.5, "squares_y": "9",
+                              "square_mm": 30, "marker_mm": 22, "dictionary": 5})"),
+              ElementsAre("board.squares_x: expected an integer, got number 12.5",
+                          "board.squares_y: expected an integer, got string",
+                          "board.dictionary: expected a string, got number"));
+  EXPECT_THAT(BoardErrors(R"("charuco")"), ElementsAre("board: expected an object, got string"));
+  // Refused with the rest of the file, exit 78.
+  EXPECT_EQ(ConfigExitStatus(BoardErrors(R"({"type": "charuco"})")), kExitConfigError);
 }
 
 TEST(ConfigTest, HttpIsOffUnlessListenIsGivenAndEveryKeyIsChecked) {

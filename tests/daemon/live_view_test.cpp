@@ -97,5 +97,45 @@ TEST(LiveViewTest, DownscaledWithTheOverlayInTheSmallImagesPixels) {
   EXPECT_EQ(live.Json(3), j.dump());
 }
 
+// The outline around a detection: a chessboard's four outer corners; for a partial view (ids)
+// the rectangle of grid corners the ids span, from the detection where it has them, else
+// through the homography of the corners seen; none for what does not fit the board.
+TEST(LiveOutlineTest, WholeBoardsPartialViewsAndWhatDoesNotFit) {
+  const BoardSpec board{4, 3, 30.0};
+  // Corner (col, row) at pixel (100 + 20 col, 50 + 10 row): an affine grid.
+  auto px = [](int id) { return Eigen::Vector2d(100 + 20 * (id % 4), 50 + 10 * (id / 4)); };
+  std::vector<Eigen::Vector2d> all;
+  for (int id = 0; id < 12; ++id) all.push_back(px(id));
+  std::vector<Eigen::Vector2d> outline = LiveOutline(board, all, {});
+  ASSERT_EQ(outline.size(), 4u);
+  EXPECT_EQ(outline[0], px(0));
+  EXPECT_EQ(outline[1], px(3));
+  EXPECT_EQ(outline[2], px(11));
+  EXPECT_EQ(outline[3], px(8));
+  EXPECT_TRUE(LiveOutline(board, {px(0), px(1)}, {}).empty()) << "a chessboard count differs";
+
+  // Columns 1..3 of rows 0..1 seen, corner (3, 0) missing: the rectangle's corners, that one
+  // placed by the homography (exact on an affine grid).
+  const std::vector<int> ids = {1, 2, 5, 6, 7};
+  std::vector<Eigen::Vector2d> seen;
+  for (int id : ids) seen.push_back(px(id));
+  outline = LiveOutline(board, seen, ids);
+  ASSERT_EQ(outline.size(), 4u);
+  const int expected[4] = {1, 3, 7, 5};
+  for (int k = 0; k < 4; ++k) {
+    EXPECT_NEAR((outline[k] - px(expected[k])).norm(), 0.0, 1e-6) << k;
+  }
+  // One row only, too few, an id off the board, a count that differs: no outline.
+  EXPECT_TRUE(LiveOutline(board, {px(0), px(1), px(2), px(3)}, {0, 1, 2, 3}).empty());
+  EXPECT_TRUE(LiveOutline(board, {px(0), px(1), px(5)}, {0, 1, 5}).empty());
+  EXPECT_TRUE(LiveOutline(board, {px(0), px(1), px(5), px(6)}, {0, 1, 5, 12}).empty());
+  EXPECT_TRUE(LiveOutline(board, {px(0), px(1), px(5)}, {0, 1, 5, 6}).empty());
+  // Corners on one line of the image (a degenerate homography): none, never a throw.
+  const std::vector<Eigen::Vector2d> line = {{0, 0}, {1, 1}, {2, 2}, {3, 3}, {4, 4}};
+  EXPECT_NO_THROW(LiveOutline(board, line, {1, 2, 5, 6, 7}));
+  const Eigen::Vector2d nan(std::nan(""), 0);
+  EXPECT_TRUE(LiveOutline(board, {px(1), px(2), nan, px(6), px(7)}, ids).empty());
+}
+
 }  // namespace
 }  // namespace calibd
