@@ -20,6 +20,7 @@ calibd_add_tests(LABEL integration TIMEOUT 900 LIBS ${libs} PkgConfig::SYSTEMD T
   calibration_service_requests_test
   calibration_service_state_test
   control_server_test
+  daemon_charuco_e2e_test
   daemon_e2e_test
   http_request_corpus_test
   http_server_test

@@ -24,6 +24,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "core/board_detector.h"
+#include "tests/daemon/daemon_events.h"
 #include "tests/daemon/daemon_harness.h"
 #include "tests/support/http_client.h"
 
@@ -35,29 +36,10 @@ using testing::Call;
 using testing::DaemonProcess;
 using testing::ExitCode;
 using testing::TempDir;
+using testing::WaitForEvent;
 using testing::WaitForStatus;
 using namespace std::chrono_literals;
 namespace fs = std::filesystem;
-
-// Reads events until one satisfies pred (returned) or the timeout passes (null). Every event
-// read is appended to *seen.
-template <typename Pred>
-json WaitForEvent(ControlClient& client, Pred pred, std::chrono::milliseconds timeout,
-                  std::vector<json>* seen) {
-  const auto deadline = std::chrono::steady_clock::now() + timeout;
-  while (std::chrono::steady_clock::now() < deadline) {
-    json event;
-    std::string error;
-    if (client.NextEvent(&event, 200ms, &error)) {
-      seen->push_back(event);
-      if (pred(event)) return event;
-    } else if (!error.empty()) {
-      ADD_FAILURE() << "event stream: " << error;
-      return nullptr;
-    }
-  }
-  return nullptr;
-}
 
 TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
   TempDir dir("e2e");
