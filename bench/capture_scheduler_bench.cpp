@@ -21,12 +21,26 @@
 //    frame costs the detector).
 //  - BM_PrefilterOnly: the motion prefilter per frame.
 //  - BM_SchedulerFeedOnly: the scheduler's own cost for the whole sequence's detections.
+//  - ChArUco (issue 16) side by side with the chessboard in the same run, Arg 0 = the
+//    chessboard sequence above, Arg 1 = a ChArUco one: the default 12x9 board (30 mm squares,
+//    22 mm DICT_5X5_1000 markers, the chessboard's 11x8 corners) rendered with the same
+//    options at 9 poses of the partial-view set (PartialCharucoPoses: the image centre, the
+//    four image corners, the middles of the four edges; the board partly out of the image in
+//    all but the first).
+//    BM_TargetPipelinePerFrame: every frame as the daemon processes it
+//    (daemon/capture_pipeline.cpp): the prefilter, then CaptureScheduler::DetectFor (the
+//    chessboard: LocateBoard and the fit only where the scheduler can use it; ChArUco:
+//    DetectCharuco, always fitted) and Feed; the per-frame distribution as above, and over the
+//    frames the prefilter passed (detected_*: the detector's share).
+//    BM_TargetSchedulerFeedOnly: the scheduler alone on the sequence's detections (the
+//    chessboard's DetectBoard, ChArUco's BoardDetectionFromCharuco), per frame.
 //
 //   build-*/bench/capture_scheduler_bench --benchmark_repetitions=3
 //   --benchmark_report_aggregates_only
 #include <time.h>
 
 #include <algorithm>
+#include <functional>
 #include <vector>
 
 #include <benchmark/benchmark.h>
@@ -34,10 +48,29 @@
 
 #include "core/board_detector.h"
 #include "core/capture_scheduler.h"
+#include "tools/render/board_renderer.h"
 #include "tools/render/handheld_sequence.h"
 
 namespace calibd {
 namespace {
+
+// The sequences' options (the chessboard's and the ChArUco one's alike).
+HandheldSequenceOptions BenchSequenceOptions() {
+  HandheldSequenceOptions o;
+  o.num_poses = 6;
+  o.views.seed = 15;
+  o.seed = 15;
+  o.hold_frames = 8;
+  o.move_frames = 12;
+  o.out_of_view_probability = 0.3;
+  o.out_of_view_frames = 4;
+  o.render.supersample = 2;
+  o.render.edge_samples = 55;
+  o.render.num_time_samples = 4;
+  o.tremor_px = 0.15;  // a hand's tremor while holding; one hold in six out of focus
+  o.defocus_probability = 1.0 / 6.0;
+  return o;
+}
 
 struct Sequence {
   BoardSpec board;
@@ -46,19 +79,7 @@ struct Sequence {
   std::vector<HandheldFrameTruth> truth;
   Sequence() {
     cv::setNumThreads(1);
-    HandheldSequenceOptions o;
-    o.num_poses = 6;
-    o.views.seed = 15;
-    o.seed = 15;
-    o.hold_frames = 8;
-    o.move_frames = 12;
-    o.out_of_view_probability = 0.3;
-    o.out_of_view_frames = 4;
-    o.render.supersample = 2;
-    o.render.edge_samples = 55;
-    o.render.num_time_samples = 4;
-    o.tremor_px = 0.15;  // a hand's tremor while holding; one hold in six out of focus
-    o.defocus_probability = 1.0 / 6.0;
+    const HandheldSequenceOptions o = BenchSequenceOptions();
     HandheldSequence seq(MantaG201Camera(), size, board, o);
     cv::setNumThreads(-1);  // render with every core, measure with one
     for (int i = 0; i < seq.NumFrames(); ++i) frames.push_back(seq.Render(i));
@@ -70,6 +91,46 @@ struct Sequence {
 const Sequence& GetSequence() {
   static const Sequence s;
   return s;
+}
+
+// The ChArUco counterpart: the same rendering, tremor, defocus and moves, the board of 12x9
+// squares pushed past the image's corners and edges.
+struct CharucoSequence {
+  CharucoBoardSpec charuco;
+  BoardSpec board = charuco.ChessboardEquivalent();
+  ImageSize size = MantaG201ImageSize();
+  std::vector<cv::Mat> frames;
+  CharucoSequence() {
+    HandheldSequenceOptions o = BenchSequenceOptions();
+    o.charuco = charuco;
+    const std::vector<Pose> set = PartialCharucoPoses(MantaG201Camera(), size, charuco);
+    for (int k : {0, 5, 6, 7, 8, 1, 2, 3, 4}) o.poses.push_back(set.at(k));
+    o.num_poses = static_cast<int>(o.poses.size());
+    HandheldSequence seq(MantaG201Camera(), size, board, o);
+    cv::setNumThreads(-1);
+    for (int i = 0; i < seq.NumFrames(); ++i) frames.push_back(seq.Render(i));
+    cv::setNumThreads(1);
+  }
+};
+
+const CharucoSequence& GetCharucoSequence() {
+  static const CharucoSequence s;
+  return s;
+}
+
+// The frames, a fresh scheduler and the target's name of range(0): 0 the chessboard, 1 ChArUco.
+struct Target {
+  const std::vector<cv::Mat>* frames;
+  const char* name;
+  std::function<CaptureScheduler()> scheduler;
+};
+Target TargetOf(int64_t which) {
+  if (which == 0) {
+    const Sequence& s = GetSequence();
+    return {&s.frames, "chessboard", [&s] { return CaptureScheduler(s.board, s.size); }};
+  }
+  const CharucoSequence& s = GetCharucoSequence();
+  return {&s.frames, "charuco", [&s] { return CaptureScheduler(s.charuco, s.size); }};
 }
 
 // This thread's CPU time, ms: the cost on one core, whatever else the machine runs.
@@ -88,12 +149,15 @@ double Quantile(std::vector<double> v, double q) {
 // Without a prefilter (nullptr) every frame is detected. `fit_when_needed`: as the daemon
 // does, LocateBoard, then the X-junction fit only when the scheduler can use it (counted in
 // *fits); otherwise DetectBoard on every frame detected.
+// *detected (when given): whether the frame was detected (the prefilter passed it).
 double Process(const cv::Mat& image, uint64_t id, double t, MotionPrefilter* prefilter,
                CaptureScheduler* scheduler, const BoardSpec& board, bool fit_when_needed = false,
-               int* fits = nullptr) {
+               int* fits = nullptr, bool* detected = nullptr) {
   const double start = ThreadCpuMs();
   const CaptureFrame frame{id, t, ""};
-  if (prefilter && prefilter->Changed(image)) {
+  const bool moving = prefilter && prefilter->Changed(image);
+  if (detected) *detected = !moving;
+  if (moving) {
     scheduler->FeedMoving(frame);
   } else if (!fit_when_needed) {
     const BoardDetection d = DetectBoard(image, board);
@@ -258,6 +322,66 @@ void BM_SchedulerFeedOnly(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations() * static_cast<int64_t>(detections.size()));
 }
 BENCHMARK(BM_SchedulerFeedOnly)->Unit(benchmark::kMicrosecond);
+
+void BM_TargetPipelinePerFrame(benchmark::State& state) {
+  const Target t = TargetOf(state.range(0));
+  cv::setNumThreads(1);
+  std::vector<double> ms, detected_ms;
+  size_t kept = 0, partial = 0;
+  for (auto _ : state) {
+    MotionPrefilter prefilter;
+    CaptureScheduler scheduler = t.scheduler();
+    for (size_t i = 0; i < t.frames->size(); ++i) {
+      bool detected = false;
+      ms.push_back(Process((*t.frames)[i], i, i / 30.0, &prefilter, &scheduler, scheduler.board(),
+                           /*fit_when_needed=*/true, nullptr, &detected));
+      if (detected) detected_ms.push_back(ms.back());
+    }
+    kept = scheduler.kept().size();
+    partial = 0;
+    for (const auto& v : scheduler.kept()) {
+      partial += !v.corner_ids.empty() &&
+                 v.corner_ids.size() < static_cast<size_t>(scheduler.board().NumCorners());
+    }
+  }
+  Distribution(state, ms);
+  // The frames the prefilter passed (still, or a slow move): the detector's share.
+  double detected_sum = 0;
+  for (double m : detected_ms) detected_sum += m;
+  state.counters["detected_frac"] = static_cast<double>(detected_ms.size()) / ms.size();
+  state.counters["detected_mean_ms"] = detected_sum / detected_ms.size();
+  state.counters["detected_p99_ms"] = Quantile(detected_ms, 0.99);
+  state.SetLabel(t.name);
+  state.counters["frames"] = static_cast<double>(t.frames->size());
+  state.counters["kept"] = static_cast<double>(kept);
+  state.counters["partial"] = static_cast<double>(partial);
+  state.SetItemsProcessed(static_cast<int64_t>(ms.size()));
+}
+BENCHMARK(BM_TargetPipelinePerFrame)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->Iterations(1);
+
+void BM_TargetSchedulerFeedOnly(benchmark::State& state) {
+  const Target t = TargetOf(state.range(0));
+  cv::setNumThreads(1);
+  std::vector<BoardDetection> detections;
+  {
+    const CaptureScheduler s = t.scheduler();
+    for (size_t i = 0; i < t.frames->size(); ++i) {
+      // The detection the daemon feeds: the fitted one (DetectFor's chessboard path may stop
+      // at LocateBoard, which depends on what was kept before).
+      detections.push_back(s.charuco() ? s.DetectFor({i, i / 30.0, ""}, (*t.frames)[i])
+                                       : DetectBoard((*t.frames)[i], s.board()));
+    }
+  }
+  for (auto _ : state) {
+    CaptureScheduler scheduler = t.scheduler();
+    for (size_t i = 0; i < detections.size(); ++i) {
+      benchmark::DoNotOptimize(scheduler.Feed({i, i / 30.0, ""}, detections[i]));
+    }
+  }
+  state.SetLabel(t.name);
+  state.SetItemsProcessed(state.iterations() * static_cast<int64_t>(detections.size()));
+}
+BENCHMARK(BM_TargetSchedulerFeedOnly)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond);
 
 }  // namespace
 }  // namespace calibd
