@@ -247,6 +247,44 @@ TEST_F(StateStoreTest, SessionImagesAreWrittenAtomicallyAndClearedWithTheSession
   EXPECT_FALSE(fs::exists(reopened.SessionPath()));
 }
 
+// A valid session the daemon must not resume (another board's) is moved aside whole, images
+// first, never deleted; a second one the same second gets its own names; none is no error.
+TEST_F(StateStoreTest, ASessionSetAsideKeepsItAndItsImagesUnderNewNames) {
+  FakeClock clock{Utc(2026, 12, 25, 0, 30, 0, 0)};
+  std::string error;
+  std::optional<StateStore> opened = StateStore::Open(dir_, clock.Options(), &error);
+  ASSERT_TRUE(opened) << error;
+  StateStore& store = *opened;
+  std::vector<std::string> moved = {"stale"};
+  ASSERT_TRUE(store.SetSessionAside(".other-board-", &moved, &error)) << error;
+  EXPECT_THAT(moved, IsEmpty()) << "nothing to move";
+  const json session = Session(1);
+  ASSERT_TRUE(store.SaveSessionImage("frame3.png", "png bytes", &error)) << error;
+  ASSERT_TRUE(store.SaveSession(session, &error)) << error;
+  ASSERT_TRUE(store.SetSessionAside(".other-board-", &moved, &error)) << error;
+  ASSERT_EQ(moved.size(), 2u);
+  EXPECT_EQ(moved[0], dir_ + "/session_images.other-board-20261225T003000.000Z");
+  EXPECT_EQ(moved[1], dir_ + "/session.json.other-board-20261225T003000.000Z");
+  EXPECT_EQ(ReadAll(moved[0] + "/frame3.png"), "png bytes");
+  EXPECT_EQ(json::parse(ReadAll(moved[1])), session);
+  EXPECT_FALSE(fs::exists(store.SessionPath()));
+  EXPECT_FALSE(fs::exists(store.SessionImagesPath()));
+  EXPECT_EQ(store.LoadSession(&error), std::nullopt);
+  EXPECT_EQ(error, "");
+  // Another at the same instant: a free name, the first left as it was.
+  ASSERT_TRUE(store.SaveSession(session, &error)) << error;
+  ASSERT_TRUE(store.SetSessionAside(".other-board-", &moved, &error)) << error;
+  ASSERT_EQ(moved.size(), 1u);
+  EXPECT_EQ(moved[0], dir_ + "/session.json.other-board-20261225T003000.000Z-1");
+  EXPECT_TRUE(fs::exists(dir_ + "/session.json.other-board-20261225T003000.000Z"));
+  // Set aside, they stay: a reopened store neither removes nor reads them.
+  { StateStore closed = std::move(store); }
+  StateStore reopened = OpenOrDie();
+  EXPECT_TRUE(fs::exists(dir_ + "/session_images.other-board-20261225T003000.000Z/frame3.png"));
+  EXPECT_EQ(reopened.LoadSession(&error), std::nullopt);
+  EXPECT_EQ(error, "");
+}
+
 TEST_F(StateStoreTest, ActivationKeepsTheViewsImagesAfterTheSessionIsCleared) {
   StateStore store = OpenOrDie();
   std::string error;
