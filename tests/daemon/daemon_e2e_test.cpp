@@ -886,14 +886,15 @@ TEST(DaemonE2E, OperatorPageInChromiumShowsTheCaptureAndItsButtonsNeedTheToken) 
   EXPECT_EQ(r[1], false) << "with the token the buttons are enabled";
   EXPECT_EQ(r[3], "Start capture: done");
   EXPECT_EQ(r[6], 403) << "an action without the token";
-  // The views bar moves with the views kept (10 wanted: k views fill 10k %).
+  // The views bar moves with the views kept (10 wanted: k views fill 10k %, full at 10 and
+  // more: a loaded machine may keep more than 10 before the page is read).
   int k1 = 0, k2 = 0;
   double w1 = 0, w2 = 0;
   ASSERT_EQ(std::sscanf(r[4].get<std::string>().c_str(), "%d %lf%%", &k1, &w1), 2) << r[4];
   ASSERT_EQ(std::sscanf(r[7].get<std::string>().c_str(), "%d %lf%%", &k2, &w2), 2) << r[7];
   EXPECT_GT(k2, k1);
-  EXPECT_NEAR(w1, 10.0 * k1, 1e-6);
-  EXPECT_NEAR(w2, 10.0 * k2, 1e-6);
+  EXPECT_NEAR(w1, std::min(100.0, 10.0 * k1), 1e-6);
+  EXPECT_NEAR(w2, std::min(100.0, 10.0 * k2), 1e-6);
   EXPECT_GT(r[8].get<int>(), 0) << "the missing regions are listed";
   ASSERT_TRUE(r[9].is_string()) << "no live frame with the corners and the guidance: " << r[9];
   const json frame = json::parse(r[9].get<std::string>());
