@@ -456,6 +456,9 @@ std::string FormatStatus(const json& status_json) {
         out += Line(i == 0 ? "  missing" : "", (*capture.missing)[i]);
       }
     }
+    // The scheduler's suggestion, as the operator page shows it (a coded target's names the
+    // image corner or edge to push the board past).
+    if (capture.next_pose && !capture.next_pose->empty()) out += Line("  next", *capture.next_pose);
     std::string rejections;
     if (capture.rejected) {
       std::vector<std::string> parts;

@@ -45,7 +45,8 @@ json CannedStatus() {
                  "activations": 1, "verifications": {"ok": 3, "drifted": 0}},
     "capture": {"kept": 12, "target": 20, "coverage": 0.63, "border_coverage": 0.5,
                 "ready": false, "missing": ["cell r0c7 (top-right corner)", "tilt left"],
-                "rejected": {"moving": 40, "blurred": 3, "duplicate": 7}, "frames_seen": 900},
+                "rejected": {"moving": 40, "blurred": 3, "duplicate": 7}, "frames_seen": 900,
+                "next_pose": "push the board past the top-right corner of the image (cell r0c7)"},
     "optimizer": {"method": "hybrid", "phase": "qpso", "iteration": 120, "iterations": 600,
                   "best_fitness": 12.5, "running": true},
     "result": {"rms_px": 0.012, "views": 15, "verdict": "pass", "verdict_reasons": [],
@@ -163,6 +164,8 @@ TEST(CalibctlFormatTest, StatusShowsEverySection) {
   EXPECT_TRUE(Contains(capture, "ready: no")) << capture;
   EXPECT_EQ(LineOf(text, "  missing"), "  missing  cell r0c7 (top-right corner)");
   EXPECT_TRUE(Contains(text, "\n           tilt left\n")) << text;
+  EXPECT_EQ(LineOf(text, "  next"),
+            "  next     push the board past the top-right corner of the image (cell r0c7)");
   const std::string rejected = LineOf(text, "  rejected");
   EXPECT_TRUE(Contains(rejected, "moving 40")) << rejected;
   EXPECT_TRUE(Contains(rejected, "blurred 3")) << rejected;
