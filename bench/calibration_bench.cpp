@@ -59,7 +59,7 @@ void BM_EvaluateProjectPoints(benchmark::State& state) {
   const auto params = Candidate();
   std::vector<cv::Point2f> projected;
   for (auto _ : state) {
-    const CameraIntrinsics c = CameraIntrinsics::FromArray(params.data());
+    const CameraIntrinsics c = CameraIntrinsics::FromArray(LensModel::kOpenCv5, params.data());
     const cv::Mat k(c.CameraMatrix());
     const auto d = c.Distortion();
     const cv::Mat dist(std::vector<double>(d.begin(), d.end()));

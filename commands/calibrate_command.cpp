@@ -2,7 +2,8 @@
 //
 //   calibd calibrate --images DIR --board 11x8 --square-mm 30 --out result.json
 //                    [--method hybrid|qpso|paper|lm] [--particles 50] [--iterations 600]
-//                    [--seed N] [--threads N] [--quiet]
+//                    [--model opencv5|rational|thin_prism|fisheye] [--seed N] [--threads N]
+//                    [--quiet]
 //
 //   calibd calibrate --replay DIR --board 11x8 --square-mm 30 --out result.json [--fps 30] ...
 //
@@ -71,7 +72,11 @@ constexpr const char* kUsage =
     "                        --marker-mm MM --dictionary NAME --out FILE.json\n"
     "       calibd calibrate --replay DIR --target charuco ... --out FILE.json [--fps 30]\n"
     "                        [--method hybrid|qpso|paper|lm] [--particles N] [--iterations N]\n"
+    "                        [--model opencv5|rational|thin_prism|fisheye]\n"
     "                        [--seed N] [--threads N] [--paper-view N] [--quiet]\n"
+    "  --model M        the lens model fitted (default opencv5: k1 k2 p1 p2 k3; rational adds\n"
+    "                   k4 k5 k6, thin_prism also s1..s4, fisheye is cv::fisheye's k1..k4);\n"
+    "                   the paper method fits opencv5 only\n"
     "  --paper-view N   paper method: run QPSO on the N-th usable view only (0-based), as\n"
     "                   the seed paper did; the start still uses every view\n"
     "  --replay DIR     DIR is a recorded stream (frame i at i / fps s): the capture scheduler\n"
@@ -99,7 +104,7 @@ const CommandLineSpec kSpec = {
     kUsage,
     {"--images", "--target", "--board", "--square-mm", "--squares", "--marker-mm", "--dictionary",
      "--out", "--method", "--particles", "--iterations", "--seed", "--threads", "--paper-view",
-     "--replay", "--fps"},
+     "--replay", "--fps", "--model"},
     {"--quiet"},
     {},  // checked below, once --replay is resolved
     /*last_wins=*/true};
@@ -142,6 +147,19 @@ std::optional<std::string> ReadArgs(CommandLine values, Args* args) {
   if (values.Has("--method") &&
       !ParseCalibrationMethod(values.Value("--method"), &args->calibration.method)) {
     return "--method '" + values.Value("--method") + "': must be one of hybrid, qpso, paper, lm";
+  }
+  if (values.Has("--model")) {
+    const auto model = ParseLensModel(values.Value("--model"));
+    if (!model) {
+      return "--model '" + values.Value("--model") +
+             "': must be one of opencv5, rational, thin_prism, fisheye";
+    }
+    args->calibration.model = *model;
+  }
+  if (args->calibration.method == CalibrationMethod::kPaper &&
+      args->calibration.model != LensModel::kOpenCv5) {
+    return std::string("--model ") + LensModelName(args->calibration.model) +
+           ": the paper method fits opencv5 only";
   }
   auto int_option = [&](const char* name, auto* out, long long lo,
                         long long hi) -> std::optional<std::string> {
@@ -395,8 +413,11 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
 
   ThreadPool pool(args.threads);
   if (!args.quiet) {
-    std::printf("\ncalibrating from %zu views (%d corners), method %s\n", data.views.size(),
-                data.NumPoints(), CalibrationMethodName(args.calibration.method));
+    std::printf(
+        "\ncalibrating from %zu views (%d corners), method %s%s%s\n", data.views.size(),
+        data.NumPoints(), CalibrationMethodName(args.calibration.method),
+        args.calibration.model == LensModel::kOpenCv5 ? "" : ", model ",
+        args.calibration.model == LensModel::kOpenCv5 ? "" : LensModelName(args.calibration.model));
     std::printf("%-6s %9s %10s %10s %9s %9s %9s %10s %10s %10s %10s %13s\n", "phase", "iter",
                 "alpha", "beta", "gamma", "u0", "v0", "k1", "k2", "p1", "p2", "f [px^2]");
   }
@@ -474,7 +495,18 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
   std::printf("\n%s\n", result.BriefReport().c_str());
   std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.fx_px, k.fy_px, k.skew_px,
               k.cx_px, k.cy_px);
-  std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
+  if (k.model == LensModel::kOpenCv5) {
+    std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
+  } else {
+    std::printf("model %s, distortion (OpenCV's order):", LensModelName(k.model));
+    for (double d : k.Distortion()) std::printf(" %.6g", d);
+    std::printf("\n");
+    if (result.valid_region.computed) {
+      std::printf("valid region: %.0f%% of the image (model valid out to %.0f px of %.0f px)\n",
+                  100.0 * result.valid_region.valid_fraction,
+                  result.valid_region.monotone_radius_px, result.valid_region.image_radius_px);
+    }
+  }
   PrintAssessment(result);
   std::printf("wrote %s and %s\n", out_json.string().c_str(), out_yaml.string().c_str());
   return result.verdict.pass ? kExitOk : kExitVerdictFail;

@@ -1,8 +1,10 @@
 #include "core/calibration.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <iterator>
 
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
@@ -195,7 +197,7 @@ void RunPaper(const CalibrationData& data, const CalibrationOptions& options,
     return;
   }
   const Params best = to_params(s.best_x.data());
-  result->intrinsics = CameraIntrinsics::FromArray(best.data());
+  result->intrinsics = CameraIntrinsics::FromArray(LensModel::kOpenCv5, best.data());
   result->training_rms_px =
       std::sqrt(evaluator.Sse(best.data()) / std::max(1, evaluator.NumPoints()));
   result->sse_px2 = TotalSse(data, result->intrinsics, poses);
@@ -274,7 +276,7 @@ bool RunQpsoSearch(const CalibrationData& data, const CalibrationOptions& option
   std::vector<Pose> lin_poses = *poses;
   // Re-solves the poses for `p`; true (and lin_poses updated) when that worked.
   auto verify = [&](const Params& p) {
-    const CameraIntrinsics candidate = CameraIntrinsics::FromArray(p.data());
+    const CameraIntrinsics candidate = CameraIntrinsics::FromArray(start.model, p.data());
     std::vector<Pose> trial = lin_poses;
     const LmSummary ps = RefinePoses(data, candidate, pose_lm, &trial);
     if (!ps.usable) return false;
@@ -293,7 +295,7 @@ bool RunQpsoSearch(const CalibrationData& data, const CalibrationOptions& option
           return QpsoCallbackResult::kContinue;
         }
         if (!verify(p)) return QpsoCallbackResult::kContinue;
-        evaluator.Linearize(data, CameraIntrinsics::FromArray(p.data()), lin_poses,
+        evaluator.Linearize(data, CameraIntrinsics::FromArray(start.model, p.data()), lin_poses,
                             ReprojectionEvaluator::Mode::kPosesEliminated);
         return QpsoCallbackResult::kObjectiveChanged;
       },
@@ -322,10 +324,7 @@ bool ParseCalibrationMethod(const std::string& text, CalibrationMethod* method) 
 
 IntrinsicsMask CalibrationOptions::FreeParameters() const {
   if (method == CalibrationMethod::kPaper) return IntrinsicsMask::Paper9();
-  IntrinsicsMask m = IntrinsicsMask::Standard8();
-  m.free[CameraIntrinsics::kSkew] = estimate_skew;
-  m.free[CameraIntrinsics::kK3] = estimate_k3;
-  return m;
+  return IntrinsicsMask::ForModel(model, estimate_skew, estimate_k3);
 }
 
 std::vector<std::string> CalibrationOptions::Validate() const {
@@ -354,9 +353,24 @@ std::vector<std::string> CalibrationOptions::Validate() const {
   c.InRange("paper_box.tangential", paper_box.tangential, 0, 1e9, "must be >= 0");
   c.InRange("fixing.max_relative_std", fixing.max_relative_std, 1e-300, 1e300, "must be > 0");
   for (const auto& name : fixing.candidates) {
-    if (name != "skew" && name != "k3" && name != "p1" && name != "p2") {
-      c.Add("calibration.fixing.candidates: '" + name + "' is not one of skew, k3, p1, p2");
+    static constexpr const char* kFixable[] = {"skew", "k3", "p1", "p2", "k4", "k5",
+                                               "k6",   "s1", "s2", "s3", "s4"};
+    if (std::find(std::begin(kFixable), std::end(kFixable), name) == std::end(kFixable)) {
+      c.Add("calibration.fixing.candidates: '" + name +
+            "' is not one of skew, k3, p1, p2, k4, k5, k6, s1, s2, s3, s4");
     }
+  }
+  if (!ParseLensModel(LensModelName(model))) {
+    c.Add("calibration.model = " + std::to_string(static_cast<int>(model)) + ": must be one of " +
+          internal::NameList(kLensModelNames));
+  } else if (method == CalibrationMethod::kPaper && model != LensModel::kOpenCv5) {
+    c.Add(std::string("calibration.model = ") + LensModelName(model) +
+          ": the paper method fits the seed's opencv5 model only");
+  }
+  if (initial_intrinsics && initial_intrinsics->model != model) {
+    c.Add(std::string("calibration.initial_intrinsics: model ") +
+          LensModelName(initial_intrinsics->model) +
+          " differs from calibration.model = " + LensModelName(model));
   }
   c.Nest("calibration.", outliers.Validate());
   c.Nest("calibration.", gate.Validate());
@@ -461,14 +475,29 @@ CalibrationResult CalibrateImpl(const CalibrationData& data, const CalibrationOp
   } else {
     ZhangOptions zo;
     zo.estimate_skew = options.method != CalibrationMethod::kPaper && options.estimate_skew;
-    const ZhangResult z = ZhangInitialEstimate(data, zo);
+    const ZhangResult z = options.model == LensModel::kFisheye ? FisheyeInitialEstimate(data, zo)
+                                                               : ZhangInitialEstimate(data, zo);
     if (!z.ok) {
       result.termination = CalibrationTermination::kFailed;
       result.error = "initial estimate failed: " + z.error;
       return finish();
     }
     start = z.intrinsics;
+    start.model = options.model;  // distortion zero in every model
     poses = z.poses;
+    if (options.model == LensModel::kRational || options.model == LensModel::kThinPrism) {
+      // The staged start (CalibrationOptions::model): opencv5's optimum, the new terms at 0.
+      CameraIntrinsics five = start;
+      five.model = LensModel::kOpenCv5;
+      std::vector<Pose> five_poses = poses;
+      const LmSummary s =
+          RefineLm(data, IntrinsicsMask::ForModel(LensModel::kOpenCv5, zo.estimate_skew, false),
+                   options.lm, &five, &five_poses, stop);
+      if (s.usable && s.final_sse_px2 < TotalSse(data, start, poses)) {
+        start = CameraIntrinsics::FromArray(options.model, five.ToArray().data());
+        poses = std::move(five_poses);
+      }
+    }
   }
   result.zhang_wall_s = SecondsSince(tz);
   result.initial_intrinsics = start;
@@ -590,7 +619,7 @@ void FixUndetermined(const CalibrationOptions& options, std::stop_token stop, Re
     mask.free[index] = false;
     auto params = intrinsics->ToArray();
     params[index] = 0.0;
-    CameraIntrinsics trial = CameraIntrinsics::FromArray(params.data());
+    CameraIntrinsics trial = CameraIntrinsics::FromArray(intrinsics->model, params.data());
     std::vector<Pose> poses = w->poses;
     const LmSummary s = RefineLm(w->clean, mask, options.lm, &trial, &poses, stop);
     if (!s.usable) {
@@ -708,7 +737,57 @@ void Judge(const CalibrationData& data, const CalibrationOptions& options, const
   f.uncertainty_ok = u.ok;
   f.uncertainty_error = u.ok ? "" : (u.error.empty() ? "not run" : u.error);
   f.corner_projection_std_px = u.projection_std_aligned_corner_px;
+  if (result->usable && result->intrinsics.model != LensModel::kOpenCv5) {
+    const ModelValidity m = CheckModelValidity(result->intrinsics, data.image_size);
+    f.model_checked = true;
+    f.model_valid = m.valid;
+    f.model_valid_radius_px = m.valid_radius_px;
+    f.image_radius_px = m.image_radius_px;
+    f.model_problem = m.problem;
+  }
   result->verdict = EvaluateQualityGate(f, g);
+}
+
+// Where the model holds: see ValidRegion.
+ValidRegion ComputeValidRegion(const CalibrationData& data, const CalibrationOptions& options,
+                               const CalibrationResult& result) {
+  ValidRegion region;
+  const CalibrationUncertainty& u = result.uncertainty;
+  if (!result.usable) {
+    region.error = "no usable result";
+    return region;
+  }
+  if (!u.ok || u.projection_std_aligned_px.size() !=
+                   static_cast<size_t>(u.grid_cols) * static_cast<size_t>(u.grid_rows)) {
+    region.error = "needs the projection uncertainty (" +
+                   (u.error.empty() ? std::string("not computed") : u.error) + ")";
+    return region;
+  }
+  const CameraIntrinsics& k = result.intrinsics;
+  const ModelValidity m = CheckModelValidity(k, data.image_size);
+  region.computed = true;
+  region.image_radius_px = m.image_radius_px;
+  region.monotone_radius_px = m.valid_radius_px;
+  region.max_projection_std_px = options.gate.max_corner_projection_std_px;
+  region.cols = u.grid_cols;
+  region.rows = u.grid_rows;
+  int num_valid = 0;
+  const double w = data.image_size.width, h = data.image_size.height;
+  for (int r = 0; r < u.grid_rows; ++r) {
+    for (int c = 0; c < u.grid_cols; ++c) {
+      // The uncertainty's grid points (core/uncertainty.cpp).
+      const double px = c * (w - 1.0) / (u.grid_cols - 1), py = r * (h - 1.0) / (u.grid_rows - 1);
+      const double yd = (py - k.cy_px) / k.fy_px;
+      const double radius_px = std::hypot((px - k.cx_px - k.skew_px * yd) / k.fx_px, yd) * k.fx_px;
+      const double sd = u.projection_std_aligned_px[r * u.grid_cols + c];
+      const bool ok = (m.valid || radius_px <= m.valid_radius_px) && sd > 0.0 &&
+                      sd <= region.max_projection_std_px;
+      region.cells.push_back(ok ? 1 : 0);
+      num_valid += ok ? 1 : 0;
+    }
+  }
+  region.valid_fraction = static_cast<double>(num_valid) / std::max<size_t>(1, region.cells.size());
+  return region;
 }
 
 }  // namespace
@@ -732,6 +811,7 @@ CalibrationResult Calibrate(const CalibrationData& data, const CalibrationOption
   }
   Assess(options, w, &result);
   Judge(data, options, w, &result);
+  result.valid_region = ComputeValidRegion(data, options, result);
   return result;
 }
 

@@ -90,7 +90,10 @@ CALIBD_FIELDS(PaperBox, focal_fraction, skew_px, principal_px, radial, tangentia
 // (largest std / |estimate|) first, since fixing one changes the others' uncertainty.
 struct FixingOptions {
   bool enabled = true;
-  // Names among "skew", "k3", "p1", "p2"; only those being estimated are considered.
+  // Names among "skew", "k3", "p1", "p2", "k4", "k5", "k6", "s1", "s2", "s3", "s4"; only
+  // those being estimated are considered. The default keeps every model what it was asked to
+  // be: a rational fit may lose k3 or p1 p2 (recorded in fixed_parameters like any other),
+  // never its denominator unless k4..k6 are named here; a fisheye's "k3" is its theta^6 term.
   std::vector<std::string> candidates = {"k3", "skew", "p1", "p2"};
   double max_relative_std = 0.5;  // > 0
 };
@@ -98,6 +101,13 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(FixingOptions, enabled, candidates, max_relat
 
 struct CalibrationOptions {
   CalibrationMethod method = CalibrationMethod::kHybrid;
+  // The lens model fitted (core/camera_model.h); every method but kPaper, which stays the
+  // seed's opencv5. Configured as "model": "opencv5" | "rational" | "thin_prism" | "fisheye".
+  // The start is staged: Zhang's (for fisheye FisheyeInitialEstimate, core/zhang.h), and for
+  // rational and thin_prism then a joint LM of opencv5's fx fy [skew] cx cy k1 k2 p1 p2 from
+  // it, whose optimum (the new terms at 0) is where every method starts; a wide lens's
+  // distortion-free start is too far from the optimum for the search box of kQpso.
+  LensModel model = LensModel::kOpenCv5;
   // The QPSO search (kPaper, kQpso, kHybrid), core/qpso.h, with its defaults: the seed
   // paper's 50 particles x 600 iterations, alpha 1.0 -> 0.5, `seed` 1 (runs reproducible bit
   // for bit). A calibration bounds the budget tighter than MinimizeQpso does:
@@ -107,7 +117,8 @@ struct CalibrationOptions {
   // "alpha_end", and Validate() names them so.
   QpsoOptions qpso;
   // Parameters estimated by kQpso, kLm, kHybrid: fx fy cx cy k1 k2 p1 p2 always, plus skew
-  // and k3 on request (kPaper always estimates its 9, never k3).
+  // and k3 on request (kPaper always estimates its 9, never k3); the other models add their
+  // own (IntrinsicsMask::ForModel; estimate_k3 is opencv5's only).
   bool estimate_skew = false;
   bool estimate_k3 = false;
   // Record an optimizer history entry every this many iterations (Table 1 uses 100), >= 1.
@@ -153,6 +164,7 @@ template <typename Options, typename Visitor>
 requires std::is_same_v<std::remove_const_t<Options>, CalibrationOptions>
 void VisitFields(Options& o, Visitor&& visitor) {
   visitor("method", o.method);
+  visitor("model", o.model);
   visitor("particles", o.qpso.num_particles);
   visitor("iterations", o.qpso.max_iterations);
   visitor("seed", o.qpso.seed);
@@ -214,9 +226,30 @@ struct ViewResult {
   std::vector<int> corner_ids;
 };
 
+// Over which part of the image the fitted model holds (after mrcal's valid-intrinsics region,
+// where the projection uncertainty is low enough): a point of the uncertainty's grid
+// (cols x rows over the whole image, corners included; core/uncertainty.h) is valid when the
+// model's mapping is valid there (CheckModelValidity: monotone, denominator > 0, within
+// monotone_radius_px of the principal point) and its 1-sigma projection uncertainty
+// (aligned) is at most max_projection_std_px (QualityGateOptions::
+// max_corner_projection_std_px). Not computed without an uncertainty.
+struct ValidRegion {
+  bool computed = false;
+  std::string error;  // why not, when not computed
+  double image_radius_px = 0.0;
+  double monotone_radius_px = 0.0;
+  double max_projection_std_px = 0.0;
+  int cols = 0, rows = 0;
+  std::vector<int> cells;       // row-major grid points, 1 valid, 0 not
+  double valid_fraction = 0.0;  // of the grid points
+};
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ValidRegion, computed, error, image_radius_px,
+                                   monotone_radius_px, max_projection_std_px, cols, rows, cells,
+                                   valid_fraction)
+
 // A parameter the data could not determine, fixed instead of estimated.
 struct FixedParameter {
-  std::string name;       // "k3", "skew", "p1", "p2"
+  std::string name;       // "k3", "skew", "p1", "p2", ... (FixingOptions::candidates)
   double value = 0.0;     // it was fixed at
   double estimate = 0.0;  // before fixing (0 when the normal equations were singular)
   double std = 0.0;       // its standard deviation before fixing (0 when singular)
@@ -292,6 +325,8 @@ struct CalibrationResult {
   double outliers_wall_s = 0.0;
   double coverage = 0.0;
   QualityVerdict verdict;
+  // Where the model holds (written for every model but opencv5, whose documents are as before).
+  ValidRegion valid_region;
 
   // e.g. "hybrid: converged, RMS 0.0512 px over 1320 corners (start 1.43 px), 0.61 s;
   // verdict pass".

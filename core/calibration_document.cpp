@@ -155,8 +155,8 @@ std::vector<std::string> ParamNames(const json& v, const std::string& field) {
     const std::string name = String(v[i], item);
     const int index = ParamIndex(name);
     if (index < 0) {
-      Fail(item,
-           "'" + EscapeForMessage(name) + "' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3)");
+      Fail(item, "'" + EscapeForMessage(name) +
+                     "' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4)");
     }
     if (index <= last) Fail(item, "'" + name + "' out of packed order or repeated");
     last = index;
@@ -250,19 +250,36 @@ json BoardJson(const BoardSpec& board, const std::optional<CharucoBoardSpec>& ch
   return j;
 }
 
+// A lens model's name at `field` ("model"): one of LensModel's, nothing else.
+LensModel ReadLensModel(const json& v, const std::string& field) {
+  const auto model = v.is_string() ? ParseLensModel(v.get<std::string>()) : std::nullopt;
+  if (!model) {
+    Fail(field, JsonForMessage(v) + ": must be one of " + internal::NameList(kLensModelNames));
+  }
+  return *model;
+}
+
 CameraIntrinsics ReadIntrinsics(const json& v) {
   RequireObject(v, "intrinsics");
-  CameraIntrinsics k;
-  k.fx_px = RequireNumber(v, "intrinsics", "fx");
-  k.fy_px = RequireNumber(v, "intrinsics", "fy");
-  k.cx_px = RequireNumber(v, "intrinsics", "cx");
-  k.cy_px = RequireNumber(v, "intrinsics", "cy");
-  ReadNumber(v, "intrinsics", "skew", &k.skew_px);
-  ReadNumber(v, "intrinsics", "k1", &k.k1);
-  ReadNumber(v, "intrinsics", "k2", &k.k2);
-  ReadNumber(v, "intrinsics", "p1", &k.p1);
-  ReadNumber(v, "intrinsics", "p2", &k.p2);
-  ReadNumber(v, "intrinsics", "k3", &k.k3);
+  // Without "model", opencv5 (every document before there were others).
+  const LensModel model =
+      v.contains("model") ? ReadLensModel(v["model"], "intrinsics.model") : LensModel::kOpenCv5;
+  std::array<double, CameraIntrinsics::kNumParams> p{};
+  p[CameraIntrinsics::kFx] = RequireNumber(v, "intrinsics", "fx");
+  p[CameraIntrinsics::kFy] = RequireNumber(v, "intrinsics", "fy");
+  p[CameraIntrinsics::kCx] = RequireNumber(v, "intrinsics", "cx");
+  p[CameraIntrinsics::kCy] = RequireNumber(v, "intrinsics", "cy");
+  ReadNumber(v, "intrinsics", "skew", &p[CameraIntrinsics::kSkew]);
+  for (int i = CameraIntrinsics::kK1; i < CameraIntrinsics::kNumParams; ++i) {
+    const char* name = CameraIntrinsics::kParamNames[i];
+    if (ModelHasParam(model, i)) {
+      ReadNumber(v, "intrinsics", name, &p[i]);
+    } else if (v.contains(name)) {
+      Fail(std::string("intrinsics.") + name,
+           std::string("not a coefficient of the ") + LensModelName(model) + " model");
+    }
+  }
+  CameraIntrinsics k = CameraIntrinsics::FromArray(model, p.data());
   if (!(k.fx_px > 0)) Fail("intrinsics.fx", std::to_string(k.fx_px) + ": must be > 0");
   if (!(k.fy_px > 0)) Fail("intrinsics.fy", std::to_string(k.fy_px) + ": must be > 0");
   return k;
@@ -276,6 +293,7 @@ json CameraMatrixJson(const CameraIntrinsics& c) {
 // "camera_matrix" [[fx, skew, cx], [0, fy, cy], [0, 0, 1]] and "distortion" [k1 k2 p1 p2 k3]
 // of `parent`, each when present.
 void ReadCameraMatrix(const json& parent, const std::string& path, CameraIntrinsics* k) {
+  const LensModel model = k->model;
   if (parent.contains("camera_matrix")) {
     const std::string field = Join(path, "camera_matrix");
     const json& m = parent["camera_matrix"];
@@ -297,12 +315,14 @@ void ReadCameraMatrix(const json& parent, const std::string& path, CameraIntrins
   if (parent.contains("distortion")) {
     const std::string field = Join(path, "distortion");
     const json& d = parent["distortion"];
-    if (!d.is_array() || d.size() != 5) Fail(field, "expected 5 numbers (k1 k2 p1 p2 k3)");
-    k->k1 = Number(d[0], field + "[0]");
-    k->k2 = Number(d[1], field + "[1]");
-    k->p1 = Number(d[2], field + "[2]");
-    k->p2 = Number(d[3], field + "[3]");
-    k->k3 = Number(d[4], field + "[4]");
+    const size_t n = NumDistortionCoefficients(model);
+    if (!d.is_array() || d.size() != n) {
+      Fail(field, "expected " + std::to_string(n) + " numbers (the " + LensModelName(model) +
+                      " model's coefficients in OpenCV's order)");
+    }
+    std::vector<double> coefficients;
+    for (size_t i = 0; i < n; ++i) coefficients.push_back(Number(d[i], Index(field, i)));
+    *k = CameraIntrinsics::FromOpenCv(model, k->CameraMatrix(), coefficients);
   }
 }
 
@@ -443,16 +463,17 @@ std::vector<FixedParameter> ReadFixedParameters(const json& v) {
   return out;
 }
 
-CalibrationDocumentInitial ReadInitial(const json& v) {
+CalibrationDocumentInitial ReadInitial(const json& v, LensModel model) {
   RequireObject(v, "initial");
   CalibrationDocumentInitial initial;
+  initial.intrinsics.model = model;
   ReadCameraMatrix(v, "initial", &initial.intrinsics);
   ReadFigure(v, "initial", "rms_px", &initial.rms_px);
   ReadFigure(v, "initial", "sse_px2", &initial.sse_px2);
   return initial;
 }
 
-CalibrationDocumentOptimizer ReadOptimizer(const json& v) {
+CalibrationDocumentOptimizer ReadOptimizer(const json& v, LensModel model) {
   const std::string path = "optimizer";
   RequireObject(v, path);
   CalibrationDocumentOptimizer o;
@@ -475,11 +496,12 @@ CalibrationDocumentOptimizer ReadOptimizer(const json& v) {
       ReadFigure(h[i], item, "fitness", &e.fitness_px2);
       if (h[i].contains("params")) {
         const json& p = h[i]["params"];
-        if (!p.is_array() || p.size() != e.params.size()) {
-          Fail(item + ".params", "expected " + std::to_string(e.params.size()) + " numbers");
+        // The model's leading packed parameters (10 for opencv5).
+        const size_t n = NumPackedParams(model);
+        if (!p.is_array() || p.size() != n) {
+          Fail(item + ".params", "expected " + std::to_string(n) + " numbers");
         }
-        for (size_t k = 0; k < e.params.size(); ++k)
-          e.params[k] = Figure(p[k], Index(item + ".params", k));
+        for (size_t k = 0; k < n; ++k) e.params[k] = Figure(p[k], Index(item + ".params", k));
       }
       if (h[i].contains("evaluations")) {
         e.num_evaluations = Integer64(h[i]["evaluations"], item + ".evaluations");
@@ -839,6 +861,7 @@ CalibrationDocument DocumentFromResult(const CalibrationResult& r) {
   d.outliers = r.outliers;
   d.outliers_wall_s = r.outliers_wall_s;
   d.coverage = r.coverage;
+  d.valid_region = r.valid_region;
   d.verdict = r.verdict.Name();
   for (GateCheck& c : r.verdict.Reasons()) d.verdict_reasons.push_back({std::move(c), ""});
   d.quality_gate = r.verdict;
@@ -875,15 +898,20 @@ void to_json(json& j, const CalibrationDocument& d) {
     }
   }
   const CalibrationDocumentOptimizer& o = d.optimizer;
+  const CameraIntrinsics& k = d.intrinsics;
+  // Packed vectors are written to the model's length (opencv5: its ten, as always).
+  const size_t num_packed = NumPackedParams(k.model);
+  json param_names = json::array();
+  for (size_t i = 0; i < num_packed; ++i) param_names.push_back(CameraIntrinsics::kParamNames[i]);
   json history = json::array();
   for (const auto& h : o.history) {
-    history.push_back({{"phase", h.phase},
-                       {"iteration", h.iteration},
-                       {"fitness", h.fitness_px2},
-                       {"params", h.params},
-                       {"evaluations", h.num_evaluations}});
+    history.push_back(
+        {{"phase", h.phase},
+         {"iteration", h.iteration},
+         {"fitness", h.fitness_px2},
+         {"params", std::vector<double>(h.params.begin(), h.params.begin() + num_packed)},
+         {"evaluations", h.num_evaluations}});
   }
-  const CameraIntrinsics& k = d.intrinsics;
   j = json{{"schema", kCalibrationSchema},
            {"termination", d.termination},
            {"usable", d.usable},
@@ -914,7 +942,7 @@ void to_json(json& j, const CalibrationDocument& d) {
              {"seed", o.seed},
              {"evaluations", o.num_evaluations},
              {"threads", o.num_threads},
-             {"param_names", CameraIntrinsics::kParamNames},
+             {"param_names", param_names},
              {"history", history},
              {"qpso_report", o.qpso_report},
              {"lm_report", o.lm_report},
@@ -937,6 +965,10 @@ void to_json(json& j, const CalibrationDocument& d) {
     }
   }
   j["coverage"] = d.coverage;
+  if (k.model != LensModel::kOpenCv5) {
+    j["model"] = LensModelName(k.model);
+    j["valid_region"] = d.valid_region;
+  }
   j["verdict"] = d.verdict;
   j["verdict_reasons"] = ReasonsJson(d.verdict_reasons);
   j["quality_gate"] = {{"evaluated", d.quality_gate.evaluated}, {"checks", d.quality_gate.checks}};
@@ -1001,7 +1033,18 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
     d.image_size = ReadImageSize(Require(j, "", "image_size"));
     d.board = ReadBoard(Require(j, "", "board"), &d.charuco);
     d.intrinsics = ReadIntrinsics(Require(j, "", "intrinsics"));
+    if (j.contains("model") && ReadLensModel(j["model"], "model") != d.intrinsics.model) {
+      Fail("model", JsonForMessage(j["model"]) + ": differs from intrinsics.model (" +
+                        LensModelName(d.intrinsics.model) + ")");
+    }
     d.free_parameters = ParamNames(Require(j, "", "free_parameters"), "free_parameters");
+    for (size_t i = 0; i < d.free_parameters.size(); ++i) {
+      if (!ModelHasParam(d.intrinsics.model, ParamIndex(d.free_parameters[i]))) {
+        Fail(Index("free_parameters", i), "'" + d.free_parameters[i] +
+                                              "' is not a parameter of the " +
+                                              LensModelName(d.intrinsics.model) + " model");
+      }
+    }
     if (d.free_parameters.empty()) Fail("free_parameters", "empty: nothing was estimated");
     d.rms_px = RequireNumber(j, "", "rms_px");
     if (!(d.rms_px >= 0)) Fail("rms_px", "must be >= 0");
@@ -1030,8 +1073,15 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
       for (size_t i = 0; i < t.size(); ++i)
         d.training_views.push_back(Integer(t[i], Index("training_views", i)));
     }
-    if (j.contains("initial")) d.initial = ReadInitial(j["initial"]);
-    if (j.contains("optimizer")) d.optimizer = ReadOptimizer(j["optimizer"]);
+    if (j.contains("initial")) d.initial = ReadInitial(j["initial"], d.intrinsics.model);
+    if (j.contains("optimizer")) d.optimizer = ReadOptimizer(j["optimizer"], d.intrinsics.model);
+    if (j.contains("valid_region")) {
+      try {
+        d.valid_region = j["valid_region"].get<ValidRegion>();
+      } catch (const json::exception& e) {
+        Fail("valid_region", EscapeForMessage(e.what(), 200));
+      }
+    }
     if (j.contains("outliers")) d.outliers = ReadOutliers(j["outliers"], &d.outliers_wall_s);
     ReadFigure(j, "", "coverage", &d.coverage);
     if (j.contains("quality_gate")) d.quality_gate = ReadQualityGate(j["quality_gate"]);

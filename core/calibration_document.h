@@ -200,6 +200,7 @@ struct CalibrationDocument {
   ImageSize image_size;
   BoardSpec board;
   std::optional<CharucoBoardSpec> charuco;  // the target, when it is a ChArUco board
+  // With its model ("model"; a document without it is opencv5).
   CameraIntrinsics intrinsics;
   std::vector<std::string> free_parameters;  // packed order
   std::vector<std::string> requested_parameters;
@@ -223,6 +224,8 @@ struct CalibrationDocument {
   OutlierResult outliers;
   double outliers_wall_s = 0.0;
   double coverage = 0.0;
+  // "valid_region" (not written for opencv5); computed false when absent.
+  ValidRegion valid_region;
   std::string verdict;
   std::vector<VerdictReason> verdict_reasons;
   // "quality_gate": `evaluated` and `checks`; `pass` is read as verdict == "pass".

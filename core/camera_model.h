@@ -1,5 +1,6 @@
-// The camera model: OpenCV's pinhole with Brown-Conrady distortion ("plumb_bob", 5
-// coefficients) plus a skew term, the model of the seed paper (Wang & Hu 2018, eqs. 4-6).
+// The camera models: OpenCV's pinhole with its distortion models, plus a skew term, and
+// OpenCV's fisheye (Kannala-Brandt, equidistant). The default, `opencv5`, is Brown-Conrady
+// ("plumb_bob", 5 coefficients), the model of the seed paper (Wang & Hu 2018, eqs. 4-6).
 //
 // Conventions (see ARCHITECTURE.md, "Conventions"):
 //  - Camera axes: x right, y down, z forward (optical axis).
@@ -8,25 +9,55 @@
 //  - A view's pose is cam_from_board: p_in_cam = R(rvec) * p_in_board + tvec_mm, with rvec an
 //    angle-axis vector (radians, OpenCV's Rodrigues convention) and board points in mm.
 //
-// Projection of p_in_cam = (X, Y, Z):
-//   x = X / Z, y = Y / Z, r2 = x^2 + y^2
-//   radial = 1 + k1 r2 + k2 r2^2 + k3 r2^3
-//   xd = x radial + 2 p1 x y + p2 (r2 + 2 x^2)
-//   yd = y radial + p1 (r2 + 2 y^2) + 2 p2 x y
+// Projection of p_in_cam = (X, Y, Z), x = X / Z, y = Y / Z, r2 = x^2 + y^2. The pinhole
+// family (opencv5, rational, thin_prism) is OpenCV's cv::projectPoints formula:
+//   radial = (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3)
+//   xd = x radial + 2 p1 x y + p2 (r2 + 2 x^2) + s1 r2 + s2 r2^2
+//   yd = y radial + p1 (r2 + 2 y^2) + 2 p2 x y + s3 r2 + s4 r2^2
+// opencv5 estimates k1 k2 p1 p2 k3 (k4..s4 are 0 and not evaluated), rational adds k4 k5 k6,
+// thin_prism adds s1..s4 (OpenCV's CALIB_RATIONAL_MODEL and CALIB_THIN_PRISM_MODEL). The
+// fisheye model is cv::fisheye's:
+//   r = sqrt(r2), theta = atan(r), theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6
+//   + k4 theta^8), xd = x theta_d / r, yd = y theta_d / r
+// with its k1..k4 in the k1 k2 k3 k4 slots and p1 p2 at 0. Every model then applies
 //   u = fx xd + skew yd + cx,  v = fy yd + cy
-// The paper's names: alpha = fx, beta = fy, gamma = skew, u0 = cx, v0 = cy.
+// (cv::fisheye's alpha is skew / fx). The paper's names: alpha = fx, beta = fy, gamma = skew,
+// u0 = cx, v0 = cy.
 #pragma once
 
 #include <array>
 #include <cmath>
+#include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include <Eigen/Core>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 
+#include "core/internal/enum_names.h"
+
 namespace calibd {
+
+// The lens model a calibration fits; see the file comment for each one's formula.
+enum class LensModel { kOpenCv5, kRational, kThinPrism, kFisheye };
+inline constexpr internal::EnumName<LensModel> kLensModelNames[] = {
+    {LensModel::kOpenCv5, "opencv5"},
+    {LensModel::kRational, "rational"},
+    {LensModel::kThinPrism, "thin_prism"},
+    {LensModel::kFisheye, "fisheye"}};
+CALIBD_ENUM_JSON(LensModel, kLensModelNames)
+const char* LensModelName(LensModel model);
+// "opencv5" | "rational" | "thin_prism" | "fisheye"; nullopt for anything else.
+std::optional<LensModel> ParseLensModel(std::string_view name);
+// Number of distortion coefficients in OpenCV's order for the model: 5, 8, 12, 4.
+int NumDistortionCoefficients(LensModel model);
+// Number of leading packed parameters the model's projection reads (the rest are 0): 10 for
+// opencv5, 13 for rational, 17 for thin_prism, 11 for fisheye (whose k4 is packed index 10).
+int NumPackedParams(LensModel model);
+// Whether packed parameter `index` belongs to the model (fisheye: not p1, p2).
+bool ModelHasParam(LensModel model, int index);
 
 struct ImageSize {
   int width = 0;   // px
@@ -35,14 +66,37 @@ struct ImageSize {
 };
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ImageSize, width, height)
 
-// Intrinsic parameters. The packed order used by every optimizer in core/ is
-// kParamNames: [fx, fy, skew, cx, cy, k1, k2, p1, p2, k3].
+// Intrinsic parameters. The packed order used by every optimizer in core/ is kParamNames:
+// [fx, fy, skew, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4] (the first ten are
+// opencv5's, unchanged). Parameters outside the model (ModelHasParam) are 0.
 struct CameraIntrinsics {
-  static constexpr int kNumParams = 10;
+  static constexpr int kNumParams = 17;
+  static constexpr int kNumOpenCv5Params = 10;
   static constexpr std::array<const char*, kNumParams> kParamNames = {
-      "fx", "fy", "skew", "cx", "cy", "k1", "k2", "p1", "p2", "k3"};
+      "fx", "fy", "skew", "cx", "cy", "k1", "k2", "p1", "p2",
+      "k3", "k4", "k5",   "k6", "s1", "s2", "s3", "s4"};
   // Indices into the packed vector.
-  enum Index { kFx = 0, kFy, kSkew, kCx, kCy, kK1, kK2, kP1, kP2, kK3 };
+  enum Index {
+    kFx = 0,
+    kFy,
+    kSkew,
+    kCx,
+    kCy,
+    kK1,
+    kK2,
+    kP1,
+    kP2,
+    kK3,
+    kK4,
+    kK5,
+    kK6,
+    kS1,
+    kS2,
+    kS3,
+    kS4
+  };
+
+  LensModel model = LensModel::kOpenCv5;
 
   double fx_px = 0.0;                   // focal length along u (paper: alpha), px
   double fy_px = 0.0;                   // focal length along v (paper: beta), px
@@ -51,14 +105,20 @@ struct CameraIntrinsics {
   double cy_px = 0.0;                   // principal point v (paper: v0), px
   double k1 = 0.0, k2 = 0.0, k3 = 0.0;  // radial distortion, dimensionless
   double p1 = 0.0, p2 = 0.0;            // tangential distortion, dimensionless
+  // rational: the denominator's radial terms; fisheye: k4 is its theta^8 term.
+  double k4 = 0.0, k5 = 0.0, k6 = 0.0;
+  double s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0;  // thin prism, dimensionless
 
   std::array<double, kNumParams> ToArray() const;
-  static CameraIntrinsics FromArray(const double* params);
+  static CameraIntrinsics FromArray(LensModel model, const double* params);
   // [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]
   cv::Matx33d CameraMatrix() const;
-  // OpenCV order: [k1, k2, p1, p2, k3]
-  std::array<double, 5> Distortion() const;
-  static CameraIntrinsics FromOpenCv(const cv::Matx33d& camera_matrix,
+  // OpenCV's order for the model: opencv5 [k1 k2 p1 p2 k3], rational [.. k4 k5 k6],
+  // thin_prism [.. s1 s2 s3 s4], fisheye [k1 k2 k3 k4] (cv::fisheye's D).
+  std::vector<double> Distortion() const;
+  // From OpenCV's camera matrix and distortion vector in the model's order (missing trailing
+  // coefficients read as 0, as OpenCV does).
+  static CameraIntrinsics FromOpenCv(LensModel model, const cv::Matx33d& camera_matrix,
                                      const std::vector<double>& distortion);
 };
 
@@ -95,25 +155,58 @@ void AngleAxisRotatePoint(const T aa[3], const T p[3], T out[3]) {
 }
 
 // Applies distortion and the camera matrix to normalized coordinates (x, y) = (X/Z, Y/Z).
-// `params` is the packed intrinsic vector (kParamNames order).
+// `params` is the packed intrinsic vector (kParamNames order). opencv5 evaluates exactly the
+// five-coefficient formula (the other slots are not read).
 template <typename T>
-void DistortAndApplyCameraMatrix(const T* params, const T& x, const T& y, T uv[2]) {
+void DistortAndApplyCameraMatrix(LensModel model, const T* params, const T& x, const T& y,
+                                 T uv[2]) {
+  using std::atan2;
+  using std::sqrt;
+  using I = CameraIntrinsics;
+  T xd, yd;
   const T r2 = x * x + y * y;
-  const T radial =
-      T(1.0) + r2 * (params[CameraIntrinsics::kK1] +
-                     r2 * (params[CameraIntrinsics::kK2] + r2 * params[CameraIntrinsics::kK3]));
-  const T p1 = params[CameraIntrinsics::kP1], p2 = params[CameraIntrinsics::kP2];
-  const T xd = x * radial + T(2.0) * p1 * x * y + p2 * (r2 + T(2.0) * x * x);
-  const T yd = y * radial + p1 * (r2 + T(2.0) * y * y) + T(2.0) * p2 * x * y;
-  uv[0] = params[CameraIntrinsics::kFx] * xd + params[CameraIntrinsics::kSkew] * yd +
-          params[CameraIntrinsics::kCx];
-  uv[1] = params[CameraIntrinsics::kFy] * yd + params[CameraIntrinsics::kCy];
+  if (model == LensModel::kFisheye) {
+    // theta_d / r, with its series near the axis, where atan(r) / r has a removable
+    // singularity (and the derivative of sqrt at 0 does not exist).
+    T scale;
+    if (r2 > T(1e-16)) {
+      const T r = sqrt(r2);
+      const T theta = atan2(r, T(1.0));  // atan(r); Eigen's AutoDiffScalar has only atan2
+      const T t2 = theta * theta;
+      const T theta_d =
+          theta *
+          (T(1.0) + t2 * (params[I::kK1] +
+                          t2 * (params[I::kK2] + t2 * (params[I::kK3] + t2 * params[I::kK4]))));
+      scale = theta_d / r;
+    } else {
+      scale = T(1.0) + r2 * (params[I::kK1] - T(1.0 / 3.0));
+    }
+    xd = x * scale;
+    yd = y * scale;
+  } else {
+    T radial = T(1.0) + r2 * (params[I::kK1] + r2 * (params[I::kK2] + r2 * params[I::kK3]));
+    const T p1 = params[I::kP1], p2 = params[I::kP2];
+    if (model == LensModel::kOpenCv5) {
+      xd = x * radial + T(2.0) * p1 * x * y + p2 * (r2 + T(2.0) * x * x);
+      yd = y * radial + p1 * (r2 + T(2.0) * y * y) + T(2.0) * p2 * x * y;
+    } else {
+      radial /= T(1.0) + r2 * (params[I::kK4] + r2 * (params[I::kK5] + r2 * params[I::kK6]));
+      xd = x * radial + T(2.0) * p1 * x * y + p2 * (r2 + T(2.0) * x * x);
+      yd = y * radial + p1 * (r2 + T(2.0) * y * y) + T(2.0) * p2 * x * y;
+      if (model == LensModel::kThinPrism) {
+        xd += r2 * (params[I::kS1] + r2 * params[I::kS2]);
+        yd += r2 * (params[I::kS3] + r2 * params[I::kS4]);
+      }
+    }
+  }
+  uv[0] = params[I::kFx] * xd + params[I::kSkew] * yd + params[I::kCx];
+  uv[1] = params[I::kFy] * yd + params[I::kCy];
 }
 
 // Projects a board point through pose (rvec, tvec) and intrinsics `params` to pixels.
 template <typename T>
-void ProjectBoardPoint(const T* params, const T rvec[3], const T tvec[3], const T p_in_board[3],
-                       T uv[2]) {
+void ProjectBoardPoint(LensModel model, const T* params, const T rvec[3], const T tvec[3],
+                       const T p_in_board[3], T uv[2]) {
   T p_in_cam[3];
   AngleAxisRotatePoint(rvec, p_in_board, p_in_cam);
   p_in_cam[0] += tvec[0];
@@ -121,7 +214,7 @@ void ProjectBoardPoint(const T* params, const T rvec[3], const T tvec[3], const 
   p_in_cam[2] += tvec[2];
   const T x = p_in_cam[0] / p_in_cam[2];
   const T y = p_in_cam[1] / p_in_cam[2];
-  DistortAndApplyCameraMatrix(params, x, y, uv);
+  DistortAndApplyCameraMatrix(model, params, x, y, uv);
 }
 
 // Convenience double-precision forms.
@@ -130,10 +223,27 @@ Eigen::Vector2d ProjectBoardPoint(const CameraIntrinsics& intrinsics, const Pose
                                   const Eigen::Vector3d& p_in_board);
 
 // Inverts distortion and the camera matrix: finds normalized (x, y) such that the projection
-// of (x, y, 1) is `uv_px`. Gauss-Newton from the undistorted guess; returns false when it
-// does not converge to 1e-9 px within 50 iterations (far outside the model's valid region).
+// of (x, y, 1) is `uv_px`. Pinhole family: Gauss-Newton from the undistorted guess; fisheye:
+// Newton on theta_d(theta), then x = tan(theta) xd / theta_d. Returns false when it does not
+// converge to 1e-6 px (far outside the model's valid region; a fisheye ray at or beyond 90
+// degrees from the axis has no normalized coordinates).
 bool Unproject(const CameraIntrinsics& intrinsics, const Eigen::Vector2d& uv_px,
                Eigen::Vector2d* xy_normalized);
+
+// Where a model's mapping is valid, along the image's radius: the radial mapping from the
+// undistorted radius (pinhole: r = |(x, y)|; fisheye: theta) to the distorted one must be
+// increasing, and a rational model's denominator positive. Evaluated on the radial part
+// alone (the tangential and thin prism terms are small next to it), from the axis out to the
+// image's farthest corner.
+struct ModelValidity {
+  bool valid = true;             // throughout the image
+  double image_radius_px = 0.0;  // from (cx, cy) to the farthest image corner, along u (fx)
+  double valid_radius_px = 0.0;  // the mapping is valid up to this distorted radius, px
+  std::string problem;           // empty when valid, else e.g. "rational: the radial mapping
+                                 // folds back at r = 812 px (inside the image, which reaches
+                                 // 1018 px)"
+};
+ModelValidity CheckModelValidity(const CameraIntrinsics& intrinsics, const ImageSize& size);
 
 Eigen::Matrix3d RotationFromAngleAxis(const Eigen::Vector3d& rvec);
 Eigen::Vector3d AngleAxisFromRotation(const Eigen::Matrix3d& rotation);

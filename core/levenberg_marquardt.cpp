@@ -47,8 +47,8 @@ bool BuildNormalEquations(const CalibrationData& data, const std::vector<int>& f
     const Pose& pose = poses[vi];
     for (int k = 0; k < view.NumPoints(); ++k) {
       double uv[2];
-      internal::ProjectWithJacobian(params.data(), pose.rvec.data(), pose.tvec_mm.data(),
-                                    view.p_in_board[k], uv, &jac);
+      internal::ProjectWithJacobian(intrinsics.model, params.data(), pose.rvec.data(),
+                                    pose.tvec_mm.data(), view.p_in_board[k], uv, &jac);
       const Eigen::Vector2d r(uv[0] - view.corners_px[k].x(), uv[1] - view.corners_px[k].y());
       if (!r.allFinite()) return false;
       ne->sse += r.squaredNorm();
@@ -113,6 +113,20 @@ IntrinsicsMask IntrinsicsMask::Pinhole(bool with_skew) {
 
 IntrinsicsMask IntrinsicsMask::None() { return IntrinsicsMask{}; }
 
+IntrinsicsMask IntrinsicsMask::ForModel(LensModel model, bool with_skew, bool with_k3) {
+  IntrinsicsMask m = Pinhole(with_skew);
+  if (model == LensModel::kOpenCv5) {
+    m = Standard8();
+    m.free[CameraIntrinsics::kSkew] = with_skew;
+    m.free[CameraIntrinsics::kK3] = with_k3;
+    return m;
+  }
+  for (int i = CameraIntrinsics::kK1; i < CameraIntrinsics::kNumParams; ++i) {
+    m.free[i] = ModelHasParam(model, i);
+  }
+  return m;
+}
+
 int IntrinsicsMask::NumFree() const {
   int n = 0;
   for (bool f : free) n += f ? 1 : 0;
@@ -170,7 +184,7 @@ double ViewSse(const CalibrationView& view, const CameraIntrinsics& intrinsics, 
   double sse = 0.0;
   for (int k = 0; k < view.NumPoints(); ++k) {
     double uv[2];
-    ProjectBoardPoint(params.data(), pose.rvec.data(), pose.tvec_mm.data(),
+    ProjectBoardPoint(intrinsics.model, params.data(), pose.rvec.data(), pose.tvec_mm.data(),
                       view.p_in_board[k].data(), uv);
     const double du = uv[0] - view.corners_px[k].x(), dv = uv[1] - view.corners_px[k].y();
     sse += du * du + dv * dv;
@@ -200,6 +214,12 @@ LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
   };
   std::vector<std::string> errors = options.Validate();
   for (auto& e : data.Validate()) errors.push_back(std::move(e));
+  for (int i : mask.FreeIndices()) {
+    if (!ModelHasParam(intrinsics->model, i)) {
+      errors.push_back(std::string("mask: ") + CameraIntrinsics::kParamNames[i] +
+                       " is not a parameter of the " + LensModelName(intrinsics->model) + " model");
+    }
+  }
   if (poses->size() != data.views.size()) {
     errors.push_back("poses: " + std::to_string(poses->size()) + " given for " +
                      std::to_string(data.views.size()) + " views");
@@ -287,7 +307,8 @@ LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
       norm2 += trial_params[free[f]] * trial_params[free[f]];
       trial_params[free[f]] += d_theta[f];
     }
-    const CameraIntrinsics trial_intrinsics = CameraIntrinsics::FromArray(trial_params.data());
+    const CameraIntrinsics trial_intrinsics =
+        CameraIntrinsics::FromArray(intrinsics->model, trial_params.data());
     std::vector<Pose> trial_poses = *poses;
     if (with_poses) {
       for (size_t vi = 0; vi < num_views; ++vi) {

@@ -33,6 +33,12 @@ struct IntrinsicsMask {
   // Only the pinhole part: fx fy cx cy (and skew when `with_skew`); distortion fixed.
   static IntrinsicsMask Pinhole(bool with_skew);
   static IntrinsicsMask None();
+  // What a calibration with `model` estimates: fx fy cx cy (and skew when `with_skew`) plus
+  // the model's distortion: opencv5 k1 k2 p1 p2 (and k3 when `with_k3`: exactly Standard8
+  // with those two flags); rational k1 k2 p1 p2 k3 k4 k5 k6 and thin_prism also s1 s2 s3 s4
+  // (OpenCV's CALIB_RATIONAL_MODEL, CALIB_THIN_PRISM_MODEL: k3 always); fisheye k1 k2 k3 k4
+  // (cv::fisheye::calibrate's). `with_k3` applies to opencv5 only.
+  static IntrinsicsMask ForModel(LensModel model, bool with_skew, bool with_k3);
 
   int NumFree() const;
   std::vector<int> FreeIndices() const;

@@ -142,6 +142,15 @@ QualityVerdict EvaluateQualityGate(const QualityFigures& f, const QualityGateOpt
       "rejected_view_fraction",
       f.num_views_total > 0 ? static_cast<double>(f.num_views_rejected) / f.num_views_total : 0.0,
       o.max_rejected_view_fraction, true));
+  if (f.model_checked) {
+    // The model's mapping must hold out to the image's farthest corner: valid radius >= image
+    // radius (px from the principal point).
+    GateCheck c =
+        Compare("model_valid_radius_px", f.model_valid_radius_px, f.image_radius_px, false);
+    c.passed = f.model_valid;
+    if (!f.model_valid) c.message = f.model_problem;
+    v.checks.push_back(c);
+  }
   v.pass =
       std::all_of(v.checks.begin(), v.checks.end(), [](const GateCheck& c) { return c.passed; });
   return v;

@@ -68,6 +68,14 @@ struct QualityFigures {
   bool uncertainty_ok = false;
   std::string uncertainty_error;
   double corner_projection_std_px = 0.0;  // aligned, worst of the four image corners
+  // The lens model's guard (CheckModelValidity): judged for every model but opencv5 (whose
+  // documents keep the checks they always had). A model whose mapping folds back, or whose
+  // rational denominator vanishes, inside the image fails with `model_problem`.
+  bool model_checked = false;
+  bool model_valid = true;
+  double model_valid_radius_px = 0.0;
+  double image_radius_px = 0.0;
+  std::string model_problem;
 };
 
 // One check: `figure` compared with `limit` by `rule` ("<=" or ">=").

@@ -588,7 +588,7 @@ cv::Mat DrawUndistorted(const ReportInput& input, const cv::Mat& sample,
       for (int x = 0; x < f.width; ++x) {
         const Eigen::Vector2d xy = normalized((x + 0.5) / sx - 0.5, (y + 0.5) / sy - 0.5);
         double uv[2];
-        DistortAndApplyCameraMatrix(params.data(), xy.x(), xy.y(), uv);
+        DistortAndApplyCameraMatrix(k.model, params.data(), xy.x(), xy.y(), uv);
         map_x.at<float>(y, x) = static_cast<float>(sx * (uv[0] + 0.5) - 0.5);
         map_y.at<float>(y, x) = static_cast<float>(sy * (uv[1] + 0.5) - 0.5);
       }
@@ -697,7 +697,12 @@ std::string ReportHtml(const ReportInput& in, const std::vector<ReportPicture>& 
   h += "<h2>Intrinsics</h2>\n<table>\n<tr><th>parameter</th><th>value</th><th>std (1 "
        "sigma)</th></tr>\n";
   const auto values = in.intrinsics.ToArray();
+  if (in.intrinsics.model != LensModel::kOpenCv5) {
+    h += std::string("<tr><th>model</th><td class=\"n\">") + LensModelName(in.intrinsics.model) +
+         "</td><td></td></tr>\n";
+  }
   for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
+    if (!ModelHasParam(in.intrinsics.model, i)) continue;
     const std::string name = CameraIntrinsics::kParamNames[i];
     const bool estimated =
         std::find(in.estimated.begin(), in.estimated.end(), name) != in.estimated.end();

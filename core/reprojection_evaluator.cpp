@@ -12,6 +12,7 @@ void ReprojectionEvaluator::Linearize(const CalibrationData& data,
                                       const CameraIntrinsics& intrinsics,
                                       const std::vector<Pose>& poses, Mode mode) {
   mode_ = mode;
+  model_ = intrinsics.model;
   for (auto* a : {&x_, &y_, &u_, &v_}) a->clear();
   for (int c = 0; c < 6; ++c) {
     qu_[c].clear();
@@ -35,8 +36,8 @@ void ReprojectionEvaluator::Linearize(const CalibrationData& data,
       v_.push_back(view.corners_px[k].y());
       if (mode == Mode::kPosesEliminated) {
         double uv[2];
-        internal::ProjectWithJacobian(params.data(), pose.rvec.data(), pose.tvec_mm.data(),
-                                      view.p_in_board[k], uv, &jac);
+        internal::ProjectWithJacobian(intrinsics.model, params.data(), pose.rvec.data(),
+                                      pose.tvec_mm.data(), view.p_in_board[k], uv, &jac);
         j_pose.block<2, 6>(2 * k, 0) = jac.rightCols<6>();
       }
     }
@@ -73,9 +74,10 @@ double ReprojectionEvaluator::ViewSseImpl(size_t view, const double* params) con
   double sse[kLanes] = {0, 0, 0, 0};
   double q[6][kLanes] = {};
   const bool eliminate = mode_ == Mode::kPosesEliminated;
-  auto residual = [&](size_t i, double* du, double* dv) {
-    // Same arithmetic as DistortAndApplyCameraMatrix, written out so it inlines and
-    // vectorizes; reprojection_evaluator_test checks the two agree.
+  // The per-corner residual: opencv5's arithmetic written out, so it inlines and vectorizes
+  // (reprojection_evaluator_test checks it agrees with DistortAndApplyCameraMatrix); the other
+  // models through the template. One loop body for both, chosen once per view.
+  auto opencv5_residual = [&](size_t i, double* du, double* dv) {
     const double x = xs[i], y = ys[i];
     const double xx = x * x, yy = y * y, xy = x * y, r2 = xx + yy;
     const double radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
@@ -84,24 +86,40 @@ double ReprojectionEvaluator::ViewSseImpl(size_t view, const double* params) con
     *du = fx * xd + skew * yd + cx - us[i];
     *dv = fy * yd + cy - vs[i];
   };
-  size_t i = begin;
-  for (; i + kLanes <= end; i += kLanes) {
-    double du[kLanes], dv[kLanes];
-    for (int l = 0; l < kLanes; ++l) residual(i + l, &du[l], &dv[l]);
-    for (int l = 0; l < kLanes; ++l) sse[l] += du[l] * du[l] + dv[l] * dv[l];
-    if (eliminate) {
-      for (int c = 0; c < 6; ++c) {
-        for (int l = 0; l < kLanes; ++l) q[c][l] += qu_[c][i + l] * du[l] + qv_[c][i + l] * dv[l];
+  const LensModel model = model_;
+  auto model_residual = [&](size_t i, double* du, double* dv) {
+    double uv[2];
+    DistortAndApplyCameraMatrix(model, params, xs[i], ys[i], uv);
+    *du = uv[0] - us[i];
+    *dv = uv[1] - vs[i];
+  };
+  auto accumulate = [&](const auto& residual) {
+    size_t i = begin;
+    for (; i + kLanes <= end; i += kLanes) {
+      double du[kLanes], dv[kLanes];
+      for (int l = 0; l < kLanes; ++l) residual(i + l, &du[l], &dv[l]);
+      for (int l = 0; l < kLanes; ++l) sse[l] += du[l] * du[l] + dv[l] * dv[l];
+      if (eliminate) {
+        for (int c = 0; c < 6; ++c) {
+          for (int l = 0; l < kLanes; ++l) {
+            q[c][l] += qu_[c][i + l] * du[l] + qv_[c][i + l] * dv[l];
+          }
+        }
       }
     }
-  }
-  for (; i < end; ++i) {
-    double du, dv;
-    residual(i, &du, &dv);
-    sse[0] += du * du + dv * dv;
-    if (eliminate) {
-      for (int c = 0; c < 6; ++c) q[c][0] += qu_[c][i] * du + qv_[c][i] * dv;
+    for (; i < end; ++i) {
+      double du, dv;
+      residual(i, &du, &dv);
+      sse[0] += du * du + dv * dv;
+      if (eliminate) {
+        for (int c = 0; c < 6; ++c) q[c][0] += qu_[c][i] * du + qv_[c][i] * dv;
+      }
     }
+  };
+  if (model == LensModel::kOpenCv5) {
+    accumulate(opencv5_residual);
+  } else {
+    accumulate(model_residual);
   }
   double total = (sse[0] + sse[1]) + (sse[2] + sse[3]);
   if (eliminate) {

@@ -34,7 +34,8 @@ class ReprojectionEvaluator {
   void Linearize(const CalibrationData& data, const CameraIntrinsics& intrinsics,
                  const std::vector<Pose>& poses, Mode mode);
 
-  // SSE (px^2) for packed intrinsics `params` (CameraIntrinsics::kNumParams entries).
+  // SSE (px^2) for packed intrinsics `params` (CameraIntrinsics::kNumParams entries) of the
+  // model of the intrinsics given to Linearize (kFixedPoses too).
   double Sse(const double* params) const;
   // Per-view SSE, same approximation as Sse().
   std::vector<double> ViewSse(const double* params) const;
@@ -46,6 +47,7 @@ class ReprojectionEvaluator {
   double ViewSseImpl(size_t view, const double* params) const;
 
   Mode mode_ = Mode::kFixedPoses;
+  LensModel model_ = LensModel::kOpenCv5;  // the intrinsics' given to Linearize
   // Structure of arrays, so the inner loop vectorizes: per point, normalized coordinates
   // under the linearization pose, the observed corner (px), and (kPosesEliminated) rows 2k
   // and 2k+1 of the view's Q, column by column.

@@ -29,7 +29,14 @@ double CalibrationUncertainty::StdOf(const std::string& name) const {
 
 void to_json(nlohmann::json& j, const CalibrationUncertainty& u) {
   nlohmann::json std_by_name = nlohmann::json::object();
-  for (const char* name : CameraIntrinsics::kParamNames) std_by_name[name] = u.StdOf(name);
+  // opencv5's ten, as always (0 when not estimated), and any other parameter estimated.
+  for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
+    const char* name = CameraIntrinsics::kParamNames[i];
+    if (i < CameraIntrinsics::kNumOpenCv5Params ||
+        std::find(u.names.begin(), u.names.end(), name) != u.names.end()) {
+      std_by_name[name] = u.StdOf(name);
+    }
+  }
   j = nlohmann::json{{"ok", u.ok},
                      {"std", std_by_name},
                      {"estimated", u.names},
@@ -119,7 +126,7 @@ CalibrationUncertainty EstimateUncertainty(const CalibrationData& data, const In
       if (Unproject(intrinsics, q, &xy)) {
         const Eigen::Vector3d point = Eigen::Vector3d(xy.x(), xy.y(), 1.0) * options.distance_mm;
         double uv[2];
-        internal::ProjectWithJacobian(params.data(), zero, zero, point, uv, &jac);
+        internal::ProjectWithJacobian(intrinsics.model, params.data(), zero, zero, point, uv, &jac);
         for (size_t f = 0; f < free.size(); ++f) j_free.col(f) = jac.col(free[f]);
         s = std::sqrt((j_free * u.covariance * j_free.transpose()).trace());
         const int g = r * options.grid_cols + c;

@@ -115,8 +115,8 @@ ValidationResult ValidateCalibration(const CalibrationData& data, const Intrinsi
         auto p = model[h].ToArray();
         for (size_t f = 0; f < free.size(); ++f) p[free[f]] += delta[f];
         const ProjectionDifference dk =
-            CompareProjections(CameraIntrinsics::FromArray(p.data()), model[h], data.image_size,
-                               grid.grid_cols, grid.grid_rows);
+            CompareProjections(CameraIntrinsics::FromArray(model[h].model, p.data()), model[h],
+                               data.image_size, grid.grid_cols, grid.grid_rows);
         sum2 += dk.rms_px * dk.rms_px;
       }
       predicted2 += sum2 / options.num_samples;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include <Eigen/Geometry>
 #include <Eigen/LU>
@@ -20,6 +21,24 @@ Eigen::Matrix<double, 1, 6> Vij(const Eigen::Matrix3d& h, int i, int j) {
       h(2, i) * h(0, j) + h(0, i) * h(2, j), h(2, i) * h(1, j) + h(1, i) * h(2, j),
       h(2, i) * h(2, j);
   return v;
+}
+
+// Step 4: joint LM of the pinhole part (fx fy [skew] cx cy; nothing with one view) and the
+// poses, the distortion held; kept only when it lowers the SSE.
+void RefinePinholePart(const CalibrationData& data, bool skew, ZhangResult* result) {
+  IntrinsicsMask mask = IntrinsicsMask::Pinhole(skew);
+  if (data.views.size() == 1) mask = IntrinsicsMask::None();
+  LmOptions lm;
+  lm.max_iterations = 50;
+  lm.function_tolerance = 1e-10;
+  CameraIntrinsics refined = result->intrinsics;
+  std::vector<Pose> poses = result->poses;
+  const LmSummary s = RefineLm(data, mask, lm, &refined, &poses);
+  if (s.usable && s.final_sse_px2 <= result->sse_px2) {
+    result->intrinsics = refined;
+    result->poses = poses;
+    result->sse_px2 = s.final_sse_px2;
+  }
 }
 
 bool Homography(const CalibrationView& view, Eigen::Matrix3d* h) {
@@ -145,20 +164,46 @@ ZhangResult ZhangInitialEstimate(const CalibrationData& data, const ZhangOptions
   for (int i = 0; i < n; ++i) result.poses.push_back(PoseFromHomography(k, hs[i]));
   result.closed_form_sse_px2 = TotalSse(data, result.intrinsics, result.poses);
   result.sse_px2 = result.closed_form_sse_px2;
-  if (options.refine) {
-    IntrinsicsMask mask = IntrinsicsMask::Pinhole(skew);
-    if (n == 1) mask = IntrinsicsMask::None();
-    LmOptions lm;
-    lm.max_iterations = 50;
-    lm.function_tolerance = 1e-10;
-    CameraIntrinsics refined = result.intrinsics;
-    std::vector<Pose> poses = result.poses;
-    const LmSummary s = RefineLm(data, mask, lm, &refined, &poses);
-    if (s.usable && s.final_sse_px2 <= result.sse_px2) {
-      result.intrinsics = refined;
-      result.poses = poses;
-      result.sse_px2 = s.final_sse_px2;
+  if (options.refine) RefinePinholePart(data, skew, &result);
+  result.ok = true;
+  return result;
+}
+
+ZhangResult FisheyeInitialEstimate(const CalibrationData& data, const ZhangOptions& options) {
+  ZhangResult result;
+  if (data.views.empty()) {
+    result.error = "no views";
+    return result;
+  }
+  const double w = data.image_size.width, h = data.image_size.height;
+  const double half_diagonal = 0.5 * std::hypot(w, h);
+  CameraIntrinsics k;
+  k.model = LensModel::kFisheye;
+  k.cx_px = (w - 1.0) / 2.0;
+  k.cy_px = (h - 1.0) / 2.0;
+  double best_sse = std::numeric_limits<double>::infinity();
+  // f such that the half diagonal is 1/8 .. 2 rad from the axis (7 .. 115 degrees), 40 steps.
+  constexpr int kSteps = 40;
+  for (int i = 0; i <= kSteps; ++i) {
+    const double theta_corner = 0.125 * std::pow(16.0, static_cast<double>(i) / kSteps);
+    CameraIntrinsics candidate = k;
+    candidate.fx_px = candidate.fy_px = half_diagonal / theta_corner;
+    std::vector<Pose> poses;
+    if (!InitialPoses(data, candidate, &poses)) continue;
+    const double sse = TotalSse(data, candidate, poses);
+    if (std::isfinite(sse) && sse < best_sse) {
+      best_sse = sse;
+      result.intrinsics = candidate;
+      result.poses = std::move(poses);
     }
+  }
+  if (!std::isfinite(best_sse)) {
+    result.error = "no focal length gave a pose for every view under the equidistant model";
+    return result;
+  }
+  result.closed_form_sse_px2 = result.sse_px2 = best_sse;
+  if (options.refine) {
+    RefinePinholePart(data, options.estimate_skew && data.views.size() >= 3, &result);
   }
   result.ok = true;
   return result;

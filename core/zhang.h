@@ -41,4 +41,14 @@ struct ZhangResult {
 
 ZhangResult ZhangInitialEstimate(const CalibrationData& data, const ZhangOptions& options);
 
+// The start for the fisheye model (LensModel::kFisheye), where Zhang's homographies do not
+// hold (a fisheye view of a board is no homography of it). The principal point at the image
+// centre and fx = fy = f, the equidistant model (k1..k4 = 0); f is scanned over a geometric
+// grid so that the image's half diagonal lies 1/8 to 2 rad from the axis (cv::fisheye's own start
+// takes f = max(width, height) / pi, one point of the grid): for each f every view's pose by
+// cv::solvePnP on the corners made pinhole (x = tan(theta_d) direction, corners at or beyond 90
+// degrees left out), the f with the least SSE through the equidistant projection kept. Then
+// step 4 as Zhang's: LM of fx fy cx cy [skew] and the poses with the distortion at zero.
+ZhangResult FisheyeInitialEstimate(const CalibrationData& data, const ZhangOptions& options);
+
 }  // namespace calibd

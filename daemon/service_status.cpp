@@ -252,7 +252,8 @@ protocol::StateEvent StateEventData(ServiceState next, ServiceState previous,
 }
 
 protocol::ProgressEvent ProgressEventData(const CalibrationProgress& p) {
-  static_assert(CameraIntrinsics::kNumParams == 10, "the event names ten parameters");
+  // The event names opencv5's ten parameters, the first ten of the packed vector.
+  static_assert(CameraIntrinsics::kNumOpenCv5Params == 10, "the event names ten parameters");
   protocol::ProgressEvent e;
   e.phase = p.phase;
   e.iteration = p.iteration;

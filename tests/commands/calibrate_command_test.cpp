@@ -198,6 +198,28 @@ TEST_F(CalibrateCommandTest, BadNumbersAndMethod) {
   EXPECT_TRUE(OutFiles().empty());
 }
 
+TEST_F(CalibrateCommandTest, ModelFlag) {
+  const CommandRun bad = Calibd(Args("--model fish"));
+  EXPECT_EQ(bad.status, 2);
+  EXPECT_EQ(bad.output.substr(0, bad.output.find('\n')),
+            "calibd calibrate: --model 'fish': must be one of opencv5, rational, thin_prism, "
+            "fisheye");
+  const CommandRun paper = Calibd(Args("--method paper --model rational"));
+  EXPECT_EQ(paper.status, 2);
+  EXPECT_NE(paper.output.find("--model rational: the paper method fits opencv5 only"),
+            std::string::npos)
+      << paper.output;
+  EXPECT_TRUE(OutFiles().empty());
+  CopyViews(5);
+  const CommandRun r = Calibd(Args("--method lm --model rational --quiet"));
+  ASSERT_EQ(r.status, 12) << r.output;  // written; 5 views fail the quality gate
+  EXPECT_NE(r.output.find("model rational, distortion (OpenCV's order):"), std::string::npos)
+      << r.output;
+  const auto j = nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"));
+  EXPECT_EQ(j["model"], "rational");
+  EXPECT_EQ(j["distortion"].size(), 8u);
+}
+
 TEST_F(CalibrateCommandTest, ImagesOfDifferentSizesAreAnError) {
   CopyViews(2);
   cv::imwrite((dir_ / "in" / "z_small.png").string(), cv::Mat(480, 640, CV_8UC1, cv::Scalar(0)));

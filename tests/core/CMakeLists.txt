@@ -26,6 +26,7 @@ calibd_add_tests(LABEL slow TIMEOUT 900 LIBS ${libs} TESTS
   charuco_calibration_test
   charuco_detector_test
   ground_truth_accuracy_test
+  lens_model_test
   qpso_test
   real_photographs_test
   report_test

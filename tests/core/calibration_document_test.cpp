@@ -208,7 +208,8 @@ TEST(CalibrationDocumentTest, EveryMalformedFieldIsNamed) {
   EXPECT_EQ(with([](json& j) {
               j["free_parameters"] = {"fx", "f"};
             }),
-            "free_parameters[1]: 'f' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3)");
+            "free_parameters[1]: 'f' is not a parameter (fx fy skew cx cy k1 k2 p1 p2 k3 k4 k5 k6 "
+            "s1 s2 s3 s4)");
   EXPECT_EQ(with([](json& j) {
               j["free_parameters"] = {"fy", "fx"};
             }),

@@ -83,7 +83,7 @@ CameraIntrinsics OpenCvCalibration(const RenderedSet& s, double* rms_px) {
   *rms_px = cv::calibrateCamera(object, image, cv::Size(s.size.width, s.size.height), k, dist,
                                 rvecs, tvecs, cv::CALIB_FIX_K3);
   std::vector<double> d(dist.begin<double>(), dist.end<double>());
-  return CameraIntrinsics::FromOpenCv(cv::Matx33d(k), d);
+  return CameraIntrinsics::FromOpenCv(LensModel::kOpenCv5, cv::Matx33d(k), d);
 }
 
 TEST(GroundTruthAccuracy, FifteenRenderedViewsBeatOpenCvAgainstTheTrueCamera) {

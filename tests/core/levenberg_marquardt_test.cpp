@@ -14,31 +14,58 @@ using testing::SeedCamera;
 using testing::SyntheticData;
 using testing::SyntheticPoses;
 
-TEST(ProjectionJacobian, MatchesCentralDifferences) {
-  CameraIntrinsics c = SeedCamera();
-  c.skew_px = 0.3;
-  c.k3 = 0.02;
-  const auto params = c.ToArray();
-  const double rvec[3] = {0.2, -0.3, 0.1}, tvec[3] = {-100, -80, 900};
-  const Eigen::Vector3d p(120, 60, 0);
-  double uv[2];
-  Eigen::Matrix<double, 2, internal::kNumJacobianCols> jac;
-  internal::ProjectWithJacobian(params.data(), rvec, tvec, p, uv, &jac);
-  std::array<double, 16> x;
-  std::copy(params.begin(), params.end(), x.begin());
-  std::copy(rvec, rvec + 3, x.begin() + 10);
-  std::copy(tvec, tvec + 3, x.begin() + 13);
-  for (int k = 0; k < 16; ++k) {
-    const double h = 1e-6 * std::max(1.0, std::abs(x[k]));
-    auto xp = x, xm = x;
-    xp[k] += h;
-    xm[k] -= h;
-    double up[2], um[2];
-    ProjectBoardPoint(xp.data(), xp.data() + 10, xp.data() + 13, p.data(), up);
-    ProjectBoardPoint(xm.data(), xm.data() + 10, xm.data() + 13, p.data(), um);
-    for (int r = 0; r < 2; ++r) {
-      const double numeric = (up[r] - um[r]) / (2 * h);
-      EXPECT_NEAR(jac(r, k), numeric, 1e-5 * std::max(1.0, std::abs(numeric))) << "col " << k;
+// For every model: the autodiff Jacobian (its width the model's) against central differences
+// of the projection, every column, the columns outside the model exactly 0.
+TEST(ProjectionJacobian, MatchesCentralDifferencesForEveryModel) {
+  for (LensModel model :
+       {LensModel::kOpenCv5, LensModel::kRational, LensModel::kThinPrism, LensModel::kFisheye}) {
+    SCOPED_TRACE(LensModelName(model));
+    CameraIntrinsics c = SeedCamera();
+    c.model = model;
+    c.skew_px = 0.3;
+    c.k3 = 0.02;
+    if (model == LensModel::kRational || model == LensModel::kThinPrism) {
+      c.k4 = 0.05;
+      c.k5 = -0.01;
+      c.k6 = 0.003;
+    }
+    if (model == LensModel::kThinPrism) {
+      c.s1 = 1e-3;
+      c.s2 = -2e-4;
+      c.s3 = -1.5e-3;
+      c.s4 = 4e-4;
+    }
+    if (model == LensModel::kFisheye) {
+      c.p1 = c.p2 = 0.0;
+      c.k1 = 0.05;
+      c.k2 = -0.01;
+      c.k4 = 0.001;
+    }
+    const auto params = c.ToArray();
+    const double rvec[3] = {0.2, -0.3, 0.1}, tvec[3] = {-100, -80, 900};
+    const Eigen::Vector3d p(120, 60, 0);
+    double uv[2];
+    Eigen::Matrix<double, 2, internal::kNumJacobianCols> jac;
+    jac.setConstant(7.0);  // every entry must be written
+    internal::ProjectWithJacobian(model, params.data(), rvec, tvec, p, uv, &jac);
+    constexpr int n = CameraIntrinsics::kNumParams;
+    std::array<double, n + 6> x;
+    std::copy(params.begin(), params.end(), x.begin());
+    std::copy(rvec, rvec + 3, x.begin() + n);
+    std::copy(tvec, tvec + 3, x.begin() + n + 3);
+    for (int k = 0; k < n + 6; ++k) {
+      const double h = 1e-6 * std::max(1.0, std::abs(x[k]));
+      auto xp = x, xm = x;
+      xp[k] += h;
+      xm[k] -= h;
+      double up[2], um[2];
+      ProjectBoardPoint(model, xp.data(), xp.data() + n, xp.data() + n + 3, p.data(), up);
+      ProjectBoardPoint(model, xm.data(), xm.data() + n, xm.data() + n + 3, p.data(), um);
+      for (int r = 0; r < 2; ++r) {
+        const double numeric = (up[r] - um[r]) / (2 * h);
+        EXPECT_NEAR(jac(r, k), numeric, 1e-5 * std::max(1.0, std::abs(numeric))) << "col " << k;
+        if (k < n && !ModelHasParam(model, k)) EXPECT_EQ(jac(r, k), 0.0) << "col " << k;
+      }
     }
   }
 }

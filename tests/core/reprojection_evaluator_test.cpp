@@ -29,12 +29,15 @@ TEST(ReprojectionEvaluator, FixedPosesEqualsTheModelsOwnProjection) {
   auto p = f.truth.ToArray();
   p[CameraIntrinsics::kFx] += 3.0;
   p[CameraIntrinsics::kP2] = 1e-3;
-  const double expected = TotalSse(f.data, CameraIntrinsics::FromArray(p.data()), f.poses);
+  const double expected =
+      TotalSse(f.data, CameraIntrinsics::FromArray(f.truth.model, p.data()), f.poses);
   EXPECT_NEAR(e.Sse(p.data()), expected, 1e-10 * expected);
   const auto per_view = e.ViewSse(p.data());
   ASSERT_EQ(per_view.size(), f.data.views.size());
-  EXPECT_NEAR(per_view[2],
-              ViewSse(f.data.views[2], CameraIntrinsics::FromArray(p.data()), f.poses[2]), 1e-9);
+  EXPECT_NEAR(
+      per_view[2],
+      ViewSse(f.data.views[2], CameraIntrinsics::FromArray(f.truth.model, p.data()), f.poses[2]),
+      1e-9);
 }
 
 TEST(ReprojectionEvaluator, PoseEliminationIsExactAtItsLinearizationPoint) {
@@ -59,7 +62,7 @@ TEST(ReprojectionEvaluator, PoseEliminationTracksTheExactProfileNearby) {
   p[CameraIntrinsics::kFx] += 4.0;  // ~0.2%: poses must move to follow
   p[CameraIntrinsics::kCx] -= 3.0;
   std::vector<Pose> re_solved = poses;
-  const CameraIntrinsics c = CameraIntrinsics::FromArray(p.data());
+  const CameraIntrinsics c = CameraIntrinsics::FromArray(f.truth.model, p.data());
   RefinePoses(f.data, c, {}, &re_solved);
   const double profile = TotalSse(f.data, c, re_solved);
   // Holding the poses costs a lot; eliminating them recovers the profile to within 1%.

@@ -160,7 +160,7 @@ TEST(ServiceStatusTest, SummariesComeFromTheTypedDocumentsMembers) {
   EXPECT_EQ(r["verdict"], "fail");
   EXPECT_EQ(r["verdict_reasons"], json::array({"too few views"}));
   EXPECT_FALSE(r.contains("held_out_rms_px"));  // not validated
-  EXPECT_EQ(r["intrinsics"].size(), static_cast<size_t>(CameraIntrinsics::kNumParams));
+  EXPECT_EQ(r["intrinsics"].size(), static_cast<size_t>(CameraIntrinsics::kNumOpenCv5Params));
   d.validation.ok = true;
   d.validation.held_out_rms_px = 0.4;
   EXPECT_EQ(json(ResultSummaryOf(d))["held_out_rms_px"], 0.4);
@@ -217,7 +217,8 @@ TEST(ServiceStatusTest, EventPayloadsCarryTheirFields) {
   p.phase = "qpso";
   const json progress = ProgressEventData(p);
   EXPECT_EQ(progress["phase"], "qpso");
-  EXPECT_EQ(progress["parameters"].size(), static_cast<size_t>(CameraIntrinsics::kNumParams));
+  EXPECT_EQ(progress["parameters"].size(),
+            static_cast<size_t>(CameraIntrinsics::kNumOpenCv5Params));
   CapturedView view;
   view.frame_id = 9;
   view.reason = "first view";

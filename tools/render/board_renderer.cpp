@@ -13,6 +13,7 @@
 #include <Eigen/Geometry>
 #include <Eigen/LU>
 #include <opencv2/imgproc.hpp>
+#include <unsupported/Eigen/AutoDiff>
 
 namespace calibd {
 namespace {
@@ -82,9 +83,28 @@ Pose Interpolate(const Pose& a, const Pose& b, double t) {
   return p;
 }
 
-// Distorted pixel of normalized (x, y) and its 2x2 Jacobian d(u, v)/d(x, y).
+// Distorted pixel of normalized (x, y) and its 2x2 Jacobian d(u, v)/d(x, y): opencv5 by hand
+// (as always, so its renders stay bit for bit), the other models by automatic differentiation
+// of core's projection template.
 void ProjectWithJacobian(const CameraIntrinsics& c, double x, double y, double uv[2],
                          Eigen::Matrix2d* jac) {
+  if (c.model != LensModel::kOpenCv5) {
+    using Jet = Eigen::AutoDiffScalar<Eigen::Vector2d>;
+    const auto packed = c.ToArray();
+    Jet params[CameraIntrinsics::kNumParams];
+    for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
+      params[i] = Jet(packed[i]);
+      params[i].derivatives().setZero();
+    }
+    const Jet jx(x, 2, 0), jy(y, 2, 1);
+    Jet out[2];
+    DistortAndApplyCameraMatrix(c.model, params, jx, jy, out);
+    uv[0] = out[0].value();
+    uv[1] = out[1].value();
+    jac->row(0) = out[0].derivatives().transpose();
+    jac->row(1) = out[1].derivatives().transpose();
+    return;
+  }
   const double r2 = x * x + y * y;
   const double radial = 1.0 + r2 * (c.k1 + r2 * (c.k2 + r2 * c.k3));
   const double dradial_dr2 = c.k1 + r2 * (2.0 * c.k2 + 3.0 * r2 * c.k3);
@@ -133,6 +153,7 @@ struct Texture {
 // rays are kept, and a frame rendered from them is bit-identical to one that solved them anew.
 struct PixelRays {
   std::array<double, CameraIntrinsics::kNumParams> camera;
+  LensModel model = LensModel::kOpenCv5;
   ImageSize size;
   std::vector<unsigned char> converged;  // row-major, width * height
   std::vector<Eigen::Vector2d> xy;       // normalized, distorted-free ray coordinates
@@ -143,6 +164,7 @@ std::shared_ptr<const PixelRays> SolvePixelRays(const CameraIntrinsics& camera,
                                                 const ImageSize& size) {
   auto rays = std::make_shared<PixelRays>();
   rays->camera = camera.ToArray();
+  rays->model = camera.model;
   rays->size = size;
   const int width = size.width, height = size.height;
   const size_t n = static_cast<size_t>(width) * height;
@@ -228,7 +250,10 @@ std::shared_ptr<const TextureImage> g_texture;
 std::shared_ptr<const PixelRays> RaysFor(const CameraIntrinsics& camera, const ImageSize& size) {
   {
     std::lock_guard<std::mutex> lock(g_cache_mu);
-    if (g_rays && g_rays->camera == camera.ToArray() && g_rays->size == size) return g_rays;
+    if (g_rays && g_rays->camera == camera.ToArray() && g_rays->model == camera.model &&
+        g_rays->size == size) {
+      return g_rays;
+    }
   }
   auto rays = SolvePixelRays(camera, size);
   std::lock_guard<std::mutex> lock(g_cache_mu);
@@ -737,6 +762,32 @@ std::vector<Pose> PartialCharucoPoses(const CameraIntrinsics& camera, const Imag
   return poses;
 }
 
+std::vector<Pose> LensCharucoPoses(const CameraIntrinsics& camera, const ImageSize& image_size,
+                                   const CharucoBoardSpec& board, double distance_scale,
+                                   double face_fraction) {
+  std::vector<Pose> poses;
+  for (int k = 0; k < kCharucoSetViews; ++k) {
+    const CharucoSetView v = CharucoSetViewAt(k);
+    const Eigen::Vector2d aim_px = AimPixel(image_size, v.aim);
+    Eigen::Vector2d xy;
+    if (!Unproject(camera, aim_px, &xy)) {
+      // Beyond the model's reach (a fisheye's 90 degrees): aim along the image centre's ray.
+      xy.setZero();
+    }
+    // Turn the board towards the camera by face_fraction of its ray's angle off the axis.
+    const Eigen::Vector3d ray = Eigen::Vector3d(xy.x(), xy.y(), 1.0).normalized();
+    const Eigen::Vector3d axis = Eigen::Vector3d::UnitZ().cross(ray);
+    const double angle = std::atan2(axis.norm(), ray.z());
+    Eigen::Matrix3d facing = Eigen::Matrix3d::Identity();
+    if (axis.norm() > 1e-12) {
+      facing = Eigen::AngleAxisd(face_fraction * angle, axis.normalized()).toRotationMatrix();
+    }
+    poses.push_back(PoseAimedAt(camera, CharucoBoardCentre(board), aim_px,
+                                distance_scale * v.distance_mm, facing * v.rotation));
+  }
+  return poses;
+}
+
 std::vector<Pose> WholeCharucoPoses(const CameraIntrinsics& camera, const ImageSize& image_size,
                                     const CharucoBoardSpec& board, double margin_px) {
   // The outer squares are the chessboard equivalent's one square of margin.
@@ -779,6 +830,38 @@ CameraIntrinsics MantaG201Camera() {
 }
 
 ImageSize MantaG201ImageSize() { return {1624, 1234}; }
+
+CameraIntrinsics WideAngleCamera() {
+  CameraIntrinsics c;
+  c.model = LensModel::kRational;
+  c.fx_px = 1000.0;
+  c.fy_px = 1000.5;
+  c.cx_px = 818.3;
+  c.cy_px = 611.7;
+  c.k1 = -0.13;
+  c.k2 = 0.02;
+  c.k3 = 0.0;
+  c.k4 = 0.05;
+  c.k5 = 0.0;
+  c.k6 = 0.0;
+  c.p1 = 2.0e-4;
+  c.p2 = -1.5e-4;
+  return c;
+}
+
+CameraIntrinsics FisheyeCamera() {
+  CameraIntrinsics c;
+  c.model = LensModel::kFisheye;
+  c.fx_px = 690.0;
+  c.fy_px = 690.4;
+  c.cx_px = 809.6;
+  c.cy_px = 620.9;
+  c.k1 = 0.04;
+  c.k2 = -0.008;
+  c.k3 = 0.002;
+  c.k4 = -0.0005;
+  return c;
+}
 
 std::uint64_t ViewRenderSeed(std::uint64_t seed, int index) {
   return seed * 1000 + static_cast<std::uint64_t>(index) + 1;

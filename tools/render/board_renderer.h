@@ -152,6 +152,25 @@ std::vector<Pose> WholeCharucoPoses(const CameraIntrinsics& camera, const ImageS
 CameraIntrinsics MantaG201Camera();
 ImageSize MantaG201ImageSize();
 
+// Lens presets with the Manta's image (MantaG201ImageSize, 1624 x 1234), for issue 17's
+// models:
+//  - WideAngleCamera: rational (k1 k2 p1 p2 k3 k4 k5 k6), fx 1000 px (a 4.4 mm lens on the
+//    ICX274's 4.4 um pixels), about -25% radial distortion at the image corners (about 54
+//    degrees off the axis there), monotone well past them;
+//  - FisheyeCamera: cv::fisheye (Kannala-Brandt k1..k4), fx 690 px, about 80 degrees off
+//    the axis at the image corners.
+CameraIntrinsics WideAngleCamera();
+CameraIntrinsics FisheyeCamera();
+
+// The ChArUco test set's views (PartialCharucoPoses' aims, distances and rotations) for a
+// camera of any model: distances scaled by distance_scale (> 0; about fx / 1890 keeps the
+// board's size in the image as for the seed's camera), each board turned towards the camera
+// by face_fraction (in [0, 1]) of its ray's angle off the axis, so that a view aimed at a
+// wide lens's corner is not seen edge-on.
+std::vector<Pose> LensCharucoPoses(const CameraIntrinsics& camera, const ImageSize& image_size,
+                                   const CharucoBoardSpec& board, double distance_scale,
+                                   double face_fraction);
+
 // The RenderOptions::seed used for view `index` of a set rendered with base seed `seed`
 // (seed * 1000 + index + 1), so views of one set get independent noise.
 std::uint64_t ViewRenderSeed(std::uint64_t seed, int index);

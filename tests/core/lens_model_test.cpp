@@ -1,0 +1,358 @@
+// Lens models beyond five coefficients (issue 17, phase 1), on rendered ChArUco sets with known
+// cameras (tools/render: WideAngleCamera, FisheyeCamera, MantaG201Camera; 20 views each, the
+// ChArUco test set's aims, most views running out of the image so that corners reach the image
+// corners), detected by DetectCharuco:
+//  - each model fitted on its own set recovers the true camera: the projection difference
+//    against the truth (CompareProjectionsByRegion) over the whole image and over its outer
+//    ring is no larger than that of OpenCV's own pipeline fitted with the true family on the
+//    same corners (calibrateCamera with CALIB_RATIONAL_MODEL; cv::fisheye::calibrate;
+//    calibrateCamera with CALIB_FIX_K3 for the seed's camera, calibd's default parameters);
+//  - opencv5 on the wide-angle set fits with a small RMS yet leaves large errors at the image's
+//    outer ring (the README's figure);
+//  - the result names its model and writes its coefficients in OpenCV's order; a guard refuses
+//    a model that folds back inside the image.
+// Every figure is printed; the images are rendered once per build (tests/support).
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "core/calibration.h"
+#include "core/calibration_document.h"
+#include "core/charuco_detector.h"
+#include "core/model_comparison.h"
+#include "core/zhang.h"
+#include "tests/support/test_data_cache.h"
+#include "tools/render/board_renderer.h"
+
+namespace calibd {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct LensSet {
+  CameraIntrinsics camera;
+  ImageSize size = MantaG201ImageSize();
+  CharucoBoardSpec board;
+  std::vector<Pose> poses;
+  CalibrationData data;  // the detected views
+};
+
+// Renders (through the cache) and detects the 20 views of `camera`.
+LensSet MakeSet(const std::string& key, const CameraIntrinsics& camera, double distance_scale,
+                double face_fraction, uint64_t seed) {
+  LensSet set;
+  set.camera = camera;
+  set.poses = LensCharucoPoses(camera, set.size, set.board, distance_scale, face_fraction);
+  const fs::path dir = testing::CachedTestData(key, [&](const fs::path& out) {
+    for (size_t k = 0; k < set.poses.size(); ++k) {
+      RenderOptions render;
+      render.seed = ViewRenderSeed(seed, static_cast<int>(k));
+      const cv::Mat image =
+          RenderCharucoView(set.camera, set.size, set.board, set.poses[k], render);
+      char name[32];
+      std::snprintf(name, sizeof(name), "view%02zu.png", k);
+      ASSERT_TRUE(cv::imwrite((out / name).string(), image));
+    }
+  });
+  EXPECT_FALSE(dir.empty());
+  set.data.image_size = set.size;
+  set.data.board = set.board.ChessboardEquivalent();
+  set.data.charuco = set.board;
+  for (size_t k = 0; k < set.poses.size(); ++k) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "view%02zu.png", k);
+    const cv::Mat image = cv::imread((dir / name).string(), cv::IMREAD_GRAYSCALE);
+    EXPECT_FALSE(image.empty()) << name;
+    const CharucoDetection det = DetectCharuco(image, set.board);
+    if (!det.found) continue;
+    std::vector<int> ids;
+    std::vector<Eigen::Vector2d> corners;
+    for (const CharucoCorner& c : det.corners) {
+      ids.push_back(c.id);
+      corners.push_back(c.px);
+    }
+    CalibrationView view =
+        CalibrationData::PartialView(set.data.board, name, std::move(ids), std::move(corners));
+    if (view.NumPoints() < 8 || !view.DegenerateReason().empty()) continue;
+    set.data.views.push_back(std::move(view));
+  }
+  return set;
+}
+
+const LensSet& WideSet() {
+  static const LensSet set = MakeSet("lens_wide", WideAngleCamera(), 0.55, 0.5, 171);
+  return set;
+}
+const LensSet& FisheyeSet() {
+  static const LensSet set = MakeSet("lens_fisheye", FisheyeCamera(), 0.4, 0.7, 172);
+  return set;
+}
+const LensSet& SeedSet() {
+  static const LensSet set = MakeSet("lens_seed", MantaG201Camera(), 1.0, 0.0, 173);
+  return set;
+}
+
+// OpenCV's own fit of `model` on the same corners.
+struct OpenCvFit {
+  bool ok = false;
+  std::string error;
+  std::string default_start_error;  // OpenCV's own start failed; it ran from calibd's
+  double rms_px = 0.0;
+  CameraIntrinsics intrinsics;
+};
+
+OpenCvFit RunOpenCv(const LensSet& set, LensModel model) {
+  OpenCvFit out;
+  // OpenCV's calibrators want float points.
+  std::vector<std::vector<cv::Point3f>> object;
+  std::vector<std::vector<cv::Point2f>> image;
+  for (const CalibrationView& v : set.data.views) {
+    object.emplace_back();
+    image.emplace_back();
+    for (int k = 0; k < v.NumPoints(); ++k) {
+      object.back().emplace_back(v.p_in_board[k].x(), v.p_in_board[k].y(), v.p_in_board[k].z());
+      image.back().emplace_back(v.corners_px[k].x(), v.corners_px[k].y());
+    }
+  }
+  const cv::Size size(set.size.width, set.size.height);
+  cv::Matx33d k;
+  std::vector<double> d;
+  std::vector<cv::Mat> rvecs, tvecs;
+  try {
+    if (model == LensModel::kFisheye) {
+      cv::Mat dm;
+      const int flags = cv::fisheye::CALIB_RECOMPUTE_EXTRINSIC | cv::fisheye::CALIB_FIX_SKEW;
+      const cv::TermCriteria stop(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 200, 1e-12);
+      try {
+        out.rms_px = cv::fisheye::calibrate(object, image, size, k, dm, rvecs, tvecs, flags, stop);
+      } catch (const cv::Exception& e) {
+        // cv::fisheye's own start (f = max(width, height) / pi, 517 px here against the true
+        // 690) puts the image's corners past 90 degrees, where its undistortion of the corners
+        // breaks its first homographies. Given calibd's start (FisheyeInitialEstimate) as its
+        // guess it runs.
+        out.default_start_error = e.what();
+        const ZhangResult z = FisheyeInitialEstimate(set.data, {});
+        if (!z.ok) throw;
+        k = z.intrinsics.CameraMatrix();
+        dm = cv::Mat::zeros(4, 1, CV_64F);
+        out.rms_px = cv::fisheye::calibrate(object, image, size, k, dm, rvecs, tvecs,
+                                            flags | cv::fisheye::CALIB_USE_INTRINSIC_GUESS, stop);
+      }
+      d.assign(dm.begin<double>(), dm.end<double>());
+    } else {
+      int flags = 0;
+      if (model == LensModel::kOpenCv5) flags = cv::CALIB_FIX_K3;
+      if (model == LensModel::kRational) flags = cv::CALIB_RATIONAL_MODEL;
+      if (model == LensModel::kThinPrism)
+        flags = cv::CALIB_RATIONAL_MODEL | cv::CALIB_THIN_PRISM_MODEL;
+      cv::Mat dm;
+      out.rms_px = cv::calibrateCamera(
+          object, image, size, k, dm, rvecs, tvecs, flags,
+          cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 200, 1e-12));
+      d.assign(dm.begin<double>(), dm.end<double>());
+      d.resize(NumDistortionCoefficients(model));
+    }
+  } catch (const cv::Exception& e) {
+    out.error = e.what();
+    return out;
+  }
+  out.intrinsics = CameraIntrinsics::FromOpenCv(model, k, d);
+  out.ok = true;
+  return out;
+}
+
+CalibrationResult RunCalibd(const LensSet& set, LensModel model) {
+  CalibrationOptions options;
+  options.model = model;
+  options.method = CalibrationMethod::kLm;
+  return Calibrate(set.data, options);
+}
+
+void Print(const char* what, const ProjectionDifferenceByRegion& d, double rms_px) {
+  std::printf(
+      "  %-34s RMS %.4f px | vs truth: whole %.4f px (max %.4f), outer ring %.4f px "
+      "(max %.4f)\n",
+      what, rms_px, d.whole.rms_px, d.whole.max_px, d.outer_ring.rms_px, d.outer_ring.max_px);
+}
+
+// Ours and OpenCV's fit of `model` on `set`, against the truth; ours must be no worse.
+void SideBySide(const char* name, const LensSet& set, LensModel model) {
+  ASSERT_GE(set.data.views.size(), 15u) << name << ": too few views detected";
+  const CalibrationResult ours = RunCalibd(set, model);
+  ASSERT_TRUE(ours.usable) << ours.error;
+  EXPECT_EQ(ours.intrinsics.model, model);
+  const OpenCvFit cv_fit = RunOpenCv(set, model);
+  const auto d_ours = CompareProjectionsByRegion(set.camera, ours.intrinsics, set.size);
+  std::printf("%s set, %zu views, %d corners, model %s:\n", name, set.data.views.size(),
+              set.data.NumPoints(), LensModelName(model));
+  Print("calibd (lm)", d_ours, ours.rms_px);
+  std::string fixed;
+  for (const FixedParameter& f : ours.fixed_parameters) fixed += " " + f.name;
+  std::printf("  calibd verdict %s, %zu outlier corners, fixed:%s\n", ours.verdict.Name(),
+              ours.outliers.corners.size(), fixed.empty() ? " none" : fixed.c_str());
+  ASSERT_TRUE(cv_fit.ok) << "OpenCV: " << cv_fit.error;
+  const auto d_cv = CompareProjectionsByRegion(set.camera, cv_fit.intrinsics, set.size);
+  if (!cv_fit.default_start_error.empty()) {
+    std::printf(
+        "  OpenCV from its own start failed (%s); from calibd's start:\n",
+        cv_fit.default_start_error.substr(0, cv_fit.default_start_error.find('\n')).c_str());
+  }
+  Print("OpenCV (same corners, true family)", d_cv, cv_fit.rms_px);
+  // Ours no worse than OpenCV's, allowing 2% (and 0.005 px) for two optimizers stopping at
+  // one optimum (calibd's outlier rejection may drop a few corners OpenCV keeps).
+  EXPECT_LE(d_ours.whole.rms_px, 1.02 * d_cv.whole.rms_px + 0.005);
+  EXPECT_LE(d_ours.outer_ring.rms_px, 1.02 * d_cv.outer_ring.rms_px + 0.005);
+}
+
+TEST(LensModelTest, WideAngleSetReachesTheImageCorners) {
+  const LensSet& set = WideSet();
+  // Corners of the data within 10% of the image's width of each of its four corners.
+  int reached = 0;
+  for (const Eigen::Vector2d corner :
+       {Eigen::Vector2d(0, 0), Eigen::Vector2d(set.size.width, 0),
+        Eigen::Vector2d(0, set.size.height), Eigen::Vector2d(set.size.width, set.size.height)}) {
+    bool near = false;
+    for (const auto& v : set.data.views) {
+      for (const auto& p : v.corners_px) near = near || (p - corner).norm() < 0.1 * set.size.width;
+    }
+    reached += near ? 1 : 0;
+  }
+  EXPECT_EQ(reached, 4);
+  std::printf("wide set: %zu of %zu views detected, %d corners\n", set.data.views.size(),
+              set.poses.size(), set.data.NumPoints());
+}
+
+TEST(LensModelTest, RationalOnTheWideSetMatchesOpenCvsRationalFit) {
+  SideBySide("wide (rational truth)", WideSet(), LensModel::kRational);
+}
+
+TEST(LensModelTest, ThinPrismOnTheWideSetMatchesOpenCvsThinPrismFit) {
+  SideBySide("wide (rational truth)", WideSet(), LensModel::kThinPrism);
+}
+
+TEST(LensModelTest, FisheyeOnTheFisheyeSetMatchesCvFisheye) {
+  SideBySide("fisheye", FisheyeSet(), LensModel::kFisheye);
+}
+
+TEST(LensModelTest, Opencv5OnTheSeedSetMatchesOpenCv) {
+  SideBySide("seed", SeedSet(), LensModel::kOpenCv5);
+}
+
+// The issue's figure: on the wide-angle set opencv5 fits with a small RMS, yet the camera it
+// gives is far from the truth at the image's outer ring, where rational is not.
+TEST(LensModelTest, Opencv5OnTheWideSetLooksFineButMissesTheCorners) {
+  const LensSet& set = WideSet();
+  const CalibrationResult five = RunCalibd(set, LensModel::kOpenCv5);
+  const CalibrationResult rational = RunCalibd(set, LensModel::kRational);
+  ASSERT_TRUE(five.usable && rational.usable);
+  const auto d5 = CompareProjectionsByRegion(set.camera, five.intrinsics, set.size);
+  const auto dr = CompareProjectionsByRegion(set.camera, rational.intrinsics, set.size);
+  std::printf("wide set, opencv5 against rational:\n");
+  Print("calibd opencv5", d5, five.rms_px);
+  Print("calibd rational", dr, rational.rms_px);
+  EXPECT_GT(d5.outer_ring.rms_px, 5.0 * dr.outer_ring.rms_px);
+  EXPECT_LT(rational.rms_px, five.rms_px);
+}
+
+// QPSO's whitened search and hybrid's polish work over each model's own parameters: on the
+// fisheye set and the wide set they reach LM's optimum; paper refuses every model but opencv5.
+TEST(LensModelTest, EveryMethodFitsEveryModel) {
+  for (const auto& [set, model] : {std::pair{&WideSet(), LensModel::kRational},
+                                   std::pair{&FisheyeSet(), LensModel::kFisheye}}) {
+    SCOPED_TRACE(LensModelName(model));
+    const CalibrationResult lm = RunCalibd(*set, model);
+    ASSERT_TRUE(lm.usable) << lm.error;
+    for (CalibrationMethod method : {CalibrationMethod::kQpso, CalibrationMethod::kHybrid}) {
+      SCOPED_TRACE(CalibrationMethodName(method));
+      CalibrationOptions options;
+      options.model = model;
+      options.method = method;
+      options.qpso.max_iterations = 150;
+      const CalibrationResult r = Calibrate(set->data, options);
+      ASSERT_TRUE(r.usable) << r.error;
+      EXPECT_EQ(r.intrinsics.model, model);
+      EXPECT_EQ(r.free_parameters, lm.free_parameters);
+      EXPECT_LT(r.rms_px, 1.05 * lm.rms_px + 1e-3) << r.BriefReport();
+      const auto d = CompareProjectionsByRegion(lm.intrinsics, r.intrinsics, set->size);
+      EXPECT_LT(d.whole.rms_px, 0.05) << r.BriefReport();
+    }
+  }
+  CalibrationOptions paper;
+  paper.method = CalibrationMethod::kPaper;
+  paper.model = LensModel::kRational;
+  const CalibrationResult refused = Calibrate(WideSet().data, paper);
+  EXPECT_EQ(refused.termination, CalibrationTermination::kInvalidInput);
+  EXPECT_NE(
+      refused.error.find(
+          "calibration.model = rational: the paper method fits the seed's opencv5 model only"),
+      std::string::npos)
+      << refused.error;
+}
+
+// The result names its model, writes its coefficients in OpenCV's order, and reads back.
+TEST(LensModelTest, TheDocumentNamesItsModelAndReadsBack) {
+  const LensSet& set = FisheyeSet();
+  const CalibrationResult r = RunCalibd(set, LensModel::kFisheye);
+  ASSERT_TRUE(r.usable) << r.error;
+  const nlohmann::json j = r;
+  EXPECT_EQ(j["model"], "fisheye");
+  EXPECT_EQ(j["intrinsics"]["model"], "fisheye");
+  ASSERT_EQ(j["distortion"].size(), 4u);
+  EXPECT_EQ(j["distortion"][3].get<double>(), r.intrinsics.k4);
+  EXPECT_EQ(j["free_parameters"], nlohmann::json({"fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"}));
+  EXPECT_TRUE(j["valid_region"]["computed"].get<bool>()) << j["valid_region"].dump();
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  EXPECT_EQ(doc.intrinsics.ToArray(), r.intrinsics.ToArray());
+  EXPECT_EQ(doc.intrinsics.model, LensModel::kFisheye);
+  EXPECT_EQ(nlohmann::json(doc), j);
+  nlohmann::json bad = j;
+  bad["intrinsics"]["model"] = "pinhole";
+  EXPECT_FALSE(CalibrationDocumentFromJson(bad, &doc, &error));
+  EXPECT_EQ(error.rfind("intrinsics.model: ", 0), 0u) << error;
+  bad = j;
+  bad["intrinsics"]["p1"] = 0.0;
+  EXPECT_FALSE(CalibrationDocumentFromJson(bad, &doc, &error));
+  EXPECT_EQ(error.rfind("intrinsics.p1: not a coefficient of the fisheye model", 0), 0u) << error;
+  bad = j;
+  bad["model"] = "rational";
+  EXPECT_FALSE(CalibrationDocumentFromJson(bad, &doc, &error));
+  EXPECT_EQ(error.rfind("model: ", 0), 0u) << error;
+}
+
+// The guard: a rational camera whose radial mapping folds back inside the image fails the
+// gate with the reason naming the model and where.
+TEST(LensModelTest, TheGateRefusesAModelThatFoldsBackInsideTheImage) {
+  QualityFigures f;
+  f.usable = true;
+  CameraIntrinsics folding = WideAngleCamera();
+  folding.k1 = -0.3;
+  folding.k2 = folding.k4 = 0.0;
+  const ModelValidity m = CheckModelValidity(folding, MantaG201ImageSize());
+  f.model_checked = true;
+  f.model_valid = m.valid;
+  f.model_valid_radius_px = m.valid_radius_px;
+  f.image_radius_px = m.image_radius_px;
+  f.model_problem = m.problem;
+  const QualityVerdict v = EvaluateQualityGate(f, QualityGateOptions());
+  bool found = false;
+  for (const GateCheck& c : v.Reasons()) {
+    if (c.figure == "model_valid_radius_px") {
+      found = true;
+      EXPECT_EQ(c.message.rfind("rational: the radial mapping folds back at r = 70", 0), 0u)
+          << c.message;
+    }
+  }
+  EXPECT_TRUE(found);
+  EXPECT_FALSE(v.pass);
+}
+
+}  // namespace
+}  // namespace calibd
