@@ -22,15 +22,10 @@ void ProjectWithJacobianOfWidth(LensModel model, const double* params, const dou
                                 Eigen::Matrix<double, 2, kNumJacobianCols>* jac) {
   constexpr int kWidth = kNumIntrinsics + 6;
   using Jet = Eigen::AutoDiffScalar<Eigen::Matrix<double, kWidth, 1>>;
+  // Only the model's leading parameters are read by its projection (NumPackedParams), so the
+  // slots past them are left unset: initializing them would cost opencv5 seven jets a point.
   Jet jp[CameraIntrinsics::kNumParams];
-  for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
-    if (i < kNumIntrinsics) {
-      jp[i] = Jet(params[i], kWidth, i);
-    } else {
-      jp[i] = Jet(params[i]);
-      jp[i].derivatives().setZero();
-    }
-  }
+  for (int i = 0; i < kNumIntrinsics; ++i) jp[i] = Jet(params[i], kWidth, i);
   Jet jr[3], jt[3], jx[3];
   for (int i = 0; i < 3; ++i) {
     jr[i] = Jet(rvec[i], kWidth, kNumIntrinsics + i);
@@ -53,7 +48,9 @@ void ProjectWithJacobianOfWidth(LensModel model, const double* params, const dou
   }
 }
 
-// uv = projection; jac (2 x 23) = d uv / d (intrinsics, rvec, tvec).
+// uv = projection; jac (2 x 23) = d uv / d (intrinsics, rvec, tvec). The width is chosen from
+// the model, which must be the one whose NumPackedParams it is (a projection of `model` never
+// reads past them).
 inline void ProjectWithJacobian(LensModel model, const double* params, const double* rvec,
                                 const double* tvec, const Eigen::Vector3d& p_in_board, double uv[2],
                                 Eigen::Matrix<double, 2, kNumJacobianCols>* jac) {

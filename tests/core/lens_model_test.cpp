@@ -26,6 +26,7 @@
 #include "core/calibration_document.h"
 #include "core/charuco_detector.h"
 #include "core/model_comparison.h"
+#include "core/report.h"
 #include "core/zhang.h"
 #include "tests/support/test_data_cache.h"
 #include "tools/render/board_renderer.h"
@@ -204,10 +205,11 @@ void SideBySide(const char* name, const LensSet& set, LensModel model) {
         cv_fit.default_start_error.substr(0, cv_fit.default_start_error.find('\n')).c_str());
   }
   Print("OpenCV (same corners, true family)", d_cv, cv_fit.rms_px);
-  // Ours no worse than OpenCV's, allowing 2% (and 0.005 px) for two optimizers stopping at
-  // one optimum (calibd's outlier rejection may drop a few corners OpenCV keeps).
-  EXPECT_LE(d_ours.whole.rms_px, 1.02 * d_cv.whole.rms_px + 0.005);
-  EXPECT_LE(d_ours.outer_ring.rms_px, 1.02 * d_cv.outer_ring.rms_px + 0.005);
+  // Ours no worse than OpenCV's, allowing 5% and 0.0005 px: on the wide set calibd is
+  // 0.0001 px behind OpenCV's 0.0045 (calibd's fixing drops k3, whose std exceeds half its
+  // estimate; OpenCV keeps it).
+  EXPECT_LE(d_ours.whole.rms_px, 1.05 * d_cv.whole.rms_px + 0.0005);
+  EXPECT_LE(d_ours.outer_ring.rms_px, 1.05 * d_cv.outer_ring.rms_px + 0.0005);
 }
 
 TEST(LensModelTest, WideAngleSetReachesTheImageCorners) {
@@ -313,6 +315,16 @@ TEST(LensModelTest, TheDocumentNamesItsModelAndReadsBack) {
   EXPECT_EQ(doc.intrinsics.ToArray(), r.intrinsics.ToArray());
   EXPECT_EQ(doc.intrinsics.model, LensModel::kFisheye);
   EXPECT_EQ(nlohmann::json(doc), j);
+  // The report draws the fisheye's pictures and names its model and coefficients.
+  ReportInput in;
+  ASSERT_TRUE(ReportInputFromDocument(doc, &in, &error)) << error;
+  Report report;
+  ASSERT_TRUE(BuildReport(in, cv::Mat(), "", ReportOptions{}, &report, &error)) << error;
+  EXPECT_FALSE(report.pictures.empty());
+  for (const ReportPicture& p : report.pictures) EXPECT_FALSE(p.image.empty()) << p.file_name;
+  EXPECT_NE(report.html.find("<th>model</th><td class=\"n\">fisheye</td>"), std::string::npos);
+  EXPECT_NE(report.html.find("<th>k4</th>"), std::string::npos);
+  EXPECT_EQ(report.html.find("<th>p1</th>"), std::string::npos);
   nlohmann::json bad = j;
   bad["intrinsics"]["model"] = "pinhole";
   EXPECT_FALSE(CalibrationDocumentFromJson(bad, &doc, &error));
