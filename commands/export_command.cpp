@@ -4,8 +4,10 @@
 //                 [--camera-name NAME]
 //
 // result.json is a "calibd.calibration/1" document (calibd calibrate's output, or the
-// daemon's active calibration). FILE is written atomically. Exit status: 0 written, 1 the
-// calibration cannot be read or exported (nothing written), 2 usage error.
+// daemon's active calibration) of any lens model; each format carries the models it has
+// (core/export.h's table): opencv all four, ros all but thin_prism, mrcal all but fisheye.
+// FILE is written atomically. Exit status: 0 written, 1 the calibration cannot be read or
+// exported (nothing written; the error names the model and the format), 2 usage error.
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -25,9 +27,16 @@ namespace fs = std::filesystem;
 constexpr const char* kUsage =
     "usage: calibd export --calibration FILE.json --format opencv|ros|mrcal --out FILE\n"
     "                     [--camera-name NAME]\n"
-    "  --format opencv  OpenCV FileStorage YAML (as calibrate writes next to its JSON)\n"
-    "  --format ros     ROS camera_info YAML (plumb_bob)\n"
-    "  --format mrcal   mrcal .cameramodel (LENSMODEL_OPENCV5; refused when skew != 0)\n"
+    "  --format opencv  OpenCV FileStorage YAML (as calibrate writes next to its JSON): every\n"
+    "                   model, named by its distortion_model key; fisheye: 1 for cv::fisheye\n"
+    "                   (D 1x4), 0 for cv::projectPoints (opencv5 1x5, rational 1x8,\n"
+    "                   thin_prism 1x12)\n"
+    "  --format ros     ROS camera_info YAML: opencv5 as plumb_bob, rational as\n"
+    "                   rational_polynomial, fisheye as equidistant; not thin_prism (ROS has\n"
+    "                   no such distortion_model)\n"
+    "  --format mrcal   mrcal .cameramodel: opencv5 as LENSMODEL_OPENCV5, rational as\n"
+    "                   LENSMODEL_OPENCV8, thin_prism as LENSMODEL_OPENCV12; not fisheye (mrcal\n"
+    "                   has no Kannala-Brandt model); refused when skew != 0\n"
     "  --camera-name    camera_name of the ROS file (default \"camera\")\n";
 
 const CommandLineSpec kSpec = {"export",
@@ -73,10 +82,14 @@ int RunExportCommand(const std::vector<std::string>& argv) {
                    "' does not exist");
   }
   if (!WriteFileAtomically(out_path.string(), text, &error)) return Failure(error);
-  std::printf("wrote %s (%s, %dx%d, fx %.4f fy %.4f cx %.4f cy %.4f)\n", out_path.string().c_str(),
-              ExportFormatName(format), calibration.image_size.width, calibration.image_size.height,
-              calibration.intrinsics.fx_px, calibration.intrinsics.fy_px,
-              calibration.intrinsics.cx_px, calibration.intrinsics.cy_px);
+  const LensModel model = calibration.intrinsics.model;
+  const char* model_key = format == ExportFormat::kMrcal ? "lensmodel" : "distortion_model";
+  std::printf("wrote %s (%s, %dx%d, model %s as %s %s, fx %.4f fy %.4f cx %.4f cy %.4f)\n",
+              out_path.string().c_str(), ExportFormatName(format), calibration.image_size.width,
+              calibration.image_size.height, LensModelName(model), model_key,
+              ExportedModelName(format, model), calibration.intrinsics.fx_px,
+              calibration.intrinsics.fy_px, calibration.intrinsics.cx_px,
+              calibration.intrinsics.cy_px);
   return 0;
 }
 
