@@ -14,7 +14,7 @@ packages=(
   openssl                           # tests make the certificates of a TLS broker
   libgtest-dev libgmock-dev libbenchmark-dev
   opencv-doc                        # OpenCV's sample views left01..14.jpg, real-photo tests
-  python3-yaml python3-mrcal        # tests parse the exported ROS YAML and load the mrcal model
+  python3-yaml python3-mrcal python3-opencv  # tests parse the exported ROS YAML, load the mrcal model, project with cv2
   chromium                          # tests open the HTML report headless
   clang-format                      # tests check every source against .clang-format
   python3
