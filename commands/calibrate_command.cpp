@@ -2,7 +2,7 @@
 //
 //   calibd calibrate --images DIR --board 11x8 --square-mm 30 --out result.json
 //                    [--method hybrid|qpso|paper|lm] [--particles 50] [--iterations 600]
-//                    [--model opencv5|rational|thin_prism|fisheye] [--seed N] [--threads N]
+//                    [--model auto|opencv5|rational|thin_prism|fisheye] [--seed N] [--threads N]
 //                    [--quiet]
 //
 //   calibd calibrate --replay DIR --board 11x8 --square-mm 30 --out result.json [--fps 30] ...
@@ -72,11 +72,13 @@ constexpr const char* kUsage =
     "                        --marker-mm MM --dictionary NAME --out FILE.json\n"
     "       calibd calibrate --replay DIR --target charuco ... --out FILE.json [--fps 30]\n"
     "                        [--method hybrid|qpso|paper|lm] [--particles N] [--iterations N]\n"
-    "                        [--model opencv5|rational|thin_prism|fisheye]\n"
+    "                        [--model auto|opencv5|rational|thin_prism|fisheye]\n"
     "                        [--seed N] [--threads N] [--paper-view N] [--quiet]\n"
     "  --model M        the lens model fitted (default opencv5: k1 k2 p1 p2 k3; rational adds\n"
     "                   k4 k5 k6, thin_prism also s1..s4, fisheye is cv::fisheye's k1..k4);\n"
-    "                   the paper method fits opencv5 only\n"
+    "                   the paper method fits opencv5 only; auto fits opencv5, fisheye,\n"
+    "                   rational and thin_prism and keeps the simplest whose held-out error is\n"
+    "                   not significantly worse than the best's (the table is printed)\n"
     "  --paper-view N   paper method: run QPSO on the N-th usable view only (0-based), as\n"
     "                   the seed paper did; the start still uses every view\n"
     "  --replay DIR     DIR is a recorded stream (frame i at i / fps s): the capture scheduler\n"
@@ -95,6 +97,7 @@ struct Args {
   std::string out;
   TargetArgs target;
   CalibrationOptions calibration;
+  bool select_model = false;  // --model auto
   int threads = 0;
   bool quiet = false;
 };
@@ -150,15 +153,19 @@ std::optional<std::string> ReadArgs(CommandLine values, Args* args) {
   }
   if (values.Has("--model")) {
     const auto model = ParseLensModel(values.Value("--model"));
-    if (!model) {
+    if (values.Value("--model") == "auto") {
+      args->select_model = true;
+    } else if (!model) {
       return "--model '" + values.Value("--model") +
-             "': must be one of opencv5, rational, thin_prism, fisheye";
+             "': must be one of auto, opencv5, rational, thin_prism, fisheye";
+    } else {
+      args->calibration.model = *model;
     }
-    args->calibration.model = *model;
   }
   if (args->calibration.method == CalibrationMethod::kPaper &&
-      args->calibration.model != LensModel::kOpenCv5) {
-    return std::string("--model ") + LensModelName(args->calibration.model) +
+      (args->select_model || args->calibration.model != LensModel::kOpenCv5)) {
+    return std::string("--model ") +
+           (args->select_model ? "auto" : LensModelName(args->calibration.model)) +
            ": the paper method fits opencv5 only";
   }
   auto int_option = [&](const char* name, auto* out, long long lo,
@@ -416,24 +423,39 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
     std::printf(
         "\ncalibrating from %zu views (%d corners), method %s%s%s\n", data.views.size(),
         data.NumPoints(), CalibrationMethodName(args.calibration.method),
-        args.calibration.model == LensModel::kOpenCv5 ? "" : ", model ",
-        args.calibration.model == LensModel::kOpenCv5 ? "" : LensModelName(args.calibration.model));
+        args.select_model || args.calibration.model != LensModel::kOpenCv5 ? ", model " : "",
+        args.select_model                               ? "auto"
+        : args.calibration.model == LensModel::kOpenCv5 ? ""
+                                                        : LensModelName(args.calibration.model));
     std::printf("%-6s %9s %10s %10s %9s %9s %9s %10s %10s %10s %10s %13s\n", "phase", "iter",
                 "alpha", "beta", "gamma", "u0", "v0", "k1", "k2", "p1", "p2", "f [px^2]");
   }
+  // With --model auto the phases come as "<model>: <phase>", one candidate after the other.
+  std::string shown_model;
+  const CalibrationCallback progress = [&](const CalibrationProgress& p) {
+    if (args.quiet) return;
+    std::string phase = p.phase;
+    if (const size_t colon = phase.find(": "); colon != std::string::npos) {
+      const std::string model = phase.substr(0, colon);
+      phase = phase.substr(colon + 2);
+      if (model != shown_model) {
+        std::printf("-- model %s\n", model.c_str());
+        shown_model = model;
+      }
+    }
+    const bool row = phase == "zhang" || phase == "lm" ||
+                     (phase == "qpso" && (p.iteration % args.calibration.history_every == 0 ||
+                                          p.iteration == p.iterations));
+    if (!row) return;
+    const auto& x = p.params;
+    std::printf("%-6s %9d %10.4f %10.4f %9.5f %9.4f %9.4f %10.6f %10.6f %10.3e %10.3e %13.6f\n",
+                phase.c_str(), p.iteration, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8],
+                p.best_sse_px2);
+    std::fflush(stdout);
+  };
   const CalibrationResult result =
-      Calibrate(data, args.calibration, &pool, [&](const CalibrationProgress& p) {
-        if (args.quiet) return;
-        const bool row = p.phase == "zhang" || p.phase == "lm" ||
-                         (p.phase == "qpso" && (p.iteration % args.calibration.history_every == 0 ||
-                                                p.iteration == p.iterations));
-        if (!row) return;
-        const auto& x = p.params;
-        std::printf("%-6s %9d %10.4f %10.4f %9.5f %9.4f %9.4f %10.6f %10.6f %10.3e %10.3e %13.6f\n",
-                    p.phase.c_str(), p.iteration, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7],
-                    x[8], p.best_sse_px2);
-        std::fflush(stdout);
-      });
+      args.select_model ? CalibrateSelectingModel(data, args.calibration, {}, &pool, progress)
+                        : Calibrate(data, args.calibration, &pool, progress);
   if (!result.usable) return Failure("calibration failed: " + result.error);
 
   // The document: the core result plus every image, used or not, in name order.
@@ -508,6 +530,11 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
     }
   }
   PrintAssessment(result);
+  if (result.model_selection) {
+    std::printf(
+        "\nmodel selection (held-out: leave-one-view-out; halves: split-half difference)\n%s",
+        ModelSelectionTable(*result.model_selection).c_str());
+  }
   std::printf("wrote %s and %s\n", out_json.string().c_str(), out_yaml.string().c_str());
   return result.verdict.pass ? kExitOk : kExitVerdictFail;
 }

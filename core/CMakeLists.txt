@@ -17,6 +17,7 @@ set(CALIBD_CORE_SOURCES
   export.cpp
   levenberg_marquardt.cpp
   model_comparison.cpp
+  model_selection.cpp
   motion_prefilter.cpp
   outlier_rejection.cpp
   printable_target.cpp

@@ -53,6 +53,7 @@
 #include "core/internal/enum_names.h"
 #include "core/internal/fields.h"
 #include "core/levenberg_marquardt.h"
+#include "core/model_selection.h"
 #include "core/outlier_rejection.h"
 #include "core/qpso.h"
 #include "core/quality_gate.h"
@@ -327,6 +328,8 @@ struct CalibrationResult {
   QualityVerdict verdict;
   // Where the model holds (written for every model but opencv5, whose documents are as before).
   ValidRegion valid_region;
+  // CalibrateSelectingModel only: every candidate model and why this one was chosen.
+  std::optional<ModelSelection> model_selection;
 
   // e.g. "hybrid: converged, RMS 0.0512 px over 1320 corners (start 1.43 px), 0.61 s;
   // verdict pass".
@@ -343,5 +346,17 @@ void to_json(nlohmann::json& j, const CalibrationResult& result);
 CalibrationResult Calibrate(const CalibrationData& data, const CalibrationOptions& options,
                             Executor* executor = nullptr, const CalibrationCallback& callback = {},
                             std::stop_token stop = {});
+
+// `--model auto` (core/model_selection.h): Calibrate with options.model set to each of
+// selection.candidates in turn (validation and uncertainty on, `initial_intrinsics` ignored),
+// then the chosen candidate's result with `model_selection` filled. kPaper is refused
+// (kInvalidInput), as are invalid selection options; a cancelled fit ends the selection with
+// that fit's result. Costs one calibration per candidate.
+CalibrationResult CalibrateSelectingModel(const CalibrationData& data,
+                                          const CalibrationOptions& options,
+                                          const ModelSelectionOptions& selection = {},
+                                          Executor* executor = nullptr,
+                                          const CalibrationCallback& callback = {},
+                                          std::stop_token stop = {});
 
 }  // namespace calibd

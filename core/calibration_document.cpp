@@ -862,6 +862,7 @@ CalibrationDocument DocumentFromResult(const CalibrationResult& r) {
   d.outliers_wall_s = r.outliers_wall_s;
   d.coverage = r.coverage;
   d.valid_region = r.valid_region;
+  d.model_selection = r.model_selection;
   d.verdict = r.verdict.Name();
   for (GateCheck& c : r.verdict.Reasons()) d.verdict_reasons.push_back({std::move(c), ""});
   d.quality_gate = r.verdict;
@@ -969,6 +970,7 @@ void to_json(json& j, const CalibrationDocument& d) {
     j["model"] = LensModelName(k.model);
     j["valid_region"] = d.valid_region;
   }
+  if (d.model_selection) j["model_selection"] = *d.model_selection;
   j["verdict"] = d.verdict;
   j["verdict_reasons"] = ReasonsJson(d.verdict_reasons);
   j["quality_gate"] = {{"evaluated", d.quality_gate.evaluated}, {"checks", d.quality_gate.checks}};
@@ -1080,6 +1082,26 @@ bool CalibrationDocumentFromJson(const json& j, CalibrationDocument* doc, std::s
         d.valid_region = j["valid_region"].get<ValidRegion>();
       } catch (const json::exception& e) {
         Fail("valid_region", EscapeForMessage(e.what(), 200));
+      }
+    }
+    if (j.contains("model_selection")) {
+      try {
+        d.model_selection = j["model_selection"].get<ModelSelection>();
+      } catch (const json::exception& e) {
+        Fail("model_selection", EscapeForMessage(e.what(), 200));
+      }
+      bool chosen_fitted = false;
+      for (const ModelCandidate& c : d.model_selection->candidates) {
+        chosen_fitted = chosen_fitted || c.model == d.model_selection->chosen;
+      }
+      if (!chosen_fitted) {
+        Fail("model_selection.chosen", std::string(LensModelName(d.model_selection->chosen)) +
+                                           " is not among the candidates");
+      }
+      if (d.model_selection->chosen != d.intrinsics.model) {
+        Fail("model_selection.chosen", std::string(LensModelName(d.model_selection->chosen)) +
+                                           " differs from the document's model " +
+                                           LensModelName(d.intrinsics.model));
       }
     }
     if (j.contains("outliers")) d.outliers = ReadOutliers(j["outliers"], &d.outliers_wall_s);

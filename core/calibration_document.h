@@ -226,6 +226,8 @@ struct CalibrationDocument {
   double coverage = 0.0;
   // "valid_region" (not written for opencv5); computed false when absent.
   ValidRegion valid_region;
+  // "model_selection" (`--model auto`: core/model_selection.h); absent otherwise.
+  std::optional<ModelSelection> model_selection;
   std::string verdict;
   std::vector<VerdictReason> verdict_reasons;
   // "quality_gate": `evaluated` and `checks`; `pass` is read as verdict == "pass".

@@ -12,6 +12,7 @@ calibd_add_tests(LABEL unit TIMEOUT 300 LIBS ${libs} TESTS
   export_test
   levenberg_marquardt_test
   model_comparison_test
+  model_selection_test
   motion_prefilter_test
   option_checks_test
   outlier_rejection_test

@@ -26,6 +26,7 @@
 #include "core/calibration_document.h"
 #include "core/charuco_detector.h"
 #include "core/model_comparison.h"
+#include "core/model_selection.h"
 #include "core/zhang.h"
 #include "tests/support/test_data_cache.h"
 #include "tools/render/board_renderer.h"
@@ -352,6 +353,54 @@ TEST(LensModelTest, TheGateRefusesAModelThatFoldsBackInsideTheImage) {
   }
   EXPECT_TRUE(found);
   EXPECT_FALSE(v.pass);
+}
+
+// `--model auto` (core/model_selection.h) on each rendered set: every candidate fitted, the
+// true family chosen, never a richer model than the truth needs. The table is printed.
+void ExpectAutoPicks(const char* name, const LensSet& set, LensModel truth) {
+  CalibrationOptions options;
+  options.method = CalibrationMethod::kLm;
+  const CalibrationResult r = CalibrateSelectingModel(set.data, options);
+  ASSERT_TRUE(r.usable) << r.error;
+  ASSERT_TRUE(r.model_selection.has_value());
+  std::printf("%s set, --model auto:\n%s", name, ModelSelectionTable(*r.model_selection).c_str());
+  const auto d = CompareProjectionsByRegion(set.camera, r.intrinsics, set.size);
+  Print("chosen model", d, r.rms_px);
+  EXPECT_EQ(r.model_selection->chosen, truth) << r.model_selection->reason;
+  EXPECT_EQ(r.intrinsics.model, r.model_selection->chosen);
+  EXPECT_EQ(r.model_selection->candidates.size(), 4u);
+  // Each candidate was validated, or could not be fitted at all and says why (a pinhole model
+  // cannot start on views reaching 80 degrees off the axis).
+  for (const ModelCandidate& c : r.model_selection->candidates) {
+    EXPECT_TRUE(c.validated || (!c.usable && !c.error.empty()))
+        << LensModelName(c.model) << ": " << c.error;
+    if (c.model == truth) EXPECT_TRUE(c.validated && c.adequate) << c.assessment;
+  }
+  // The document carries the selection and reads back with it.
+  const nlohmann::json j = r;
+  ASSERT_TRUE(j.contains("model_selection"));
+  EXPECT_EQ(j["model_selection"]["chosen"], LensModelName(truth));
+  CalibrationDocument doc;
+  std::string error;
+  ASSERT_TRUE(CalibrationDocumentFromJson(j, &doc, &error)) << error;
+  ASSERT_TRUE(doc.model_selection.has_value());
+  EXPECT_EQ(nlohmann::json(doc), j);
+  nlohmann::json bad = j;
+  bad["model_selection"]["chosen"] = truth == LensModel::kOpenCv5 ? "rational" : "opencv5";
+  EXPECT_FALSE(CalibrationDocumentFromJson(bad, &doc, &error));
+  EXPECT_EQ(error.rfind("model_selection.chosen: ", 0), 0u) << error;
+}
+
+TEST(LensModelAutoTest, PicksRationalForTheWideAngleLens) {
+  ExpectAutoPicks("wide (rational truth)", WideSet(), LensModel::kRational);
+}
+
+TEST(LensModelAutoTest, PicksFisheyeForTheFisheyeLens) {
+  ExpectAutoPicks("fisheye", FisheyeSet(), LensModel::kFisheye);
+}
+
+TEST(LensModelAutoTest, PicksOpencv5ForTheSeedCamera) {
+  ExpectAutoPicks("seed", SeedSet(), LensModel::kOpenCv5);
 }
 
 }  // namespace
