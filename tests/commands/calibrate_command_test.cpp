@@ -202,8 +202,8 @@ TEST_F(CalibrateCommandTest, ModelFlag) {
   const CommandRun bad = Calibd(Args("--model fish"));
   EXPECT_EQ(bad.status, 2);
   EXPECT_EQ(bad.output.substr(0, bad.output.find('\n')),
-            "calibd calibrate: --model 'fish': must be one of opencv5, rational, thin_prism, "
-            "fisheye");
+            "calibd calibrate: --model 'fish': must be one of auto, opencv5, rational, "
+            "thin_prism, fisheye");
   const CommandRun paper = Calibd(Args("--method paper --model rational"));
   EXPECT_EQ(paper.status, 2);
   EXPECT_NE(paper.output.find("--model rational: the paper method fits opencv5 only"),
@@ -218,6 +218,30 @@ TEST_F(CalibrateCommandTest, ModelFlag) {
   const auto j = nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"));
   EXPECT_EQ(j["model"], "rational");
   EXPECT_EQ(j["distortion"].size(), 8u);
+  EXPECT_FALSE(j.contains("model_selection"));
+  const CommandRun paper_auto = Calibd(Args("--method paper --model auto"));
+  EXPECT_EQ(paper_auto.status, 2);
+  EXPECT_NE(paper_auto.output.find("--model auto: the paper method fits opencv5 only"),
+            std::string::npos)
+      << paper_auto.output;
+}
+
+// --model auto fits every candidate, prints the table and the reason, and the document carries
+// the selection (which model wins on which lens: tests/core/lens_model_test.cpp).
+TEST_F(CalibrateCommandTest, ModelAutoPrintsTheSelection) {
+  CopyViews(5);
+  const CommandRun r = Calibd(Args("--method lm --model auto --quiet"));
+  ASSERT_TRUE(r.status == 0 || r.status == 12) << r.output;
+  EXPECT_NE(r.output.find("model selection (held-out: leave-one-view-out"), std::string::npos)
+      << r.output;
+  for (const char* model : {"opencv5 ", "fisheye ", "rational ", "thin_prism "}) {
+    EXPECT_NE(r.output.find(std::string("\n") + model), std::string::npos) << model << r.output;
+  }
+  EXPECT_NE(r.output.find("chosen: "), std::string::npos) << r.output;
+  const auto j = nlohmann::json::parse(std::ifstream(dir_ / "out" / "result.json"));
+  ASSERT_TRUE(j.contains("model_selection")) << j.dump();
+  EXPECT_EQ(j["model_selection"]["candidates"].size(), 4u);
+  EXPECT_EQ(j.value("model", std::string("opencv5")), j["model_selection"]["chosen"]);
 }
 
 TEST_F(CalibrateCommandTest, ImagesOfDifferentSizesAreAnError) {
