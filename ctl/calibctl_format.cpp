@@ -103,6 +103,7 @@ std::string RmsText(const std::optional<double>& rms_px) {
 // "RMS 0.0120 px, 15 views, verdict pass, converged, finished T" for a result summary.
 std::string ResultSummaryText(const protocol::ResultSummary& result) {
   std::string out = "RMS " + RmsText(result.rms_px);
+  if (result.model) out += ", model " + *result.model;
   if (result.views) out += ", " + Count(result.views) + " views";
   out += ", verdict " + Text(result.verdict);
   const auto reasons = ReasonTexts(result.verdict_reasons);
@@ -482,7 +483,8 @@ std::string FormatStatus(const json& status_json) {
   } else {
     const protocol::OptimizerStatus& optimizer = *status.optimizer;
     std::string text =
-        Text(optimizer.method) + ", phase " + Text(optimizer.phase) + " " +
+        Text(optimizer.method) + (optimizer.model ? ", model " + *optimizer.model : "") +
+        ", phase " + Text(optimizer.phase) + " " +
         OptimizerBarText(std::nullopt, optimizer.iteration, optimizer.iterations, 20) +
         ", best fitness " + Number(optimizer.best_fitness, "%.6g");
     if (optimizer.running) text += *optimizer.running ? " (running)" : " (not running)";
@@ -552,6 +554,9 @@ std::string FormatResult(const json& result_json) {
   const auto result = result_json.get<protocol::CalibrationView>();
   std::string out;
   out += Line("method", Text(result.method));
+  // A document without "model" is of the opencv5 model (core/calibration_document.h).
+  out += Line("model", result.model ? *result.model : std::string("opencv5"));
+  if (result.model_reason) out += Line("  chosen", *result.model_reason);
   std::string rms = RmsText(result.rms_px);
   if (result.num_corners) rms += " over " + Count(result.num_corners) + " corners";
   if (result.views) {

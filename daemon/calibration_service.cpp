@@ -108,7 +108,7 @@ bool CalibrationService::Open(std::string* error) {
   verify.every_s = config_.verify.every_s;
   verification_ = std::make_unique<VerificationRunner>(verify, store_.get(), &events_);
   worker_ = std::make_unique<CalibrationWorker>(
-      config_.calibration, pool_.get(), &events_,
+      config_.calibration, config_.select_model, pool_.get(), &events_,
       [this](const CalibrationResult& r, bool stopped) { OnCalibrationFinished(r, stopped); },
       hooks_.after_calibrate);
   assess_ = std::make_unique<AssessWorker>(
@@ -274,6 +274,8 @@ protocol::Status CalibrationService::StatusLocked() const {
   in.camera = acquisition_->Figures();
   in.capture = pipeline_->SnapshotLocked();
   in.method = config_.calibration.method;
+  in.select_model = config_.select_model;
+  in.model = config_.calibration.model;
   in.optimizer = worker_->snapshot();
   in.candidate = candidate_.get();
   in.active = active_.get();

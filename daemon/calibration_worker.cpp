@@ -9,10 +9,11 @@
 
 namespace calibd {
 
-CalibrationWorker::CalibrationWorker(const CalibrationOptions& options, ThreadPool* pool,
-                                     EventQueue* events, Finished on_finished,
+CalibrationWorker::CalibrationWorker(const CalibrationOptions& options, bool select_model,
+                                     ThreadPool* pool, EventQueue* events, Finished on_finished,
                                      AfterCalibrate after_calibrate)
     : options_(options),
+      select_model_(select_model),
       pool_(pool),
       events_(events),
       on_finished_(std::move(on_finished)),
@@ -82,7 +83,8 @@ void CalibrationWorker::Run(std::stop_token stop, CalibrationData data) {
   };
   CalibrationResult result;
   try {
-    result = Calibrate(data, options_, pool_, callback, stop);
+    result = select_model_ ? CalibrateSelectingModel(data, options_, {}, pool_, callback, stop)
+                           : Calibrate(data, options_, pool_, callback, stop);
   } catch (const std::exception& e) {
     // A bug in core, but the daemon goes on: the calibration failed, and says so.
     std::string what = e.what();

@@ -34,8 +34,9 @@ class CalibrationWorker {
   // test blocks in it to hold a `cancel` in progress).
   using AfterCalibrate = std::function<void()>;
 
-  CalibrationWorker(const CalibrationOptions& options, ThreadPool* pool, EventQueue* events,
-                    Finished on_finished, AfterCalibrate after_calibrate = {});
+  // `select_model`: CalibrateSelectingModel (calibration.model "auto") instead of Calibrate.
+  CalibrationWorker(const CalibrationOptions& options, bool select_model, ThreadPool* pool,
+                    EventQueue* events, Finished on_finished, AfterCalibrate after_calibrate = {});
   ~CalibrationWorker();  // RequestStop + Join
   CalibrationWorker(const CalibrationWorker&) = delete;
   CalibrationWorker& operator=(const CalibrationWorker&) = delete;
@@ -56,6 +57,7 @@ class CalibrationWorker {
   void Run(std::stop_token stop, CalibrationData data);
 
   const CalibrationOptions options_;
+  const bool select_model_;
   ThreadPool* const pool_;
   EventQueue* const events_;
   const Finished on_finished_;

@@ -713,7 +713,31 @@ ConfigLoadResult ParseConfig(const std::string& text, const std::string& name,
   }
 
   if (const json* calibration = top.Object("calibration")) {
-    Section(*calibration, "calibration", &errors).ReadFields(&c.calibration);
+    // "model": "auto" (the default) chooses the lens model by evidence (core/model_selection.h);
+    // a model's name fits that model (CalibrationOptions::model). The paper method fits the
+    // seed's opencv5 only, so without a model it fits that, and "auto" with it is refused.
+    json fields = *calibration;
+    const auto model = fields.find("model");
+    const bool paper = fields.contains("method") && fields["method"] == "paper";
+    if (model == fields.end()) {
+      c.select_model = !paper;
+    } else if (*model == "auto") {
+      c.select_model = true;
+      if (paper) {
+        errors.Add("calibration.model",
+                   "calibration.model = \"auto\": the paper method fits the seed's opencv5 "
+                   "only; choose lm, qpso or hybrid to select a model");
+      }
+      fields.erase(model);
+    } else if (!model->is_string() || !ParseLensModel(model->get<std::string>())) {
+      errors.Add("calibration.model", "calibration.model = " + Literal(*model) +
+                                          ": must be one of auto, " +
+                                          internal::NameList(kLensModelNames));
+      fields.erase(model);
+    } else {
+      c.select_model = false;
+    }
+    Section(fields, "calibration", &errors).ReadFields(&c.calibration);
   }
   AddValidateErrors(c.calibration.Validate(), "calibration.", "calibration.", {}, root, &errors);
 
@@ -1005,6 +1029,13 @@ static json CharucoBoardJson(const CharucoBoardSpec& charuco) {
   return j;
 }
 
+// The `calibration` object as the file writes it: "model" is "auto" when the model is chosen.
+json CalibrationJson(const Config& c) {
+  json j = WriteFields(c.calibration);
+  if (c.select_model) j["model"] = "auto";
+  return j;
+}
+
 json ConfigToJson(const Config& c) {
   json camera;
   if (c.camera.source == CameraConfig::Source::kAravis) {
@@ -1021,7 +1052,7 @@ json ConfigToJson(const Config& c) {
   json out = {{"camera", camera},
               {"board", c.charuco ? CharucoBoardJson(*c.charuco) : WriteFields(c.board)},
               {"capture", c.capture},
-              {"calibration", WriteFields(c.calibration)},
+              {"calibration", CalibrationJson(c)},
               {"control", WriteFields(c.control)},
               {"state_dir", c.state_dir},
               {"state", WriteFields(c.state)},

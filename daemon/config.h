@@ -182,6 +182,10 @@ struct Config {
   // The same, checked and with defaults filled in (ParseCaptureOptions): what the daemon uses.
   CaptureSchedulerOptions capture_options;
   CalibrationOptions calibration;
+  // calibration.model "auto" (the default, except for the paper method): every calibration
+  // chooses its lens model by evidence (CalibrateSelectingModel, core/model_selection.h);
+  // false: it fits calibration.model.
+  bool select_model = true;
   ControlConfig control;
   // Folder for the capture session, candidates, the active calibration and its history
   // (absolute after resolution).

@@ -43,6 +43,8 @@ protocol::ResultSummary ResultSummaryOf(const CalibrationDocument& d) {
   protocol::ResultSummary s;
   s.rms_px = d.rms_px;
   s.method = d.method;
+  s.model = LensModelName(d.intrinsics.model);
+  if (d.model_selection) s.model_reason = d.model_selection->reason;
   s.termination = d.termination;
   s.finished_at = d.finished_at;
   s.views = d.views.size();
@@ -194,6 +196,7 @@ protocol::Status BuildStatus(const StatusInputs& in) {
   const CalibrationProgress& p = in.optimizer.progress;
   protocol::OptimizerStatus optimizer;
   optimizer.method = CalibrationMethodName(in.method);
+  optimizer.model = in.select_model ? "auto" : LensModelName(in.model);
   optimizer.running = in.optimizer.running;
   optimizer.phase = p.phase;
   optimizer.iteration = p.iteration;

@@ -102,6 +102,8 @@ struct StatusInputs {
   CameraFigures camera;
   CaptureSnapshot capture;
   CalibrationMethod method = CalibrationMethod::kHybrid;
+  bool select_model = false;  // calibration.model "auto"
+  LensModel model = LensModel::kOpenCv5;
   OptimizerSnapshot optimizer;
   const CalibrationDocument* candidate = nullptr;  // the candidate, null when none
   const CalibrationDocument* active = nullptr;     // the active calibration, null when none

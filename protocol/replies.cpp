@@ -75,6 +75,11 @@ void from_json(const json& j, DocumentUncertainty& v) {
 void from_json(const json& j, CalibrationView& v) {
   v = {};
   Read(j, "method", v.method);
+  Read(j, "model", v.model);
+  Read(j, "model_reason", v.model_reason);
+  if (const json* selection = Find(j, "model_selection"); selection && selection->is_object()) {
+    Read(*selection, "reason", v.model_reason);
+  }
   Read(j, "rms_px", v.rms_px);
   Read(j, "num_corners", v.num_corners);
   if (const json* views = Find(j, "views"); views && views->is_array()) {

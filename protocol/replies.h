@@ -84,6 +84,10 @@ struct DocumentUncertainty {
 };
 struct CalibrationView {
   std::optional<std::string> method;
+  // The lens model ("model": a document of the opencv5 model has none, a summary always) and,
+  // when it was chosen, why (a document's model_selection.reason, a summary's model_reason).
+  std::optional<std::string> model;
+  std::optional<std::string> model_reason;
   std::optional<double> rms_px;
   std::optional<int64_t> num_corners;
   std::optional<std::vector<DocumentViewUse>> views;  // a document lists its views...

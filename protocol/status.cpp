@@ -186,6 +186,7 @@ void from_json(const json& j, CaptureStatus& v) {
 void to_json(json& j, const OptimizerStatus& v) {
   j = json::object();
   Write(j, "method", v.method);
+  Write(j, "model", v.model);
   Write(j, "running", v.running);
   Write(j, "phase", v.phase);
   Write(j, "iteration", v.iteration);
@@ -197,6 +198,7 @@ void to_json(json& j, const OptimizerStatus& v) {
 void from_json(const json& j, OptimizerStatus& v) {
   v = {};
   Read(j, "method", v.method);
+  Read(j, "model", v.model);
   Read(j, "running", v.running);
   Read(j, "phase", v.phase);
   Read(j, "iteration", v.iteration);
@@ -209,6 +211,8 @@ void to_json(json& j, const ResultSummary& v) {
   j = json::object();
   Write(j, "rms_px", v.rms_px);
   Write(j, "method", v.method);
+  Write(j, "model", v.model);
+  Write(j, "model_reason", v.model_reason);
   Write(j, "termination", v.termination);
   Write(j, "finished_at", v.finished_at);
   Write(j, "views", v.views);
@@ -223,6 +227,8 @@ void from_json(const json& j, ResultSummary& v) {
   v = {};
   Read(j, "rms_px", v.rms_px);
   Read(j, "method", v.method);
+  Read(j, "model", v.model);
+  Read(j, "model_reason", v.model_reason);
   Read(j, "termination", v.termination);
   Read(j, "finished_at", v.finished_at);
   Read(j, "views", v.views);

@@ -140,6 +140,7 @@ struct CaptureStatus {
 // status.optimizer: the calibration running, or the last one.
 struct OptimizerStatus {
   std::optional<std::string> method;   // always: calibration.method ("hybrid", "lm", ...)
+  std::optional<std::string> model;    // always: calibration.model ("auto", "opencv5", ...)
   std::optional<bool> running;         // always
   std::optional<std::string> phase;    // always: "zhang", "qpso", "lm" ("" before a run)
   std::optional<int> iteration;        // always: within the phase
@@ -150,8 +151,11 @@ struct OptimizerStatus {
 
 // The candidate calibration in brief: status.result and the result event's "result".
 struct ResultSummary {
-  std::optional<double> rms_px;            // always: reprojection RMS
-  std::optional<std::string> method;       // always ("" when the document has none)
+  std::optional<double> rms_px;       // always: reprojection RMS
+  std::optional<std::string> method;  // always ("" when the document has none)
+  std::optional<std::string> model;   // always: the lens model fitted ("opencv5", ...)
+  // when the model was chosen (calibration.model "auto"): why, one sentence
+  std::optional<std::string> model_reason;
   std::optional<std::string> termination;  // always: "converged", ... ("" when none)
   std::optional<std::string> finished_at;  // always: UTC, ISO 8601 ("" when none)
   std::optional<uint64_t> views;           // always: the document's views, used or not

@@ -47,9 +47,11 @@ json CannedStatus() {
                 "ready": false, "missing": ["cell r0c7 (top-right corner)", "tilt left"],
                 "rejected": {"moving": 40, "blurred": 3, "duplicate": 7}, "frames_seen": 900,
                 "next_pose": "push the board past the top-right corner of the image (cell r0c7)"},
-    "optimizer": {"method": "hybrid", "phase": "qpso", "iteration": 120, "iterations": 600,
+    "optimizer": {"method": "hybrid", "model": "auto", "phase": "qpso", "iteration": 120,
+                  "iterations": 600,
                   "best_fitness": 12.5, "running": true},
-    "result": {"rms_px": 0.012, "views": 15, "verdict": "pass", "verdict_reasons": [],
+    "result": {"rms_px": 0.012, "model": "rational", "views": 15, "verdict": "pass",
+               "verdict_reasons": [],
                "termination": "converged", "finished_at": "2026-12-13T18:10:00Z"},
     "active": {"id": "20261213T181500.123Z", "activated_at": "2026-12-13T18:15:00Z",
                "rms_px": 0.0101, "verdict": "pass"},
@@ -172,11 +174,13 @@ TEST(CalibctlFormatTest, StatusShowsEverySection) {
   EXPECT_TRUE(Contains(rejected, "duplicate 7")) << rejected;
   EXPECT_TRUE(Contains(rejected, "900 frames seen")) << rejected;
   const std::string optimizer = LineOf(text, "optimizer");
-  EXPECT_TRUE(Contains(optimizer, "hybrid, phase qpso " + ProgressBar(0.2) + " 120/600"))
+  EXPECT_TRUE(
+      Contains(optimizer, "hybrid, model auto, phase qpso " + ProgressBar(0.2) + " 120/600"))
       << optimizer;
   EXPECT_TRUE(Contains(optimizer, "best fitness 12.5 (running)")) << optimizer;
   const std::string result = LineOf(text, "result");
-  EXPECT_TRUE(Contains(result, "RMS 0.0120 px, 15 views, verdict pass, converged")) << result;
+  EXPECT_TRUE(Contains(result, "RMS 0.0120 px, model rational, 15 views, verdict pass, converged"))
+      << result;
   const std::string active = LineOf(text, "active");
   EXPECT_TRUE(Contains(active, "20261213T181500.123Z")) << active;
   EXPECT_TRUE(Contains(active, "RMS 0.0101 px")) << active;
@@ -308,6 +312,8 @@ TEST(CalibctlFormatTest, StatusOfFindsTheStatusInAReply) {
 TEST(CalibctlFormatTest, ResultShowsParametersWithTheirStd) {
   const std::string text = FormatResult(CannedResult());
   EXPECT_EQ(LineOf(text, "method"), "method     hybrid");
+  EXPECT_EQ(LineOf(text, "model"), "model      opencv5");  // a document without "model"
+  EXPECT_EQ(LineOf(text, "  chosen"), "");
   EXPECT_EQ(LineOf(text, "RMS"), "RMS        0.0101 px over 1200 corners, 2/3 views used");
   EXPECT_EQ(LineOf(text, "held-out"), "held-out   0.0101 px (leave one view out)");
   EXPECT_EQ(LineOf(text, "verdict"), "verdict    pass");
@@ -319,6 +325,16 @@ TEST(CalibctlFormatTest, ResultShowsParametersWithTheirStd) {
   for (const char* name : {"fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"}) {
     EXPECT_NE(LineOf(text, std::string("  ") + name + " "), "") << name << "\n" << text;
   }
+}
+
+TEST(CalibctlFormatTest, ResultShowsTheModelAndWhyItWasChosen) {
+  json result = CannedResult();
+  result["model"] = "rational";
+  result["model_selection"] = {{"chosen", "rational"},
+                               {"reason", "rational: the simplest adequate model"}};
+  const std::string text = FormatResult(result);
+  EXPECT_EQ(LineOf(text, "model"), "model      rational");
+  EXPECT_EQ(LineOf(text, "  chosen"), "  chosen   rational: the simplest adequate model");
 }
 
 TEST(CalibctlFormatTest, ResultWithoutIntrinsicsUsesTheCameraMatrix) {

@@ -36,7 +36,7 @@ TEST(CalibrationWorkerTest, ARunEndsWithOneFinishedCallOnTheWorkerThread) {
   ThreadPool pool(1);
   EventQueue events(nullptr);
   Finish f;
-  CalibrationWorker worker(CalibrationOptions{}, &pool, &events,
+  CalibrationWorker worker(CalibrationOptions{}, false, &pool, &events,
                            [&](const CalibrationResult& r, bool stopped) {
                              std::lock_guard lock(f.mu);
                              ++f.calls;
@@ -71,7 +71,7 @@ TEST(CalibrationWorkerTest, AStopRequestedBeforeTheRunEndsIsSeenByTheFinishedCal
   std::condition_variable gate_cv;
   bool held = false, release = false;
   CalibrationWorker worker(
-      CalibrationOptions{}, &pool, &events,
+      CalibrationOptions{}, false, &pool, &events,
       [&](const CalibrationResult&, bool stopped) {
         std::lock_guard lock(f.mu);
         ++f.calls;

@@ -760,5 +760,48 @@ TEST(ConfigTest, CalibrationOutliersAndGateAreStrict) {
                           "calibration.gate.coverage_rows = 0: must be in [1, 64]"));
 }
 
+// calibration.model: "auto" by default (the model chosen by evidence), a model's name fits it;
+// the paper method fits opencv5 without a model and refuses "auto"; anything else names the
+// key and the choices. The written form reads back the same.
+TEST(ConfigTest, CalibrationModelIsAutoByDefault) {
+  const std::string camera = R"({"source": "replay", "path": "p"})";
+  const ConfigLoadResult defaults = ParseConfig(ReplayConfig(camera), "t.json", "");
+  ASSERT_THAT(defaults.errors, IsEmpty());
+  EXPECT_TRUE(defaults.config.select_model);
+  EXPECT_EQ(ConfigToJson(defaults.config)["calibration"]["model"], "auto");
+
+  const ConfigLoadResult rational =
+      ParseConfig(ReplayConfig(camera, R"(, "calibration": {"model": "rational"})"), "t.json", "");
+  ASSERT_THAT(rational.errors, IsEmpty());
+  EXPECT_FALSE(rational.config.select_model);
+  EXPECT_EQ(rational.config.calibration.model, LensModel::kRational);
+  EXPECT_EQ(ConfigToJson(rational.config)["calibration"]["model"], "rational");
+
+  const ConfigLoadResult automatic =
+      ParseConfig(ReplayConfig(camera, R"(, "calibration": {"model": "auto"})"), "t.json", "");
+  ASSERT_THAT(automatic.errors, IsEmpty());
+  EXPECT_TRUE(automatic.config.select_model);
+  const ConfigLoadResult again = ParseConfig(ConfigToJson(automatic.config).dump(), "t.json", "");
+  ASSERT_THAT(again.errors, IsEmpty());
+  EXPECT_TRUE(again.config.select_model);
+
+  const ConfigLoadResult paper =
+      ParseConfig(ReplayConfig(camera, R"(, "calibration": {"method": "paper"})"), "t.json", "");
+  ASSERT_THAT(paper.errors, IsEmpty());
+  EXPECT_FALSE(paper.config.select_model);
+  EXPECT_EQ(paper.config.calibration.model, LensModel::kOpenCv5);
+
+  EXPECT_THAT(
+      Errors(ReplayConfig(camera, R"(, "calibration": {"method": "paper", "model": "auto"})")),
+      ElementsAre("calibration.model = \"auto\": the paper method fits the seed's opencv5 "
+                  "only; choose lm, qpso or hybrid to select a model"));
+  EXPECT_THAT(Errors(ReplayConfig(camera, R"(, "calibration": {"model": "pinhole"})")),
+              ElementsAre("calibration.model = \"pinhole\": must be one of auto, opencv5, "
+                          "rational, thin_prism, fisheye"));
+  EXPECT_THAT(Errors(ReplayConfig(camera, R"(, "calibration": {"model": 5})")),
+              ElementsAre("calibration.model = 5: must be one of auto, opencv5, rational, "
+                          "thin_prism, fisheye"));
+}
+
 }  // namespace
 }  // namespace calibd
