@@ -53,6 +53,7 @@ set(CALIBD_CORE_HEADERS
   internal/test_functions.h
   levenberg_marquardt.h
   model_comparison.h
+  model_selection.h
   motion_prefilter.h
   outlier_rejection.h
   printable_target.h

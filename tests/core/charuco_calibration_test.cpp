@@ -447,12 +447,10 @@ TEST(CharucoCalibrationTest, SideBySideWithOpenCvsCharucoPipeline) {
 // The 5-coefficient model (k1 k2 p1 p2 k3, none fixed) from 20 whole-board views against 20
 // views of the same rotations that run out of the image: the partial views put corners in
 // the image's corners and edges, where the whole board cannot go, and the model is better
-// there. The README's figures come from this test's output.
+// there. The same for the richer models (issue 17: rational, thin_prism, every coefficient
+// estimated), which have more to lose where no corner is. The README's figures come from this
+// test's output.
 TEST(CharucoCalibrationTest, PartialViewsImproveTheOuterRing) {
-  CalibrationOptions options;
-  options.method = CalibrationMethod::kLm;
-  options.estimate_k3 = true;
-  options.fixing.enabled = false;
   struct Row {
     const char* name;
     const RenderedSet* set;
@@ -466,29 +464,43 @@ TEST(CharucoCalibrationTest, PartialViewsImproveTheOuterRing) {
   Detected whole = Detect(WholeSet());
   ASSERT_EQ(whole.data.views.size(), WholeSet().poses.size());
   whole.data = whole.data.Subset(partial.set_index);
-  std::vector<Row> rows;
-  rows.push_back({"whole-board views", &WholeSet(), whole, {}, {}, 0});
-  rows.push_back({"with partial views", &PartialSet(), partial, {}, {}, 0});
-  for (Row& row : rows) {
-    ASSERT_EQ(row.detected.data.views.size(), partial.set_index.size()) << row.name;
-    row.result = Calibrate(row.detected.data, options);
-    ASSERT_TRUE(row.result.usable) << row.name << ": " << row.result.error;
-    row.vs_truth = AgainstTruth(*row.set, row.result.intrinsics);
-    row.coverage = ImageCoverage(row.detected.data, 16, 12);
-  }
   // The whole-board set holds every corner in every view.
-  for (const auto& v : rows[0].detected.data.views) EXPECT_EQ(v.NumPoints(), 88) << v.name;
-  std::printf("5-coefficient model (LM, k3 estimated), %zu views each, against the true camera:\n",
-              partial.set_index.size());
-  std::printf("%-20s %8s %10s %13s %12s %12s\n", "capture", "corners", "coverage", "RMS",
-              "whole image", "outer ring");
-  for (const Row& row : rows) {
-    std::printf("%-20s %8d %9.0f%% %10.4f px %9.4f px %9.4f px\n", row.name, row.result.num_points,
-                100.0 * row.coverage, row.result.rms_px, row.vs_truth.whole.rms_px,
-                row.vs_truth.outer_ring.rms_px);
+  for (const auto& v : whole.data.views) EXPECT_EQ(v.NumPoints(), 88) << v.name;
+  for (const LensModel model : {LensModel::kOpenCv5, LensModel::kRational, LensModel::kThinPrism}) {
+    SCOPED_TRACE(LensModelName(model));
+    CalibrationOptions options;
+    options.method = CalibrationMethod::kLm;
+    options.model = model;
+    options.estimate_k3 = true;
+    options.fixing.enabled = false;
+    std::vector<Row> rows;
+    rows.push_back({"whole-board views", &WholeSet(), whole, {}, {}, 0});
+    rows.push_back({"with partial views", &PartialSet(), partial, {}, {}, 0});
+    for (Row& row : rows) {
+      ASSERT_EQ(row.detected.data.views.size(), partial.set_index.size()) << row.name;
+      row.result = Calibrate(row.detected.data, options);
+      ASSERT_TRUE(row.result.usable) << row.name << ": " << row.result.error;
+      EXPECT_EQ(row.result.intrinsics.model, model);
+      row.vs_truth = AgainstTruth(*row.set, row.result.intrinsics);
+      row.coverage = ImageCoverage(row.detected.data, 16, 12);
+    }
+    std::printf(
+        "model %s (LM, every coefficient estimated), %zu views each, against the true "
+        "camera:\n",
+        LensModelName(model), partial.set_index.size());
+    std::printf("%-20s %8s %10s %13s %12s %12s\n", "capture", "corners", "coverage", "RMS",
+                "whole image", "outer ring");
+    for (const Row& row : rows) {
+      std::printf("%-20s %8d %9.0f%% %10.4f px %9.4f px %9.4f px\n", row.name,
+                  row.result.num_points, 100.0 * row.coverage, row.result.rms_px,
+                  row.vs_truth.whole.rms_px, row.vs_truth.outer_ring.rms_px);
+      std::printf("  distortion:");
+      for (const double d : row.result.intrinsics.Distortion()) std::printf(" %.3g", d);
+      std::printf("\n");
+    }
+    EXPECT_GT(rows[1].coverage, rows[0].coverage);
+    EXPECT_LT(rows[1].vs_truth.outer_ring.rms_px, rows[0].vs_truth.outer_ring.rms_px);
   }
-  EXPECT_GT(rows[1].coverage, rows[0].coverage);
-  EXPECT_LT(rows[1].vs_truth.outer_ring.rms_px, rows[0].vs_truth.outer_ring.rms_px);
 }
 
 }  // namespace

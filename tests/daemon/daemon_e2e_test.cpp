@@ -136,6 +136,27 @@ TEST(DaemonE2E, CaptureCalibrateSaveRestartKeepsActiveAndHistory) {
     ASSERT_TRUE(result["ok"]) << result.dump();
     EXPECT_EQ(result["source"], "candidate");
     EXPECT_LT(result["result"]["rms_px"].get<double>(), 0.05);
+    // calibration.model is "auto" by default: every candidate was fitted, and on the seed's
+    // camera (rendered with opencv5) the five coefficients are chosen, as the result, status and
+    // calibctl say.
+    const json& selection = result["result"]["model_selection"];
+    ASSERT_TRUE(selection.is_object()) << result["result"].dump(1);
+    EXPECT_EQ(selection["candidates"].size(), 4u);
+    EXPECT_EQ(selection["chosen"], "opencv5") << selection.dump(2);
+    {
+      const json s = Call(*client, "status");
+      EXPECT_EQ(s["optimizer"]["model"], "auto") << s.dump(2);
+      EXPECT_EQ(s["result"]["model"], "opencv5") << s.dump(2);
+      EXPECT_EQ(s["result"]["model_reason"], selection["reason"]) << s.dump(2);
+      const std::string ctl = std::string(CALIBD_BINARY_DIR) + "/bin/calibctl --socket " + socket;
+      const auto shown = testing::RunShell(ctl + " status");
+      EXPECT_NE(shown.output.find(", model auto, phase"), std::string::npos) << shown.output;
+      EXPECT_NE(shown.output.find(", model opencv5, "), std::string::npos) << shown.output;
+      const auto shown_result = testing::RunShell(ctl + " result");
+      EXPECT_NE(shown_result.output.find("model      opencv5\n  chosen   opencv5: the simplest"),
+                std::string::npos)
+          << shown_result.output;
+    }
 
     const json saved = Call(*client, "save");
     ASSERT_TRUE(saved["ok"]) << saved.dump();
