@@ -156,8 +156,8 @@ std::optional<std::string> ReadArgs(CommandLine values, Args* args) {
     if (values.Value("--model") == "auto") {
       args->select_model = true;
     } else if (!model) {
-      return "--model '" + values.Value("--model") +
-             "': must be one of auto, opencv5, rational, thin_prism, fisheye";
+      return "--model '" + values.Value("--model") + "': must be one of auto, " +
+             internal::NameList(kLensModelNames);
     } else {
       args->calibration.model = *model;
     }

@@ -60,10 +60,11 @@ std::vector<std::string> ModelSelectionOptions::Validate() const {
 }
 
 ModelSelection JudgeCandidates(std::vector<ModelCandidate> candidates,
-                               const std::vector<std::vector<HeldOutViewError>>& held_out_views,
+                               const std::vector<std::vector<HeldOutView>>& held_out_views,
                                const ModelSelectionOptions& options) {
   ModelSelection s;
   const int n = static_cast<int>(candidates.size());
+  const std::vector<int> simplest_first = SimplestFirst(candidates);
   int best = -1;
   for (int i = 0; i < n; ++i) {
     const ModelCandidate& c = candidates[i];
@@ -72,12 +73,12 @@ ModelSelection JudgeCandidates(std::vector<ModelCandidate> candidates,
   }
   if (best < 0) {
     // Nothing to compare: the first usable candidate in simplicity order, else the first.
-    for (const int i : SimplestFirst(candidates)) {
+    for (const int i : simplest_first) {
       candidates[i].assessment = candidates[i].usable ? "not validated: " + candidates[i].error
                                                       : "not usable: " + candidates[i].error;
     }
     int pick = -1;
-    for (const int i : SimplestFirst(candidates)) {
+    for (const int i : simplest_first) {
       if (candidates[i].usable) {
         pick = i;
         break;
@@ -96,8 +97,8 @@ ModelSelection JudgeCandidates(std::vector<ModelCandidate> candidates,
     return s;
   }
   s.best_held_out = candidates[best].model;
-  std::map<std::string, HeldOutViewError> best_views;
-  for (const HeldOutViewError& v : held_out_views[best]) best_views[v.name] = v;
+  std::map<std::string, HeldOutView> best_views;
+  for (const HeldOutView& v : held_out_views[best]) best_views[v.name] = v;
   // The halves are judged against the most self-consistent validated candidate's.
   double min_ratio = HUGE_VAL;
   for (const ModelCandidate& c : candidates) {
@@ -127,7 +128,7 @@ ModelSelection JudgeCandidates(std::vector<ModelCandidate> candidates,
     // not drown a difference every view shows).
     std::vector<double> d, log_ratio;
     double base = 0.0;
-    for (const HeldOutViewError& v : held_out_views[i]) {
+    for (const HeldOutView& v : held_out_views[i]) {
       const auto it = best_views.find(v.name);
       if (it == best_views.end()) continue;
       const int points = std::min(v.num_points, it->second.num_points);
@@ -176,7 +177,7 @@ ModelSelection JudgeCandidates(std::vector<ModelCandidate> candidates,
   }
 
   int chosen = -1;
-  for (const int i : SimplestFirst(candidates)) {
+  for (const int i : simplest_first) {
     if (candidates[i].adequate) {
       chosen = i;
       break;
@@ -190,7 +191,7 @@ ModelSelection JudgeCandidates(std::vector<ModelCandidate> candidates,
   } else {
     const ModelCandidate& c = candidates[chosen];
     std::string simpler;
-    for (const int i : SimplestFirst(candidates)) {
+    for (const int i : simplest_first) {
       if (i == chosen) break;
       if (!simpler.empty()) simpler += ", ";
       simpler += LensModelName(candidates[i].model);
@@ -317,7 +318,7 @@ CalibrationResult CalibrateSelectingModel(const CalibrationData& data,
   }
   std::vector<CalibrationResult> fits;
   std::vector<ModelCandidate> candidates;
-  std::vector<std::vector<HeldOutViewError>> held_out;
+  std::vector<std::vector<HeldOutView>> held_out;
   for (const LensModel model : selection.candidates) {
     CalibrationOptions o = options;
     o.model = model;
@@ -349,11 +350,8 @@ CalibrationResult CalibrateSelectingModel(const CalibrationData& data,
     c.split_half_difference_px = r.validation.split_half_difference_px;
     c.split_half_predicted_px = r.validation.split_half_predicted_px;
     c.split_half_ratio = r.validation.split_half_ratio;
-    std::vector<HeldOutViewError> views;
-    for (const HeldOutView& v : r.validation.views)
-      views.push_back({v.name, v.num_points, v.rms_px});
     candidates.push_back(std::move(c));
-    held_out.push_back(std::move(views));
+    held_out.push_back(r.validation.views);
     fits.push_back(std::move(r));
   }
   ModelSelection s = JudgeCandidates(std::move(candidates), held_out, selection);

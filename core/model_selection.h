@@ -35,6 +35,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/camera_model.h"
+#include "core/validation.h"
 
 namespace calibd {
 
@@ -95,15 +96,10 @@ void from_json(const nlohmann::json& j, ModelSelection& s);
 // Judges filled-in candidates (every field up to num_views_compared's inputs: usable,
 // validated, the held-out and split-half figures) and the per-view held-out errors: fills
 // held_out_excess, excess_sigma, num_views_compared, adequate, assessment, and returns the
-// selection. `held_out_views[i]` holds candidate i's leave-one-view-out views as (name,
-// num_points, rms_px). Pure; the rule is in the file comment.
-struct HeldOutViewError {
-  std::string name;
-  int num_points = 0;
-  double rms_px = 0.0;
-};
+// selection. `held_out_views[i]` holds candidate i's leave-one-view-out views
+// (ValidationResult::views). Pure; the rule is in the file comment.
 ModelSelection JudgeCandidates(std::vector<ModelCandidate> candidates,
-                               const std::vector<std::vector<HeldOutViewError>>& held_out_views,
+                               const std::vector<std::vector<HeldOutView>>& held_out_views,
                                const ModelSelectionOptions& options);
 
 // A table for people, one row per candidate (model, parameters, training and held-out RMS,

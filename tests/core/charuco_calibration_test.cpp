@@ -27,7 +27,7 @@
 #include "core/model_comparison.h"
 #include "core/quality_gate.h"
 #include "core/report.h"
-#include "tests/support/test_data_cache.h"
+#include "tests/support/charuco_views_cache.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -49,24 +49,7 @@ struct RenderedSet {
 RenderedSet Render(const std::string& key, std::vector<Pose> poses, uint64_t seed) {
   RenderedSet set;
   set.poses = std::move(poses);
-  const fs::path dir = testing::CachedTestData(key, [&](const fs::path& out) {
-    for (size_t k = 0; k < set.poses.size(); ++k) {
-      RenderOptions render;
-      render.seed = ViewRenderSeed(seed, static_cast<int>(k));
-      const cv::Mat image =
-          RenderCharucoView(set.camera, set.size, set.board, set.poses[k], render);
-      char name[32];
-      std::snprintf(name, sizeof(name), "view%02zu.png", k);
-      ASSERT_TRUE(cv::imwrite((out / name).string(), image));
-    }
-  });
-  EXPECT_FALSE(dir.empty());
-  for (size_t k = 0; k < set.poses.size(); ++k) {
-    char name[32];
-    std::snprintf(name, sizeof(name), "view%02zu.png", k);
-    set.images.push_back(cv::imread((dir / name).string(), cv::IMREAD_GRAYSCALE));
-    EXPECT_FALSE(set.images.back().empty()) << name;
-  }
+  set.images = testing::CachedCharucoViews(key, set.camera, set.size, set.board, set.poses, seed);
   return set;
 }
 

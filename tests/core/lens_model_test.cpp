@@ -29,7 +29,7 @@
 #include "core/model_selection.h"
 #include "core/report.h"
 #include "core/zhang.h"
-#include "tests/support/test_data_cache.h"
+#include "tests/support/charuco_views_cache.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -51,27 +51,14 @@ LensSet MakeSet(const std::string& key, const CameraIntrinsics& camera, double d
   LensSet set;
   set.camera = camera;
   set.poses = LensCharucoPoses(camera, set.size, set.board, distance_scale, face_fraction);
-  const fs::path dir = testing::CachedTestData(key, [&](const fs::path& out) {
-    for (size_t k = 0; k < set.poses.size(); ++k) {
-      RenderOptions render;
-      render.seed = ViewRenderSeed(seed, static_cast<int>(k));
-      const cv::Mat image =
-          RenderCharucoView(set.camera, set.size, set.board, set.poses[k], render);
-      char name[32];
-      std::snprintf(name, sizeof(name), "view%02zu.png", k);
-      ASSERT_TRUE(cv::imwrite((out / name).string(), image));
-    }
-  });
-  EXPECT_FALSE(dir.empty());
+  const std::vector<cv::Mat> images =
+      testing::CachedCharucoViews(key, set.camera, set.size, set.board, set.poses, seed);
   set.data.image_size = set.size;
   set.data.board = set.board.ChessboardEquivalent();
   set.data.charuco = set.board;
-  for (size_t k = 0; k < set.poses.size(); ++k) {
-    char name[32];
-    std::snprintf(name, sizeof(name), "view%02zu.png", k);
-    const cv::Mat image = cv::imread((dir / name).string(), cv::IMREAD_GRAYSCALE);
-    EXPECT_FALSE(image.empty()) << name;
-    const CharucoDetection det = DetectCharuco(image, set.board);
+  for (size_t k = 0; k < images.size(); ++k) {
+    const std::string name = testing::CachedViewName(k);
+    const CharucoDetection det = DetectCharuco(images[k], set.board);
     if (!det.found) continue;
     std::vector<int> ids;
     std::vector<Eigen::Vector2d> corners;

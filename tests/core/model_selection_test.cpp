@@ -29,8 +29,8 @@ ModelCandidate Candidate(LensModel model, int params, double held_out_rms_px,
 }
 
 // 20 views of 50 corners, each view's held-out RMS `base` times (1 + the view's factor).
-std::vector<HeldOutViewError> Views(double base, const std::vector<double>& factors) {
-  std::vector<HeldOutViewError> v;
+std::vector<HeldOutView> Views(double base, const std::vector<double>& factors) {
+  std::vector<HeldOutView> v;
   for (size_t i = 0; i < factors.size(); ++i) {
     v.push_back({"view" + std::to_string(i), 50, base * (1.0 + factors[i])});
   }
