@@ -13,6 +13,15 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "" FORCE)
 endif()
+# Debug information is written compressed (-gz, in the objects and the programs): the tree
+# links some 130 test programs against the static core, 12 GB with plain debug information
+# and about a quarter of that compressed. gdb, valgrind and addr2line read it as it is.
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-gz CALIBD_COMPILER_HAS_GZ)
+if(CALIBD_COMPILER_HAS_GZ)
+  add_compile_options(-gz)
+  add_link_options(-gz)
+endif()
 include(GNUInstallDirs)
 # Warnings for calibd's own targets (target_compile_options(... PRIVATE ${CALIBD_WARNINGS})),
 # not for every target a parent project might add.
