@@ -25,12 +25,16 @@ struct NormalEquations {
   std::vector<Mat6> v;                                      // per view
   std::vector<Vec6> g_pose;                                 // per view
   std::vector<Eigen::Matrix<double, Eigen::Dynamic, 6>> w;  // per view, nf x 6
-  double sse = 0.0;
+  double sse = 0.0;                                         // of the corners' residuals
+  double cost = 0.0;  // sse plus the regularization's squared residuals: what LM minimises
 };
+
+// The packed indices of the rational family's radial coefficients k1..k6.
+bool IsRationalRadial(int param) { return param == 5 || param == 6 || (param >= 9 && param <= 12); }
 
 bool BuildNormalEquations(const CalibrationData& data, const std::vector<int>& free,
                           const CameraIntrinsics& intrinsics, const std::vector<Pose>& poses,
-                          NormalEquations* ne) {
+                          double rational_regularization_px, NormalEquations* ne) {
   const int nf = static_cast<int>(free.size());
   const auto params = intrinsics.ToArray();
   const size_t num_views = data.views.size();
@@ -61,7 +65,20 @@ bool BuildNormalEquations(const CalibrationData& data, const std::vector<int>& f
       ne->w[vi].noalias() += j_theta.transpose() * j_pose;
     }
   }
-  return std::isfinite(ne->sse);
+  ne->cost = ne->sse;
+  if (rational_regularization_px > 0.0 &&
+      (intrinsics.model == LensModel::kRational || intrinsics.model == LensModel::kThinPrism)) {
+    // Residual w * c for each free coefficient c: J = w, so J^T J = w^2 and J^T r = w^2 c.
+    const double w2 = rational_regularization_px * rational_regularization_px;
+    for (int f = 0; f < nf; ++f) {
+      if (!IsRationalRadial(free[f])) continue;
+      const double c = params[free[f]];
+      ne->u(f, f) += w2;
+      ne->g_theta(f) += w2 * c;
+      ne->cost += w2 * c * c;
+    }
+  }
+  return std::isfinite(ne->cost);
 }
 
 // Marquardt damping: scale the diagonal, with a floor so that a parameter with no gradient
@@ -163,6 +180,10 @@ std::vector<std::string> LmOptions::Validate() const {
   if (!(initial_lambda > 0.0)) {
     e.push_back("lm.initial_lambda = " + std::to_string(initial_lambda) + ": must be > 0");
   }
+  if (!(rational_regularization_px >= 0.0 && std::isfinite(rational_regularization_px))) {
+    e.push_back("lm.rational_regularization_px = " + std::to_string(rational_regularization_px) +
+                ": must be finite and >= 0");
+  }
   return e;
 }
 
@@ -234,7 +255,9 @@ LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
   const int nf = static_cast<int>(free.size());
   const bool with_poses = options.optimize_poses;
   NormalEquations ne;
-  if (!PointsInFront(data, *poses) || !BuildNormalEquations(data, free, *intrinsics, *poses, &ne)) {
+  const double reg = options.rational_regularization_px;
+  if (!PointsInFront(data, *poses) ||
+      !BuildNormalEquations(data, free, *intrinsics, *poses, reg, &ne)) {
     return fail(LmTermination::kNumericalFailure,
                 "the start puts board points behind the camera or gives a non-finite cost");
   }
@@ -321,9 +344,9 @@ LmSummary RefineLm(const CalibrationData& data, const IntrinsicsMask& mask,
     NormalEquations trial_ne;
     ++summary.num_evaluations;
     const bool ok = PointsInFront(data, trial_poses) &&
-                    BuildNormalEquations(data, free, trial_intrinsics, trial_poses, &trial_ne);
-    if (ok && trial_ne.sse <= ne.sse) {
-      const double decrease = (ne.sse - trial_ne.sse) / std::max(ne.sse, 1e-300);
+                    BuildNormalEquations(data, free, trial_intrinsics, trial_poses, reg, &trial_ne);
+    if (ok && trial_ne.cost <= ne.cost) {
+      const double decrease = (ne.cost - trial_ne.cost) / std::max(ne.cost, 1e-300);
       *intrinsics = trial_intrinsics;
       *poses = std::move(trial_poses);
       ne = std::move(trial_ne);
@@ -365,7 +388,7 @@ bool ReducedNormalEquations(const CalibrationData& data, const IntrinsicsMask& m
                             Eigen::MatrixXd* h, Eigen::VectorXd* g, double* sse_px2) {
   NormalEquations ne;
   if (poses.size() != data.views.size() ||
-      !BuildNormalEquations(data, mask.FreeIndices(), intrinsics, poses, &ne)) {
+      !BuildNormalEquations(data, mask.FreeIndices(), intrinsics, poses, 0.0, &ne)) {
     return false;
   }
   *h = ne.u;

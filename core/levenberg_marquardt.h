@@ -1,7 +1,8 @@
 // Joint Levenberg-Marquardt refinement of intrinsics and view poses: the least-squares
 // baseline every OpenCV user knows (calibrateCamera), and the polish step of `hybrid`.
 //
-// Minimises the sum of squared reprojection residuals (px^2) over every corner of every view.
+// Minimises the sum of squared reprojection residuals (px^2) over every corner of every view
+// (for the rational family plus a light regularization: LmOptions::rational_regularization_px).
 // The normal equations are solved with the poses eliminated (Schur complement), so the cost
 // of an iteration is linear in the number of views.
 #pragma once
@@ -54,14 +55,25 @@ struct LmOptions {
   double parameter_tolerance = 1e-14;
   // Initial damping (Marquardt, relative to the diagonal), > 0.
   double initial_lambda = 1e-4;
+  // Light regularization of the rational family's radial coefficients (k1..k6 of rational and
+  // thin_prism; no other model has them): each free one adds the residual
+  // rational_regularization_px * coefficient (px) to the cost, >= 0, 0 turns it off. The ratio
+  // (1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6) has a valley along which
+  // numerator and denominator grow together and the SSE hardly changes; without this term LM
+  // walks along it until its budget runs out or the denominator nears zero inside the image
+  // (the fold guard then fails the result). 0.01 px per unit of coefficient costs a coefficient
+  // of 1 a ten-thousandth of a px^2: it only decides where the data cannot (mrcal regularizes
+  // its distortions in the same spirit). Reported SSEs never include it.
+  double rational_regularization_px = 0.01;
   // Whether the view poses are optimised; false keeps them fixed.
   bool optimize_poses = true;
 
   std::vector<std::string> Validate() const;
 };
-// The four tuning fields, as the configuration's calibration.lm writes them (optimize_poses is
-// the caller's choice, never configured).
-CALIBD_FIELDS(LmOptions, max_iterations, function_tolerance, parameter_tolerance, initial_lambda)
+// The tuning fields, as the configuration's calibration.lm writes them (optimize_poses is the
+// caller's choice, never configured).
+CALIBD_FIELDS(LmOptions, max_iterations, function_tolerance, parameter_tolerance, initial_lambda,
+              rational_regularization_px)
 
 enum class LmTermination {
   kNotRun,
@@ -118,7 +130,8 @@ LmSummary RefinePoses(const CalibrationData& data, const CameraIntrinsics& intri
 // The free intrinsics' Gauss-Newton normal equations with every view's pose eliminated
 // (Schur complement): h = J_t^T J_t - sum_v W_v V_v^-1 W_v^T, g = J_t^T r - sum_v W_v V_v^-1 g_v,
 // i.e. the Gauss-Newton Hessian (halved) and gradient (halved) of the profile
-// min_poses SSE(intrinsics). Returns false on a non-finite cost or a singular pose block.
+// min_poses SSE(intrinsics), of the corners alone (no regularization). Returns false on a
+// non-finite cost or a singular pose block.
 bool ReducedNormalEquations(const CalibrationData& data, const IntrinsicsMask& mask,
                             const CameraIntrinsics& intrinsics, const std::vector<Pose>& poses,
                             Eigen::MatrixXd* h, Eigen::VectorXd* g, double* sse_px2);

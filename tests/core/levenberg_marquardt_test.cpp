@@ -143,10 +143,65 @@ TEST(LmOptions, ValidateNamesFieldValueAndRule) {
   LmOptions o;
   o.max_iterations = 0;
   o.initial_lambda = -1;
+  o.rational_regularization_px = -0.5;
   const auto e = o.Validate();
-  ASSERT_EQ(e.size(), 2u);
+  ASSERT_EQ(e.size(), 3u);
   EXPECT_EQ(e[0], "lm.max_iterations = 0: must be > 0");
   EXPECT_EQ(e[1], "lm.initial_lambda = -1.000000: must be > 0");
+  EXPECT_EQ(e[2], "lm.rational_regularization_px = -0.500000: must be finite and >= 0");
+}
+
+// The rational regularization pulls the rational family's radial coefficients k1..k6 towards 0
+// and nothing else: a strong one flattens them on a rational fit and leaves an opencv5 fit
+// exactly as it was; the SSE LM reports is the corners' alone, never the regularization's.
+TEST(LmRegularization, PullsOnlyTheRationalRadialCoefficientsAndIsNotInTheReportedSse) {
+  const BoardSpec board;
+  const auto poses = SyntheticPoses(SeedCamera(), MantaSize(), board, 10, 7);
+  CameraIntrinsics truth = SeedCamera();
+  truth.model = LensModel::kRational;
+  truth.k4 = 0.05;
+  truth.k5 = -0.01;
+  const CalibrationData data = SyntheticData(truth, MantaSize(), board, poses, 0.05, 3);
+  const IntrinsicsMask mask = IntrinsicsMask::ForModel(LensModel::kRational, false, true);
+  const auto fit = [&](double weight, CameraIntrinsics* c, std::vector<Pose>* p) {
+    LmOptions o;
+    o.rational_regularization_px = weight;
+    *c = truth;
+    *p = poses;
+    return RefineLm(data, mask, o, c, p);
+  };
+  CameraIntrinsics light, strong;
+  std::vector<Pose> light_poses, strong_poses;
+  const LmSummary s_light = fit(LmOptions{}.rational_regularization_px, &light, &light_poses);
+  const LmSummary s_strong = fit(1e5, &strong, &strong_poses);
+  ASSERT_TRUE(s_light.usable && s_strong.usable);
+  CameraIntrinsics bare;
+  std::vector<Pose> bare_poses;
+  const LmSummary s_bare = fit(0.0, &bare, &bare_poses);
+  ASSERT_TRUE(s_bare.usable);
+  const double sse_strong = TotalSse(data, strong, strong_poses);
+  const double sse_light = TotalSse(data, light, light_poses);
+  EXPECT_NEAR(s_strong.final_sse_px2, sse_strong, 1e-12 * sse_strong);
+  EXPECT_NEAR(s_light.final_sse_px2, sse_light, 1e-12 * sse_light);
+  // Light: the noise's fit (0.05 px per coordinate, 0.07 px per corner), its SSE within 1% of
+  // none's (0.10% here); strong: the coefficients near 0, the fit much worse.
+  EXPECT_LT(s_light.FinalRmsPx(), 0.075);
+  EXPECT_NEAR(s_light.final_sse_px2, s_bare.final_sse_px2, 1e-2 * s_bare.final_sse_px2);
+  EXPECT_GT(s_strong.final_sse_px2, 10.0 * s_light.final_sse_px2);
+  for (double k : {strong.k1, strong.k2, strong.k3, strong.k4, strong.k5, strong.k6}) {
+    EXPECT_LT(std::abs(k), 0.1 * std::abs(truth.k1));
+  }
+
+  // opencv5: no coefficient of the rational family, the weight changes nothing.
+  const CalibrationData data5 = SyntheticData(SeedCamera(), MantaSize(), board, poses, 0.05, 3);
+  CameraIntrinsics a = SeedCamera(), b = SeedCamera();
+  std::vector<Pose> pa = poses, pb = poses;
+  LmOptions none, heavy;
+  none.rational_regularization_px = 0.0;
+  heavy.rational_regularization_px = 1e5;
+  RefineLm(data5, IntrinsicsMask::Standard8(), none, &a, &pa);
+  RefineLm(data5, IntrinsicsMask::Standard8(), heavy, &b, &pb);
+  EXPECT_EQ(a.ToArray(), b.ToArray());
 }
 
 }  // namespace
