@@ -28,6 +28,7 @@
 #include "core/quality_gate.h"
 #include "core/report.h"
 #include "tests/support/charuco_views_cache.h"
+#include "tests/support/opencv_charuco.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -299,12 +300,9 @@ struct OpenCvCharuco {
 // (-0.5 undoes 4.6's half-pixel offset, below).
 OpenCvCharuco RunOpenCvCharuco(const RenderedSet& set, float shift_px = 0.0f) {
   OpenCvCharuco out;
-  const ArucoDictionaryInfo* info = FindArucoDictionary(set.board.dictionary);
-  const cv::Ptr<cv::aruco::Dictionary> dict = cv::aruco::getPredefinedDictionary(
-      static_cast<cv::aruco::PREDEFINED_DICTIONARY_NAME>(info->opencv_id));
-  const cv::Ptr<cv::aruco::CharucoBoard> board = cv::aruco::CharucoBoard::create(
-      set.board.squares_x, set.board.squares_y, static_cast<float>(set.board.square_mm),
-      static_cast<float>(set.board.marker_mm), dict);
+  const testing::OpenCvCharucoBoard cv_board = testing::MakeOpenCvCharucoBoard(set.board);
+  const cv::Ptr<cv::aruco::Dictionary>& dict = cv_board.dictionary;
+  const cv::Ptr<cv::aruco::CharucoBoard>& board = cv_board.board;
   std::vector<cv::Mat> all_corners, all_ids;
   double sum_u = 0, sum_v = 0;
   for (size_t k = 0; k < set.images.size(); ++k) {

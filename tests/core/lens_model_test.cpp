@@ -5,8 +5,10 @@
 //  - each model fitted on its own set recovers the true camera: the projection difference
 //    against the truth (CompareProjectionsByRegion) over the whole image and over its outer
 //    ring is no larger than that of OpenCV's own pipeline fitted with the true family on the
-//    same corners (calibrateCamera with CALIB_RATIONAL_MODEL; cv::fisheye::calibrate;
-//    calibrateCamera with CALIB_FIX_K3 for the seed's camera, calibd's default parameters);
+//    same images (its ChArUco detection, then calibrateCamera with CALIB_RATIONAL_MODEL;
+//    cv::fisheye::calibrate; calibrateCamera with CALIB_FIX_K3 for the seed's camera, calibd's
+//    default parameters), and within 5% (+0.0005 px) of OpenCV's fit on calibd's own corners
+//    (the two optimizers side by side);
 //  - opencv5 on the wide-angle set fits with a small RMS yet leaves large errors at the image's
 //    outer ring (the README's figure);
 //  - the result names its model and writes its coefficients in OpenCV's order; a guard refuses
@@ -15,21 +17,25 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <map>
 #include <string>
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <opencv2/aruco/charuco.hpp>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgcodecs.hpp>
 
 #include "core/calibration.h"
 #include "core/calibration_document.h"
+#include "core/charuco_board.h"
 #include "core/charuco_detector.h"
 #include "core/model_comparison.h"
 #include "core/model_selection.h"
 #include "core/report.h"
 #include "core/zhang.h"
 #include "tests/support/charuco_views_cache.h"
+#include "tests/support/opencv_charuco.h"
 #include "tools/render/board_renderer.h"
 
 namespace calibd {
@@ -42,7 +48,8 @@ struct LensSet {
   ImageSize size = MantaG201ImageSize();
   CharucoBoardSpec board;
   std::vector<Pose> poses;
-  CalibrationData data;  // the detected views
+  std::vector<cv::Mat> images;  // the rendered views
+  CalibrationData data;         // their detections by calibd
 };
 
 // Renders (through the cache) and detects the 20 views of `camera`.
@@ -51,8 +58,8 @@ LensSet MakeSet(const std::string& key, const CameraIntrinsics& camera, double d
   LensSet set;
   set.camera = camera;
   set.poses = LensCharucoPoses(camera, set.size, set.board, distance_scale, face_fraction);
-  const std::vector<cv::Mat> images =
-      testing::CachedCharucoViews(key, set.camera, set.size, set.board, set.poses, seed);
+  set.images = testing::CachedCharucoViews(key, set.camera, set.size, set.board, set.poses, seed);
+  const std::vector<cv::Mat>& images = set.images;
   set.data.image_size = set.size;
   set.data.board = set.board.ChessboardEquivalent();
   set.data.charuco = set.board;
@@ -78,6 +85,17 @@ const LensSet& WideSet() {
   static const LensSet set = MakeSet("lens_wide", WideAngleCamera(), 0.55, 0.5, 171);
   return set;
 }
+// The wide set's poses with another draw of the renderer's noise (`seed`).
+const LensSet& WideSetDraw(uint64_t seed) {
+  static std::map<uint64_t, LensSet> sets;
+  auto it = sets.find(seed);
+  if (it == sets.end()) {
+    it = sets.emplace(seed, MakeSet("lens_wide_draw" + std::to_string(seed), WideAngleCamera(),
+                                    0.55, 0.5, seed))
+             .first;
+  }
+  return it->second;
+}
 const LensSet& FisheyeSet() {
   static const LensSet set = MakeSet("lens_fisheye", FisheyeCamera(), 0.4, 0.7, 172);
   return set;
@@ -96,19 +114,10 @@ struct OpenCvFit {
   CameraIntrinsics intrinsics;
 };
 
-OpenCvFit RunOpenCv(const LensSet& set, LensModel model) {
+// OpenCV's fit of `model` on the given points (OpenCV's calibrators want float points).
+OpenCvFit FitOpenCv(const LensSet& set, const std::vector<std::vector<cv::Point3f>>& object,
+                    const std::vector<std::vector<cv::Point2f>>& image, LensModel model) {
   OpenCvFit out;
-  // OpenCV's calibrators want float points.
-  std::vector<std::vector<cv::Point3f>> object;
-  std::vector<std::vector<cv::Point2f>> image;
-  for (const CalibrationView& v : set.data.views) {
-    object.emplace_back();
-    image.emplace_back();
-    for (int k = 0; k < v.NumPoints(); ++k) {
-      object.back().emplace_back(v.p_in_board[k].x(), v.p_in_board[k].y(), v.p_in_board[k].z());
-      image.back().emplace_back(v.corners_px[k].x(), v.corners_px[k].y());
-    }
-  }
   const cv::Size size(set.size.width, set.size.height);
   cv::Matx33d k;
   std::vector<double> d;
@@ -156,25 +165,88 @@ OpenCvFit RunOpenCv(const LensSet& set, LensModel model) {
   return out;
 }
 
-CalibrationResult RunCalibd(const LensSet& set, LensModel model) {
+// OpenCV's fit of `model` on calibd's corners: the optimizers side by side.
+OpenCvFit RunOpenCv(const LensSet& set, LensModel model) {
+  std::vector<std::vector<cv::Point3f>> object;
+  std::vector<std::vector<cv::Point2f>> image;
+  for (const CalibrationView& v : set.data.views) {
+    object.emplace_back();
+    image.emplace_back();
+    for (int k = 0; k < v.NumPoints(); ++k) {
+      object.back().emplace_back(v.p_in_board[k].x(), v.p_in_board[k].y(), v.p_in_board[k].z());
+      image.back().emplace_back(v.corners_px[k].x(), v.corners_px[k].y());
+    }
+  }
+  return FitOpenCv(set, object, image, model);
+}
+
+// OpenCV's own pipeline on the same images: detectMarkers and interpolateCornersCharuco with
+// their defaults (no camera: the local homographies), then its fit of `model` on those corners
+// (calibrateCamera with the model's flags, as calibrateCameraCharuco calls it, or
+// cv::fisheye::calibrate). OpenCV 4.6's interpolateCornersCharuco returns every corner 0.5 px
+// off on both axes (opencv#25539, see charuco_calibration_test.cpp): `shift_px` -0.5 undoes it.
+OpenCvFit RunOpenCvPipeline(const LensSet& set, LensModel model, float shift_px = 0.0f) {
+  const testing::OpenCvCharucoBoard cv_board = testing::MakeOpenCvCharucoBoard(set.board);
+  const cv::Ptr<cv::aruco::Dictionary>& dict = cv_board.dictionary;
+  const cv::Ptr<cv::aruco::CharucoBoard>& board = cv_board.board;
+  std::vector<std::vector<cv::Point3f>> object;
+  std::vector<std::vector<cv::Point2f>> image;
+  for (const cv::Mat& view : set.images) {
+    std::vector<int> ids;
+    std::vector<std::vector<cv::Point2f>> markers;
+    cv::aruco::detectMarkers(view, dict, markers, ids);
+    if (ids.empty()) continue;
+    std::vector<cv::Point2f> corners;
+    std::vector<int> corner_ids;
+    cv::aruco::interpolateCornersCharuco(markers, ids, view, board, corners, corner_ids);
+    if (corner_ids.size() < 6) continue;
+    // A view whose corners lie on one line leaves calibrateCamera's homography start singular
+    // (it throws, naming cvFindExtrinsicCameraParams2): kept out by the rule calibd applies
+    // to its own views (CalibrationView::DegenerateReason), as any user of OpenCV must.
+    std::vector<Eigen::Vector2d> px;
+    for (const cv::Point2f& c : corners) px.emplace_back(c.x, c.y);
+    const CalibrationView check =
+        CalibrationData::PartialView(set.data.board, "check", corner_ids, std::move(px));
+    if (!check.DegenerateReason().empty()) continue;
+    object.emplace_back();
+    image.emplace_back();
+    for (size_t i = 0; i < corner_ids.size(); ++i) {
+      object.back().push_back(board->chessboardCorners[corner_ids[i]]);
+      image.back().push_back(corners[i] + cv::Point2f(shift_px, shift_px));
+    }
+  }
+  OpenCvFit out;
+  if (object.size() < 3) {
+    out.error = "OpenCV's ChArUco detection found " + std::to_string(object.size()) + " views";
+    return out;
+  }
+  return FitOpenCv(set, object, image, model);
+}
+
+CalibrationResult RunCalibd(
+    const LensSet& set, LensModel model,
+    double rational_regularization_px = LmOptions{}.rational_regularization_px) {
   CalibrationOptions options;
   options.model = model;
   options.method = CalibrationMethod::kLm;
+  options.lm.rational_regularization_px = rational_regularization_px;
   return Calibrate(set.data, options);
 }
 
 void Print(const char* what, const ProjectionDifferenceByRegion& d, double rms_px) {
   std::printf(
-      "  %-34s RMS %.4f px | vs truth: whole %.4f px (max %.4f), outer ring %.4f px "
+      "  %-34s RMS %.5f px | vs truth: whole %.5f px (max %.4f), outer ring %.5f px "
       "(max %.4f)\n",
       what, rms_px, d.whole.rms_px, d.whole.max_px, d.outer_ring.rms_px, d.outer_ring.max_px);
 }
 
-// Ours and OpenCV's fit of `model` on `set`, against the truth; ours must be no worse.
-void SideBySide(const char* name, const LensSet& set, LensModel model) {
-  ASSERT_GE(set.data.views.size(), 15u) << name << ": too few views detected";
+// Ours and OpenCV's fit of `model` on `set`, against the truth; ours must be no worse. Returns
+// ours.
+CalibrationResult SideBySide(const char* name, const LensSet& set, LensModel model) {
+  EXPECT_GE(set.data.views.size(), 15u) << name << ": too few views detected";
   const CalibrationResult ours = RunCalibd(set, model);
-  ASSERT_TRUE(ours.usable) << ours.error;
+  EXPECT_TRUE(ours.usable) << ours.error;
+  if (!ours.usable || set.data.views.size() < 15u) return ours;
   EXPECT_EQ(ours.intrinsics.model, model);
   const OpenCvFit cv_fit = RunOpenCv(set, model);
   const auto d_ours = CompareProjectionsByRegion(set.camera, ours.intrinsics, set.size);
@@ -185,7 +257,8 @@ void SideBySide(const char* name, const LensSet& set, LensModel model) {
   for (const FixedParameter& f : ours.fixed_parameters) fixed += " " + f.name;
   std::printf("  calibd verdict %s, %zu outlier corners, fixed:%s\n", ours.verdict.Name(),
               ours.outliers.corners.size(), fixed.empty() ? " none" : fixed.c_str());
-  ASSERT_TRUE(cv_fit.ok) << "OpenCV: " << cv_fit.error;
+  EXPECT_TRUE(cv_fit.ok) << "OpenCV: " << cv_fit.error;
+  if (!cv_fit.ok) return ours;
   const auto d_cv = CompareProjectionsByRegion(set.camera, cv_fit.intrinsics, set.size);
   if (!cv_fit.default_start_error.empty()) {
     std::printf(
@@ -193,18 +266,31 @@ void SideBySide(const char* name, const LensSet& set, LensModel model) {
         cv_fit.default_start_error.substr(0, cv_fit.default_start_error.find('\n')).c_str());
   }
   Print("OpenCV (same corners, true family)", d_cv, cv_fit.rms_px);
+  const OpenCvFit pipeline = RunOpenCvPipeline(set, model);
+  const OpenCvFit pipeline_fixed = RunOpenCvPipeline(set, model, -0.5f);
+  EXPECT_TRUE(pipeline.ok && pipeline_fixed.ok) << pipeline.error << pipeline_fixed.error;
+  if (!pipeline.ok || !pipeline_fixed.ok) return ours;
+  const auto d_pipe = CompareProjectionsByRegion(set.camera, pipeline.intrinsics, set.size);
+  const auto d_fixed = CompareProjectionsByRegion(set.camera, pipeline_fixed.intrinsics, set.size);
+  Print("OpenCV's own pipeline (its corners)", d_pipe, pipeline.rms_px);
+  Print("  the same, its corners -0.5 px", d_fixed, pipeline_fixed.rms_px);
+  // The Done-when: calibd's error against the truth at most that of OpenCV's own
+  // pipeline fitted with the true family on the same images.
+  EXPECT_LE(d_ours.whole.rms_px, d_pipe.whole.rms_px);
+  EXPECT_LE(d_ours.outer_ring.rms_px, d_pipe.outer_ring.rms_px);
   // Ours no worse than OpenCV's, allowing 5% and 0.0005 px: on the wide set calibd is
   // 0.0001 px behind OpenCV's 0.0045 (calibd's fixing drops k3, whose std exceeds half its
   // estimate; OpenCV keeps it).
   EXPECT_LE(d_ours.whole.rms_px, 1.05 * d_cv.whole.rms_px + 0.0005);
   EXPECT_LE(d_ours.outer_ring.rms_px, 1.05 * d_cv.outer_ring.rms_px + 0.0005);
+  return ours;
 }
 
 TEST(LensModelTest, WideAngleSetReachesTheImageCorners) {
   const LensSet& set = WideSet();
   // Corners of the data within 10% of the image's width of each of its four corners.
   int reached = 0;
-  for (const Eigen::Vector2d corner :
+  for (const Eigen::Vector2d& corner :
        {Eigen::Vector2d(0, 0), Eigen::Vector2d(set.size.width, 0),
         Eigen::Vector2d(0, set.size.height), Eigen::Vector2d(set.size.width, set.size.height)}) {
     bool near = false;
@@ -220,6 +306,53 @@ TEST(LensModelTest, WideAngleSetReachesTheImageCorners) {
 
 TEST(LensModelTest, RationalOnTheWideSetMatchesOpenCvsRationalFit) {
   SideBySide("wide (rational truth)", WideSet(), LensModel::kRational);
+}
+
+// Two other draws of the wide set's noise, on which LM without the rational regularization
+// walks along the valley of the ratio (numerator and denominator growing together, the SSE
+// unchanged to 0.1%) until the denominator nears zero at the image's corners: the fold guard
+// then fails the result and the projection is 0.25 px off the truth there. Regularized, both
+// pass, converge and match OpenCV's rational fit.
+TEST(LensModelTest, RationalRegularizationKeepsTheFitOffTheFoldOnOtherNoiseDraws) {
+  for (uint64_t seed : {202u, 205u}) {
+    SCOPED_TRACE("noise draw " + std::to_string(seed));
+    const LensSet& set = WideSetDraw(seed);
+    const std::string name = "wide, noise draw " + std::to_string(seed);
+    const CalibrationResult ours = SideBySide(name.c_str(), set, LensModel::kRational);
+    EXPECT_TRUE(ours.verdict.pass) << ours.verdict.Name();
+    EXPECT_NE(ours.lm_report.find("converged"), std::string::npos) << ours.lm_report;
+    const CalibrationResult bare = RunCalibd(set, LensModel::kRational, 0.0);
+    ASSERT_TRUE(bare.usable) << bare.error;
+    const auto d_ours = CompareProjectionsByRegion(set.camera, ours.intrinsics, set.size);
+    const auto d_bare = CompareProjectionsByRegion(set.camera, bare.intrinsics, set.size);
+    Print("calibd (lm, unregularized)", d_bare, bare.rms_px);
+    std::printf("  unregularized verdict %s\n", bare.verdict.Name());
+    // The data cannot tell them apart; the truth can.
+    EXPECT_NEAR(bare.rms_px, ours.rms_px, 1e-3 * ours.rms_px);
+    EXPECT_LT(d_ours.outer_ring.max_px, d_bare.outer_ring.max_px);
+  }
+}
+
+// The README's table: the wide set's poses under eight draws of the renderer's noise, calibd
+// (regularized and not) against OpenCV's rational fit. Slow (renders eight sets once per
+// build): run with --gtest_also_run_disabled_tests.
+TEST(LensModelTest, DISABLED_RationalOverEightNoiseDrawsAgainstOpenCv) {
+  std::printf(
+      "draw | calibd whole, ring, verdict | unregularized whole, ring, verdict | "
+      "OpenCV whole, ring\n");
+  for (uint64_t seed : {171u, 201u, 202u, 203u, 204u, 205u, 206u, 207u}) {
+    const LensSet& set = seed == 171u ? WideSet() : WideSetDraw(seed);
+    const CalibrationResult ours = RunCalibd(set, LensModel::kRational);
+    const CalibrationResult bare = RunCalibd(set, LensModel::kRational, 0.0);
+    const OpenCvFit cv_fit = RunOpenCv(set, LensModel::kRational);
+    ASSERT_TRUE(ours.usable && bare.usable && cv_fit.ok);
+    const auto a = CompareProjectionsByRegion(set.camera, ours.intrinsics, set.size);
+    const auto b = CompareProjectionsByRegion(set.camera, bare.intrinsics, set.size);
+    const auto c = CompareProjectionsByRegion(set.camera, cv_fit.intrinsics, set.size);
+    std::printf("%4d | %.5f %.5f %s | %.5f %.5f %s | %.5f %.5f\n", static_cast<int>(seed),
+                a.whole.rms_px, a.outer_ring.rms_px, ours.verdict.Name(), b.whole.rms_px,
+                b.outer_ring.rms_px, bare.verdict.Name(), c.whole.rms_px, c.outer_ring.rms_px);
+  }
 }
 
 TEST(LensModelTest, ThinPrismOnTheWideSetMatchesOpenCvsThinPrismFit) {
@@ -373,7 +506,9 @@ void ExpectAutoPicks(const char* name, const LensSet& set, LensModel truth) {
   for (const ModelCandidate& c : r.model_selection->candidates) {
     EXPECT_TRUE(c.validated || (!c.usable && !c.error.empty()))
         << LensModelName(c.model) << ": " << c.error;
-    if (c.model == truth) EXPECT_TRUE(c.validated && c.adequate) << c.assessment;
+    if (c.model == truth) {
+      EXPECT_TRUE(c.validated && c.adequate) << c.assessment;
+    }
   }
   // The document carries the selection and reads back with it.
   const nlohmann::json j = r;
