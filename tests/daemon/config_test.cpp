@@ -238,6 +238,11 @@ TEST(ConfigTest, OutOfRangeNamesKeyValueAndRule) {
                           R"(, "calibration": {"particles": 0, "lm": {"max_iterations": 0}})")),
       ElementsAre("calibration.particles = 0: must be in [1, 100000]",
                   "calibration.lm.max_iterations = 0: must be > 0"));
+  EXPECT_THAT(
+      Errors(ReplayConfig(R"({"source": "replay", "path": "p"})",
+                          R"(, "calibration": {"lm": {"rational_regularization_px": -1}})")),
+      ElementsAre("calibration.lm.rational_regularization_px = -1: must be finite "
+                  "and >= 0"));
   EXPECT_THAT(Errors(ReplayConfig(R"({"source": "replay", "path": "p"})",
                                   R"(, "calibration": {"seed": -1})")),
               ElementsAre("calibration.seed = -1: must be >= 0"));
