@@ -127,14 +127,11 @@ std::string OptimizerBarText(const std::optional<std::string>& phase,
   return out;
 }
 
-// The parameter `name` ("fx", ..., "k3") of `k`.
+// The parameter `name` ("fx", ..., "s4") of `k`.
 const std::optional<double>& Param(const protocol::Intrinsics& k, const std::string& name) {
   static const std::optional<double> kUnset;
-  const std::pair<const char*, const std::optional<double>*> params[] = {
-      {"fx", &k.fx}, {"fy", &k.fy}, {"skew", &k.skew}, {"cx", &k.cx}, {"cy", &k.cy},
-      {"k1", &k.k1}, {"k2", &k.k2}, {"p1", &k.p1},     {"p2", &k.p2}, {"k3", &k.k3}};
-  for (const auto& [n, value] : params) {
-    if (name == n) return *value;
+  for (const protocol::IntrinsicsField& f : protocol::kIntrinsicsFields) {
+    if (name == f.name) return k.*f.member;
   }
   return kUnset;
 }
@@ -579,6 +576,21 @@ std::string FormatResult(const json& result_json) {
   out += Line("verdict", verdict);
   if (result.error) out += Line("error", *result.error);
 
+  // The model's distortion coefficients, in OpenCV's order for it (a document without a model
+  // is opencv5; a model this calibctl does not know shows every coefficient it has).
+  std::vector<std::string> distortion_names = {"k1", "k2", "p1", "p2", "k3"};
+  const std::string model = result.model.value_or("opencv5");
+  if (model == "rational" || model == "thin_prism") {
+    distortion_names.insert(distortion_names.end(), {"k4", "k5", "k6"});
+  }
+  if (model == "thin_prism")
+    distortion_names.insert(distortion_names.end(), {"s1", "s2", "s3", "s4"});
+  if (model == "fisheye") distortion_names = {"k1", "k2", "k3", "k4"};
+  const bool known_model =
+      model == "opencv5" || model == "rational" || model == "thin_prism" || model == "fisheye";
+  if (!known_model) {
+    distortion_names = {"k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4"};
+  }
   // The parameters: "intrinsics" by name, else the camera matrix and distortion arrays.
   protocol::Intrinsics params;
   if (result.intrinsics) {
@@ -593,10 +605,10 @@ std::string FormatResult(const json& result_json) {
     params.cx = at(0, 2);
     params.fy = at(1, 1);
     params.cy = at(1, 2);
-    std::optional<double>* distortion[] = {&params.k1, &params.k2, &params.p1, &params.p2,
-                                           &params.k3};
-    for (size_t i = 0; i < 5 && i < result.distortion.size(); ++i) {
-      *distortion[i] = result.distortion[i];
+    for (size_t i = 0; i < distortion_names.size() && i < result.distortion.size(); ++i) {
+      for (const protocol::IntrinsicsField& f : protocol::kIntrinsicsFields) {
+        if (distortion_names[i] == f.name) params.*f.member = result.distortion[i];
+      }
     }
   }
   const protocol::Intrinsics stds = result.uncertainty && result.uncertainty->std
@@ -607,8 +619,14 @@ std::string FormatResult(const json& result_json) {
   auto is_estimated = [&](const std::string& name) {
     return !estimated || std::find(estimated->begin(), estimated->end(), name) != estimated->end();
   };
-  for (const char* name : {"fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"}) {
-    const bool pixels = name[0] == 'f' || name[0] == 'c' || std::string(name) == "skew";
+  std::vector<std::string> names = {"fx", "fy", "cx", "cy", "skew"};
+  for (const std::string& name : distortion_names) {
+    // An unknown model's rows: only the coefficients it has.
+    if (known_model || Param(params, name)) names.push_back(name);
+  }
+  for (const std::string& name_text : names) {
+    const char* name = name_text.c_str();
+    const bool pixels = name[0] == 'f' || name[0] == 'c' || name_text == "skew";
     const char* format = pixels ? "%.3f" : "%.6f";
     std::string text = Number(Param(params, name), format);
     if (text.size() < 12) text.insert(0, 12 - text.size(), ' ');

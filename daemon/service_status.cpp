@@ -65,14 +65,29 @@ protocol::ResultSummary ResultSummaryOf(const CalibrationDocument& d) {
     s.verdict_reasons->push_back(std::move(reason));
   }
   if (d.HasValidation()) s.held_out_rms_px = d.validation.held_out_rms_px;
+  // Exactly the model's parameters (opencv5: the ten it always had).
+  static_assert(
+      [] {
+        if (std::size(protocol::kIntrinsicsFields) != CameraIntrinsics::kNumParams) return false;
+        for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
+          if (std::string_view(protocol::kIntrinsicsFields[i].name) !=
+              CameraIntrinsics::kParamNames[i]) {
+            return false;
+          }
+        }
+        return true;
+      }(),
+      "protocol::Intrinsics names core's parameters in core's packed order");
   const CameraIntrinsics& k = d.intrinsics;
-  s.intrinsics = protocol::Intrinsics{k.fx_px, k.fy_px, k.skew_px, k.cx_px, k.cy_px,
-                                      k.k1,    k.k2,    k.p1,      k.p2,    k.k3};
-  if (d.uncertainty.ok) {
-    const CalibrationUncertainty& u = d.uncertainty;
-    s.intrinsics_std = protocol::Intrinsics{
-        u.StdOf("fx"), u.StdOf("fy"), u.StdOf("skew"), u.StdOf("cx"), u.StdOf("cy"),
-        u.StdOf("k1"), u.StdOf("k2"), u.StdOf("p1"),   u.StdOf("p2"), u.StdOf("k3")};
+  const auto values = k.ToArray();
+  s.intrinsics.emplace();
+  if (d.uncertainty.ok) s.intrinsics_std.emplace();
+  for (int i = 0; i < CameraIntrinsics::kNumParams; ++i) {
+    if (!ModelHasParam(k.model, i)) continue;
+    const auto member = protocol::kIntrinsicsFields[i].member;
+    (*s.intrinsics).*member = values[i];
+    if (d.uncertainty.ok)
+      (*s.intrinsics_std).*member = d.uncertainty.StdOf(CameraIntrinsics::kParamNames[i]);
   }
   return s;
 }

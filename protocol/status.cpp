@@ -17,30 +17,12 @@ using nlohmann::json;
 
 void to_json(json& j, const Intrinsics& v) {
   j = json::object();
-  Write(j, "fx", v.fx);
-  Write(j, "fy", v.fy);
-  Write(j, "skew", v.skew);
-  Write(j, "cx", v.cx);
-  Write(j, "cy", v.cy);
-  Write(j, "k1", v.k1);
-  Write(j, "k2", v.k2);
-  Write(j, "p1", v.p1);
-  Write(j, "p2", v.p2);
-  Write(j, "k3", v.k3);
+  for (const IntrinsicsField& f : kIntrinsicsFields) Write(j, f.name, v.*f.member);
 }
 
 void from_json(const json& j, Intrinsics& v) {
   v = {};
-  Read(j, "fx", v.fx);
-  Read(j, "fy", v.fy);
-  Read(j, "skew", v.skew);
-  Read(j, "cx", v.cx);
-  Read(j, "cy", v.cy);
-  Read(j, "k1", v.k1);
-  Read(j, "k2", v.k2);
-  Read(j, "p1", v.p1);
-  Read(j, "p2", v.p2);
-  Read(j, "k3", v.k3);
+  for (const IntrinsicsField& f : kIntrinsicsFields) Read(j, f.name, v.*f.member);
 }
 
 void to_json(json& j, const VerdictReason& v) {

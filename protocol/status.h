@@ -47,11 +47,26 @@
 
 namespace calibd::protocol {
 
-// The ten parameters of the camera model, in pixels (fx, fy, skew, cx, cy) and dimensionless
-// (the Brown-Conrady distortion k1, k2, p1, p2, k3). The daemon sets all ten.
+// The parameters of the camera model by name (core's CameraIntrinsics::kParamNames), in pixels
+// (fx, fy, skew, cx, cy) and dimensionless (the distortion). A result's are exactly its lens
+// model's: opencv5 fx fy skew cx cy k1 k2 p1 p2 k3; rational also k4 k5 k6; thin_prism also
+// s1 s2 s3 s4; fisheye fx fy skew cx cy k1 k2 k3 k4 (Kannala-Brandt, no p1 p2). A progress
+// event carries the first ten (opencv5's) whatever the model.
 struct Intrinsics {
-  std::optional<double> fx, fy, skew, cx, cy, k1, k2, p1, p2, k3;
+  std::optional<double> fx, fy, skew, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4;
 };
+// Intrinsics' members by name, in core's packed order.
+struct IntrinsicsField {
+  const char* name;
+  std::optional<double> Intrinsics::*member;
+};
+inline constexpr IntrinsicsField kIntrinsicsFields[] = {
+    {"fx", &Intrinsics::fx}, {"fy", &Intrinsics::fy}, {"skew", &Intrinsics::skew},
+    {"cx", &Intrinsics::cx}, {"cy", &Intrinsics::cy}, {"k1", &Intrinsics::k1},
+    {"k2", &Intrinsics::k2}, {"p1", &Intrinsics::p1}, {"p2", &Intrinsics::p2},
+    {"k3", &Intrinsics::k3}, {"k4", &Intrinsics::k4}, {"k5", &Intrinsics::k5},
+    {"k6", &Intrinsics::k6}, {"s1", &Intrinsics::s1}, {"s2", &Intrinsics::s2},
+    {"s3", &Intrinsics::s3}, {"s4", &Intrinsics::s4}};
 
 // One reason of a verdict: a quality-gate check (core/quality_gate.h GateCheck: the object
 // form), or, from documents of other versions, a plain string (`text`). to_json writes the

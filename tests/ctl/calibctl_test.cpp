@@ -337,6 +337,32 @@ TEST(CalibctlFormatTest, ResultShowsTheModelAndWhyItWasChosen) {
   EXPECT_EQ(LineOf(text, "  chosen"), "  chosen   rational: the simplest adequate model");
 }
 
+// The parameter rows are the model's: a rational result's k4 k5 k6 (from "intrinsics", or from
+// the distortion array in OpenCV's order), a fisheye's k1..k4 without p1 p2.
+TEST(CalibctlFormatTest, ResultRowsAreTheModelsParameters) {
+  json result = CannedResult();
+  result["model"] = "rational";
+  result["intrinsics"]["k4"] = 0.0512;
+  result["intrinsics"]["k5"] = -0.001;
+  result["intrinsics"]["k6"] = 0.0002;
+  std::string text = FormatResult(result);
+  EXPECT_EQ(LineOf(text, "  k4"), "  k4           0.051200 (fixed)") << text;
+  EXPECT_NE(LineOf(text, "  k6 "), "") << text;
+  EXPECT_EQ(LineOf(text, "  s1"), "") << text;
+  result.erase("intrinsics");
+  result.erase("uncertainty");
+  result["distortion"] = {-0.1, 0.05, 0.001, -0.002, 0.0, 0.0512, -0.001, 0.0002};
+  text = FormatResult(result);
+  EXPECT_EQ(LineOf(text, "  k4"), "  k4           0.051200") << text;
+  EXPECT_EQ(LineOf(text, "  p2"), "  p2          -0.002000") << text;
+  result["model"] = "fisheye";
+  result["distortion"] = {0.04, -0.008, 0.002, -0.0005};
+  text = FormatResult(result);
+  EXPECT_EQ(LineOf(text, "  k3"), "  k3           0.002000") << text;
+  EXPECT_EQ(LineOf(text, "  k4"), "  k4          -0.000500") << text;
+  EXPECT_EQ(LineOf(text, "  p1"), "") << text;
+}
+
 TEST(CalibctlFormatTest, ResultWithoutIntrinsicsUsesTheCameraMatrix) {
   json result = CannedResult();
   result.erase("intrinsics");

@@ -4,6 +4,8 @@
 // event queue: events leave in the order they were queued, whichever threads queue them.
 #include "daemon/service_status.h"
 
+#include <algorithm>
+#include <string>
 #include <thread>
 #include <vector>
 
@@ -171,6 +173,42 @@ TEST(ServiceStatusTest, SummariesComeFromTheTypedDocumentsMembers) {
                                             {"activated_at", ""},
                                             {"rms_px", 0.3},
                                             {"verdict", "pass"}}));
+}
+
+// status.result.intrinsics (and intrinsics_std) name exactly the result's model's parameters:
+// rational adds k4 k5 k6, thin_prism also s1..s4, a fisheye has k1..k4 and no p1 p2.
+TEST(ServiceStatusTest, TheResultsParametersAreExactlyItsModels) {
+  CalibrationDocument d;
+  d.intrinsics.fx_px = 1000;
+  d.intrinsics.k1 = -0.1;
+  d.intrinsics.k4 = 0.05;
+  d.uncertainty.ok = true;
+  d.uncertainty.names = {"fx", "k1", "k4"};
+  d.uncertainty.std = {0.5, 0.001, 0.002};
+  const auto keys = [](const json& j) {
+    std::vector<std::string> out;
+    for (const auto& [key, value] : j.items()) out.push_back(key);
+    std::sort(out.begin(), out.end());
+    return out;
+  };
+  using V = std::vector<std::string>;
+  d.intrinsics.model = LensModel::kRational;
+  json r = ResultSummaryOf(d);
+  EXPECT_EQ(keys(r["intrinsics"]),
+            (V{"cx", "cy", "fx", "fy", "k1", "k2", "k3", "k4", "k5", "k6", "p1", "p2", "skew"}));
+  EXPECT_EQ(r["intrinsics"]["k4"], 0.05);
+  EXPECT_EQ(r["intrinsics_std"]["k4"], 0.002);
+  EXPECT_EQ(r["intrinsics_std"]["k5"], 0.0);  // not estimated
+  d.intrinsics.model = LensModel::kThinPrism;
+  EXPECT_EQ(json(ResultSummaryOf(d))["intrinsics"].size(), 17u);
+  d.intrinsics.model = LensModel::kFisheye;
+  r = ResultSummaryOf(d);
+  EXPECT_EQ(keys(r["intrinsics"]), (V{"cx", "cy", "fx", "fy", "k1", "k2", "k3", "k4", "skew"}));
+  EXPECT_EQ(keys(r["intrinsics_std"]), keys(r["intrinsics"]));
+  // Read back by the protocol's reader, every field.
+  const auto back = r["intrinsics"].get<protocol::Intrinsics>();
+  EXPECT_EQ(back.k4, 0.05);
+  EXPECT_FALSE(back.p1.has_value());
 }
 
 TEST(ServiceStatusTest, AVerificationSummaryHasTheRefitFiguresOnlyWhenARefitRan) {
