@@ -515,19 +515,11 @@ int RunCalibrateCommand(const std::vector<std::string>& argv) {
   if (!args.quiet) PrintTable1(result);
   const auto& k = result.intrinsics;
   std::printf("\n%s\n", result.BriefReport().c_str());
-  std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.fx_px, k.fy_px, k.skew_px,
-              k.cx_px, k.cy_px);
-  if (k.model == LensModel::kOpenCv5) {
-    std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
-  } else {
-    std::printf("model %s, distortion (OpenCV's order):", LensModelName(k.model));
-    for (double d : k.Distortion()) std::printf(" %.6g", d);
-    std::printf("\n");
-    if (result.valid_region.computed) {
-      std::printf("valid region: %.0f%% of the image (model valid out to %.0f px of %.0f px)\n",
-                  100.0 * result.valid_region.valid_fraction,
-                  result.valid_region.monotone_radius_px, result.valid_region.image_radius_px);
-    }
+  std::fputs(k.Text().c_str(), stdout);
+  if (k.model != LensModel::kOpenCv5 && result.valid_region.computed) {
+    std::printf("valid region: %.0f%% of the image (model valid out to %.0f px of %.0f px)\n",
+                100.0 * result.valid_region.valid_fraction, result.valid_region.monotone_radius_px,
+                result.valid_region.image_radius_px);
   }
   PrintAssessment(result);
   if (result.model_selection) {

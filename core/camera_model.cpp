@@ -70,6 +70,24 @@ CameraIntrinsics CameraIntrinsics::FromArray(LensModel model, const double* p) {
   return c;
 }
 
+std::string CameraIntrinsics::Text() const {
+  char line[256];
+  std::snprintf(line, sizeof(line), "fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", fx_px, fy_px,
+                skew_px, cx_px, cy_px);
+  std::string out = line;
+  if (model == LensModel::kOpenCv5) {
+    std::snprintf(line, sizeof(line), "k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k1, k2, p1,
+                  p2, k3);
+    return out + line;
+  }
+  out += std::string("model ") + LensModelName(model) + ", distortion (OpenCV's order):";
+  for (double d : Distortion()) {
+    std::snprintf(line, sizeof(line), " %.6g", d);
+    out += line;
+  }
+  return out + "\n";
+}
+
 cv::Matx33d CameraIntrinsics::CameraMatrix() const {
   return cv::Matx33d(fx_px, skew_px, cx_px, 0.0, fy_px, cy_px, 0.0, 0.0, 1.0);
 }

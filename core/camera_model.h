@@ -120,6 +120,9 @@ struct CameraIntrinsics {
   // coefficients read as 0, as OpenCV does).
   static CameraIntrinsics FromOpenCv(LensModel model, const cv::Matx33d& camera_matrix,
                                      const std::vector<double>& distortion);
+  // Two lines for a terminal, each ending in a newline: "fx .. fy .. skew .. cx .. cy ..", then
+  // opencv5's "k1 .. k2 .. p1 .. p2 .. k3 .." or "model NAME, distortion (OpenCV's order): ..".
+  std::string Text() const;
 };
 
 // cam_from_board.

@@ -398,15 +398,7 @@ void PrintResult(const CalibrationDocument& doc) {
   const CameraIntrinsics& k = doc.intrinsics;
   std::printf("calibration: %s, %s, RMS %.4f px over %zu views\n", doc.method.c_str(),
               doc.termination.c_str(), doc.rms_px, doc.views.size());
-  std::printf("fx %.4f  fy %.4f  skew %.5f  cx %.4f  cy %.4f\n", k.fx_px, k.fy_px, k.skew_px,
-              k.cx_px, k.cy_px);
-  if (k.model == LensModel::kOpenCv5) {
-    std::printf("k1 %.6f  k2 %.6f  p1 %.6e  p2 %.6e  k3 %.6f\n", k.k1, k.k2, k.p1, k.p2, k.k3);
-  } else {
-    std::printf("model %s, distortion (OpenCV's order):", LensModelName(k.model));
-    for (double d : k.Distortion()) std::printf(" %.6g", d);
-    std::printf("\n");
-  }
+  std::fputs(k.Text().c_str(), stdout);
   if (doc.HasValidation()) {
     std::printf("held-out (leave one view out) RMS %.4f px\n", doc.validation.held_out_rms_px);
   }

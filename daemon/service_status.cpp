@@ -278,8 +278,10 @@ protocol::ProgressEvent ProgressEventData(const CalibrationProgress& p) {
   e.iterations = p.iterations;
   e.best_fitness = p.best_sse_px2;
   e.evaluations = p.num_evaluations;
-  const auto& q = p.params;
-  e.parameters = protocol::Intrinsics{q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9]};
+  e.parameters.emplace();
+  for (int i = 0; i < CameraIntrinsics::kNumOpenCv5Params; ++i) {
+    (*e.parameters).*protocol::kIntrinsicsFields[i].member = p.params[i];
+  }
   return e;
 }
 

@@ -54,6 +54,27 @@ TEST(CameraModel, UnprojectInvertsProjectOverTheWholeImage) {
   }
 }
 
+// The terminal text of calibd calibrate and calibd run: opencv5's five named coefficients, any
+// other model's in OpenCV's order after its name.
+TEST(CameraModel, TextNamesTheModelsCoefficients) {
+  CameraIntrinsics k;
+  k.fx_px = 1000;
+  k.fy_px = 1000.5;
+  k.cx_px = 818.3;
+  k.cy_px = 611.7;
+  k.k1 = -0.13;
+  EXPECT_EQ(k.Text(),
+            "fx 1000.0000  fy 1000.5000  skew 0.00000  cx 818.3000  cy 611.7000\n"
+            "k1 -0.130000  k2 0.000000  p1 0.000000e+00  p2 0.000000e+00  k3 0.000000\n");
+  k.model = LensModel::kRational;
+  k.k4 = 0.05;
+  EXPECT_EQ(k.Text().substr(k.Text().find('\n') + 1),
+            "model rational, distortion (OpenCV's order): -0.13 0 0 0 0 0.05 0 0\n");
+  k.model = LensModel::kFisheye;
+  EXPECT_EQ(k.Text().substr(k.Text().find('\n') + 1),
+            "model fisheye, distortion (OpenCV's order): -0.13 0 0 0.05\n");
+}
+
 TEST(CameraModel, AngleAxisAgreesWithEigenIncludingNearZero) {
   for (const Eigen::Vector3d& aa : {Eigen::Vector3d(0.5, -1.0, 2.0), Eigen::Vector3d(1e-20, 0, 0),
                                     Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(3.0, 0.1, 0.0)}) {

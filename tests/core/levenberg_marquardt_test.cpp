@@ -64,7 +64,9 @@ TEST(ProjectionJacobian, MatchesCentralDifferencesForEveryModel) {
       for (int r = 0; r < 2; ++r) {
         const double numeric = (up[r] - um[r]) / (2 * h);
         EXPECT_NEAR(jac(r, k), numeric, 1e-5 * std::max(1.0, std::abs(numeric))) << "col " << k;
-        if (k < n && !ModelHasParam(model, k)) EXPECT_EQ(jac(r, k), 0.0) << "col " << k;
+        if (k < n && !ModelHasParam(model, k)) {
+          EXPECT_EQ(jac(r, k), 0.0) << "col " << k;
+        }
       }
     }
   }

@@ -71,8 +71,15 @@ TEST(MqttTelemetryTest, ActiveHasTheFiguresAndTheParametersWithTheirStd) {
   r.verdict = "pass";
   r.views = 15;
   r.finished_at = "2026-12-21T09:49:00.000Z";
-  r.intrinsics = protocol::Intrinsics{2400.0, 2401.0, 0.0, 812.0, 617.0, -0.1, 0.2, 0.0, 0.0, 0.0};
-  r.intrinsics_std = protocol::Intrinsics{1.5, 1.4, 0.0, 0.8, 0.7, 0.001, 0.01, 0.0, 0.0, 0.0};
+  // opencv5's ten, in core's packed order.
+  const double values[] = {2400.0, 2401.0, 0.0, 812.0, 617.0, -0.1, 0.2, 0.0, 0.0, 0.0};
+  const double stds[] = {1.5, 1.4, 0.0, 0.8, 0.7, 0.001, 0.01, 0.0, 0.0, 0.0};
+  r.intrinsics.emplace();
+  r.intrinsics_std.emplace();
+  for (int i = 0; i < 10; ++i) {
+    (*r.intrinsics).*protocol::kIntrinsicsFields[i].member = values[i];
+    (*r.intrinsics_std).*protocol::kIntrinsicsFields[i].member = stds[i];
+  }
   const json j =
       MqttActivePayload("20261221T095000.000Z", "2026-12-21T09:50:00.000Z", &r, "cam0", kTime);
   ExpectEnvelope(j, "calibd.mqtt.active/1");
