@@ -30,7 +30,10 @@ struct NormalEquations {
 };
 
 // The packed indices of the rational family's radial coefficients k1..k6.
-bool IsRationalRadial(int param) { return param == 5 || param == 6 || (param >= 9 && param <= 12); }
+bool IsRationalRadial(int param) {
+  using I = CameraIntrinsics;
+  return param == I::kK1 || param == I::kK2 || (param >= I::kK3 && param <= I::kK6);
+}
 
 bool BuildNormalEquations(const CalibrationData& data, const std::vector<int>& free,
                           const CameraIntrinsics& intrinsics, const std::vector<Pose>& poses,

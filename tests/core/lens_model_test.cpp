@@ -180,17 +180,18 @@ OpenCvFit RunOpenCv(const LensSet& set, LensModel model) {
   return FitOpenCv(set, object, image, model);
 }
 
-// OpenCV's own pipeline on the same images: detectMarkers and interpolateCornersCharuco with
-// their defaults (no camera: the local homographies), then its fit of `model` on those corners
-// (calibrateCamera with the model's flags, as calibrateCameraCharuco calls it, or
-// cv::fisheye::calibrate). OpenCV 4.6's interpolateCornersCharuco returns every corner 0.5 px
-// off on both axes (opencv#25539, see charuco_calibration_test.cpp): `shift_px` -0.5 undoes it.
-OpenCvFit RunOpenCvPipeline(const LensSet& set, LensModel model, float shift_px = 0.0f) {
+// OpenCV's own ChArUco corners of the set's images: detectMarkers and interpolateCornersCharuco
+// with their defaults (no camera: the local homographies), with their board points.
+struct OpenCvCorners {
+  std::vector<std::vector<cv::Point3f>> object;
+  std::vector<std::vector<cv::Point2f>> image;
+};
+
+OpenCvCorners DetectWithOpenCv(const LensSet& set) {
   const testing::OpenCvCharucoBoard cv_board = testing::MakeOpenCvCharucoBoard(set.board);
   const cv::Ptr<cv::aruco::Dictionary>& dict = cv_board.dictionary;
   const cv::Ptr<cv::aruco::CharucoBoard>& board = cv_board.board;
-  std::vector<std::vector<cv::Point3f>> object;
-  std::vector<std::vector<cv::Point2f>> image;
+  OpenCvCorners out;
   for (const cv::Mat& view : set.images) {
     std::vector<int> ids;
     std::vector<std::vector<cv::Point2f>> markers;
@@ -208,19 +209,31 @@ OpenCvFit RunOpenCvPipeline(const LensSet& set, LensModel model, float shift_px 
     const CalibrationView check =
         CalibrationData::PartialView(set.data.board, "check", corner_ids, std::move(px));
     if (!check.DegenerateReason().empty()) continue;
-    object.emplace_back();
-    image.emplace_back();
-    for (size_t i = 0; i < corner_ids.size(); ++i) {
-      object.back().push_back(board->chessboardCorners[corner_ids[i]]);
-      image.back().push_back(corners[i] + cv::Point2f(shift_px, shift_px));
-    }
+    out.object.emplace_back();
+    for (int id : corner_ids) out.object.back().push_back(board->chessboardCorners[id]);
+    out.image.push_back(std::move(corners));
   }
+  return out;
+}
+
+// OpenCV's own pipeline on the same images: its corners (DetectWithOpenCv), each moved by
+// `shift_px` on both axes, then its fit of `model` on them (calibrateCamera with the model's
+// flags, as calibrateCameraCharuco calls it, or cv::fisheye::calibrate). OpenCV 4.6's
+// interpolateCornersCharuco returns every corner 0.5 px off on both axes (opencv#25539, see
+// charuco_calibration_test.cpp): `shift_px` -0.5 undoes it.
+OpenCvFit RunOpenCvPipeline(const LensSet& set, const OpenCvCorners& corners, LensModel model,
+                            float shift_px = 0.0f) {
   OpenCvFit out;
-  if (object.size() < 3) {
-    out.error = "OpenCV's ChArUco detection found " + std::to_string(object.size()) + " views";
+  if (corners.object.size() < 3) {
+    out.error =
+        "OpenCV's ChArUco detection found " + std::to_string(corners.object.size()) + " views";
     return out;
   }
-  return FitOpenCv(set, object, image, model);
+  std::vector<std::vector<cv::Point2f>> image = corners.image;
+  for (auto& view : image) {
+    for (cv::Point2f& p : view) p += cv::Point2f(shift_px, shift_px);
+  }
+  return FitOpenCv(set, corners.object, image, model);
 }
 
 CalibrationResult RunCalibd(
@@ -266,8 +279,9 @@ CalibrationResult SideBySide(const char* name, const LensSet& set, LensModel mod
         cv_fit.default_start_error.substr(0, cv_fit.default_start_error.find('\n')).c_str());
   }
   Print("OpenCV (same corners, true family)", d_cv, cv_fit.rms_px);
-  const OpenCvFit pipeline = RunOpenCvPipeline(set, model);
-  const OpenCvFit pipeline_fixed = RunOpenCvPipeline(set, model, -0.5f);
+  const OpenCvCorners cv_corners = DetectWithOpenCv(set);
+  const OpenCvFit pipeline = RunOpenCvPipeline(set, cv_corners, model);
+  const OpenCvFit pipeline_fixed = RunOpenCvPipeline(set, cv_corners, model, -0.5f);
   EXPECT_TRUE(pipeline.ok && pipeline_fixed.ok) << pipeline.error << pipeline_fixed.error;
   if (!pipeline.ok || !pipeline_fixed.ok) return ours;
   const auto d_pipe = CompareProjectionsByRegion(set.camera, pipeline.intrinsics, set.size);
